@@ -1,0 +1,62 @@
+//! `vita`: VITA value functions for robot videos, from the command line.
+//!
+//! A thin layer over the workspace's libraries: each subcommand lives in `commands/`, parses
+//! its flags and files, calls a library and prints the result. Exit codes: 0 success, 1 bad
+//! input or usage, 2 internal failure.
+
+mod commands;
+mod input;
+mod output;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// VITA: zero-shot value functions for robot videos via test-time adaptation.
+#[derive(Debug, Parser)]
+#[command(name = "vita", version, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Evaluation metrics (VOC, IQM with bootstrap CIs) on values or scores you already have.
+    #[command(subcommand)]
+    Metrics(MetricsCommand),
+    /// Show the version, the libtorch this binary links and whether CUDA is usable.
+    Info(commands::info::Args),
+}
+
+#[derive(Debug, Subcommand)]
+enum MetricsCommand {
+    /// Value-Order Correlation of per-frame values, per trajectory and per dataset.
+    Voc(commands::metrics_voc::Args),
+    /// Interquartile mean of per-(task, seed) scores with a stratified bootstrap CI, per method.
+    Iqm(commands::metrics_iqm::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(err) => {
+            // --help and --version print to stdout and succeed; usage errors exit 1.
+            let code = if err.use_stderr() { 1 } else { 0 };
+            let _ = err.print();
+            return ExitCode::from(code);
+        }
+    };
+    let result = match cli.command {
+        Command::Metrics(MetricsCommand::Voc(args)) => commands::metrics_voc::run(args),
+        Command::Metrics(MetricsCommand::Iqm(args)) => commands::metrics_iqm::run(args),
+        Command::Info(args) => commands::info::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::from(if output::is_internal(&err) { 2 } else { 1 })
+        }
+    }
+}

@@ -1,0 +1,104 @@
+//! How commands print: the `--format` flag, JSON documents, aligned text tables, and the
+//! marker that turns an error into exit code 2.
+
+use std::io::Write;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+/// The `--format` of a command's result on stdout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// Aligned tables for reading.
+    Text,
+    /// One JSON document (schema in the README).
+    Json,
+}
+
+/// Marks an error as a failure of vita itself rather than of its input (exit code 2).
+#[derive(Debug)]
+pub struct Internal(pub &'static str);
+
+impl std::fmt::Display for Internal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.0)
+    }
+}
+
+impl std::error::Error for Internal {}
+
+/// Whether `err` was marked [`Internal`] anywhere in its chain.
+pub fn is_internal(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| e.is::<Internal>())
+}
+
+/// Writes `text` to stdout; a closed pipe (`vita ... | head`) is not an error.
+pub fn print_stdout(text: &str) -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
+}
+
+/// Prints `value` as pretty JSON followed by a newline.
+pub fn print_json<T: Serialize>(value: &T) -> Result<()> {
+    let mut text = serde_json::to_string_pretty(value).context(Internal(
+        "a result could not be written as JSON (a bug: please report it)",
+    ))?;
+    text.push('\n');
+    print_stdout(&text)
+}
+
+/// A text table: a header row and rows of cells, columns padded to their widest cell;
+/// columns of numbers (or intervals) are right-aligned, the others left-aligned.
+pub fn table(header: &[&str], rows: &[Vec<String>]) -> String {
+    let mut widths: Vec<usize> = header.iter().map(|h| h.chars().count()).collect();
+    let mut numeric = vec![true; header.len()];
+    for row in rows {
+        for (i, cell) in row.iter().enumerate().take(header.len()) {
+            widths[i] = widths[i].max(cell.chars().count());
+            numeric[i] &= cell.is_empty() || cell.starts_with('[') || cell.parse::<f64>().is_ok();
+        }
+    }
+    let mut text = String::new();
+    let header: Vec<String> = header.iter().map(|h| h.to_string()).collect();
+    for row in std::iter::once(&header).chain(rows) {
+        let cells: Vec<String> = row
+            .iter()
+            .zip(widths.iter().zip(&numeric))
+            .map(|(cell, (&w, &right))| {
+                if right {
+                    format!("{cell:>w$}")
+                } else {
+                    format!("{cell:<w$}")
+                }
+            })
+            .collect();
+        text.push_str(cells.join("  ").trim_end());
+        text.push('\n');
+    }
+    text
+}
+
+/// A metric value with four decimals, as the paper's tables print them.
+pub fn fixed4(x: f64) -> String {
+    format!("{x:.4}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_aligns_columns() {
+        let t = table(
+            &["id", "voc", "note"],
+            &[
+                vec!["a".into(), "0.5".into(), "x".into()],
+                vec!["long".into(), "-1".into(), "yz".into()],
+            ],
+        );
+        assert_eq!(t, "id    voc  note\na     0.5  x\nlong   -1  yz\n");
+    }
+}

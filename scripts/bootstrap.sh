@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# Installs what the build needs, once; a rerun that finds everything in place does nothing.
+#
+#   scripts/bootstrap.sh            libtorch 2.13.0 (from the PyPI torch wheel) in .venv/
+#   scripts/bootstrap.sh --tools    also the Python reference tools (scipy, numpy) used by the
+#                                   fixture generators and the benchmarks under scripts/
+#
+# A user who already has libtorch 2.13 sets LIBTORCH=/path/to/libtorch: then nothing is
+# downloaded for the build. VITA_VENV moves the virtual environment (default: .venv).
+set -euo pipefail
+
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+venv=${VITA_VENV:-$root/.venv}
+want_tools=0
+for arg in "$@"; do
+  case "$arg" in
+    --tools) want_tools=1 ;;
+    -h|--help) sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "bootstrap: unknown argument '$arg' (expected --tools)" >&2; exit 1 ;;
+  esac
+done
+
+say() { echo "bootstrap: $*" >&2; }
+
+# `stamp NAME FILE...`: the hash of the requirement files, so a changed pin reinstalls.
+stamp() { cat "${@:2}" | sha256sum | cut -d' ' -f1; }
+
+ensure_venv() {
+  if [ ! -x "$venv/bin/python" ]; then
+    command -v python3 >/dev/null || { say "python3 is needed to install libtorch from PyPI (or set LIBTORCH)"; exit 1; }
+    say "creating the virtual environment $venv"
+    python3 -m venv "$venv"
+  fi
+}
+
+# `pip_install NAME FILE [pip args...]`: installs FILE unless its stamp is current.
+pip_install() {
+  local name=$1 file=$2; shift 2
+  local want have=""
+  want=$(stamp "$name" "$file" "$root/scripts/requirements-torch.txt")
+  [ -f "$venv/.vita-$name" ] && have=$(cat "$venv/.vita-$name")
+  if [ "$want" = "$have" ]; then
+    return 0
+  fi
+  say "installing $(grep -v '^#' "$file" | tr '\n' ' ')into $venv (the first time takes a few minutes)"
+  "$venv/bin/python" -m pip install --quiet -r "$file" "$@"
+  echo "$want" > "$venv/.vita-$name"
+}
+
+if [ -n "${LIBTORCH:-}" ]; then
+  if [ ! -e "$LIBTORCH/lib/libtorch_cpu.so" ] && [ ! -e "$LIBTORCH/lib/libtorch_cpu.dylib" ]; then
+    say "LIBTORCH=$LIBTORCH has no lib/libtorch_cpu.so; point it at a libtorch 2.13 folder or unset it"
+    exit 1
+  fi
+  say "using LIBTORCH=$LIBTORCH (nothing downloaded for the build)"
+else
+  ensure_venv
+  pip_install torch "$root/scripts/requirements-torch.txt"
+  torch_dir=$("$venv/bin/python" -c 'import os, torch; print(os.path.dirname(torch.__file__))')
+  # .cargo/config.toml points LIBTORCH at this link, so plain `cargo build` works.
+  if [ "$(readlink "$root/.libtorch" 2>/dev/null)" != "$torch_dir" ]; then
+    ln -sfn "$torch_dir" "$root/.libtorch"
+  fi
+fi
+
+if [ "$want_tools" = 1 ]; then
+  ensure_venv
+  pip_install tools "$root/scripts/requirements-tools.txt" -c "$root/scripts/requirements-torch.txt"
+fi

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# The whole test suite, from a fresh clone: installs what is missing (scripts/bootstrap.sh),
+# then rustfmt check, clippy with warnings as errors, and every test of the workspace.
+#
+# Under CI (CI=true) the venv and cargo's target folder live in a cache outside the clone
+# (${VITA_CACHE:-~/.cache/vita}), so a second run in a new clone reinstalls and rebuilds nothing.
+set -euo pipefail
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$root"
+
+if [ -n "${CI:-}" ] && [ -z "${LIBTORCH:-}" ]; then
+  cache=${VITA_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/vita}
+  export VITA_VENV=${VITA_VENV:-$cache/venv}
+  export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$cache/target}
+fi
+bash scripts/bootstrap.sh
+if [ -z "${LIBTORCH:-}" ]; then
+  # A fixed path (not this clone's .libtorch link), so cached builds of torch-sys stay valid.
+  LIBTORCH=$(cd "$root/.libtorch" && pwd -P)
+  export LIBTORCH
+fi
+
+echo "== cargo fmt --check" >&2
+cargo fmt --all -- --check
+echo "== cargo clippy -D warnings" >&2
+cargo clippy --workspace --all-targets --locked -- -D warnings
+echo "== cargo test" >&2
+cargo test --workspace --locked
