@@ -2,8 +2,9 @@
 # Installs what the build needs, once; a rerun that finds everything in place does nothing.
 #
 #   scripts/bootstrap.sh            libtorch 2.13.0 (from the PyPI torch wheel) in .venv/
-#   scripts/bootstrap.sh --tools    also the Python reference tools (scipy, numpy) used by the
-#                                   fixture generators and the benchmarks under scripts/
+#   scripts/bootstrap.sh --export   also open_clip, for scripts/export_openclip.py
+#   scripts/bootstrap.sh --tools    also the Python reference tools (scipy, rliable, open_clip)
+#                                   used by the fixture generators and the benchmarks
 #
 # A user who already has libtorch 2.13 sets LIBTORCH=/path/to/libtorch: then nothing is
 # downloaded for the build. VITA_VENV moves the virtual environment (default: .venv).
@@ -12,11 +13,13 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 venv=${VITA_VENV:-$root/.venv}
 want_tools=0
+want_export=0
 for arg in "$@"; do
   case "$arg" in
-    --tools) want_tools=1 ;;
-    -h|--help) sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
-    *) echo "bootstrap: unknown argument '$arg' (expected --tools)" >&2; exit 1 ;;
+    --tools) want_tools=1; want_export=1 ;;
+    --export) want_export=1 ;;
+    -h|--help) sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "bootstrap: unknown argument '$arg' (expected --export or --tools)" >&2; exit 1 ;;
   esac
 done
 
@@ -63,7 +66,12 @@ else
   fi
 fi
 
-if [ "$want_tools" = 1 ]; then
+# Both need the venv's torch even when the build uses a LIBTORCH of the user's.
+if [ "$want_export" = 1 ]; then
   ensure_venv
+  pip_install torch "$root/scripts/requirements-torch.txt"
+  pip_install export "$root/scripts/requirements-export.txt" -c "$root/scripts/requirements-torch.txt"
+fi
+if [ "$want_tools" = 1 ]; then
   pip_install tools "$root/scripts/requirements-tools.txt" -c "$root/scripts/requirements-torch.txt"
 fi

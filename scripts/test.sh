@@ -13,7 +13,8 @@ if [ -n "${CI:-}" ] && [ -z "${LIBTORCH:-}" ]; then
   export VITA_VENV=${VITA_VENV:-$cache/venv}
   export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$cache/target}
 fi
-bash scripts/bootstrap.sh
+# --export: the encoder tests export their test encoders with open_clip.
+bash scripts/bootstrap.sh --export
 if [ -z "${LIBTORCH:-}" ]; then
   # A fixed path (not this clone's .libtorch link), so cached builds of torch-sys stay valid.
   LIBTORCH=$(cd "$root/.libtorch" && pwd -P)

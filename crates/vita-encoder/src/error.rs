@@ -1,0 +1,91 @@
+//! The one error type of the crate.
+
+use std::path::PathBuf;
+
+/// What can go wrong loading an encoder, reading an image or encoding.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// No encoder folder (or no `encoder.json` in it).
+    #[error(
+        "no encoder at {} (missing {missing}); export one with \
+         `.venv/bin/python scripts/export_openclip.py --preset tiny --out {}` \
+         (or --model ViT-B-32-quickgelu --pretrained openai)",
+        dir.display(), dir.display()
+    )]
+    MissingEncoder {
+        /// The folder that was given.
+        dir: PathBuf,
+        /// The file that is missing.
+        missing: &'static str,
+    },
+    /// `encoder.json` is malformed or from an unsupported version.
+    #[error("{}: {reason}; re-export it with scripts/export_openclip.py", path.display())]
+    BadConfig {
+        /// The `encoder.json`.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A TorchScript file failed to load or run.
+    #[error("{}: TorchScript failed: {source}", path.display())]
+    TorchScript {
+        /// The `.pt` file.
+        path: PathBuf,
+        /// libtorch's error.
+        source: tch::TchError,
+    },
+    /// The tokenizer file failed to load or to encode.
+    #[error("{}: tokenizer: {message}", path.display())]
+    Tokenizer {
+        /// The `tokenizer.json`.
+        path: PathBuf,
+        /// What the tokenizers crate said.
+        message: String,
+    },
+    /// An image could not be decoded (empty, truncated, corrupt or of an unknown format).
+    #[error("{}: cannot decode image: {reason}", path.display())]
+    Image {
+        /// The image file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// A tensor of the wrong shape.
+    #[error("{what}: expected shape {expected}, got {got:?}")]
+    Shape {
+        /// Which tensor.
+        what: &'static str,
+        /// The expected shape, in words.
+        expected: String,
+        /// The actual shape.
+        got: Vec<i64>,
+    },
+    /// The encoder was traced for another device.
+    #[error(
+        "{}: traced on {traced}, asked to run on {asked}; re-export with \
+         `scripts/export_openclip.py ... --device {asked}`",
+        dir.display()
+    )]
+    Device {
+        /// The encoder folder.
+        dir: PathBuf,
+        /// Where it was traced.
+        traced: String,
+        /// Where it was asked to run.
+        asked: String,
+    },
+    /// Any other libtorch failure.
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+}
+
+/// `Result` with this crate's [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;

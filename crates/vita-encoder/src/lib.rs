@@ -1,0 +1,35 @@
+//! VITA's frozen encoder (paper sec. 3.1.1, appendix D; SPEC "Encoder"): OpenCLIP towers
+//! exported to TorchScript by `scripts/export_openclip.py`, with open_clip's preprocessing and
+//! tokenization reproduced in Rust so that embeddings match open_clip's own pipeline.
+//!
+//! - [`Encoder`]: loads an encoder folder; [`Encoder::encode_images`] /
+//!   [`Encoder::encode_texts`] give L2-normalized `[B, D]` f32 embeddings.
+//! - [`preprocess`] / [`resize_crop`]: shortest side to the image size (bicubic,
+//!   antialiased), center crop, [0, 1], mean/std.
+//! - [`ClipTokenizer`] and [`clean_text`]: open_clip's cleaning, CLIP BPE, context 77, pad 0.
+//!
+//! ```no_run
+//! use vita_encoder::{load_image, Encoder};
+//!
+//! let encoder = Encoder::load("encoders/tiny".as_ref(), tch::Device::Cpu)?;
+//! let frame = load_image("im_0.jpg".as_ref())?;
+//! let img = encoder.encode_images(&[frame])?; // [1, D]
+//! let txt = encoder.encode_texts(&["put the red block in the bowl"])?; // [1, D]
+//! let cosine = (img * txt).sum(tch::Kind::Float).double_value(&[]);
+//! # Ok::<(), vita_encoder::Error>(())
+//! ```
+
+mod clean;
+mod config;
+mod error;
+mod model;
+mod preprocess;
+mod resample;
+mod tokenizer;
+
+pub use clean::clean_text;
+pub use config::{EncoderConfig, EncoderFiles, SCHEMA_VERSION};
+pub use error::{Error, Result};
+pub use model::Encoder;
+pub use preprocess::{decode_image, load_image, preprocess, resize_crop, to_chw};
+pub use tokenizer::{ClipTokenizer, EOT_TOKEN, PAD_TOKEN, SOT_TOKEN};

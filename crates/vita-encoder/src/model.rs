@@ -1,0 +1,177 @@
+//! The frozen encoder: TorchScript image and text towers, L2-normalized embeddings (sec. 3.1.1).
+
+use std::path::{Path, PathBuf};
+
+use image::DynamicImage;
+use tch::{CModule, Device, Kind, Tensor};
+
+use crate::config::EncoderConfig;
+use crate::error::{Error, Result};
+use crate::preprocess::preprocess;
+use crate::tokenizer::ClipTokenizer;
+
+/// A loaded encoder folder (see `scripts/export_openclip.py`).
+#[derive(Debug)]
+pub struct Encoder {
+    config: EncoderConfig,
+    dir: PathBuf,
+    image_tower: CModule,
+    text_tower: CModule,
+    tokenizer: ClipTokenizer,
+    device: Device,
+}
+
+fn device_name(device: Device) -> &'static str {
+    match device {
+        Device::Cpu => "cpu",
+        Device::Cuda(_) => "cuda",
+        Device::Mps => "mps",
+        Device::Vulkan => "vulkan",
+    }
+}
+
+impl Encoder {
+    /// Loads `dir` (its `encoder.json`, both towers and the tokenizer) onto `device`.
+    ///
+    /// Errors say what to run: a missing folder or `encoder.json` (export one), another
+    /// schema version or a device other than the one traced on (re-export), a TorchScript
+    /// file that does not load.
+    pub fn load(dir: &Path, device: Device) -> Result<Self> {
+        let config = EncoderConfig::load(dir)?;
+        if config.traced_device != device_name(device) {
+            return Err(Error::Device {
+                dir: dir.to_path_buf(),
+                traced: config.traced_device.clone(),
+                asked: device_name(device).to_string(),
+            });
+        }
+        let load = |name: &str| -> Result<CModule> {
+            let path = dir.join(name);
+            if !path.is_file() {
+                return Err(Error::MissingEncoder {
+                    dir: dir.to_path_buf(),
+                    missing: if name == config.files.image.as_str() {
+                        "the image tower"
+                    } else {
+                        "the text tower"
+                    },
+                });
+            }
+            let mut module = CModule::load_on_device(&path, device)
+                .map_err(|source| Error::TorchScript { path, source })?;
+            module.set_eval();
+            Ok(module)
+        };
+        let image_tower = load(&config.files.image)?;
+        let text_tower = load(&config.files.text)?;
+        let tokenizer_path = dir.join(&config.files.tokenizer);
+        if !tokenizer_path.is_file() {
+            return Err(Error::MissingEncoder {
+                dir: dir.to_path_buf(),
+                missing: "tokenizer.json",
+            });
+        }
+        let tokenizer = ClipTokenizer::from_file(&tokenizer_path, config.context_length)?;
+        Ok(Encoder {
+            config,
+            dir: dir.to_path_buf(),
+            image_tower,
+            text_tower,
+            tokenizer,
+            device,
+        })
+    }
+
+    /// The folder's `encoder.json`.
+    pub fn config(&self) -> &EncoderConfig {
+        &self.config
+    }
+
+    /// Embedding width `D`.
+    pub fn embed_dim(&self) -> usize {
+        self.config.embed_dim
+    }
+
+    /// The device the towers run on.
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// The tokenizer.
+    pub fn tokenizer(&self) -> &ClipTokenizer {
+        &self.tokenizer
+    }
+
+    /// Preprocesses one image for this encoder (see [`crate::preprocess`]).
+    ///
+    /// # Shapes
+    /// → `3 · S · S` f32 channel-major, `S` = `config().image_size`.
+    pub fn preprocess(&self, image: &DynamicImage) -> Vec<f32> {
+        preprocess(
+            image,
+            self.config.image_size as u32,
+            self.config.mean,
+            self.config.std,
+        )
+    }
+
+    /// Embeds preprocessed images.
+    ///
+    /// # Shapes
+    /// `pixels: [B, 3, S, S]` f32 (any device) → `[B, D]` f32 on the CPU, L2-normalized.
+    pub fn encode_pixels(&self, pixels: &Tensor) -> Result<Tensor> {
+        let s = self.config.image_size as i64;
+        let size = pixels.size();
+        if size.len() != 4 || size[1..] != [3, s, s] {
+            return Err(Error::Shape {
+                what: "pixels",
+                expected: format!("[B, 3, {s}, {s}]"),
+                got: size,
+            });
+        }
+        let input = pixels.to_device(self.device).to_kind(Kind::Float);
+        self.run(&self.image_tower, &input, &self.config.files.image)
+    }
+
+    /// Embeds images: preprocessing, then the image tower, in one batch.
+    ///
+    /// # Shapes
+    /// `images: B` → `[B, D]` f32 on the CPU, L2-normalized.
+    pub fn encode_images(&self, images: &[DynamicImage]) -> Result<Tensor> {
+        let s = self.config.image_size as i64;
+        let mut flat = Vec::with_capacity(images.len() * (3 * s * s) as usize);
+        for image in images {
+            flat.extend(self.preprocess(image));
+        }
+        let pixels = Tensor::from_slice(&flat).view([images.len() as i64, 3, s, s]);
+        self.encode_pixels(&pixels)
+    }
+
+    /// Embeds task texts (tokenized as `open_clip.tokenize`).
+    ///
+    /// # Shapes
+    /// `texts: B` → `[B, D]` f32 on the CPU, L2-normalized.
+    pub fn encode_texts(&self, texts: &[&str]) -> Result<Tensor> {
+        let tokens = self.tokenizer.encode_batch(texts)?.to_device(self.device);
+        self.run(&self.text_tower, &tokens, &self.config.files.text)
+    }
+
+    fn run(&self, tower: &CModule, input: &Tensor, file: &str) -> Result<Tensor> {
+        let path = || self.dir.join(file);
+        let out =
+            tch::no_grad(|| tower.forward_ts(&[input])).map_err(|source| Error::TorchScript {
+                path: path(),
+                source,
+            })?;
+        let (b, d) = (input.size()[0], self.config.embed_dim as i64);
+        if out.size() != [b, d] {
+            return Err(Error::Shape {
+                what: "tower output",
+                expected: format!("[{b}, {d}] (embed_dim of encoder.json)"),
+                got: out.size(),
+            });
+        }
+        let norm = out.f_norm_scalaropt_dim(2, [-1].as_slice(), true)?;
+        Ok((out / norm.clamp_min(1e-12)).to_device(Device::Cpu))
+    }
+}

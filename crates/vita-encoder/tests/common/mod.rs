@@ -1,0 +1,72 @@
+//! Test encoders: exported once per target folder with the project's own
+//! `scripts/export_openclip.py` (deterministic for a seed), then reused.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+
+static EXPORT: Mutex<()> = Mutex::new(());
+
+/// The workspace root.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .canonicalize()
+        .unwrap()
+}
+
+/// The Python of the project's venv (`VITA_VENV`, else `.venv`), which has open_clip after
+/// `scripts/bootstrap.sh --export` (done by `scripts/test.sh`).
+pub fn python() -> PathBuf {
+    let venv = std::env::var_os("VITA_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv"));
+    venv.join("bin/python")
+}
+
+/// The export arguments of the fixtures' encoders (as in scripts/make_encoder_fixtures.py).
+pub fn export_args(name: &str) -> &'static [&'static str] {
+    match name {
+        "tiny" => &["--preset", "tiny", "--seed", "0"],
+        "vit-b-32-random" => &[
+            "--model",
+            "ViT-B-32-quickgelu",
+            "--random-init",
+            "--seed",
+            "0",
+        ],
+        other => panic!("no test encoder {other}"),
+    }
+}
+
+/// An exported encoder folder, made on first use.
+pub fn encoder_dir(name: &str) -> PathBuf {
+    let _guard = EXPORT.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("encoders")
+        .join(name);
+    if dir.join("encoder.json").is_file() {
+        return dir;
+    }
+    let script = root().join("scripts/export_openclip.py");
+    let out = Command::new(python())
+        .arg(&script)
+        .args(export_args(name))
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("run scripts/export_openclip.py (scripts/bootstrap.sh --export installs it)");
+    assert!(
+        out.status.success(),
+        "export of {name} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    dir
+}
+
+/// A fixture file's path.
+pub fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name)
+}
