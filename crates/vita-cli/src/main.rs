@@ -7,6 +7,7 @@
 mod commands;
 mod input;
 mod output;
+mod progress;
 
 use std::process::ExitCode;
 
@@ -25,8 +26,21 @@ enum Command {
     /// Evaluation metrics (VOC, IQM with bootstrap CIs) on values or scores you already have.
     #[command(subcommand)]
     Metrics(MetricsCommand),
+    /// Encode a dataset (BridgeData V2 or a JSONL manifest) into a feature store.
+    Encode(Box<commands::encode::Args>),
+    /// Check or merge feature stores.
+    #[command(subcommand)]
+    Store(StoreCommand),
     /// Show the version, the libtorch this binary links and whether CUDA is usable.
     Info(commands::info::Args),
+}
+
+#[derive(Debug, Subcommand)]
+enum StoreCommand {
+    /// Validate a store: every shard, every manifest line, every tensor's shape and values.
+    Check(commands::store_check::Args),
+    /// Join stores made with `vita encode --shard I/N` into one.
+    Merge(commands::store_merge::Args),
 }
 
 #[derive(Debug, Subcommand)]
@@ -50,6 +64,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Metrics(MetricsCommand::Voc(args)) => commands::metrics_voc::run(args),
         Command::Metrics(MetricsCommand::Iqm(args)) => commands::metrics_iqm::run(args),
+        Command::Encode(args) => commands::encode::run(*args),
+        Command::Store(StoreCommand::Check(args)) => commands::store_check::run(args),
+        Command::Store(StoreCommand::Merge(args)) => commands::store_merge::run(args),
         Command::Info(args) => commands::info::run(args),
     };
     match result {

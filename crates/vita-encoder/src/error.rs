@@ -58,6 +58,14 @@ pub enum Error {
         /// Why.
         reason: String,
     },
+    /// A video could not be decoded (or ffmpeg is missing).
+    #[error("{}: {reason}", path.display())]
+    Video {
+        /// The video file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
     /// A tensor of the wrong shape.
     #[error("{what}: expected shape {expected}, got {got:?}")]
     Shape {

@@ -7,6 +7,7 @@
 //! - [`preprocess`] / [`resize_crop`]: shortest side to the image size (bicubic,
 //!   antialiased), center crop, [0, 1], mean/std.
 //! - [`ClipTokenizer`] and [`clean_text`]: open_clip's cleaning, CLIP BPE, context 77, pad 0.
+//! - [`load_image`] (JPEG through libjpeg-turbo, like PIL; PNG) and [`decode_video`] (ffmpeg).
 //!
 //! ```no_run
 //! use vita_encoder::{load_image, Encoder};
@@ -26,6 +27,7 @@ mod model;
 mod preprocess;
 mod resample;
 mod tokenizer;
+mod video;
 
 pub use clean::clean_text;
 pub use config::{EncoderConfig, EncoderFiles, SCHEMA_VERSION};
@@ -33,3 +35,4 @@ pub use error::{Error, Result};
 pub use model::Encoder;
 pub use preprocess::{decode_image, load_image, preprocess, resize_crop, to_chw};
 pub use tokenizer::{ClipTokenizer, EOT_TOKEN, PAD_TOKEN, SOT_TOKEN};
+pub use video::{decode_video, ffmpeg_command};

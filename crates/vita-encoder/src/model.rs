@@ -7,8 +7,9 @@ use tch::{CModule, Device, Kind, Tensor};
 
 use crate::config::EncoderConfig;
 use crate::error::{Error, Result};
-use crate::preprocess::preprocess;
+use crate::preprocess::{load_image, preprocess};
 use crate::tokenizer::ClipTokenizer;
+use crate::video::decode_video;
 
 /// A loaded encoder folder (see `scripts/export_openclip.py`).
 #[derive(Debug)]
@@ -113,6 +114,63 @@ impl Encoder {
             self.config.mean,
             self.config.std,
         )
+    }
+
+    /// Loads and preprocesses image files in parallel (rayon), in order; the error names the
+    /// first file that cannot be decoded.
+    ///
+    /// # Shapes
+    /// `paths: T` → `T · 3 · S · S` f32, frame-major then channel-major.
+    pub fn preprocess_files(&self, paths: &[PathBuf]) -> Result<Vec<f32>> {
+        use rayon::prelude::*;
+        let frames: Vec<Vec<f32>> = paths
+            .par_iter()
+            .map(|p| load_image(p).map(|image| self.preprocess(&image)))
+            .collect::<Result<_>>()?;
+        Ok(frames.concat())
+    }
+
+    /// Decodes a video with ffmpeg ([`crate::decode_video`]: every `stride`-th frame, at most
+    /// `max_frames`) and preprocesses its frames; returns the pixels and the frame count.
+    ///
+    /// # Shapes
+    /// → `T · 3 · S · S` f32 as [`Encoder::preprocess_files`], and `T`.
+    pub fn preprocess_video(
+        &self,
+        video: &Path,
+        stride: usize,
+        max_frames: Option<usize>,
+    ) -> Result<(Vec<f32>, usize)> {
+        let mut pixels = Vec::new();
+        let frames = decode_video(video, stride, max_frames, |frame| {
+            pixels.extend(self.preprocess(&DynamicImage::ImageRgb8(frame)));
+            Ok(())
+        })?;
+        Ok((pixels, frames))
+    }
+
+    /// Embeds preprocessed frames `batch` at a time.
+    ///
+    /// # Shapes
+    /// `pixels: T · 3 · S · S` f32 (as [`Encoder::preprocess_files`]) → `T · D` f32,
+    /// row-major `[T, D]`, L2-normalized rows.
+    pub fn encode_preprocessed(&self, pixels: &[f32], batch: usize) -> Result<Vec<f32>> {
+        let s = self.config.image_size as i64;
+        let per_frame = (3 * s * s) as usize;
+        if pixels.len() % per_frame != 0 {
+            return Err(Error::Shape {
+                what: "pixels",
+                expected: format!("a multiple of 3·{s}·{s} values"),
+                got: vec![pixels.len() as i64],
+            });
+        }
+        let mut out = Vec::with_capacity(pixels.len() / per_frame * self.config.embed_dim);
+        for chunk in pixels.chunks(per_frame * batch.max(1)) {
+            let n = (chunk.len() / per_frame) as i64;
+            let embeds = self.encode_pixels(&Tensor::from_slice(chunk).view([n, 3, s, s]))?;
+            out.extend(Vec::<f32>::try_from(embeds.flatten(0, -1))?);
+        }
+        Ok(out)
     }
 
     /// Embeds preprocessed images.

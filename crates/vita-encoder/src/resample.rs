@@ -71,6 +71,36 @@ fn clip8(acc: i32) -> u8 {
     (acc >> PRECISION_BITS).clamp(0, 255) as u8
 }
 
+/// The horizontal pass over `rows` (each `w` pixels of `C` channels) into `out_w` pixels.
+fn horizontal<const C: usize>(
+    rows: &[u8],
+    w: usize,
+    out_w: usize,
+    horiz: &Coefficients,
+) -> Vec<u8> {
+    let half = 1i32 << (PRECISION_BITS - 1);
+    let mut temp = vec![0u8; rows.len() / w * out_w];
+    for (src, dst) in rows
+        .chunks_exact(w * C)
+        .zip(temp.chunks_exact_mut(out_w * C))
+    {
+        for (xx, &(xmin, xlen)) in horiz.bounds.iter().enumerate() {
+            let k = &horiz.weights[xx * horiz.ksize..xx * horiz.ksize + xlen];
+            let window = &src[xmin * C..(xmin + xlen) * C];
+            let mut acc = [half; C];
+            for (px, &kx) in window.chunks_exact(C).zip(k) {
+                for c in 0..C {
+                    acc[c] += i32::from(px[c]) * kx;
+                }
+            }
+            for c in 0..C {
+                dst[xx * C + c] = clip8(acc[c]);
+            }
+        }
+    }
+    temp
+}
+
 /// Resizes an interleaved 8-bit image of `channels` channels from `w × h` to `out_w × out_h`.
 pub(crate) fn resize_bicubic(
     data: &[u8],
@@ -94,22 +124,14 @@ pub(crate) fn resize_bicubic(
         (0, h)
     };
     let (temp, temp_w) = if need_horizontal {
-        let rows = rows_last - rows_first;
-        let mut temp = vec![0u8; out_w * rows * channels];
-        for y in 0..rows {
-            let src = &data[(y + rows_first) * w * channels..(y + rows_first + 1) * w * channels];
-            let dst = &mut temp[y * out_w * channels..(y + 1) * out_w * channels];
-            for (xx, &(xmin, xlen)) in horiz.bounds.iter().enumerate() {
-                let k = &horiz.weights[xx * horiz.ksize..xx * horiz.ksize + xlen];
-                for c in 0..channels {
-                    let mut acc = half;
-                    for (x, &kx) in k.iter().enumerate() {
-                        acc += i32::from(src[(xmin + x) * channels + c]) * kx;
-                    }
-                    dst[xx * channels + c] = clip8(acc);
-                }
-            }
-        }
+        let rows = &data[rows_first * w * channels..rows_last * w * channels];
+        let temp = match channels {
+            1 => horizontal::<1>(rows, w, out_w, &horiz),
+            2 => horizontal::<2>(rows, w, out_w, &horiz),
+            3 => horizontal::<3>(rows, w, out_w, &horiz),
+            4 => horizontal::<4>(rows, w, out_w, &horiz),
+            n => panic!("resize_bicubic: {n} channels (1 to 4 supported)"),
+        };
         (temp, out_w)
     } else {
         (
@@ -122,16 +144,20 @@ pub(crate) fn resize_bicubic(
     }
     let mut out = vec![0u8; out_w * out_h * channels];
     let stride = temp_w * channels;
+    // Row by row, accumulating whole input rows: contiguous reads the compiler vectorizes.
+    let mut acc = vec![0i32; stride];
     for (yy, &(ymin, ylen)) in vert.bounds.iter().enumerate() {
         let k = &vert.weights[yy * vert.ksize..yy * vert.ksize + ylen];
         let ymin = ymin - rows_first;
-        let dst = &mut out[yy * stride..(yy + 1) * stride];
-        for (i, d) in dst.iter_mut().enumerate() {
-            let mut acc = half;
-            for (y, &ky) in k.iter().enumerate() {
-                acc += i32::from(temp[(ymin + y) * stride + i]) * ky;
+        acc.fill(half);
+        for (y, &ky) in k.iter().enumerate() {
+            let row = &temp[(ymin + y) * stride..(ymin + y + 1) * stride];
+            for (a, &v) in acc.iter_mut().zip(row) {
+                *a += i32::from(v) * ky;
             }
-            *d = clip8(acc);
+        }
+        for (d, &a) in out[yy * stride..(yy + 1) * stride].iter_mut().zip(&acc) {
+            *d = clip8(a);
         }
     }
     out

@@ -1,5 +1,6 @@
 //! Test encoders: exported once per target folder with the project's own
 //! `scripts/export_openclip.py` (deterministic for a seed), then reused.
+#![allow(dead_code)] // each test binary uses a part of it
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -66,7 +67,5 @@ pub fn encoder_dir(name: &str) -> PathBuf {
 
 /// A fixture file's path.
 pub fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(name)
+    root().join("crates/vita-encoder/tests/fixtures").join(name)
 }

@@ -1,0 +1,411 @@
+//! `vita encode` and `vita store` end to end, with the tiny encoder on datasets made here.
+
+#[path = "../../vita-encoder/tests/common/mod.rs"]
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use vita_store::Store;
+
+fn vita(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_vita"))
+        .args(args)
+        .output()
+        .expect("run vita")
+}
+
+fn ok(out: Output) -> Output {
+    assert!(
+        out.status.success(),
+        "vita failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Copies of the encoder fixtures' images as BridgeData frames, in an order set by `seed`.
+fn frames(dir: &Path, n: usize, seed: usize) {
+    let images = ["bridge_640x480.jpg", "small_100x80.jpg"];
+    std::fs::create_dir_all(dir).unwrap();
+    for t in 0..n {
+        let src = common::fixture("images").join(images[(t + seed) % 2]);
+        std::fs::copy(src, dir.join(format!("im_{t}.jpg"))).unwrap();
+    }
+}
+
+/// A BridgeData tree: `n` good trajectories in `toykitchen`, 2 scripted ones, one without
+/// lang.txt and one with a zero-byte frame.
+fn bridge(root: &Path, n: usize) {
+    for i in 0..n {
+        let t = root.join(format!(
+            "toykitchen/pnp/raw/traj_group{}/traj{}",
+            i / 10,
+            i % 10
+        ));
+        frames(&t.join("images0"), 3 + i % 3, i);
+        std::fs::write(
+            t.join("lang.txt"),
+            format!("put object {} in the bowl\nconfidence: 1\n", i % 4),
+        )
+        .unwrap();
+    }
+    for i in 0..2 {
+        let t = root.join(format!("scripted_6_18/pnp/raw/traj_group0/traj{i}"));
+        frames(&t.join("images0"), 4, i);
+        std::fs::write(t.join("lang.txt"), "pick up the spoon").unwrap();
+    }
+    let t = root.join("toykitchen/pnp/raw/traj_group9/traj0");
+    frames(&t.join("images0"), 3, 0);
+    let t = root.join("toykitchen/pnp/raw/traj_group9/traj1");
+    frames(&t.join("images0"), 3, 0);
+    std::fs::write(t.join("lang.txt"), "wipe the table").unwrap();
+    std::fs::write(t.join("images0/im_1.jpg"), b"").unwrap();
+}
+
+fn features_by_id(store: &Path) -> Vec<(String, Vec<f32>, Vec<f32>)> {
+    let store = Store::open(store).unwrap();
+    let mut all: Vec<_> = store
+        .load_all()
+        .unwrap()
+        .into_iter()
+        .map(|(e, f)| (e.id, f.image_embeds, f.text_embeds))
+        .collect();
+    all.sort_by(|a, b| a.0.cmp(&b.0));
+    all
+}
+
+#[test]
+fn encodes_bridge_records_errors_and_resumes() {
+    let encoder = common::encoder_dir("tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("bridge");
+    bridge(&root, 5);
+    let store = dir.path().join("store");
+    let out = ok(vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&store),
+    ]));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("lang.txt") && stderr.contains("im_1.jpg"),
+        "{stderr}"
+    );
+
+    let opened = Store::open(&store).unwrap();
+    let report = opened.check().unwrap();
+    assert_eq!(report.trajectories, 7);
+    assert_eq!(report.datasets, ["scripted_6_18", "toykitchen"]);
+    let scripted = opened
+        .entries()
+        .iter()
+        .find(|e| e.dataset == "scripted_6_18")
+        .unwrap();
+    assert!(!scripted.expert);
+    let first = opened
+        .entry("toykitchen/pnp/raw/traj_group0/traj0")
+        .unwrap();
+    assert_eq!(
+        (first.frames, first.task.as_str()),
+        (3, "put object 0 in the bowl")
+    );
+    let f = opened.features(first).unwrap();
+    assert_eq!(f.dim, 64);
+    for row in f.image_embeds.chunks(64).chain([f.text_embeds.as_slice()]) {
+        let norm: f32 = row.iter().map(|v| v * v).sum::<f32>().sqrt();
+        assert!((norm - 1.0).abs() < 1e-4, "{norm}");
+    }
+    // Frames 0 and 2 are the same image: same embedding.
+    assert_eq!(f.image_embeds[..64], f.image_embeds[128..192]);
+    let errors = std::fs::read_to_string(store.join("errors.jsonl")).unwrap();
+    assert_eq!(errors.lines().count(), 2, "{errors}");
+    assert!(
+        errors.contains("lang.txt") && errors.contains("empty"),
+        "{errors}"
+    );
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(store.join("store.json")).unwrap()).unwrap();
+    assert_eq!(meta["encoder"]["model"], "vita-tiny");
+    assert_eq!(meta["vita_version"], env!("CARGO_PKG_VERSION"));
+
+    // A rerun skips what is done and changes nothing.
+    let before = features_by_id(&store);
+    let out = ok(vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&store),
+    ]));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("7 trajectories already encoded"));
+    assert_eq!(features_by_id(&store), before);
+
+    // --strict turns skipped trajectories into exit status 1.
+    let out = vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&store),
+        "--strict",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    // Other settings on the same store are refused.
+    let out = vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&store),
+        "--stride",
+        "2",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("another --out"));
+
+    let out = ok(vita(&["store", "check", s(&store), "--format", "json"]));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (report["valid"].as_bool(), report["trajectories"].as_u64()),
+        (Some(true), Some(7))
+    );
+}
+
+#[test]
+fn survives_kill_9_at_any_moment() {
+    let encoder = common::encoder_dir("tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("bridge");
+    bridge(&root, 30);
+    let clean = dir.path().join("clean");
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "encode",
+            "--encoder",
+            s(&encoder),
+            "--bridge",
+            s(&root),
+            "--out",
+            s(out),
+            "--shard-trajectories",
+            "3",
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    ok(Command::new(env!("CARGO_BIN_EXE_vita"))
+        .args(args(&clean))
+        .output()
+        .unwrap());
+    let want = features_by_id(&clean);
+    assert_eq!(want.len(), 32);
+
+    let crashed = dir.path().join("crashed");
+    for delay_ms in [150, 400, 700, 1000, 1300] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_vita"))
+            .args(args(&crashed))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+    }
+    ok(Command::new(env!("CARGO_BIN_EXE_vita"))
+        .args(args(&crashed))
+        .output()
+        .unwrap());
+    ok(vita(&["store", "check", s(&crashed)]));
+    let got = features_by_id(&crashed);
+    assert_eq!(got.len(), want.len());
+    for ((id_a, img_a, txt_a), (id_b, img_b, txt_b)) in got.iter().zip(&want) {
+        assert_eq!(id_a, id_b);
+        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);
+        assert!(close(img_a, img_b) && close(txt_a, txt_b), "{id_a}");
+    }
+    let leftovers: Vec<PathBuf> = std::fs::read_dir(crashed.join("shards"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn job_array_parts_merge_into_the_whole() {
+    let encoder = common::encoder_dir("tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("bridge");
+    bridge(&root, 6);
+    let whole = dir.path().join("whole");
+    ok(vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&whole),
+    ]));
+    let mut parts = Vec::new();
+    for i in 0..3 {
+        let part = dir.path().join(format!("part{i}"));
+        ok(vita(&[
+            "encode",
+            "--encoder",
+            s(&encoder),
+            "--bridge",
+            s(&root),
+            "--out",
+            s(&part),
+            "--shard",
+            &format!("{i}/3"),
+        ]));
+        parts.push(part);
+    }
+    let merged = dir.path().join("merged");
+    let mut args = vec!["store", "merge", "--out", s(&merged)];
+    args.extend(parts.iter().map(|p| s(p)));
+    ok(vita(&args));
+    ok(vita(&["store", "check", s(&merged)]));
+    assert_eq!(features_by_id(&merged), features_by_id(&whole));
+    let out = vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&whole),
+        "--shard",
+        "3/3",
+    ]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--shard 3/3"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn encodes_a_manifest_with_frames_and_videos() {
+    let encoder = common::encoder_dir("tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    frames(&d.join("ep0"), 4, 0);
+    let ffmpeg = {
+        let out = Command::new(common::python())
+            .args([
+                "-c",
+                "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())",
+            ])
+            .output()
+            .unwrap();
+        PathBuf::from(String::from_utf8(out.stdout).unwrap().trim())
+    };
+    let made = Command::new(&ffmpeg)
+        .args([
+            "-v",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=160x120:rate=10",
+            "-frames:v",
+            "9",
+            "-c:v",
+            "mpeg4",
+            "-y",
+        ])
+        .arg(d.join("clip.mp4"))
+        .status()
+        .unwrap();
+    assert!(made.success());
+    std::fs::write(d.join("bad.mp4"), b"not a video").unwrap();
+    std::fs::write(
+        d.join("mine.jsonl"),
+        concat!(
+            r#"{"id": "ep0", "task": "open the drawer", "frames": "ep0", "split": "val"}"#,
+            "\n",
+            r#"{"id": "vid", "task": "wipe the table", "video": "clip.mp4", "expert": false}"#,
+            "\n",
+            r#"{"id": "bad", "task": "wipe the table", "video": "bad.mp4"}"#,
+            "\n",
+        ),
+    )
+    .unwrap();
+    let store = d.join("store");
+    let out = Command::new(env!("CARGO_BIN_EXE_vita"))
+        .args([
+            "encode",
+            "--encoder",
+            s(&encoder),
+            "--manifest",
+            s(&d.join("mine.jsonl")),
+            "--out",
+            s(&store),
+            "--stride",
+            "2",
+        ])
+        .env("VITA_FFMPEG", &ffmpeg)
+        .output()
+        .unwrap();
+    let out = ok(out);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bad.mp4"));
+    let opened = Store::open(&store).unwrap();
+    assert_eq!(opened.check().unwrap().trajectories, 2);
+    let ep0 = opened.entry("ep0").unwrap();
+    assert_eq!(
+        (ep0.frames, ep0.split.as_deref(), ep0.dataset.as_str()),
+        (2, Some("val"), "mine")
+    );
+    let vid = opened.entry("vid").unwrap();
+    assert_eq!((vid.frames, vid.expert), (5, false)); // frames 0, 2, 4, 6, 8
+    let errors = std::fs::read_to_string(store.join("errors.jsonl")).unwrap();
+    assert!(
+        errors.contains("bad.mp4") && errors.contains("ffmpeg cannot decode"),
+        "{errors}"
+    );
+}
+
+#[test]
+fn missing_encoder_says_what_to_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("bridge");
+    bridge(&root, 1);
+    let out = vita(&[
+        "encode",
+        "--encoder",
+        s(&dir.path().join("none")),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&dir.path().join("o")),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("export_openclip.py") && err.lines().count() == 1,
+        "{err}"
+    );
+    let out = vita(&["store", "check", s(dir.path())]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no store.json"));
+}

@@ -1,0 +1,83 @@
+//! Video decoding through ffmpeg (the static one that `scripts/bootstrap.sh --export` installs
+//! with imageio-ffmpeg, unless VITA_FFMPEG names another).
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use vita_encoder::decode_video;
+
+fn ffmpeg() -> PathBuf {
+    if let Some(f) = std::env::var_os("VITA_FFMPEG") {
+        return f.into();
+    }
+    let out = Command::new(common::python())
+        .args([
+            "-c",
+            "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())",
+        ])
+        .output()
+        .expect("python with imageio-ffmpeg (scripts/bootstrap.sh --export)");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    PathBuf::from(String::from_utf8(out.stdout).unwrap().trim())
+}
+
+#[test]
+fn decodes_with_stride_and_limit_and_reports_bad_files() {
+    let ffmpeg = ffmpeg();
+    // decode_video reads VITA_FFMPEG; every test of this binary sets the same value.
+    std::env::set_var("VITA_FFMPEG", &ffmpeg);
+    let dir = tempfile::tempdir().unwrap();
+    let video = dir.path().join("clip.mp4");
+    let made = Command::new(&ffmpeg)
+        .args([
+            "-v",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=160x120:rate=10",
+            "-frames:v",
+            "12",
+            "-c:v",
+            "mpeg4",
+            "-y",
+        ])
+        .arg(&video)
+        .status()
+        .unwrap();
+    assert!(made.success());
+
+    let mut sizes = Vec::new();
+    let n = decode_video(&video, 1, None, |f| {
+        sizes.push(f.dimensions());
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(n, 12);
+    assert!(sizes.iter().all(|&s| s == (160, 120)));
+    assert_eq!(decode_video(&video, 5, None, |_| Ok(())).unwrap(), 3); // frames 0, 5, 10
+    assert_eq!(decode_video(&video, 2, Some(4), |_| Ok(())).unwrap(), 4);
+
+    let junk = dir.path().join("junk.mp4");
+    std::fs::write(&junk, b"definitely not a video").unwrap();
+    let err = decode_video(&junk, 1, None, |_| Ok(()))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("junk.mp4") && err.contains("ffmpeg cannot decode"),
+        "{err}"
+    );
+
+    std::env::set_var("VITA_FFMPEG", dir.path().join("no-ffmpeg-here"));
+    let err = decode_video(&video, 1, None, |_| Ok(()))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("install ffmpeg"), "{err}");
+    std::env::set_var("VITA_FFMPEG", &ffmpeg);
+}

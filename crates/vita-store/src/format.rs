@@ -1,0 +1,157 @@
+//! The store's files: `store.json`, `manifest.jsonl`, `errors.jsonl` and the shards.
+//!
+//! ```text
+//! STORE/
+//!   store.json          StoreMeta: schema, vita version, encoder.json copy + hash, what was
+//!                       read and how
+//!   manifest.jsonl      one ManifestEntry per trajectory
+//!   errors.jsonl        one ErrorRecord per trajectory that was skipped
+//!   shards/shard-00000.safetensors
+//!                       "<id>.image_embeds" [T, D] f32 and "<id>.text_embeds" [D] f32 per
+//!                       trajectory; the metadata key "entries" holds the shard's manifest
+//!                       entries (JSON), so the shards alone can rebuild the manifest
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+/// The `store.json` schema this crate writes and reads.
+pub const STORE_SCHEMA_VERSION: u32 = 1;
+
+/// `store.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StoreMeta {
+    /// [`STORE_SCHEMA_VERSION`].
+    pub schema_version: u32,
+    /// Version of vita that made the store.
+    pub vita_version: String,
+    /// The encoder's `encoder.json`, verbatim.
+    pub encoder: serde_json::Value,
+    /// sha256 of the encoder's `encoder.json` bytes.
+    pub encoder_hash: String,
+    /// Embedding width `D`.
+    pub embed_dim: usize,
+    /// What was read and how.
+    pub source: SourceSpec,
+    /// `Some` for one part of a job array (`--shard i/n`).
+    pub shard: Option<ShardSpec>,
+    /// For a merged store: the stores it was made of.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub merged_from: Vec<String>,
+}
+
+impl StoreMeta {
+    /// The metadata of a new store of embeddings from the encoder whose `encoder.json` is
+    /// `encoder_json` (its bytes are hashed, its JSON copied), reading `source`.
+    pub fn new(
+        encoder_json: &[u8],
+        embed_dim: usize,
+        source: SourceSpec,
+        shard: Option<ShardSpec>,
+    ) -> std::result::Result<StoreMeta, serde_json::Error> {
+        use sha2::Digest;
+        let hash = sha2::Sha256::digest(encoder_json);
+        Ok(StoreMeta {
+            schema_version: STORE_SCHEMA_VERSION,
+            vita_version: env!("CARGO_PKG_VERSION").to_string(),
+            encoder: serde_json::from_slice(encoder_json)?,
+            encoder_hash: hash.iter().map(|b| format!("{b:02x}")).collect(),
+            embed_dim,
+            source,
+            shard,
+            merged_from: Vec::new(),
+        })
+    }
+}
+
+/// The input of `vita encode` and its options.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceSpec {
+    /// `bridge` (BridgeData V2 raw layout) or `manifest` (JSONL).
+    pub kind: String,
+    /// The folder or manifest file, as given.
+    pub path: String,
+    /// Camera folder of BridgeData (`images0`, ...).
+    pub camera: String,
+    /// Every `stride`-th frame.
+    pub stride: usize,
+    /// At most this many frames per trajectory (after the stride).
+    pub max_frames: Option<usize>,
+    /// Dataset name given on the command line (overrides the derived one).
+    pub dataset: Option<String>,
+    /// Expert flag given on the command line (overrides the derived one).
+    pub expert: Option<bool>,
+    /// Split given on the command line (overrides the manifest's).
+    pub split: Option<String>,
+}
+
+/// Part `index` of `count` (0-based), for job arrays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShardSpec {
+    /// 0-based part.
+    pub index: usize,
+    /// Number of parts.
+    pub count: usize,
+}
+
+impl ShardSpec {
+    /// Parses `i/n` with `0 <= i < n`.
+    pub fn parse(text: &str) -> Option<ShardSpec> {
+        let (i, n) = text.split_once('/')?;
+        let (index, count) = (i.trim().parse().ok()?, n.trim().parse().ok()?);
+        (count > 0 && index < count).then_some(ShardSpec { index, count })
+    }
+
+    /// Whether the `position`-th trajectory (in the reader's order) belongs to this part.
+    pub fn owns(&self, position: usize) -> bool {
+        position % self.count == self.index
+    }
+}
+
+/// One trajectory of the store (a line of `manifest.jsonl`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ManifestEntry {
+    /// Unique id (BridgeData: the trajectory folder relative to the input root).
+    pub id: String,
+    /// Dataset name.
+    pub dataset: String,
+    /// The task text.
+    pub task: String,
+    /// Expert demonstration (true) or scripted/non-expert (false).
+    pub expert: bool,
+    /// Split name, if any.
+    pub split: Option<String>,
+    /// Number of frames `T` stored.
+    pub frames: usize,
+    /// Where the frames came from (folder, video or manifest line).
+    pub source: String,
+    /// File name of the shard under `shards/`.
+    pub shard: String,
+}
+
+impl ManifestEntry {
+    /// Name of the `[T, D]` image embeddings in the shard.
+    pub fn image_key(&self) -> String {
+        format!("{}.image_embeds", self.id)
+    }
+
+    /// Name of the `[D]` text embedding in the shard.
+    pub fn text_key(&self) -> String {
+        format!("{}.text_embeds", self.id)
+    }
+}
+
+/// A trajectory that was skipped (a line of `errors.jsonl`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ErrorRecord {
+    /// The trajectory's id (or its source path when no id could be made).
+    pub id: String,
+    /// The file that caused it.
+    pub path: String,
+    /// What went wrong.
+    pub message: String,
+}

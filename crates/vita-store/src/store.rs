@@ -1,0 +1,268 @@
+//! Reading, checking and merging stores.
+
+use std::collections::{HashMap, HashSet};
+use std::path::{Path, PathBuf};
+
+use crate::atomic::{remove_temporaries, sync_dir};
+use crate::error::{io, Error, Result};
+use crate::format::{ManifestEntry, StoreMeta};
+use crate::shard::{write_shard, Shard, TrajectoryFeatures};
+use crate::writer::{read_meta, shard_files, write_manifest, write_meta, SHARDS_DIR};
+
+/// A store opened for reading.
+#[derive(Debug, Clone)]
+pub struct Store {
+    dir: PathBuf,
+    meta: StoreMeta,
+    entries: Vec<ManifestEntry>,
+}
+
+/// What [`Store::check`] found in a valid store.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CheckReport {
+    /// Trajectories.
+    pub trajectories: usize,
+    /// Frames over all trajectories.
+    pub frames: usize,
+    /// Shard files.
+    pub shards: usize,
+    /// Distinct datasets, sorted.
+    pub datasets: Vec<String>,
+}
+
+impl Store {
+    /// Opens `dir`: reads `store.json` and `manifest.jsonl` (errors name the file and line).
+    pub fn open(dir: &Path) -> Result<Self> {
+        if !dir.join("store.json").is_file() {
+            return Err(Error::Invalid {
+                dir: dir.to_path_buf(),
+                reason: "no store.json here; make a store with `vita encode`".to_string(),
+            });
+        }
+        let meta = read_meta(dir)?;
+        let path = dir.join("manifest.jsonl");
+        let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+        let mut entries = Vec::new();
+        for (i, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let entry: ManifestEntry =
+                serde_json::from_str(line).map_err(|e| Error::Malformed {
+                    path: path.clone(),
+                    line: Some(i + 1),
+                    reason: e.to_string(),
+                })?;
+            entries.push(entry);
+        }
+        Ok(Store {
+            dir: dir.to_path_buf(),
+            meta,
+            entries,
+        })
+    }
+
+    /// The store's folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Its `store.json`.
+    pub fn meta(&self) -> &StoreMeta {
+        &self.meta
+    }
+
+    /// Its trajectories, in manifest order.
+    pub fn entries(&self) -> &[ManifestEntry] {
+        &self.entries
+    }
+
+    /// The entry with id `id`.
+    pub fn entry(&self, id: &str) -> Option<&ManifestEntry> {
+        self.entries.iter().find(|e| e.id == id)
+    }
+
+    /// The features of one trajectory (reads its shard).
+    pub fn features(&self, entry: &ManifestEntry) -> Result<TrajectoryFeatures> {
+        let path = self.dir.join(SHARDS_DIR).join(&entry.shard);
+        Shard::read(&path)?.features(&path, entry, self.meta.embed_dim)
+    }
+
+    /// The features of every trajectory, in manifest order, reading each shard once.
+    pub fn load_all(&self) -> Result<Vec<(ManifestEntry, TrajectoryFeatures)>> {
+        let mut shards: HashMap<&str, Shard> = HashMap::new();
+        let mut out = Vec::with_capacity(self.entries.len());
+        for entry in &self.entries {
+            let path = self.dir.join(SHARDS_DIR).join(&entry.shard);
+            if !shards.contains_key(entry.shard.as_str()) {
+                shards.insert(&entry.shard, Shard::read(&path)?);
+            }
+            let features =
+                shards[entry.shard.as_str()].features(&path, entry, self.meta.embed_dim)?;
+            out.push((entry.clone(), features));
+        }
+        Ok(out)
+    }
+
+    /// Validates the whole store: every shard parses; the manifest lists exactly the shards'
+    /// trajectories, once each; every tensor has the shape its entry says, width `D` of
+    /// `store.json`, finite values. The error names the first problem.
+    pub fn check(&self) -> Result<CheckReport> {
+        let invalid = |reason: String| Error::Invalid {
+            dir: self.dir.clone(),
+            reason,
+        };
+        let mut ids = HashSet::new();
+        for e in &self.entries {
+            if !ids.insert(e.id.as_str()) {
+                return Err(invalid(format!("manifest.jsonl lists '{}' twice", e.id)));
+            }
+        }
+        let mut in_shards = HashSet::new();
+        let mut frames = 0;
+        let names = shard_files(&self.dir)?;
+        for name in &names {
+            let path = self.dir.join(SHARDS_DIR).join(name);
+            let shard = Shard::read(&path)?;
+            for entry in &shard.entries {
+                let listed = self.entry(&entry.id).ok_or_else(|| {
+                    invalid(format!(
+                        "shards/{name} holds '{}', which manifest.jsonl does not list",
+                        entry.id
+                    ))
+                })?;
+                if listed != entry {
+                    return Err(invalid(format!(
+                        "manifest.jsonl and shards/{name} disagree about '{}'",
+                        entry.id
+                    )));
+                }
+                let f = shard.features(&path, entry, self.meta.embed_dim)?;
+                if let Some(i) = f
+                    .image_embeds
+                    .iter()
+                    .chain(&f.text_embeds)
+                    .position(|v| !v.is_finite())
+                {
+                    return Err(invalid(format!(
+                        "shards/{name}: '{}' has a non-finite value (index {i})",
+                        entry.id
+                    )));
+                }
+                frames += entry.frames;
+                in_shards.insert(entry.id.clone());
+            }
+        }
+        if let Some(missing) = self.entries.iter().find(|e| !in_shards.contains(&e.id)) {
+            return Err(invalid(format!(
+                "'{}' is in manifest.jsonl but in no shard ({})",
+                missing.id, missing.shard
+            )));
+        }
+        let mut datasets: Vec<String> = self.entries.iter().map(|e| e.dataset.clone()).collect();
+        datasets.sort();
+        datasets.dedup();
+        Ok(CheckReport {
+            trajectories: self.entries.len(),
+            frames,
+            shards: names.len(),
+            datasets,
+        })
+    }
+}
+
+/// Joins stores made with `--shard i/n` (or any stores of the same encoder and input
+/// settings) into `out`, which must not exist. Shards are copied (renamed `p<k>-...`), the
+/// manifest is the union; ids must be distinct. The result is built in a temporary folder
+/// beside `out` and renamed into place.
+pub fn merge_stores(inputs: &[&Path], out: &Path) -> Result<CheckReport> {
+    if out.exists() {
+        return Err(Error::Invalid {
+            dir: out.to_path_buf(),
+            reason: "already exists; merge into a new folder".to_string(),
+        });
+    }
+    let stores: Vec<Store> = inputs
+        .iter()
+        .map(|p| Store::open(p))
+        .collect::<Result<_>>()?;
+    let first = stores.first().ok_or_else(|| Error::Invalid {
+        dir: out.to_path_buf(),
+        reason: "no stores to merge".to_string(),
+    })?;
+    for s in &stores[1..] {
+        if s.meta.encoder_hash != first.meta.encoder_hash {
+            return Err(Error::Invalid {
+                dir: s.dir.clone(),
+                reason: format!("encoded with another encoder than {}", first.dir.display()),
+            });
+        }
+        if s.meta.source != first.meta.source {
+            return Err(Error::Invalid {
+                dir: s.dir.clone(),
+                reason: format!(
+                    "made from other input settings than {}",
+                    first.dir.display()
+                ),
+            });
+        }
+    }
+    let parent = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(io(parent))?;
+    let name = out.file_name().and_then(|n| n.to_str()).unwrap_or("store");
+    let tmp = parent.join(format!(".tmp-merge-{}-{name}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
+    }
+    std::fs::create_dir_all(tmp.join(SHARDS_DIR)).map_err(io(&tmp))?;
+    let result = (|| {
+        let mut entries = Vec::new();
+        let mut ids = HashSet::new();
+        for (k, s) in stores.iter().enumerate() {
+            s.check()?;
+            for name in shard_files(&s.dir)? {
+                // Each shard is rewritten under its new name, its entries saying so.
+                let new_name = format!("p{k:03}-{name}");
+                let path = s.dir.join(SHARDS_DIR).join(&name);
+                let shard = Shard::read(&path)?;
+                let mut items = Vec::with_capacity(shard.entries.len());
+                for e in &shard.entries {
+                    if !ids.insert(e.id.clone()) {
+                        return Err(Error::Invalid {
+                            dir: s.dir.clone(),
+                            reason: format!("trajectory '{}' is also in an earlier store", e.id),
+                        });
+                    }
+                    let features = shard.features(&path, e, s.meta.embed_dim)?;
+                    let mut e = e.clone();
+                    e.shard = new_name.clone();
+                    entries.push(e.clone());
+                    items.push((e, features));
+                }
+                write_shard(&tmp.join(SHARDS_DIR).join(&new_name), &items)?;
+            }
+        }
+        let mut meta = first.meta.clone();
+        meta.shard = None;
+        meta.merged_from = stores.iter().map(|s| s.dir.display().to_string()).collect();
+        write_meta(&tmp, &meta)?;
+        write_manifest(&tmp, &entries)?;
+        std::fs::write(tmp.join("errors.jsonl"), b"").map_err(io(&tmp))?;
+        remove_temporaries(&tmp)?;
+        Store::open(&tmp)?.check()
+    })();
+    match result {
+        Ok(report) => {
+            std::fs::rename(&tmp, out).map_err(io(out))?;
+            sync_dir(parent)?;
+            Ok(report)
+        }
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            Err(e)
+        }
+    }
+}

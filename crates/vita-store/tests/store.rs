@@ -1,0 +1,362 @@
+//! The store: writing, resuming after a crash, checking, merging, reading back.
+
+use std::path::Path;
+
+use vita_store::{
+    list_trajectories, merge_stores, FlushPolicy, FrameSource, ManifestEntry, ShardSpec,
+    SourceSpec, Store, StoreMeta, StoreWriter, TrajectoryFeatures,
+};
+
+const D: usize = 4;
+
+fn spec(path: &str) -> SourceSpec {
+    SourceSpec {
+        kind: "manifest".into(),
+        path: path.into(),
+        camera: "images0".into(),
+        stride: 1,
+        max_frames: None,
+        dataset: None,
+        expert: None,
+        split: None,
+    }
+}
+
+fn meta(shard: Option<ShardSpec>) -> StoreMeta {
+    StoreMeta::new(
+        br#"{"model": "test", "embed_dim": 4}"#,
+        D,
+        spec("in.jsonl"),
+        shard,
+    )
+    .unwrap()
+}
+
+fn entry(i: usize) -> ManifestEntry {
+    ManifestEntry {
+        id: format!("traj{i}"),
+        dataset: if i % 2 == 0 {
+            "even".into()
+        } else {
+            "odd".into()
+        },
+        task: format!("task {}", i % 3),
+        expert: true,
+        split: None,
+        frames: 2 + i % 3,
+        source: format!("in.jsonl:{}", i + 1),
+        shard: String::new(),
+    }
+}
+
+fn features(i: usize, frames: usize) -> TrajectoryFeatures {
+    TrajectoryFeatures {
+        image_embeds: (0..frames * D).map(|k| (i * 100 + k) as f32).collect(),
+        text_embeds: (0..D).map(|k| k as f32 - i as f32).collect(),
+        frames,
+        dim: D,
+    }
+}
+
+fn small_shards() -> FlushPolicy {
+    FlushPolicy {
+        max_trajectories: 3,
+        ..Default::default()
+    }
+}
+
+fn write(dir: &Path, range: std::ops::Range<usize>, shard: Option<ShardSpec>) -> usize {
+    let mut w = StoreWriter::open(dir, meta(shard), small_shards()).unwrap();
+    let mut added = 0;
+    for i in range {
+        if w.contains(&format!("traj{i}")) {
+            continue;
+        }
+        let e = entry(i);
+        let frames = e.frames;
+        w.add(e, features(i, frames)).unwrap();
+        added += 1;
+    }
+    assert_eq!(w.finish().unwrap().added, added);
+    added
+}
+
+#[test]
+fn round_trip_and_check() {
+    let dir = tempfile::tempdir().unwrap();
+    let store_dir = dir.path().join("s");
+    write(&store_dir, 0..8, None);
+    let store = Store::open(&store_dir).unwrap();
+    let report = store.check().unwrap();
+    assert_eq!((report.trajectories, report.shards), (8, 3));
+    assert_eq!(report.datasets, ["even", "odd"]);
+    for (e, f) in store.load_all().unwrap() {
+        let i: usize = e.id[4..].parse().unwrap();
+        assert_eq!(f, features(i, e.frames));
+    }
+}
+
+#[test]
+fn resume_skips_what_is_done_and_survives_a_lost_manifest_tail() {
+    let dir = tempfile::tempdir().unwrap();
+    let store_dir = dir.path().join("s");
+    assert_eq!(write(&store_dir, 0..5, None), 5);
+    // A crash between a shard's rename and the manifest append, plus a stray temporary.
+    let manifest = store_dir.join("manifest.jsonl");
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    let cut: Vec<&str> = text.lines().take(2).collect();
+    std::fs::write(&manifest, format!("{}\n{{\"id\": \"half", cut.join("\n"))).unwrap();
+    std::fs::write(
+        store_dir.join("shards/.tmp-123-shard-00009.safetensors"),
+        b"partial",
+    )
+    .unwrap();
+    // The rerun adds only the new trajectories.
+    assert_eq!(write(&store_dir, 0..9, None), 4);
+    let store = Store::open(&store_dir).unwrap();
+    assert_eq!(store.check().unwrap().trajectories, 9);
+    assert!(!store_dir
+        .join("shards/.tmp-123-shard-00009.safetensors")
+        .exists());
+}
+
+#[test]
+fn other_settings_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let store_dir = dir.path().join("s");
+    write(&store_dir, 0..2, None);
+    let mut other = meta(None);
+    other.source.stride = 2;
+    let err = StoreWriter::open(&store_dir, other, small_shards())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("input") && err.contains("another --out"),
+        "{err}"
+    );
+    let err = StoreWriter::open(
+        &store_dir,
+        meta(Some(ShardSpec { index: 0, count: 2 })),
+        small_shards(),
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(err.contains("--shard"), "{err}");
+}
+
+#[test]
+fn bad_features_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = StoreWriter::open(&dir.path().join("s"), meta(None), small_shards()).unwrap();
+    let err = w.add(entry(0), features(0, 7)).unwrap_err().to_string();
+    assert!(
+        err.contains("traj0") && err.contains("image_embeds"),
+        "{err}"
+    );
+    w.add(entry(1), features(1, 3)).unwrap();
+    let err = w.add(entry(1), features(1, 3)).unwrap_err().to_string();
+    assert!(err.contains("twice"), "{err}");
+}
+
+#[test]
+fn merge_joins_job_array_parts() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    // Part 0 takes the even trajectories, part 1 the odd ones.
+    for (part, path) in [(0, &a), (1, &b)] {
+        let mut w = StoreWriter::open(
+            path,
+            meta(Some(ShardSpec {
+                index: part,
+                count: 2,
+            })),
+            small_shards(),
+        )
+        .unwrap();
+        for i in (0..10).filter(|i| {
+            ShardSpec {
+                index: part,
+                count: 2,
+            }
+            .owns(*i)
+        }) {
+            let e = entry(i);
+            let frames = e.frames;
+            w.add(e, features(i, frames)).unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let out = dir.path().join("merged");
+    let report = merge_stores(&[&a, &b], &out).unwrap();
+    assert_eq!(report.trajectories, 10);
+    let merged = Store::open(&out).unwrap();
+    assert_eq!(merged.meta().shard, None);
+    assert_eq!(merged.meta().merged_from.len(), 2);
+    let f = merged.features(merged.entry("traj7").unwrap()).unwrap();
+    assert_eq!(f, features(7, entry(7).frames));
+    // Merging again into the same folder, or a part with itself, is refused.
+    assert!(merge_stores(&[&a, &b], &out).is_err());
+    assert!(merge_stores(&[&a, &a], &dir.path().join("dup"))
+        .unwrap_err()
+        .to_string()
+        .contains("earlier store"));
+    assert!(!dir.path().join("dup").exists());
+}
+
+#[test]
+fn check_finds_a_corrupt_shard() {
+    let dir = tempfile::tempdir().unwrap();
+    let store_dir = dir.path().join("s");
+    write(&store_dir, 0..4, None);
+    std::fs::write(store_dir.join("shards/shard-00001.safetensors"), b"garbage").unwrap();
+    let err = Store::open(&store_dir)
+        .unwrap()
+        .check()
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("shard-00001"), "{err}");
+}
+
+/// A BridgeData V2 raw tree: datasets, a scripted folder, an lmdb folder to skip, and broken
+/// trajectories.
+fn bridge_tree(root: &Path) {
+    let traj = |rel: &str, frames: &[u32], lang: Option<&str>| {
+        let t = root.join(rel);
+        std::fs::create_dir_all(t.join("images0")).unwrap();
+        for f in frames {
+            std::fs::write(t.join(format!("images0/im_{f}.jpg")), b"x").unwrap();
+        }
+        if let Some(l) = lang {
+            std::fs::write(t.join("lang.txt"), l).unwrap();
+        }
+    };
+    traj(
+        "toykitchen/pnp/raw/traj_group0/traj0",
+        &[0, 1, 2, 10, 9],
+        Some("put the pot on the stove\nconfidence: 1"),
+    );
+    traj("toykitchen/pnp/raw/traj_group0/traj1", &[0, 1], None);
+    traj(
+        "toykitchen/pnp/raw/traj_group1/traj0",
+        &[],
+        Some("open the drawer"),
+    );
+    traj(
+        "scripted_6_18/pnp/raw/traj_group0/traj0",
+        &[0, 1, 2],
+        Some("pick up the spoon"),
+    );
+    traj(
+        "toykitchen/lmdb/raw/traj_group0/traj0",
+        &[0],
+        Some("skipped"),
+    );
+}
+
+#[test]
+fn bridge_reader_follows_the_layout() {
+    let dir = tempfile::tempdir().unwrap();
+    bridge_tree(dir.path());
+    let mut s = spec(dir.path().to_str().unwrap());
+    s.kind = "bridge".into();
+    s.stride = 2;
+    let listed = list_trajectories(&s).unwrap();
+    assert_eq!(listed.len(), 4, "lmdb is skipped: {listed:?}");
+    let scripted = listed[0].as_ref().unwrap();
+    assert_eq!(
+        (scripted.dataset.as_str(), scripted.expert),
+        ("scripted_6_18", false)
+    );
+    let ok = listed[1].as_ref().unwrap();
+    assert_eq!(ok.id, "toykitchen/pnp/raw/traj_group0/traj0");
+    assert_eq!(
+        (ok.dataset.as_str(), ok.expert, ok.task.as_str()),
+        ("toykitchen", true, "put the pot on the stove")
+    );
+    let FrameSource::Files(files) = &ok.frames else {
+        panic!()
+    };
+    let names: Vec<_> = files
+        .iter()
+        .map(|f| f.file_name().unwrap().to_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        ["im_0.jpg", "im_2.jpg", "im_10.jpg"],
+        "integer order, stride 2"
+    );
+    let no_lang = listed[2].as_ref().unwrap_err();
+    assert!(
+        no_lang.message.contains("lang.txt") && no_lang.path.ends_with("lang.txt"),
+        "{no_lang:?}"
+    );
+    let empty = listed[3].as_ref().unwrap_err();
+    assert!(empty.message.contains("no frames"), "{empty:?}");
+
+    s.dataset = Some("mine".into());
+    s.expert = Some(true);
+    let first = list_trajectories(&s).unwrap().remove(0).unwrap();
+    assert_eq!((first.dataset.as_str(), first.expert), ("mine", true));
+}
+
+#[test]
+fn manifest_reader_resolves_paths_and_reports_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::create_dir_all(d.join("ep0")).unwrap();
+    for f in ["frame10.png", "frame2.png", "frame1.jpg", "notes.txt"] {
+        std::fs::write(d.join("ep0").join(f), b"x").unwrap();
+    }
+    std::fs::create_dir_all(d.join("empty")).unwrap();
+    std::fs::write(d.join("clip.mp4"), b"x").unwrap();
+    let manifest = d.join("bench.jsonl");
+    std::fs::write(
+        &manifest,
+        concat!(
+            r#"{"id": "a", "task": "open the drawer", "frames": "ep0", "split": "test"}"#,
+            "\n",
+            r#"{"id": "b", "task": "wipe", "video": "clip.mp4", "expert": false, "dataset": "sc"}"#,
+            "\n",
+            "\n",
+            r#"{"id": "c", "task": "stack", "frames": "empty"}"#,
+            "\n",
+            r#"{"id": "d", "task": "stack", "frames": ["ep0/frame2.png", "ep0/missing.png"]}"#,
+            "\n",
+        ),
+    )
+    .unwrap();
+    let listed = list_trajectories(&spec(manifest.to_str().unwrap())).unwrap();
+    let a = listed[0].as_ref().unwrap();
+    assert_eq!(
+        (a.dataset.as_str(), a.split.as_deref()),
+        ("bench", Some("test"))
+    );
+    let FrameSource::Files(files) = &a.frames else {
+        panic!()
+    };
+    let names: Vec<_> = files
+        .iter()
+        .map(|f| f.file_name().unwrap().to_str().unwrap())
+        .collect();
+    assert_eq!(names, ["frame1.jpg", "frame2.png", "frame10.png"]);
+    let b = listed[1].as_ref().unwrap();
+    assert_eq!((b.expert, b.dataset.as_str()), (false, "sc"));
+    assert!(matches!(b.frames, FrameSource::Video(_)));
+    assert!(listed[2].as_ref().unwrap_err().message.contains("no .jpg"));
+    assert!(listed[3]
+        .as_ref()
+        .unwrap_err()
+        .path
+        .ends_with("missing.png"));
+
+    std::fs::write(&manifest, "{\"id\": \"a\", \"task\": \"t\"}\n{\"id\": 3}\n").unwrap();
+    let err = list_trajectories(&spec(manifest.to_str().unwrap()))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("bench.jsonl:1") && err.contains("exactly one of field `frames`"),
+        "{err}"
+    );
+}

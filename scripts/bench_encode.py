@@ -1,0 +1,99 @@
+#!/usr/bin/env python3
+"""The encode pipeline (JPEG decode -> preprocess -> image tower) against open_clip's own.
+
+    scripts/bootstrap.sh --tools && cargo build --release && .venv/bin/python scripts/bench_encode.py
+
+Same frames (BridgeData-sized 640x480 JPEGs drawn here), same model (random-init
+ViT-B-32-quickgelu, seed 0; exported for the Rust side by scripts/export_openclip.py), same
+machine, same thread count (--threads, default 2), batch 32:
+  Python: PIL.Image.open + open_clip's transform + model.encode_image under torch.no_grad
+  Rust:   target/release/vita encode on the same frames as a BridgeData tree
+Both time the frames/s of the pipeline after the model is loaded (`vita encode` prints it).
+"""
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import export_openclip  # noqa: E402
+import open_clip  # noqa: E402
+
+
+def frame(seed):
+    rng = np.random.default_rng(seed)
+    img = Image.fromarray(rng.integers(60, 200, (480, 640, 3), dtype=np.uint8))
+    d = ImageDraw.Draw(img)
+    for _ in range(6):
+        x, y = rng.integers(0, 600), rng.integers(0, 440)
+        d.rectangle([x, y, x + 40, y + 40], fill=tuple(int(v) for v in rng.integers(0, 255, 3)))
+    return img
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--frames", type=int, default=64)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--batch", type=int, default=32)
+    a = p.parse_args()
+    torch.set_num_threads(a.threads)
+    work = tempfile.mkdtemp(prefix="vita-bench-")
+    try:
+        # 8 trajectories of frames/8 frames each.
+        per = a.frames // 8
+        paths = []
+        for t in range(8):
+            d = os.path.join(work, f"bridge/bench/raw/traj_group0/traj{t}")
+            os.makedirs(os.path.join(d, "images0"))
+            with open(os.path.join(d, "lang.txt"), "w") as f:
+                f.write("put the red block in the bowl\n")
+            for i in range(per):
+                path = os.path.join(d, "images0", f"im_{i}.jpg")
+                frame(t * 1000 + i).save(path, quality=90)
+                paths.append(path)
+        args = ["--model", "ViT-B-32-quickgelu", "--random-init", "--seed", "0"]
+        enc_dir = os.path.join(work, "encoder")
+        export_openclip.main(args + ["--out", enc_dir])
+
+        # Python: open_clip's pipeline.
+        model, _, _ = export_openclip.build_model(export_openclip.parse_args(args + ["--out", "x"]), open_clip, torch)
+        model.eval()
+        transform = open_clip.image_transform(224, is_train=False)
+        start = time.perf_counter()
+        with torch.no_grad():
+            for i in range(0, len(paths), a.batch):
+                batch = torch.stack([transform(Image.open(p)) for p in paths[i:i + a.batch]])
+                model.encode_image(batch)
+        py_fps = len(paths) / (time.perf_counter() - start)
+
+        # Rust: vita encode.
+        env = dict(os.environ, OMP_NUM_THREADS=str(a.threads), RAYON_NUM_THREADS=str(a.threads))
+        out = subprocess.run(
+            [os.path.join(ROOT, "target/release/vita"), "encode", "--encoder", enc_dir,
+             "--bridge", os.path.join(work, "bridge"), "--out", os.path.join(work, "store"),
+             "--batch", str(a.batch), "--threads", str(a.threads)],
+            check=True, capture_output=True, text=True, env=env)
+        m = re.search(r"([0-9.]+) frames/s", out.stderr)
+        rust_fps = float(m.group(1))
+        print(f"frames: {len(paths)} (640x480 JPEG), batch {a.batch}, {a.threads} threads, "
+              f"random-init ViT-B-32-quickgelu, torch {torch.__version__}, open_clip {open_clip.__version__}")
+        print("| pipeline | frames/s |")
+        print("|---|---:|")
+        print(f"| open_clip (PIL + transform + encode_image, eager) | {py_fps:.2f} |")
+        print(f"| vita encode (libjpeg-turbo + PIL-exact resize + TorchScript) | {rust_fps:.2f} |")
+        print(f"ratio (Rust / Python): {rust_fps / py_fps:.2f}x")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
