@@ -310,34 +310,8 @@ fn encodes_a_manifest_with_frames_and_videos() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     frames(&d.join("ep0"), 4, 0);
-    let ffmpeg = {
-        let out = Command::new(common::python())
-            .args([
-                "-c",
-                "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())",
-            ])
-            .output()
-            .unwrap();
-        PathBuf::from(String::from_utf8(out.stdout).unwrap().trim())
-    };
-    let made = Command::new(&ffmpeg)
-        .args([
-            "-v",
-            "error",
-            "-f",
-            "lavfi",
-            "-i",
-            "testsrc=size=160x120:rate=10",
-            "-frames:v",
-            "9",
-            "-c:v",
-            "mpeg4",
-            "-y",
-        ])
-        .arg(d.join("clip.mp4"))
-        .status()
-        .unwrap();
-    assert!(made.success());
+    let ffmpeg = common::ffmpeg();
+    common::make_video(&ffmpeg, &d.join("clip.mp4"), 9);
     std::fs::write(d.join("bad.mp4"), b"not a video").unwrap();
     std::fs::write(
         d.join("mine.jsonl"),

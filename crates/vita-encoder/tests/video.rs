@@ -3,55 +3,16 @@
 
 mod common;
 
-use std::path::PathBuf;
-use std::process::Command;
-
 use vita_encoder::decode_video;
-
-fn ffmpeg() -> PathBuf {
-    if let Some(f) = std::env::var_os("VITA_FFMPEG") {
-        return f.into();
-    }
-    let out = Command::new(common::python())
-        .args([
-            "-c",
-            "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())",
-        ])
-        .output()
-        .expect("python with imageio-ffmpeg (scripts/bootstrap.sh --export)");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    PathBuf::from(String::from_utf8(out.stdout).unwrap().trim())
-}
 
 #[test]
 fn decodes_with_stride_and_limit_and_reports_bad_files() {
-    let ffmpeg = ffmpeg();
+    let ffmpeg = common::ffmpeg();
     // decode_video reads VITA_FFMPEG; every test of this binary sets the same value.
     std::env::set_var("VITA_FFMPEG", &ffmpeg);
     let dir = tempfile::tempdir().unwrap();
     let video = dir.path().join("clip.mp4");
-    let made = Command::new(&ffmpeg)
-        .args([
-            "-v",
-            "error",
-            "-f",
-            "lavfi",
-            "-i",
-            "testsrc=size=160x120:rate=10",
-            "-frames:v",
-            "12",
-            "-c:v",
-            "mpeg4",
-            "-y",
-        ])
-        .arg(&video)
-        .status()
-        .unwrap();
-    assert!(made.success());
+    common::make_video(&ffmpeg, &video, 12);
 
     let mut sizes = Vec::new();
     let n = decode_video(&video, 1, None, |f| {

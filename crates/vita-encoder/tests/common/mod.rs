@@ -69,3 +69,46 @@ pub fn encoder_dir(name: &str) -> PathBuf {
 pub fn fixture(name: &str) -> PathBuf {
     root().join("crates/vita-encoder/tests/fixtures").join(name)
 }
+
+/// An ffmpeg: `$VITA_FFMPEG`, else the static binary of the venv's imageio-ffmpeg (installed
+/// by `scripts/bootstrap.sh --export`).
+pub fn ffmpeg() -> PathBuf {
+    if let Some(f) = std::env::var_os("VITA_FFMPEG") {
+        return f.into();
+    }
+    let out = Command::new(python())
+        .args([
+            "-c",
+            "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())",
+        ])
+        .output()
+        .expect("python with imageio-ffmpeg (scripts/bootstrap.sh --export)");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    PathBuf::from(String::from_utf8(out.stdout).unwrap().trim())
+}
+
+/// Writes a 160×120 test-pattern video of `frames` frames (MPEG-4) with `ffmpeg`.
+pub fn make_video(ffmpeg: &Path, path: &Path, frames: usize) {
+    let status = Command::new(ffmpeg)
+        .args([
+            "-v",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=160x120:rate=10",
+        ])
+        .args(["-frames:v", &frames.to_string(), "-c:v", "mpeg4", "-y"])
+        .arg(path)
+        .status()
+        .expect("run ffmpeg");
+    assert!(
+        status.success(),
+        "ffmpeg could not write {}",
+        path.display()
+    );
+}
