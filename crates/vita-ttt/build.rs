@@ -1,0 +1,8 @@
+//! Bakes the libtorch folder into the tests' binaries as an rpath (see
+//! build-support/link_libtorch.rs).
+
+include!("../../build-support/link_libtorch.rs");
+
+fn main() {
+    link_libtorch();
+}

@@ -1,0 +1,121 @@
+//! The value head's architecture and test-time settings (SPEC "Value head").
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// How `ℓ_self` reduces over the `d` dimensions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SelfLossReduction {
+    /// `‖f(P_K z) − P_V z‖²` summed over the d dims (the default).
+    Sum,
+    /// The same divided by d.
+    Mean,
+}
+
+/// Widths of the value head; the defaults are the paper's (appendix D).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HeadConfig {
+    /// Encoder embedding width `D` (the joint input is `2D` wide).
+    pub embed_dim: usize,
+    /// Adaptation width `d'` (64).
+    pub adapt_dim: usize,
+    /// Hidden width of `f_adapt` (64).
+    pub adapt_hidden: usize,
+    /// Hidden width of the regression head (64).
+    pub head_hidden: usize,
+    /// Reduction of the self-supervised loss.
+    pub self_loss: SelfLossReduction,
+}
+
+impl Default for HeadConfig {
+    fn default() -> Self {
+        HeadConfig {
+            embed_dim: 512,
+            adapt_dim: 64,
+            adapt_hidden: 64,
+            head_hidden: 64,
+            self_loss: SelfLossReduction::Sum,
+        }
+    }
+}
+
+impl HeadConfig {
+    /// Rejects zero widths, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        for (field, v) in [
+            ("embed_dim", self.embed_dim),
+            ("adapt_dim", self.adapt_dim),
+            ("adapt_hidden", self.adapt_hidden),
+            ("head_hidden", self.head_hidden),
+        ] {
+            if v == 0 {
+                return Err(Error::InvalidConfig {
+                    field,
+                    reason: "must be at least 1".into(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How the fast weights adapt while scoring (SPEC's inference modes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Sequential: update on frame t from θ_{t−1}, predict frame t with θ_t; never reset.
+    Vita,
+    /// TTT-RS: reset to θ₀ at every t, update on frame t alone, predict.
+    Reset,
+    /// TTT-EX: reset to θ₀ at every t, update on the mean ℓ_self of the last `window` frames.
+    Window,
+    /// TTT-TR: update on the mean ℓ_self of the whole trajectory, predict every frame with it.
+    Trajectory,
+    /// No update: predict with θ₀.
+    Frozen,
+}
+
+/// Test-time settings: inner learning rate η, steps per update `t_ep`, and the window of
+/// `window` mode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InnerConfig {
+    /// Inner learning rate η (0.1).
+    pub lr: f64,
+    /// Gradient steps per update `t_ep` (1).
+    pub steps: usize,
+    /// Frames of `window` mode's update (8).
+    pub window: usize,
+}
+
+impl Default for InnerConfig {
+    fn default() -> Self {
+        InnerConfig {
+            lr: 0.1,
+            steps: 1,
+            window: 8,
+        }
+    }
+}
+
+impl InnerConfig {
+    /// Rejects a negative or non-finite η and a zero window.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.lr.is_finite() && self.lr >= 0.0) {
+            return Err(Error::InvalidConfig {
+                field: "inner_lr",
+                reason: format!("{} is not a finite number >= 0", self.lr),
+            });
+        }
+        if self.window == 0 {
+            return Err(Error::InvalidConfig {
+                field: "window",
+                reason: "must be at least 1".into(),
+            });
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,161 @@
+//! The value head's parameters (SPEC "Value head"; paper sec. 3.1.2, eq. (1)–(3)).
+
+use tch::{nn, Device, Kind, Tensor};
+
+use crate::config::HeadConfig;
+use crate::error::Result;
+
+/// The learned parameters, named as in the checkpoint; weights are `[out, in]`.
+#[derive(Debug)]
+pub struct ValueHead {
+    vs: nn::VarStore,
+    config: HeadConfig,
+    /// `p_k, p_v, p_q: [d, 2D]`, no bias.
+    pub(crate) p_k: Tensor,
+    pub(crate) p_v: Tensor,
+    pub(crate) p_q: Tensor,
+    /// θ₀ = `adapt.w1 [h, d]`, `adapt.b1 [h]`, `adapt.w2 [d, h]`, `adapt.b2 [d]`.
+    pub(crate) adapt: FastWeights,
+    /// The regression head `head.w1 [h, d]`, `head.b1 [h]`, `head.w2 [1, h]`, `head.b2 [1]`.
+    pub(crate) head: [Tensor; 4],
+}
+
+/// Weights of `f_adapt`; with a leading batch axis when they are a batch of fast weights
+/// (`w1 [B, h, d]`, `b1 [B, h]`, `w2 [B, d, h]`, `b2 [B, d]`).
+#[derive(Debug)]
+pub struct FastWeights {
+    /// First layer weight.
+    pub w1: Tensor,
+    /// First layer bias.
+    pub b1: Tensor,
+    /// Second layer weight.
+    pub w2: Tensor,
+    /// Second layer bias.
+    pub b2: Tensor,
+}
+
+impl FastWeights {
+    /// The four tensors, in checkpoint order.
+    pub fn tensors(&self) -> [&Tensor; 4] {
+        [&self.w1, &self.b1, &self.w2, &self.b2]
+    }
+
+    /// `θ − lr · g`.
+    pub(crate) fn step(&self, grads: &FastWeights, lr: f64) -> FastWeights {
+        FastWeights {
+            w1: &self.w1 - &grads.w1 * lr,
+            b1: &self.b1 - &grads.b1 * lr,
+            w2: &self.w2 - &grads.w2 * lr,
+            b2: &self.b2 - &grads.b2 * lr,
+        }
+    }
+}
+
+/// `torch.nn.Linear`'s default init: U(−1/√in, 1/√in) for weight and bias.
+fn linear_init(fan_in: usize) -> nn::Init {
+    let bound = 1.0 / (fan_in as f64).sqrt();
+    nn::Init::Uniform {
+        lo: -bound,
+        up: bound,
+    }
+}
+
+impl ValueHead {
+    /// A freshly initialized head on `device` in `kind` (f32 for use, f64 for gradient
+    /// checks), initialized from libtorch's generator (seed it with `tch::manual_seed`).
+    pub fn new(config: HeadConfig, device: Device, kind: Kind) -> Result<Self> {
+        config.validate()?;
+        let mut vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let (two_d, d, ha, hh) = (
+            2 * config.embed_dim as i64,
+            config.adapt_dim as i64,
+            config.adapt_hidden as i64,
+            config.head_hidden as i64,
+        );
+        let init = |n| linear_init(n as usize);
+        let p_k = root.var("p_k", &[d, two_d], init(two_d));
+        let p_v = root.var("p_v", &[d, two_d], init(two_d));
+        let p_q = root.var("p_q", &[d, two_d], init(two_d));
+        let a = root.sub("adapt");
+        let adapt = FastWeights {
+            w1: a.var("w1", &[ha, d], init(d)),
+            b1: a.var("b1", &[ha], init(d)),
+            w2: a.var("w2", &[d, ha], init(ha)),
+            b2: a.var("b2", &[d], init(ha)),
+        };
+        let h = root.sub("head");
+        let head = [
+            h.var("w1", &[hh, d], init(d)),
+            h.var("b1", &[hh], init(d)),
+            h.var("w2", &[1, hh], init(hh)),
+            h.var("b2", &[1], init(hh)),
+        ];
+        if kind == Kind::Double {
+            vs.double();
+        }
+        Ok(ValueHead {
+            vs,
+            config,
+            p_k,
+            p_v,
+            p_q,
+            adapt,
+            head,
+        })
+    }
+
+    /// The architecture.
+    pub fn config(&self) -> &HeadConfig {
+        &self.config
+    }
+
+    /// The variables, for optimizers and checkpoints (names as in SPEC).
+    pub fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+
+    /// Mutable variables (loading a checkpoint).
+    pub fn var_store_mut(&mut self) -> &mut nn::VarStore {
+        &mut self.vs
+    }
+
+    /// θ₀ repeated for a batch of `b` sequences; still connected to the parameters, so
+    /// meta-gradients reach `adapt.*`.
+    pub(crate) fn initial_fast_weights(&self, b: i64) -> FastWeights {
+        let rep = |t: &Tensor| {
+            let mut size = vec![b];
+            size.extend(t.size());
+            t.unsqueeze(0).expand(size.as_slice(), false)
+        };
+        FastWeights {
+            w1: rep(&self.adapt.w1),
+            b1: rep(&self.adapt.b1),
+            w2: rep(&self.adapt.w2),
+            b2: rep(&self.adapt.b2),
+        }
+    }
+
+    /// The three projections of the joint inputs.
+    ///
+    /// # Shapes
+    /// `z: [B, N, 2D]` → `(k, v, q)`, each `[B, N, d]`.
+    pub(crate) fn project(&self, z: &Tensor) -> (Tensor, Tensor, Tensor) {
+        (
+            z.matmul(&self.p_k.tr()),
+            z.matmul(&self.p_v.tr()),
+            z.matmul(&self.p_q.tr()),
+        )
+    }
+
+    /// `V = sigmoid(head(f(q; θ)))`, eq. (3).
+    ///
+    /// # Shapes
+    /// `q: [B, N, d]`, θ batched over B → `[B, N]` in (0, 1).
+    pub(crate) fn values(&self, q: &Tensor, theta: &FastWeights) -> Tensor {
+        let u = crate::inner::adapt(q, theta);
+        let [w1, b1, w2, b2] = &self.head;
+        let hidden = (u.matmul(&w1.tr()) + b1).gelu("none");
+        (hidden.matmul(&w2.tr()) + b2).squeeze_dim(-1).sigmoid()
+    }
+}
