@@ -15,9 +15,13 @@ mod error;
 mod inner;
 mod meta;
 mod model;
+mod optim;
 mod score;
+mod train;
 
 pub use config::{HeadConfig, InnerConfig, Mode, SelfLossReduction};
 pub use error::{Error, Result};
 pub use meta::MetaLoss;
 pub use model::{FastWeights, ValueHead};
+pub use optim::AdamW;
+pub use train::{scheduled_lr, train, Sequence, StepReport, TrainConfig};

@@ -51,20 +51,15 @@ impl FastWeights {
     }
 }
 
-/// `torch.nn.Linear`'s default init: U(−1/√in, 1/√in) for weight and bias.
-fn linear_init(fan_in: usize) -> nn::Init {
-    let bound = 1.0 / (fan_in as f64).sqrt();
-    nn::Init::Uniform {
-        lo: -bound,
-        up: bound,
-    }
-}
-
 impl ValueHead {
     /// A freshly initialized head on `device` in `kind` (f32 for use, f64 for gradient
-    /// checks), initialized from libtorch's generator (seed it with `tch::manual_seed`).
-    pub fn new(config: HeadConfig, device: Device, kind: Kind) -> Result<Self> {
+    /// checks). Every tensor is drawn like `torch.nn.Linear`'s default, U(−1/√in, 1/√in), from
+    /// a ChaCha8 stream of `seed` (not libtorch's global generator), so a seed gives the same
+    /// head whatever else runs.
+    pub fn new(config: HeadConfig, device: Device, kind: Kind, seed: u64) -> Result<Self> {
+        use rand::{Rng, SeedableRng};
         config.validate()?;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut vs = nn::VarStore::new(device);
         let root = vs.root();
         let (two_d, d, ha, hh) = (
@@ -73,23 +68,30 @@ impl ValueHead {
             config.adapt_hidden as i64,
             config.head_hidden as i64,
         );
-        let init = |n| linear_init(n as usize);
-        let p_k = root.var("p_k", &[d, two_d], init(two_d));
-        let p_v = root.var("p_v", &[d, two_d], init(two_d));
-        let p_q = root.var("p_q", &[d, two_d], init(two_d));
+        let mut var = |path: &nn::Path, name: &str, shape: &[i64], fan_in: i64| -> Tensor {
+            let bound = 1.0 / (fan_in as f64).sqrt();
+            let n: i64 = shape.iter().product();
+            let values: Vec<f32> = (0..n)
+                .map(|_| rng.random_range(-bound..bound) as f32)
+                .collect();
+            path.var_copy(name, &Tensor::from_slice(&values).view(shape))
+        };
+        let p_k = var(&root, "p_k", &[d, two_d], two_d);
+        let p_v = var(&root, "p_v", &[d, two_d], two_d);
+        let p_q = var(&root, "p_q", &[d, two_d], two_d);
         let a = root.sub("adapt");
         let adapt = FastWeights {
-            w1: a.var("w1", &[ha, d], init(d)),
-            b1: a.var("b1", &[ha], init(d)),
-            w2: a.var("w2", &[d, ha], init(ha)),
-            b2: a.var("b2", &[d], init(ha)),
+            w1: var(&a, "w1", &[ha, d], d),
+            b1: var(&a, "b1", &[ha], d),
+            w2: var(&a, "w2", &[d, ha], ha),
+            b2: var(&a, "b2", &[d], ha),
         };
         let h = root.sub("head");
         let head = [
-            h.var("w1", &[hh, d], init(d)),
-            h.var("b1", &[hh], init(d)),
-            h.var("w2", &[1, hh], init(hh)),
-            h.var("b2", &[1], init(hh)),
+            var(&h, "w1", &[hh, d], d),
+            var(&h, "b1", &[hh], d),
+            var(&h, "w2", &[1, hh], hh),
+            var(&h, "b2", &[1], hh),
         ];
         if kind == Kind::Double {
             vs.double();
@@ -103,6 +105,11 @@ impl ValueHead {
             adapt,
             head,
         })
+    }
+
+    /// Device and float kind of the parameters.
+    pub fn device_kind(&self) -> (Device, Kind) {
+        (self.vs.device(), self.p_k.kind())
     }
 
     /// The architecture.

@@ -13,7 +13,6 @@ const MODES: [Mode; 5] = [
 ];
 
 fn small_head(kind: Kind) -> ValueHead {
-    tch::manual_seed(7);
     let config = HeadConfig {
         embed_dim: 6,
         adapt_dim: 5,
@@ -21,7 +20,7 @@ fn small_head(kind: Kind) -> ValueHead {
         head_hidden: 3,
         self_loss: SelfLossReduction::Sum,
     };
-    ValueHead::new(config, Device::Cpu, kind).unwrap()
+    ValueHead::new(config, Device::Cpu, kind, 7).unwrap()
 }
 
 fn joint(b: i64, t: i64, kind: Kind) -> Tensor {
