@@ -28,6 +28,10 @@ enum Command {
     Metrics(MetricsCommand),
     /// Encode a dataset (BridgeData V2 or a JSONL manifest) into a feature store.
     Encode(Box<commands::encode::Args>),
+    /// Meta-train the VITA value head on feature stores.
+    Train(Box<commands::train::Args>),
+    /// Per-frame values of one trajectory from a checkpoint.
+    Score(Box<commands::score::Args>),
     /// Check or merge feature stores.
     #[command(subcommand)]
     Store(StoreCommand),
@@ -65,6 +69,8 @@ fn main() -> ExitCode {
         Command::Metrics(MetricsCommand::Voc(args)) => commands::metrics_voc::run(args),
         Command::Metrics(MetricsCommand::Iqm(args)) => commands::metrics_iqm::run(args),
         Command::Encode(args) => commands::encode::run(*args),
+        Command::Train(args) => commands::train::run(*args),
+        Command::Score(args) => commands::score::run(*args),
         Command::Store(StoreCommand::Check(args)) => commands::store_check::run(args),
         Command::Store(StoreCommand::Merge(args)) => commands::store_merge::run(args),
         Command::Info(args) => commands::info::run(args),

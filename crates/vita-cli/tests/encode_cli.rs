@@ -383,3 +383,148 @@ fn missing_encoder_says_what_to_run() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("no store.json"));
 }
+
+#[test]
+fn train_then_score_and_bad_features() {
+    let encoder = common::encoder_dir("tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("bridge");
+    bridge(&root, 6);
+    let store = dir.path().join("store");
+    ok(vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&store),
+    ]));
+    let ckpt = dir.path().join("ckpt");
+    let out = ok(vita(&[
+        "train",
+        "--store",
+        s(&store),
+        "--out",
+        s(&ckpt),
+        "--epochs",
+        "2",
+        "--seed",
+        "3",
+        "--val-store",
+        s(&store),
+    ]));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("validation VOC"));
+    for f in [
+        "model.safetensors",
+        "optimizer.safetensors",
+        "config.json",
+        "train_log.jsonl",
+    ] {
+        assert!(ckpt.join(f).is_file(), "{f}");
+    }
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("config.json")).unwrap()).unwrap();
+    assert_eq!(
+        (cfg["epochs_done"].as_u64(), cfg["train"]["seed"].as_u64()),
+        (Some(2), Some(3))
+    );
+    assert_eq!(
+        cfg["data"][0]["trajectories"], 6,
+        "expert trajectories only"
+    );
+    // Rerunning a finished run needs --resume; with it, there is nothing left to do.
+    assert_eq!(
+        vita(&[
+            "train",
+            "--store",
+            s(&store),
+            "--out",
+            s(&ckpt),
+            "--epochs",
+            "2",
+            "--seed",
+            "3"
+        ])
+        .status
+        .code(),
+        Some(1)
+    );
+    ok(vita(&[
+        "train",
+        "--store",
+        s(&store),
+        "--out",
+        s(&ckpt),
+        "--epochs",
+        "2",
+        "--seed",
+        "3",
+        "--resume",
+        "--val-store",
+        s(&store),
+    ]));
+
+    let id = "toykitchen/pnp/raw/traj_group0/traj1";
+    let out = ok(vita(&[
+        "score",
+        "--checkpoint",
+        s(&ckpt),
+        "--store",
+        s(&store),
+        "--id",
+        id,
+        "--format",
+        "json",
+    ]));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let values = report["values"].as_array().unwrap();
+    assert_eq!(values.len(), 4);
+    assert!(values
+        .iter()
+        .all(|v| v.as_f64().is_some_and(|v| v > 0.0 && v < 1.0)));
+    let out = ok(vita(&[
+        "score",
+        "--checkpoint",
+        s(&ckpt),
+        "--store",
+        s(&store),
+        "--id",
+        id,
+        "--format",
+        "csv",
+        "--mode",
+        "frozen",
+    ]));
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("frame,value\n0,"));
+
+    // Features files: right, wrong width, NaN, empty.
+    let feats = |name: &str, t: i64, d: i64, fill: f32| {
+        let path = dir.path().join(name);
+        let image = tch::Tensor::full([t, d], fill as f64, (tch::Kind::Float, tch::Device::Cpu));
+        let text = tch::Tensor::full([d], 0.1, (tch::Kind::Float, tch::Device::Cpu));
+        tch::Tensor::write_safetensors(&[("image_embeds", image), ("text_embeds", text)], &path)
+            .unwrap();
+        path
+    };
+    ok(vita(&[
+        "score",
+        "--checkpoint",
+        s(&ckpt),
+        "--features",
+        s(&feats("ok.safetensors", 5, 64, 0.1)),
+    ]));
+    for (file, what) in [
+        (feats("wide.safetensors", 5, 32, 0.1), "checkpoint needs 64"),
+        (feats("nan.safetensors", 5, 64, f32::NAN), "NaN"),
+        (feats("empty.safetensors", 0, 64, 0.1), "no frames"),
+    ] {
+        let out = vita(&["score", "--checkpoint", s(&ckpt), "--features", s(&file)]);
+        assert_eq!(out.status.code(), Some(1), "{}", file.display());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(file.file_name().unwrap().to_str().unwrap()) && err.contains(what),
+            "{err}"
+        );
+    }
+}

@@ -21,6 +21,14 @@ pub enum Error {
         /// Why the value was rejected.
         reason: String,
     },
+    /// A checkpoint file could not be written or read, or does not match its config.
+    #[error("{}: {reason}", path.display())]
+    Checkpoint {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
     /// A libtorch failure.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),

@@ -10,6 +10,7 @@
 //!
 //! Features in, values out: the head never sees images or the encoder.
 
+mod checkpoint;
 mod config;
 mod error;
 mod inner;
@@ -19,6 +20,9 @@ mod optim;
 mod score;
 mod train;
 
+pub use checkpoint::{
+    load_checkpoint, load_optimizer, read_checkpoint_meta, save_checkpoint, CheckpointMeta,
+};
 pub use config::{HeadConfig, InnerConfig, Mode, SelfLossReduction};
 pub use error::{Error, Result};
 pub use meta::MetaLoss;

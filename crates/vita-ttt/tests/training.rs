@@ -117,3 +117,84 @@ fn same_seed_same_data_gives_the_same_parameters() {
         assert!(t.equal(&vb[name]), "{name} differs");
     }
 }
+
+fn meta(epochs_done: usize) -> vita_ttt::CheckpointMeta {
+    let h = head();
+    vita_ttt::CheckpointMeta {
+        vita_version: env!("CARGO_PKG_VERSION").into(),
+        method: "vita".into(),
+        head: *h.config(),
+        train: config(9),
+        inner: InnerConfig::default(),
+        init_seed: 11,
+        epochs_done,
+        data: serde_json::json!({"synthetic": 48}),
+    }
+}
+
+#[test]
+fn a_resumed_run_equals_an_uninterrupted_one_and_checkpoints_round_trip() {
+    let train_set: Vec<Sequence> = (0..48)
+        .map(|i| trajectory(i, 12 + (i as usize % 9)))
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("ckpt");
+    // A run that "crashes" after saving epoch 2 ...
+    let h = head();
+    let mut opt = AdamW::new(1e-4);
+    let crashed = train(
+        &h,
+        &mut opt,
+        &train_set,
+        &config(9),
+        0,
+        |_| (),
+        |epoch, head, opt| {
+            vita_ttt::save_checkpoint(&ckpt, head, opt, &meta(epoch + 1))?;
+            if epoch == 2 {
+                return Err(vita_ttt::Error::InvalidConfig {
+                    field: "test",
+                    reason: "crash".into(),
+                });
+            }
+            Ok(())
+        },
+    );
+    assert!(crashed.is_err());
+    // ... resumed from its checkpoint ...
+    let (resumed, m) = vita_ttt::load_checkpoint(&ckpt, Device::Cpu, Kind::Float).unwrap();
+    assert_eq!(m.epochs_done, 3);
+    let mut opt = AdamW::new(1e-4);
+    vita_ttt::load_optimizer(&ckpt, &mut opt, Device::Cpu).unwrap();
+    train(
+        &resumed,
+        &mut opt,
+        &train_set,
+        &config(9),
+        m.epochs_done,
+        |_| (),
+        |_, _, _| Ok(()),
+    )
+    .unwrap();
+    // ... ends where the uninterrupted run does.
+    let (whole, _) = run(9);
+    let (a, b) = (
+        resumed.var_store().variables(),
+        whole.var_store().variables(),
+    );
+    for (name, t) in &a {
+        assert!(t.equal(&b[name]), "{name} differs after resuming");
+    }
+
+    // A checkpoint whose tensors do not fit its config.json.
+    let cfg = ckpt.join("config.json");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(&cfg, text.replace("\"adapt_dim\": 16", "\"adapt_dim\": 12")).unwrap();
+    let err = vita_ttt::load_checkpoint(&ckpt, Device::Cpu, Kind::Float)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("model.safetensors") && err.contains("needs"),
+        "{err}"
+    );
+}

@@ -4,8 +4,10 @@ pub mod encode;
 pub mod info;
 pub mod metrics_iqm;
 pub mod metrics_voc;
+pub mod score;
 pub mod store_check;
 pub mod store_merge;
+pub mod train;
 
 use anyhow::{bail, Result};
 

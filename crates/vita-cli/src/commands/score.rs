@@ -1,0 +1,248 @@
+//! `vita score`: per-frame values of one trajectory from a checkpoint.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use tch::{Device, Kind, Tensor};
+use vita_ttt::{load_checkpoint, InnerConfig, Mode};
+
+use crate::commands::device_arg;
+use crate::output::{fixed4, print_json, print_stdout};
+
+/// Flags of `vita score`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Checkpoint folder (made by `vita train`).
+    #[arg(long, value_name = "DIR")]
+    checkpoint: PathBuf,
+    /// A safetensors file with `image_embeds [T, D]` and `text_embeds [D]`.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["store", "frames"])]
+    features: Option<PathBuf>,
+    /// A feature store (with --id).
+    #[arg(long, value_name = "DIR", requires = "id", conflicts_with = "frames")]
+    store: Option<PathBuf>,
+    /// The trajectory of --store.
+    #[arg(long)]
+    id: Option<String>,
+    /// A folder of frames (with --task and --encoder).
+    #[arg(long, value_name = "DIR", requires_all = ["task", "encoder"])]
+    frames: Option<PathBuf>,
+    /// The task text of --frames.
+    #[arg(long)]
+    task: Option<String>,
+    /// The encoder folder of --frames.
+    #[arg(long, value_name = "DIR")]
+    encoder: Option<PathBuf>,
+    /// How the fast weights adapt.
+    #[arg(long, value_enum, default_value = "vita")]
+    mode: ModeArg,
+    /// Inner learning rate η (default: the checkpoint's).
+    #[arg(long)]
+    inner_lr: Option<f64>,
+    /// Inner steps per frame t_ep (default: the checkpoint's).
+    #[arg(long)]
+    inner_steps: Option<usize>,
+    /// Output format.
+    #[arg(long, value_enum, default_value = "text")]
+    format: ScoreFormat,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+/// `--mode`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ModeArg {
+    /// Sequential updates, never reset (the paper's).
+    Vita,
+    /// Reset to θ₀ every frame, update on that frame (TTT-RS).
+    Reset,
+    /// Reset every frame, update on the last frames' mean loss (TTT-EX).
+    Window,
+    /// One update on the whole trajectory (TTT-TR).
+    Trajectory,
+    /// No update.
+    Frozen,
+}
+
+/// `--format` of `vita score`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ScoreFormat {
+    /// A table.
+    Text,
+    /// One JSON document.
+    Json,
+    /// `frame,value` lines.
+    Csv,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    vita_version: &'static str,
+    checkpoint: String,
+    input: String,
+    mode: Mode,
+    inner: InnerConfig,
+    frames: usize,
+    values: Vec<f64>,
+    voc: f64,
+}
+
+/// The embeddings to score: `[T, D]` image and `[D]` text, and what they came from.
+fn features(args: &Args) -> Result<(Vec<f32>, Vec<f32>, String)> {
+    if let Some(path) = &args.features {
+        return read_features(path);
+    }
+    if let (Some(dir), Some(id)) = (&args.store, &args.id) {
+        let store = vita_store::Store::open(dir)?;
+        let entry = store.entry(id).with_context(|| {
+            format!("{}: no trajectory '{id}' in manifest.jsonl", dir.display())
+        })?;
+        let f = store.features(entry)?;
+        return Ok((
+            f.image_embeds,
+            f.text_embeds,
+            format!("{}#{id}", dir.display()),
+        ));
+    }
+    if let (Some(frames), Some(task), Some(enc)) = (&args.frames, &args.task, &args.encoder) {
+        let encoder = vita_encoder::Encoder::load(enc, device_arg(&args.device)?)?;
+        let mut files: Vec<PathBuf> = std::fs::read_dir(frames)
+            .with_context(|| frames.display().to_string())?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                let ext = p
+                    .extension()
+                    .and_then(|e| e.to_str())
+                    .unwrap_or("")
+                    .to_ascii_lowercase();
+                matches!(ext.as_str(), "jpg" | "jpeg" | "png")
+            })
+            .collect();
+        files.sort_by_key(|p| natural_key(p));
+        if files.is_empty() {
+            bail!("{}: no .jpg/.jpeg/.png frames", frames.display());
+        }
+        let pixels = encoder.preprocess_files(&files)?;
+        let image = encoder.encode_preprocessed(&pixels, 32)?;
+        let text = Vec::<f32>::try_from(encoder.encode_texts(&[task])?.flatten(0, -1))?;
+        return Ok((image, text, frames.display().to_string()));
+    }
+    bail!("give --features FILE, --store DIR --id ID, or --frames DIR --task TEXT --encoder DIR")
+}
+
+/// A natural sort key for frame files: the number in the name, then the name.
+fn natural_key(p: &Path) -> (u64, String) {
+    let name = p
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("")
+        .to_string();
+    let digits: String = name.chars().filter(|c| c.is_ascii_digit()).collect();
+    (digits.parse().unwrap_or(u64::MAX), name)
+}
+
+fn read_features(path: &Path) -> Result<(Vec<f32>, Vec<f32>, String)> {
+    let tensors = Tensor::read_safetensors(path)
+        .with_context(|| format!("{}: not a safetensors file", path.display()))?;
+    let get = |name: &str| {
+        tensors
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, t)| t.shallow_clone())
+            .with_context(|| {
+                format!(
+                    "{}: no tensor '{name}' (need image_embeds [T, D] and text_embeds [D])",
+                    path.display()
+                )
+            })
+    };
+    let (image, text) = (get("image_embeds")?, get("text_embeds")?);
+    if image.dim() != 2 || text.dim() != 1 || image.size()[1] != text.size()[0] {
+        bail!(
+            "{}: image_embeds is {:?} and text_embeds {:?}; need [T, D] and [D]",
+            path.display(),
+            image.size(),
+            text.size()
+        );
+    }
+    let to_vec = |t: Tensor| Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1));
+    Ok((to_vec(image)?, to_vec(text)?, path.display().to_string()))
+}
+
+/// Runs `vita score`.
+pub fn run(args: Args) -> Result<()> {
+    let device = device_arg(&args.device)?;
+    let (head, meta) = load_checkpoint(&args.checkpoint, device, Kind::Float)?;
+    let (image, text, input) = features(&args)?;
+    let d = head.config().embed_dim;
+    if text.len() != d {
+        bail!("{input}: embeddings are {} wide, the checkpoint needs {d} (same encoder as its training stores)", text.len());
+    }
+    if image.is_empty() {
+        bail!("{input}: the trajectory has no frames");
+    }
+    if let Some(i) = image.iter().chain(&text).position(|v| !v.is_finite()) {
+        bail!("{input}: the embeddings hold NaN or Inf (value {i}); re-encode the trajectory");
+    }
+    let mut inner = meta.inner;
+    if let Some(lr) = args.inner_lr {
+        inner.lr = lr;
+    }
+    if let Some(s) = args.inner_steps {
+        inner.steps = s;
+    }
+    let mode = match args.mode {
+        ModeArg::Vita => Mode::Vita,
+        ModeArg::Reset => Mode::Reset,
+        ModeArg::Window => Mode::Window,
+        ModeArg::Trajectory => Mode::Trajectory,
+        ModeArg::Frozen => Mode::Frozen,
+    };
+    let seq = vita_ttt::Sequence::from_embeddings(&image, &text);
+    let z = Tensor::from_slice(&seq.joint)
+        .view([1, seq.frames as i64, 2 * d as i64])
+        .to_device(device);
+    let mask = Tensor::ones([1, seq.frames as i64], (Kind::Float, device));
+    let values = head.score(&z, &mask, mode, &inner)?;
+    let values = Vec::<f64>::try_from(
+        values
+            .flatten(0, -1)
+            .to_kind(Kind::Double)
+            .to_device(Device::Cpu),
+    )?;
+    let voc = if values.len() >= 2 {
+        vita_metrics::voc_spearman("trajectory", &values)?
+    } else {
+        0.0
+    };
+    let report = Report {
+        vita_version: env!("CARGO_PKG_VERSION"),
+        checkpoint: args.checkpoint.display().to_string(),
+        input,
+        mode,
+        inner,
+        frames: values.len(),
+        values,
+        voc,
+    };
+    match args.format {
+        ScoreFormat::Json => print_json(&report),
+        ScoreFormat::Csv => {
+            let mut text = String::from("frame,value\n");
+            for (t, v) in report.values.iter().enumerate() {
+                text.push_str(&format!("{t},{v}\n"));
+            }
+            print_stdout(&text)
+        }
+        ScoreFormat::Text => {
+            let mut text = String::from("frame  value\n");
+            for (t, v) in report.values.iter().enumerate() {
+                text.push_str(&format!("{t:>5}  {}\n", fixed4(*v)));
+            }
+            text.push_str(&format!("VOC {}\n", fixed4(report.voc)));
+            print_stdout(&text)
+        }
+    }
+}

@@ -1,0 +1,281 @@
+//! `vita train`: meta-trains the VITA value head on feature stores.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{anyhow, bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+use vita_sampling::SamplerKind;
+use vita_store::Store;
+use vita_ttt::{
+    load_checkpoint, load_optimizer, read_checkpoint_meta, save_checkpoint, train, AdamW,
+    CheckpointMeta, HeadConfig, InnerConfig, Mode, Sequence, TrainConfig, ValueHead,
+};
+
+use crate::commands::device_arg;
+use crate::progress::Progress;
+
+/// Flags of `vita train`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Feature store(s) to train on (their expert trajectories).
+    #[arg(long = "store", value_name = "DIR", required = true)]
+    stores: Vec<PathBuf>,
+    /// Checkpoint folder to write.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// JSON config: {"head": {...}, "train": {...}, "inner": {...}} (any part may be left out).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Epochs (overrides the config).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Seed of the initialization, shuffles and sampler (overrides the config).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Window sampler (overrides the config).
+    #[arg(long, value_enum)]
+    sampler: Option<SamplerArg>,
+    /// A store whose trajectories give the validation VOC after every epoch.
+    #[arg(long, value_name = "DIR")]
+    val_store: Option<PathBuf>,
+    /// Continue the run in --out from its last completed epoch.
+    #[arg(long)]
+    resume: bool,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+/// `--sampler`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum SamplerArg {
+    /// Dissimilarity-based (the paper's).
+    Dissimilarity,
+    /// Uniform without replacement.
+    Random,
+    /// Every window.
+    Full,
+}
+
+/// The `--config` file.
+#[derive(Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RunConfig {
+    head: HeadConfig,
+    train: TrainConfig,
+    inner: InnerConfig,
+    init_seed: Option<u64>,
+}
+
+/// Expert trajectories of the stores as joint sequences, and a record of where they came from.
+pub fn load_sequences(
+    stores: &[PathBuf],
+    experts_only: bool,
+) -> Result<(Vec<Sequence>, usize, serde_json::Value)> {
+    let mut sequences = Vec::new();
+    let mut dim = None;
+    let mut record = Vec::new();
+    for dir in stores {
+        let store = Store::open(dir)?;
+        let d = store.meta().embed_dim;
+        if *dim.get_or_insert(d) != d {
+            bail!(
+                "{}: embeddings are {d} wide, the other stores' {}",
+                dir.display(),
+                dim.unwrap_or(0)
+            );
+        }
+        let mut n = 0;
+        for (entry, f) in store.load_all()? {
+            if experts_only && !entry.expert {
+                continue;
+            }
+            sequences.push(Sequence::from_embeddings(&f.image_embeds, &f.text_embeds));
+            n += 1;
+        }
+        record.push(serde_json::json!({
+            "store": dir.display().to_string(),
+            "encoder_hash": store.meta().encoder_hash,
+            "encoder_model": store.meta().encoder["model"],
+            "trajectories": n,
+        }));
+    }
+    Ok((
+        sequences,
+        dim.unwrap_or(0),
+        serde_json::Value::Array(record),
+    ))
+}
+
+/// Mean VOC of `head` in `vita` mode over `val`.
+pub fn validation_voc(head: &ValueHead, val: &[Sequence], inner: &InnerConfig) -> Result<f64> {
+    let two_d = 2 * head.config().embed_dim as i64;
+    let mut total = 0.0;
+    for (i, s) in val.iter().enumerate() {
+        let z = Tensor::from_slice(&s.joint).view([1, s.frames as i64, two_d]);
+        let mask = Tensor::ones([1, s.frames as i64], (Kind::Float, Device::Cpu));
+        let values = head.score(&z, &mask, Mode::Vita, inner)?;
+        let values = Vec::<f64>::try_from(values.flatten(0, -1).to_kind(Kind::Double))?;
+        total += vita_metrics::voc_spearman(&format!("validation trajectory {i}"), &values)?;
+    }
+    Ok(total / val.len().max(1) as f64)
+}
+
+/// Runs `vita train`.
+pub fn run(args: Args) -> Result<()> {
+    let device = device_arg(&args.device)?;
+    let mut run: RunConfig = match &args.config {
+        Some(path) => crate::input::read_json(path)?,
+        None => RunConfig::default(),
+    };
+    if let Some(e) = args.epochs {
+        run.train.epochs = e;
+    }
+    if let Some(s) = args.seed {
+        run.train.seed = s;
+        run.init_seed = Some(s);
+    }
+    if let Some(k) = args.sampler {
+        run.train.sampler.kind = match k {
+            SamplerArg::Dissimilarity => SamplerKind::Dissimilarity,
+            SamplerArg::Random => SamplerKind::Random,
+            SamplerArg::Full => SamplerKind::Full,
+        };
+    }
+    let (sequences, dim, data) = load_sequences(&args.stores, true)?;
+    if sequences.is_empty() {
+        bail!("the stores hold no expert trajectories to train on");
+    }
+    run.head.embed_dim = dim;
+    run.train
+        .validate()
+        .map_err(|e| anyhow!("{e} (config field train.{})", field_of(&e)))?;
+    run.inner.validate()?;
+    let val = match &args.val_store {
+        Some(dir) => Some(load_sequences(std::slice::from_ref(dir), false)?.0),
+        None => None,
+    };
+
+    let meta = |epochs_done| CheckpointMeta {
+        vita_version: env!("CARGO_PKG_VERSION").to_string(),
+        method: "vita".to_string(),
+        head: run.head,
+        train: run.train,
+        inner: run.inner,
+        init_seed: run.init_seed.unwrap_or(run.train.seed),
+        epochs_done,
+        data: data.clone(),
+    };
+    let (head, mut optimizer, start_epoch) = if args.resume
+        && args.out.join("config.json").is_file()
+    {
+        let found = read_checkpoint_meta(&args.out)?;
+        let want = meta(found.epochs_done);
+        if found != want {
+            bail!(
+                "{}: the checkpoint was trained with other settings or data; resume with the same flags or use another --out",
+                args.out.display()
+            );
+        }
+        let (head, found) = load_checkpoint(&args.out, device, Kind::Float)?;
+        let mut opt = AdamW::new(run.train.weight_decay);
+        load_optimizer(&args.out, &mut opt, device)?;
+        eprintln!(
+            "resuming {} after epoch {}",
+            args.out.display(),
+            found.epochs_done
+        );
+        (head, opt, found.epochs_done)
+    } else {
+        if args.out.join("config.json").is_file() {
+            bail!("{} already holds a checkpoint; pass --resume to continue it or choose another --out", args.out.display());
+        }
+        let head = ValueHead::new(
+            run.head,
+            device,
+            Kind::Float,
+            run.init_seed.unwrap_or(run.train.seed),
+        )?;
+        (head, AdamW::new(run.train.weight_decay), 0)
+    };
+    if start_epoch >= run.train.epochs {
+        eprintln!(
+            "{}: all {} epochs are done",
+            args.out.display(),
+            run.train.epochs
+        );
+        return Ok(());
+    }
+
+    std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
+    let log_path = args.out.join("train_log.jsonl");
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| log_path.display().to_string())?;
+    let per_epoch = sequences.len().div_ceil(run.train.batch_trajectories);
+    let mut progress = Progress::new(
+        (per_epoch * (run.train.epochs - start_epoch)) as u64,
+        "steps",
+    );
+    let mut log_err = None;
+    let mut write_log = |value: serde_json::Value, log: &mut std::fs::File| {
+        if let Err(e) = writeln!(log, "{value}") {
+            log_err.get_or_insert(e);
+        }
+    };
+    let mut log2 = log
+        .try_clone()
+        .with_context(|| log_path.display().to_string())?;
+    train(
+        &head,
+        &mut optimizer,
+        &sequences,
+        &run.train,
+        start_epoch,
+        |r| {
+            write_log(
+                serde_json::json!({"epoch": r.epoch, "step": r.step, "loss": r.loss, "pred": r.pred,
+                                   "self": r.self_loss, "lr": r.lr, "windows": r.windows}),
+                &mut log,
+            );
+            progress.advance(1, &format!("epoch {} loss {:.4}", r.epoch + 1, r.loss));
+        },
+        |epoch, head, opt| {
+            let mut line = serde_json::json!({"epoch_done": epoch + 1});
+            if let Some(val) = &val {
+                let voc = validation_voc(head, val, &run.inner).map_err(|e| {
+                    vita_ttt::Error::InvalidConfig {
+                        field: "val_store",
+                        reason: format!("{e:#}"),
+                    }
+                })?;
+                eprintln!("epoch {}: validation VOC {voc:.4}", epoch + 1);
+                line["val_voc"] = serde_json::json!(voc);
+            }
+            let _ = writeln!(log2, "{line}");
+            save_checkpoint(&args.out, head, opt, &meta(epoch + 1))
+        },
+    )?;
+    progress.finish();
+    if let Some(e) = log_err {
+        return Err(e).with_context(|| log_path.display().to_string());
+    }
+    eprintln!(
+        "{}: trained {} epochs on {} trajectories",
+        args.out.display(),
+        run.train.epochs,
+        sequences.len()
+    );
+    Ok(())
+}
+
+fn field_of(err: &vita_ttt::Error) -> &'static str {
+    match err {
+        vita_ttt::Error::InvalidConfig { field, .. } => field,
+        _ => "?",
+    }
+}
