@@ -46,6 +46,9 @@ pub struct Args {
     /// Output format.
     #[arg(long, value_enum, default_value = "text")]
     format: ScoreFormat,
+    /// Also draw the value curve (values vs frame, VOC in the title) into this PNG.
+    #[arg(long, value_name = "FILE.png")]
+    plot: Option<PathBuf>,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     device: String,
@@ -217,6 +220,20 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         0.0
     };
+    if let Some(png) = &args.plot {
+        let title = format!(
+            "{input} ({} mode): VOC {voc:.3}",
+            format!("{mode:?}").to_lowercase()
+        );
+        crate::plot::value_curves(
+            png,
+            &title,
+            &[crate::plot::Curve {
+                label: "VITA",
+                values: &values,
+            }],
+        )?;
+    }
     let report = Report {
         vita_version: env!("CARGO_PKG_VERSION"),
         checkpoint: args.checkpoint.display().to_string(),
