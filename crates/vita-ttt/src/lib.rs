@@ -13,6 +13,7 @@
 mod checkpoint;
 mod config;
 mod error;
+mod fast;
 mod inner;
 mod meta;
 mod model;

@@ -25,6 +25,26 @@ impl ValueHead {
     ) -> Result<Tensor> {
         inner.validate()?;
         let (b, t) = self.check_inputs(z, mask)?;
+        let (device, kind) = self.device_kind();
+        if device == tch::Device::Cpu
+            && kind == tch::Kind::Float
+            && matches!(mode, Mode::Vita | Mode::Reset)
+        {
+            return self.score_plain(z, mask, mode, inner);
+        }
+        self.score_tensor(z, mask, mode, inner, b, t)
+    }
+
+    /// The libtorch path of [`ValueHead::score`] (every mode, any device and kind).
+    pub(crate) fn score_tensor(
+        &self,
+        z: &Tensor,
+        mask: &Tensor,
+        mode: Mode,
+        inner: &InnerConfig,
+        b: i64,
+        t: i64,
+    ) -> Result<Tensor> {
         tch::no_grad(|| {
             let kind = self.p_k.kind();
             let z = z.to_kind(kind);
@@ -75,6 +95,65 @@ impl ValueHead {
         })
     }
 
+    /// `vita`/`reset` on the CPU in f32: projections by libtorch, the sequential part in
+    /// plain Rust ([`crate::fast`]), one sequence after another.
+    fn score_plain(
+        &self,
+        z: &Tensor,
+        mask: &Tensor,
+        mode: Mode,
+        inner: &InnerConfig,
+    ) -> Result<Tensor> {
+        let vec =
+            |t: &Tensor| Vec::<f32>::try_from(t.detach().to_kind(tch::Kind::Float).flatten(0, -1));
+        let (k, v, q) = tch::no_grad(|| self.project(&z.to_kind(tch::Kind::Float)));
+        let (b, t) = (k.size()[0], k.size()[1]);
+        let [hw1, hb1, hw2, hb2] = &self.head;
+        let (a_w1, a_b1, a_w2, a_b2) = (
+            vec(&self.adapt.w1)?,
+            vec(&self.adapt.b1)?,
+            vec(&self.adapt.w2)?,
+            vec(&self.adapt.b2)?,
+        );
+        let (h_w1, h_b1, h_w2) = (vec(hw1)?, vec(hb1)?, vec(hw2)?);
+        let c = self.config();
+        let params = crate::fast::Params {
+            a_w1: &a_w1,
+            a_b1: &a_b1,
+            a_w2: &a_w2,
+            a_b2: &a_b2,
+            h_w1: &h_w1,
+            h_b1: &h_b1,
+            h_w2: &h_w2,
+            h_b2: hb2.double_value(&[0]) as f32,
+            d: c.adapt_dim,
+            h: c.adapt_hidden,
+            hh: c.head_hidden,
+            reduction: c.self_loss,
+        };
+        let (k, v, q) = (vec(&k)?, vec(&v)?, vec(&q)?);
+        let mask = Vec::<f32>::try_from(mask.to_kind(tch::Kind::Float).flatten(0, -1))?;
+        let (t, per) = (t as usize, t as usize * c.adapt_dim);
+        let mut values = Vec::with_capacity(b as usize * t);
+        for s in 0..b as usize {
+            let valid = mask[s * t..(s + 1) * t]
+                .iter()
+                .take_while(|&&m| m > 0.0)
+                .count();
+            let rows = s * per..(s + 1) * per;
+            values.extend(crate::fast::score_sequence(
+                &params,
+                &k[rows.clone()],
+                &v[rows.clone()],
+                &q[rows],
+                valid,
+                mode,
+                inner,
+            ));
+        }
+        Ok(Tensor::from_slice(&values).view([b, t as i64]))
+    }
+
     /// Checks `z: [B, T, 2D]` and `mask: [B, T]`; returns (B, T).
     pub(crate) fn check_inputs(&self, z: &Tensor, mask: &Tensor) -> Result<(i64, i64)> {
         let two_d = 2 * self.config().embed_dim as i64;
@@ -94,5 +173,43 @@ impl ValueHead {
             });
         }
         Ok((size[0], size[1]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use tch::{Device, Kind, Tensor};
+
+    use crate::{HeadConfig, InnerConfig, Mode, ValueHead};
+
+    #[test]
+    fn plain_rust_path_equals_the_libtorch_path() {
+        let head = ValueHead::new(
+            HeadConfig {
+                embed_dim: 16,
+                ..Default::default()
+            },
+            Device::Cpu,
+            Kind::Float,
+            3,
+        )
+        .unwrap();
+        let z = Tensor::randn([3, 20, 32], (Kind::Float, Device::Cpu)) * 0.2;
+        let mask = Tensor::arange(20, (Kind::Int64, Device::Cpu))
+            .lt(15)
+            .to_kind(Kind::Float)
+            .unsqueeze(0)
+            .repeat([3, 1]);
+        for mode in [Mode::Vita, Mode::Reset] {
+            let inner = InnerConfig {
+                lr: 0.2,
+                steps: 2,
+                window: 8,
+            };
+            let plain = head.score_plain(&z, &mask, mode, &inner).unwrap();
+            let tensor = head.score_tensor(&z, &mask, mode, &inner, 3, 20).unwrap();
+            let diff = (plain - tensor).abs().max().double_value(&[]);
+            assert!(diff < 1e-5, "{mode:?}: {diff}");
+        }
     }
 }
