@@ -498,6 +498,30 @@ fn train_then_score_and_bad_features() {
     ]));
     assert!(String::from_utf8_lossy(&out.stdout).starts_with("frame,value\n0,"));
 
+    // Frames encoded on the fly equal the stored features' scores.
+    let folder = root.join(id).join("images0");
+    let out = ok(vita(&[
+        "score",
+        "--checkpoint",
+        s(&ckpt),
+        "--frames",
+        s(&folder),
+        "--task",
+        "put object 1 in the bowl",
+        "--encoder",
+        s(&encoder),
+        "--format",
+        "json",
+    ]));
+    let on_the_fly: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let close = on_the_fly["values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(values)
+        .all(|(a, b)| (a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-5);
+    assert!(close, "{on_the_fly} vs {report}");
+
     // Features files: right, wrong width, NaN, empty.
     let feats = |name: &str, t: i64, d: i64, fill: f32| {
         let path = dir.path().join(name);

@@ -25,6 +25,8 @@ pub use format::{
     ErrorRecord, ManifestEntry, ShardSpec, SourceSpec, StoreMeta, STORE_SCHEMA_VERSION,
 };
 pub use shard::TrajectoryFeatures;
-pub use sources::{list_trajectories, select_frames, FrameSource, Listed, TrajectorySource};
+pub use sources::{
+    image_files, list_trajectories, select_frames, FrameSource, Listed, TrajectorySource,
+};
 pub use store::{merge_stores, CheckReport, Store};
 pub use writer::{FlushPolicy, StoreWriter, WriteSummary};

@@ -344,8 +344,8 @@ pub fn list_manifest(spec: &SourceSpec) -> Result<Vec<Listed>> {
     Ok(out)
 }
 
-/// The image files of a folder in natural order (`frame2` before `frame10`).
-fn image_files(folder: &Path) -> Result<Vec<PathBuf>> {
+/// The `.jpg`/`.jpeg`/`.png` files of a folder in natural order (`frame2` before `frame10`).
+pub fn image_files(folder: &Path) -> Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = read_dir_sorted(folder)?
         .into_iter()
         .filter(|p| {

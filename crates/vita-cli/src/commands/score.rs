@@ -111,19 +111,7 @@ fn features(args: &Args) -> Result<(Vec<f32>, Vec<f32>, String)> {
     }
     if let (Some(frames), Some(task), Some(enc)) = (&args.frames, &args.task, &args.encoder) {
         let encoder = vita_encoder::Encoder::load(enc, device_arg(&args.device)?)?;
-        let mut files: Vec<PathBuf> = std::fs::read_dir(frames)
-            .with_context(|| frames.display().to_string())?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                let ext = p
-                    .extension()
-                    .and_then(|e| e.to_str())
-                    .unwrap_or("")
-                    .to_ascii_lowercase();
-                matches!(ext.as_str(), "jpg" | "jpeg" | "png")
-            })
-            .collect();
-        files.sort_by_key(|p| natural_key(p));
+        let files = vita_store::image_files(frames)?;
         if files.is_empty() {
             bail!("{}: no .jpg/.jpeg/.png frames", frames.display());
         }
@@ -133,17 +121,6 @@ fn features(args: &Args) -> Result<(Vec<f32>, Vec<f32>, String)> {
         return Ok((image, text, frames.display().to_string()));
     }
     bail!("give --features FILE, --store DIR --id ID, or --frames DIR --task TEXT --encoder DIR")
-}
-
-/// A natural sort key for frame files: the number in the name, then the name.
-fn natural_key(p: &Path) -> (u64, String) {
-    let name = p
-        .file_name()
-        .and_then(|n| n.to_str())
-        .unwrap_or("")
-        .to_string();
-    let digits: String = name.chars().filter(|c| c.is_ascii_digit()).collect();
-    (digits.parse().unwrap_or(u64::MAX), name)
 }
 
 fn read_features(path: &Path) -> Result<(Vec<f32>, Vec<f32>, String)> {
