@@ -33,6 +33,8 @@ enum Command {
     Train(Box<commands::train::Args>),
     /// Per-frame values of one trajectory from a checkpoint.
     Score(Box<commands::score::Args>),
+    /// Write the procedural benchmark world (BridgeData V2 layout) for the offline demo.
+    Synth(commands::synth::Args),
     /// Check or merge feature stores.
     #[command(subcommand)]
     Store(StoreCommand),
@@ -71,6 +73,7 @@ fn main() -> ExitCode {
         Command::Metrics(MetricsCommand::Iqm(args)) => commands::metrics_iqm::run(args),
         Command::Encode(args) => commands::encode::run(*args),
         Command::Train(args) => commands::train::run(*args),
+        Command::Synth(args) => commands::synth::run(args),
         Command::Score(args) => commands::score::run(*args),
         Command::Store(StoreCommand::Check(args)) => commands::store_check::run(args),
         Command::Store(StoreCommand::Merge(args)) => commands::store_merge::run(args),

@@ -552,3 +552,67 @@ fn train_then_score_and_bad_features() {
         );
     }
 }
+
+#[test]
+fn the_synthetic_world_goes_through_the_bridge_reader() {
+    let encoder = common::encoder_dir("tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let world = dir.path().join("world");
+    ok(vita(&[
+        "synth",
+        "--out",
+        s(&world),
+        "--train",
+        "4",
+        "--eval",
+        "2",
+        "--seed",
+        "1",
+    ]));
+    let again = ok(vita(&[
+        "synth",
+        "--out",
+        s(&world),
+        "--train",
+        "4",
+        "--eval",
+        "2",
+        "--seed",
+        "1",
+    ]));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already holds"));
+    let store = dir.path().join("store");
+    ok(vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&world),
+        "--out",
+        s(&store),
+        "--strict",
+    ]));
+    let opened = Store::open(&store).unwrap();
+    let report = opened.check().unwrap();
+    assert_eq!(report.trajectories, 4 + 6 * 2);
+    let mut want = vita_synth_datasets();
+    want.sort();
+    assert_eq!(report.datasets, want);
+    for e in opened.entries() {
+        assert_eq!(e.expert, !e.dataset.starts_with("scripted"), "{}", e.id);
+    }
+}
+
+fn vita_synth_datasets() -> Vec<String> {
+    [
+        "synth_train",
+        "synth_test_id",
+        "synth_env_shift",
+        "synth_new_tasks",
+        "synth_embodiment",
+        "synth_both_shifts",
+        "scripted_synth_pnp",
+    ]
+    .map(String::from)
+    .to_vec()
+}

@@ -7,6 +7,7 @@ pub mod metrics_voc;
 pub mod score;
 pub mod store_check;
 pub mod store_merge;
+pub mod synth;
 pub mod train;
 
 use anyhow::{bail, Result};

@@ -1,0 +1,314 @@
+//! A procedural benchmark world for VITA, shipped as code: an arm (links, gripper) moving
+//! objects on a table, with a language task per trajectory, camera noise and distractors,
+//! rendered in pure Rust and written in the BridgeData V2 raw layout
+//! (`<dataset>/raw/traj_group0/traj<i>/images0/im_<t>.jpg` + `lang.txt`) so that it goes
+//! through the same reader as real data. Deterministic for a seed.
+//!
+//! The splits mirror the paper's evaluation (sec. 4.3, Table 1): `synth_train`
+//! (pick-and-place, one arm, four scenes), `synth_test_id` (the same distribution, other
+//! seeds), `synth_env_shift` (new backgrounds and layouts), `synth_new_tasks` (sweeping,
+//! stacking, closing a drawer), `synth_embodiment` (another arm and viewpoint),
+//! `synth_both_shifts` (both), and `scripted_synth_pnp` (a randomized controller in the
+//! training world, for BinVOC; its folder name marks it scripted for the reader).
+
+mod canvas;
+mod world;
+
+use std::path::{Path, PathBuf};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use world::{episode, Behaviour, TaskKind, ARMS, SCENES};
+
+/// What can go wrong writing the world.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A file could not be written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// The output folder holds a world made with other settings.
+    #[error("{}: holds a synthetic world made with other settings (see its synth.json); use another --out", path.display())]
+    Mismatch {
+        /// The folder.
+        path: PathBuf,
+    },
+    /// A setting out of range.
+    #[error("invalid {field}: {reason}")]
+    InvalidConfig {
+        /// The field.
+        field: &'static str,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// `Result` with this crate's [`Error`].
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// The world's size and seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SynthConfig {
+    /// Seed of everything.
+    pub seed: u64,
+    /// Trajectories of the training split.
+    pub train_trajectories: usize,
+    /// Trajectories of every held-out split.
+    pub eval_trajectories: usize,
+    /// Fewest frames per trajectory.
+    pub min_frames: usize,
+    /// Most frames per trajectory.
+    pub max_frames: usize,
+    /// Frame width in pixels (the height is 3/4 of it).
+    pub width: usize,
+    /// Camera noise amplitude (0-255 levels).
+    pub noise: i16,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        SynthConfig {
+            seed: 0,
+            train_trajectories: 200,
+            eval_trajectories: 40,
+            min_frames: 12,
+            max_frames: 24,
+            width: 128,
+            noise: 6,
+        }
+    }
+}
+
+/// One split: its dataset folder, tasks, scenes, arm and controller.
+struct Split {
+    dataset: &'static str,
+    kinds: &'static [TaskKind],
+    scenes: &'static [usize],
+    arm: usize,
+    behaviour: Behaviour,
+    train: bool,
+}
+
+const SPLITS: [Split; 7] = [
+    Split {
+        dataset: "synth_train",
+        kinds: &[TaskKind::PickPlace],
+        scenes: &[0, 1, 2, 3],
+        arm: 0,
+        behaviour: Behaviour::Expert,
+        train: true,
+    },
+    Split {
+        dataset: "synth_test_id",
+        kinds: &[TaskKind::PickPlace],
+        scenes: &[0, 1, 2, 3],
+        arm: 0,
+        behaviour: Behaviour::Expert,
+        train: false,
+    },
+    Split {
+        dataset: "synth_env_shift",
+        kinds: &[TaskKind::PickPlace],
+        scenes: &[4, 5],
+        arm: 0,
+        behaviour: Behaviour::Expert,
+        train: false,
+    },
+    Split {
+        dataset: "synth_new_tasks",
+        kinds: &[TaskKind::Sweep, TaskKind::Stack, TaskKind::Drawer],
+        scenes: &[0, 1, 2, 3],
+        arm: 0,
+        behaviour: Behaviour::Expert,
+        train: false,
+    },
+    Split {
+        dataset: "synth_embodiment",
+        kinds: &[TaskKind::PickPlace],
+        scenes: &[0, 1, 2, 3],
+        arm: 1,
+        behaviour: Behaviour::Expert,
+        train: false,
+    },
+    Split {
+        dataset: "synth_both_shifts",
+        kinds: &[TaskKind::PickPlace, TaskKind::Stack],
+        scenes: &[4, 5],
+        arm: 1,
+        behaviour: Behaviour::Expert,
+        train: false,
+    },
+    Split {
+        dataset: "scripted_synth_pnp",
+        kinds: &[TaskKind::PickPlace],
+        scenes: &[0, 1, 2, 3],
+        arm: 0,
+        behaviour: Behaviour::Scripted,
+        train: false,
+    },
+];
+
+/// The dataset folder names, in order.
+pub fn datasets() -> Vec<&'static str> {
+    SPLITS.iter().map(|s| s.dataset).collect()
+}
+
+/// What [`generate`] wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Summary {
+    /// Trajectories written (0 when the folder already held this world).
+    pub trajectories: usize,
+    /// Frames written.
+    pub frames: usize,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes the world into `out`: built in a temporary folder beside it and renamed, so `out`
+/// is complete or absent. If `out` already holds the same world (its `synth.json` matches),
+/// nothing is done; another world there is an error. `synth.json` records the config, seed
+/// and vita version.
+pub fn generate(
+    out: &Path,
+    config: &SynthConfig,
+    mut on_trajectory: impl FnMut(usize, usize),
+) -> Result<Summary> {
+    if config.min_frames < 2 || config.max_frames < config.min_frames {
+        return Err(Error::InvalidConfig {
+            field: "frames",
+            reason: "need 2 <= min_frames <= max_frames".into(),
+        });
+    }
+    if config.width < 32 {
+        return Err(Error::InvalidConfig {
+            field: "width",
+            reason: "at least 32 pixels".into(),
+        });
+    }
+    let record = serde_json::json!({"vita_version": env!("CARGO_PKG_VERSION"), "config": config, "datasets": datasets()});
+    let marker = out.join("synth.json");
+    if marker.is_file() {
+        let text = std::fs::read_to_string(&marker).map_err(io(&marker))?;
+        let found: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+        if found == record {
+            return Ok(Summary {
+                trajectories: 0,
+                frames: 0,
+            });
+        }
+        return Err(Error::Mismatch {
+            path: out.to_path_buf(),
+        });
+    }
+    if out.exists() {
+        return Err(Error::Mismatch {
+            path: out.to_path_buf(),
+        });
+    }
+    let parent = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(io(parent))?;
+    let name = out.file_name().and_then(|n| n.to_str()).unwrap_or("synth");
+    let tmp = parent.join(format!(".tmp-{}-{name}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
+    }
+    let result = write_world(&tmp, config, &mut on_trajectory).and_then(|summary| {
+        let text = serde_json::to_string_pretty(&record).expect("serializes") + "\n";
+        std::fs::write(tmp.join("synth.json"), text).map_err(io(&tmp))?;
+        std::fs::rename(&tmp, out).map_err(io(out))?;
+        Ok(summary)
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+/// An RGB frame as a quality-90 JPEG (libjpeg-turbo, fastest settings).
+fn encode_jpeg(rgb: &[u8], w: usize, h: usize) -> std::io::Result<Vec<u8>> {
+    let mut c = mozjpeg::Compress::new(mozjpeg::ColorSpace::JCS_RGB);
+    c.set_fastest_defaults();
+    c.set_size(w, h);
+    c.set_quality(90.0);
+    let mut started = c.start_compress(Vec::with_capacity(8 * 1024))?;
+    started.write_scanlines(rgb)?;
+    started.finish()
+}
+
+fn write_world(
+    root: &Path,
+    config: &SynthConfig,
+    on_trajectory: &mut impl FnMut(usize, usize),
+) -> Result<Summary> {
+    let (w, h) = (config.width, config.width * 3 / 4);
+    let total: usize = SPLITS
+        .iter()
+        .map(|s| {
+            if s.train {
+                config.train_trajectories
+            } else {
+                config.eval_trajectories
+            }
+        })
+        .sum();
+    let (mut done, mut frames) = (0, 0);
+    for (k, split) in SPLITS.iter().enumerate() {
+        let n = if split.train {
+            config.train_trajectories
+        } else {
+            config.eval_trajectories
+        };
+        for i in 0..n {
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                config.seed ^ ((k as u64) << 40) ^ (i as u64).wrapping_mul(0x9E37_79B9),
+            );
+            let kind = split.kinds[rng.random_range(0..split.kinds.len())];
+            let scene = &SCENES[split.scenes[rng.random_range(0..split.scenes.len())]];
+            let len = rng.random_range(config.min_frames..=config.max_frames);
+            let ep = episode(
+                &mut rng,
+                scene,
+                &ARMS[split.arm],
+                kind,
+                split.behaviour,
+                len,
+                (w, h),
+                config.noise,
+            );
+            let dir = root
+                .join(split.dataset)
+                .join("raw/traj_group0")
+                .join(format!("traj{i}"));
+            let images = dir.join("images0");
+            std::fs::create_dir_all(&images).map_err(io(&images))?;
+            std::fs::write(dir.join("lang.txt"), format!("{}\n", ep.task)).map_err(io(&dir))?;
+            for (t, rgb) in ep.frames.iter().enumerate() {
+                let path = images.join(format!("im_{t}.jpg"));
+                let bytes = encode_jpeg(rgb, w, h).map_err(io(&path))?;
+                std::fs::write(&path, bytes).map_err(io(&path))?;
+            }
+            frames += ep.frames.len();
+            done += 1;
+            on_trajectory(done, total);
+        }
+    }
+    Ok(Summary {
+        trajectories: done,
+        frames,
+    })
+}

@@ -1,0 +1,72 @@
+//! The synthetic world: layout, determinism, caching.
+
+use std::path::Path;
+
+use vita_synth::{datasets, generate, SynthConfig};
+
+fn small(seed: u64) -> SynthConfig {
+    SynthConfig {
+        seed,
+        train_trajectories: 6,
+        eval_trajectories: 3,
+        ..Default::default()
+    }
+}
+
+fn files(root: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((
+                    p.strip_prefix(root).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn writes_the_bridge_layout_deterministically() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let summary = generate(&a, &small(4), |_, _| ()).unwrap();
+    assert_eq!(summary.trajectories, 6 + 3 * 6);
+    generate(&b, &small(4), |_, _| ()).unwrap();
+    let (fa, fb) = (files(&a), files(&b));
+    assert_eq!(fa, fb, "same seed, same bytes");
+    for d in datasets() {
+        let traj = a.join(d).join("raw/traj_group0/traj0");
+        let task = std::fs::read_to_string(traj.join("lang.txt")).unwrap();
+        assert!(!task.trim().is_empty());
+        let frames = std::fs::read_dir(traj.join("images0")).unwrap().count();
+        assert!((12..=24).contains(&frames), "{d}: {frames} frames");
+        let first = image::open(traj.join("images0/im_0.jpg")).unwrap();
+        assert_eq!((first.width(), first.height()), (128, 96));
+    }
+    let other = dir.path().join("c");
+    generate(&other, &small(5), |_, _| ()).unwrap();
+    assert_ne!(files(&other), fa, "another seed, another world");
+}
+
+#[test]
+fn an_existing_world_is_reused_and_a_different_one_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("w");
+    generate(&out, &small(1), |_, _| ()).unwrap();
+    assert_eq!(
+        generate(&out, &small(1), |_, _| ()).unwrap().trajectories,
+        0
+    );
+    let err = generate(&out, &small(2), |_, _| ())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("other settings"), "{err}");
+}
