@@ -8,6 +8,12 @@
 //!   `R_t = 1 − ½ ‖(αP + (1 − α)I)(img_t − g)‖²`, α = 0.5 ([`VlmRmConfig`]).
 //!
 //! Plain slices in, one value per frame out.
+//!
+//! The learned ones, CLIP-FT and CLIP-GRU, are in [`learned`] (feature `learned`, on by
+//! default; it brings libtorch).
+
+#[cfg(feature = "learned")]
+pub mod learned;
 
 use serde::{Deserialize, Serialize};
 

@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use tch::{Device, Kind, Tensor};
+use tch::{nn, Device, Kind, Tensor};
 
 use crate::config::{HeadConfig, InnerConfig};
 use crate::error::{Error, Result};
@@ -59,10 +59,23 @@ pub fn save_checkpoint(
     optimizer: &AdamW,
     meta: &CheckpointMeta,
 ) -> Result<()> {
+    save_variables(dir, head.var_store(), optimizer, meta)
+}
+
+/// Writes any model's variables (`model.safetensors`, f32, sorted by name), the optimizer's
+/// state (`optimizer.safetensors`) and `meta` (`config.json`, last) into `dir`, each through
+/// a temporary file and a rename. The format of every checkpoint of the project (VITA and
+/// the learned baselines).
+pub fn save_variables(
+    dir: &Path,
+    vars: &nn::VarStore,
+    optimizer: &AdamW,
+    meta: &impl Serialize,
+) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
     // The model in f32 whatever kind it trains in.
-    let vars = head.var_store().variables();
     let mut named: Vec<(String, Tensor)> = vars
+        .variables()
         .into_iter()
         .map(|(n, t)| (n, t.to_kind(Kind::Float).to_device(Device::Cpu)))
         .collect();
@@ -85,8 +98,9 @@ pub fn save_checkpoint(
     rename(dir, "config.json")
 }
 
-/// Reads a checkpoint's `config.json`.
-pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta> {
+/// The `method` field of a checkpoint's `config.json` (`vita`, `clip-ft`, `clip-gru`), to
+/// know which loader reads it.
+pub fn read_method(dir: &Path) -> Result<String> {
     let path = dir.join("config.json");
     let text = std::fs::read_to_string(&path).map_err(|e| {
         io_err(
@@ -94,6 +108,24 @@ pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta> {
             format!("{e}; a checkpoint folder is made by `vita train --out DIR`"),
         )
     })?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| io_err(&path, e))?;
+    value["method"]
+        .as_str()
+        .map(str::to_string)
+        .ok_or_else(|| io_err(&path, "no string field 'method'"))
+}
+
+/// Reads a VITA checkpoint's `config.json` (another method's is an error naming it).
+pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta> {
+    let method = read_method(dir)?;
+    let path = dir.join("config.json");
+    if method != "vita" {
+        return Err(io_err(
+            &path,
+            format!("a '{method}' checkpoint, not a VITA one (vita-baselines loads it)"),
+        ));
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
     serde_json::from_str(&text).map_err(|e| io_err(&path, e))
 }
 
@@ -106,14 +138,26 @@ pub fn load_checkpoint(
 ) -> Result<(ValueHead, CheckpointMeta)> {
     let meta = read_checkpoint_meta(dir)?;
     let mut head = ValueHead::new(meta.head, device, kind, meta.init_seed)?;
+    load_variables(dir, head.var_store_mut(), device, kind)?;
+    Ok((head, meta))
+}
+
+/// Copies `model.safetensors` of `dir` into `vars` (on `device`, in `kind`); a missing,
+/// unknown or mis-shaped tensor is an error naming it.
+pub fn load_variables(
+    dir: &Path,
+    vars: &mut nn::VarStore,
+    device: Device,
+    kind: Kind,
+) -> Result<()> {
     let path = dir.join("model.safetensors");
     let tensors = Tensor::read_safetensors(&path).map_err(|e| io_err(&path, e))?;
-    let vars = head.var_store_mut().variables();
+    let vars = vars.variables();
     if tensors.len() != vars.len() {
         return Err(io_err(
             &path,
             format!(
-                "{} tensors, the config's head has {}",
+                "{} tensors, the config's model has {}",
                 tensors.len(),
                 vars.len()
             ),
@@ -129,7 +173,7 @@ pub fn load_checkpoint(
                 return Err(io_err(
                     &path,
                     format!(
-                        "tensor '{name}' is {:?}, config.json's head needs {:?}",
+                        "tensor '{name}' is {:?}, config.json's model needs {:?}",
                         t.size(),
                         var.size()
                     ),
@@ -138,8 +182,7 @@ pub fn load_checkpoint(
             var.copy_(&t.to_kind(kind).to_device(device));
         }
         Ok(())
-    })?;
-    Ok((head, meta))
+    })
 }
 
 /// Restores the optimizer state saved beside the model.

@@ -22,11 +22,12 @@ mod score;
 mod train;
 
 pub use checkpoint::{
-    load_checkpoint, load_optimizer, read_checkpoint_meta, save_checkpoint, CheckpointMeta,
+    load_checkpoint, load_optimizer, load_variables, read_checkpoint_meta, read_method,
+    save_checkpoint, save_variables, CheckpointMeta,
 };
 pub use config::{HeadConfig, InnerConfig, Mode, SelfLossReduction};
 pub use error::{Error, Result};
 pub use meta::MetaLoss;
 pub use model::{FastWeights, ValueHead};
 pub use optim::AdamW;
-pub use train::{scheduled_lr, train, Sequence, StepReport, TrainConfig};
+pub use train::{scheduled_lr, train, Objective, Sequence, StepReport, TrainConfig, WindowBatch};

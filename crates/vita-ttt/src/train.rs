@@ -5,12 +5,51 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use tch::{Device, Kind, Tensor};
+use tch::{nn, Device, Kind, Tensor};
 use vita_sampling::{select_windows, SamplerConfig};
 
 use crate::error::{Error, Result};
+use crate::meta::MetaLoss;
 use crate::model::ValueHead;
 use crate::optim::AdamW;
+
+/// A model the outer loop can train on batches of windows: the VITA head, or a learned
+/// baseline (vita-baselines' CLIP-FT and CLIP-GRU) trained on the same windows.
+pub trait Objective {
+    /// The trainable variables.
+    fn var_store(&self) -> &nn::VarStore;
+    /// Device and float kind of the parameters (batches are built there).
+    fn device_kind(&self) -> (Device, Kind);
+    /// The encoder embedding width `D` (the joint input is `2D` wide).
+    fn embed_dim(&self) -> usize;
+    /// The loss of one batch of windows, differentiable w.r.t. the variables.
+    fn window_loss(&self, batch: &WindowBatch, config: &TrainConfig) -> Result<MetaLoss>;
+}
+
+impl Objective for ValueHead {
+    fn var_store(&self) -> &nn::VarStore {
+        ValueHead::var_store(self)
+    }
+
+    fn device_kind(&self) -> (Device, Kind) {
+        ValueHead::device_kind(self)
+    }
+
+    fn embed_dim(&self) -> usize {
+        self.config().embed_dim
+    }
+
+    fn window_loss(&self, batch: &WindowBatch, config: &TrainConfig) -> Result<MetaLoss> {
+        self.meta_loss(
+            &batch.z,
+            &batch.mask,
+            &batch.labels,
+            config.inner_lr,
+            config.inner_steps,
+            config.self_weight,
+        )
+    }
+}
 
 /// Meta-training settings; the defaults are the paper's (appendix D).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -143,17 +182,18 @@ pub fn scheduled_lr(base: f64, step: usize, total: usize, warmup_frac: f64) -> f
     base * 0.5 * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos())
 }
 
-/// Meta-trains `head` on `train` for the epochs `start_epoch..config.epochs`, calling
-/// `on_step` after every optimizer step and `on_epoch` after every epoch (which may save a
-/// checkpoint with the optimizer's state). Deterministic for `config.seed` on the CPU.
-pub fn train(
-    head: &ValueHead,
+/// Trains `head` (the VITA head, meta-training; or any [`Objective`]) on `train` for the
+/// epochs `start_epoch..config.epochs`, calling `on_step` after every optimizer step and
+/// `on_epoch` after every epoch (which may save a checkpoint with the optimizer's state).
+/// Deterministic for `config.seed` on the CPU.
+pub fn train<M: Objective>(
+    head: &M,
     optimizer: &mut AdamW,
     train: &[Sequence],
     config: &TrainConfig,
     start_epoch: usize,
     mut on_step: impl FnMut(&StepReport),
-    mut on_epoch: impl FnMut(usize, &ValueHead, &AdamW) -> Result<()>,
+    mut on_epoch: impl FnMut(usize, &M, &AdamW) -> Result<()>,
 ) -> Result<()> {
     config.validate()?;
     let seed = config.seed;
@@ -163,7 +203,7 @@ pub fn train(
             reason: "no training trajectories".into(),
         });
     }
-    let two_d = 2 * head.config().embed_dim;
+    let two_d = 2 * head.embed_dim();
     let per_epoch = train.len().div_ceil(config.batch_trajectories);
     let total_steps = per_epoch * config.epochs;
     for epoch in start_epoch..config.epochs {
@@ -174,14 +214,7 @@ pub fn train(
         for (b, chunk) in order.chunks(config.batch_trajectories).enumerate() {
             let step = epoch * per_epoch + b + 1;
             let batch = window_batch(train, chunk, config, two_d, seed, epoch, head.device_kind())?;
-            let out = head.meta_loss(
-                &batch.z,
-                &batch.mask,
-                &batch.labels,
-                config.inner_lr,
-                config.inner_steps,
-                config.self_weight,
-            )?;
+            let out = head.window_loss(&batch, config)?;
             let lr = scheduled_lr(config.lr, step, total_steps, config.warmup_frac);
             optimizer.step(head.var_store(), &out.loss, lr)?;
             on_step(&StepReport {
@@ -200,11 +233,17 @@ pub fn train(
     Ok(())
 }
 
-struct WindowBatch {
-    z: Tensor,
-    mask: Tensor,
-    labels: Tensor,
-    windows: usize,
+/// A mini-batch of training windows.
+#[derive(Debug)]
+pub struct WindowBatch {
+    /// Joint features `[N, w_tr, 2D]` (zeros on padding).
+    pub z: Tensor,
+    /// `[N, w_tr]`: 1 on frames, 0 on padding (a trajectory shorter than `w_tr`).
+    pub mask: Tensor,
+    /// `[N, w_tr]`: progress `y_t = t / T` of each frame in its whole trajectory.
+    pub labels: Tensor,
+    /// `N`.
+    pub windows: usize,
 }
 
 /// The windows of a batch of trajectories as `[N, w_tr, 2D]` with masks and progress labels

@@ -1,0 +1,359 @@
+//! The learned baselines (SPEC "Baselines"; paper appendix G), trained on the same windows,
+//! sampler, optimizer and schedule as VITA through [`vita_ttt::train`]:
+//!
+//! - CLIP-FT: frozen `z_t` → Linear(2D, 8·d) → GELU → Linear(8·d, h) → GELU → Linear(h, 1)
+//!   → sigmoid, per frame (no memory, no adaptation), MSE on `y_t`, trained for
+//!   [`LearnedMethod::step_factor`] = 10 times VITA's optimizer steps.
+//! - CLIP-GRU: Linear(2D, d) → a one-layer GRU (hidden 64) over time → VITA's regression
+//!   head (Linear(64, h) → GELU → Linear(h, 1) → sigmoid), MSE on `y_t` over the windows;
+//!   scored over the whole trajectory from a zero hidden state.
+//!
+//! Checkpoints have VITA's layout (`model.safetensors`, `optimizer.safetensors`,
+//! `config.json` with `method` = `clip-ft` | `clip-gru`).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+use vita_ttt::{AdamW, Error, MetaLoss, Objective, Result, TrainConfig, WindowBatch};
+
+/// Which learned baseline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LearnedMethod {
+    /// Per-frame MLP on the frozen joint embedding.
+    #[serde(rename = "clip-ft")]
+    ClipFt,
+    /// Projection, GRU over time, VITA's head.
+    #[serde(rename = "clip-gru")]
+    ClipGru,
+}
+
+impl LearnedMethod {
+    /// The name in `config.json` and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            LearnedMethod::ClipFt => "clip-ft",
+            LearnedMethod::ClipGru => "clip-gru",
+        }
+    }
+
+    /// Parses [`LearnedMethod::name`].
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "clip-ft" => Some(LearnedMethod::ClipFt),
+            "clip-gru" => Some(LearnedMethod::ClipGru),
+            _ => None,
+        }
+    }
+
+    /// Optimizer steps relative to VITA's for the same data (SPEC: CLIP-FT gets 10×).
+    pub fn step_factor(self) -> usize {
+        match self {
+            LearnedMethod::ClipFt => 10,
+            LearnedMethod::ClipGru => 1,
+        }
+    }
+}
+
+/// Widths of a learned baseline; the defaults are SPEC's (d = 64, h = 64, GRU hidden 64).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnedConfig {
+    /// Encoder embedding width `D` (the input is `2D` wide).
+    pub embed_dim: usize,
+    /// `d`: CLIP-FT's first layer is `8·d` wide; CLIP-GRU projects to `d`.
+    pub adapt_dim: usize,
+    /// `h`: hidden width of the regression head.
+    pub head_hidden: usize,
+    /// CLIP-GRU's hidden state (64).
+    pub gru_hidden: usize,
+}
+
+impl Default for LearnedConfig {
+    fn default() -> Self {
+        LearnedConfig {
+            embed_dim: 512,
+            adapt_dim: 64,
+            head_hidden: 64,
+            gru_hidden: 64,
+        }
+    }
+}
+
+/// A CLIP-FT or CLIP-GRU model. Tensor names (weights `[out, in]` like `torch.nn.Linear`;
+/// the GRU's like `torch.nn.GRU`, gates in the order r, z, n):
+/// CLIP-FT `l1.weight, l1.bias, l2.weight, l2.bias, l3.weight, l3.bias`;
+/// CLIP-GRU `proj.weight, proj.bias, gru.weight_ih, gru.weight_hh, gru.bias_ih, gru.bias_hh,
+/// head.w1, head.b1, head.w2, head.b2`.
+#[derive(Debug)]
+pub struct LearnedModel {
+    vs: nn::VarStore,
+    method: LearnedMethod,
+    config: LearnedConfig,
+    params: Vec<Tensor>,
+}
+
+impl LearnedModel {
+    /// A freshly initialized model: every tensor U(−1/√fan_in, 1/√fan_in) as torch's
+    /// defaults (the GRU's fan_in is its hidden width), drawn from a ChaCha8 stream of `seed`.
+    pub fn new(
+        method: LearnedMethod,
+        config: LearnedConfig,
+        device: Device,
+        kind: Kind,
+        seed: u64,
+    ) -> Result<Self> {
+        use rand::{Rng, SeedableRng};
+        for (field, v) in [
+            ("embed_dim", config.embed_dim),
+            ("adapt_dim", config.adapt_dim),
+            ("head_hidden", config.head_hidden),
+            ("gru_hidden", config.gru_hidden),
+        ] {
+            if v == 0 {
+                return Err(Error::InvalidConfig {
+                    field,
+                    reason: "must be at least 1".into(),
+                });
+            }
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let (two_d, d, h, g) = (
+            2 * config.embed_dim as i64,
+            config.adapt_dim as i64,
+            config.head_hidden as i64,
+            config.gru_hidden as i64,
+        );
+        let mut var = |name: &str, shape: &[i64], fan_in: i64| -> Tensor {
+            let bound = 1.0 / (fan_in as f64).sqrt();
+            let n: i64 = shape.iter().product();
+            let values: Vec<f32> = (0..n)
+                .map(|_| rng.random_range(-bound..bound) as f32)
+                .collect();
+            let (module, leaf) = name.split_once('.').expect("names are module.leaf");
+            root.sub(module)
+                .var_copy(leaf, &Tensor::from_slice(&values).view(shape))
+        };
+        let params = match method {
+            LearnedMethod::ClipFt => vec![
+                var("l1.weight", &[8 * d, two_d], two_d),
+                var("l1.bias", &[8 * d], two_d),
+                var("l2.weight", &[h, 8 * d], 8 * d),
+                var("l2.bias", &[h], 8 * d),
+                var("l3.weight", &[1, h], h),
+                var("l3.bias", &[1], h),
+            ],
+            LearnedMethod::ClipGru => vec![
+                var("proj.weight", &[d, two_d], two_d),
+                var("proj.bias", &[d], two_d),
+                var("gru.weight_ih", &[3 * g, d], g),
+                var("gru.weight_hh", &[3 * g, g], g),
+                var("gru.bias_ih", &[3 * g], g),
+                var("gru.bias_hh", &[3 * g], g),
+                var("head.w1", &[h, g], g),
+                var("head.b1", &[h], g),
+                var("head.w2", &[1, h], h),
+                var("head.b2", &[1], h),
+            ],
+        };
+        if kind == Kind::Double {
+            vs.double();
+        }
+        Ok(LearnedModel {
+            vs,
+            method,
+            config,
+            params,
+        })
+    }
+
+    /// Which baseline.
+    pub fn method(&self) -> LearnedMethod {
+        self.method
+    }
+
+    /// The widths.
+    pub fn config(&self) -> &LearnedConfig {
+        &self.config
+    }
+
+    /// The variables (names as documented on the type).
+    pub fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+
+    /// Mutable variables (loading a checkpoint).
+    pub fn var_store_mut(&mut self) -> &mut nn::VarStore {
+        &mut self.vs
+    }
+
+    fn check(&self, z: &Tensor, mask: &Tensor) -> Result<()> {
+        let two_d = 2 * self.config.embed_dim as i64;
+        let zs = z.size();
+        if zs.len() != 3 || zs[2] != two_d {
+            return Err(Error::Shape {
+                what: "z",
+                expected: format!("[B, T, {two_d}]"),
+                got: zs,
+            });
+        }
+        if mask.size() != zs[..2] {
+            return Err(Error::Shape {
+                what: "mask",
+                expected: format!("[{}, {}]", zs[0], zs[1]),
+                got: mask.size(),
+            });
+        }
+        Ok(())
+    }
+
+    /// The values with autograd.
+    ///
+    /// # Shapes
+    /// `z: [B, T, 2D]` → `[B, T]` in (0, 1). CLIP-GRU reads the frames in order from a zero
+    /// state, so padding after the valid frames does not change their values.
+    pub fn forward(&self, z: &Tensor) -> Tensor {
+        let kind = self.params[0].kind();
+        let z = z.to_kind(kind);
+        let linear = |x: &Tensor, w: &Tensor, b: &Tensor| x.matmul(&w.tr()) + b;
+        let p = &self.params;
+        match self.method {
+            LearnedMethod::ClipFt => {
+                let a = linear(&z, &p[0], &p[1]).gelu("none");
+                let b = linear(&a, &p[2], &p[3]).gelu("none");
+                linear(&b, &p[4], &p[5]).squeeze_dim(-1).sigmoid()
+            }
+            LearnedMethod::ClipGru => {
+                let (b, t) = (z.size()[0], z.size()[1]);
+                let g = self.config.gru_hidden as i64;
+                let x = linear(&z, &p[0], &p[1]);
+                // The input half of the gates for every frame at once.
+                let gi = linear(&x, &p[2], &p[4]);
+                let mut hidden = Tensor::zeros([b, g], (kind, z.device()));
+                let mut outputs = Vec::with_capacity(t as usize);
+                for step in 0..t {
+                    let gi_t = gi.select(1, step);
+                    let gh = linear(&hidden, &p[3], &p[5]);
+                    let (ir, iz, inn) = (
+                        gi_t.narrow(1, 0, g),
+                        gi_t.narrow(1, g, g),
+                        gi_t.narrow(1, 2 * g, g),
+                    );
+                    let (hr, hz, hn) = (
+                        gh.narrow(1, 0, g),
+                        gh.narrow(1, g, g),
+                        gh.narrow(1, 2 * g, g),
+                    );
+                    let r = (ir + hr).sigmoid();
+                    let zg = (iz + hz).sigmoid();
+                    let n = (inn + r * hn).tanh();
+                    hidden = (1.0 - &zg) * n + zg * &hidden;
+                    outputs.push(hidden.shallow_clone());
+                }
+                let hs = Tensor::stack(&outputs, 1);
+                let u = linear(&hs, &p[6], &p[7]).gelu("none");
+                linear(&u, &p[8], &p[9]).squeeze_dim(-1).sigmoid()
+            }
+        }
+    }
+
+    /// Per-frame values of a batch of trajectories, without autograd; padded frames
+    /// (`mask` 0, after the valid ones) get 0.
+    ///
+    /// # Shapes
+    /// `z: [B, T, 2D]`, `mask: [B, T]` → `[B, T]`.
+    pub fn score(&self, z: &Tensor, mask: &Tensor) -> Result<Tensor> {
+        self.check(z, mask)?;
+        Ok(tch::no_grad(|| {
+            self.forward(z) * mask.to_kind(self.params[0].kind())
+        }))
+    }
+}
+
+impl Objective for LearnedModel {
+    fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+
+    fn device_kind(&self) -> (Device, Kind) {
+        (self.vs.device(), self.params[0].kind())
+    }
+
+    fn embed_dim(&self) -> usize {
+        self.config.embed_dim
+    }
+
+    /// Mean squared error of the values against `y_t` over the valid window frames.
+    fn window_loss(&self, batch: &WindowBatch, _config: &TrainConfig) -> Result<MetaLoss> {
+        self.check(&batch.z, &batch.mask)?;
+        let kind = self.params[0].kind();
+        let values = self.forward(&batch.z);
+        let mask = batch.mask.to_kind(kind);
+        let err = (&values - batch.labels.to_kind(kind)) * &mask;
+        let valid = mask.sum(kind).clamp_min(1.0);
+        let pred = (&err * &err).sum(kind) / valid;
+        Ok(MetaLoss {
+            loss: pred.shallow_clone(),
+            self_loss: Tensor::zeros([], (kind, batch.z.device())),
+            pred,
+            values,
+        })
+    }
+}
+
+/// `config.json` of a learned baseline's checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnedMeta {
+    /// Version of vita that wrote it.
+    pub vita_version: String,
+    /// `clip-ft` or `clip-gru`.
+    pub method: LearnedMethod,
+    /// The architecture.
+    pub model: LearnedConfig,
+    /// The training settings actually run (epochs already multiplied by the step factor).
+    pub train: TrainConfig,
+    /// Seed of the initialization.
+    pub init_seed: u64,
+    /// Epochs completed.
+    pub epochs_done: usize,
+    /// Where the training data came from.
+    pub data: serde_json::Value,
+}
+
+/// Writes a learned baseline's checkpoint into `dir` (VITA's format and atomicity).
+pub fn save_learned(
+    dir: &Path,
+    model: &LearnedModel,
+    optimizer: &AdamW,
+    meta: &LearnedMeta,
+) -> Result<()> {
+    vita_ttt::save_variables(dir, model.var_store(), optimizer, meta)
+}
+
+/// Reads a learned baseline's `config.json` (a VITA checkpoint is an error naming it).
+pub fn read_learned_meta(dir: &Path) -> Result<LearnedMeta> {
+    let method = vita_ttt::read_method(dir)?;
+    let path = dir.join("config.json");
+    let bad = |reason: String| Error::Checkpoint {
+        path: path.clone(),
+        reason,
+    };
+    if LearnedMethod::from_name(&method).is_none() {
+        return Err(bad(format!(
+            "method '{method}' is not a learned baseline (clip-ft, clip-gru)"
+        )));
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| bad(e.to_string()))?;
+    serde_json::from_str(&text).map_err(|e| bad(e.to_string()))
+}
+
+/// Loads a learned baseline's checkpoint onto `device` in `kind`.
+pub fn load_learned(dir: &Path, device: Device, kind: Kind) -> Result<(LearnedModel, LearnedMeta)> {
+    let meta = read_learned_meta(dir)?;
+    let mut model = LearnedModel::new(meta.method, meta.model, device, kind, meta.init_seed)?;
+    vita_ttt::load_variables(dir, model.var_store_mut(), device, kind)?;
+    Ok((model, meta))
+}
