@@ -6,6 +6,7 @@
 
 mod commands;
 mod input;
+mod methods;
 mod output;
 mod plot;
 mod progress;
@@ -24,15 +25,19 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The whole protocol offline: tiny encoder, synthetic world, training, evaluation, report.
+    Demo(Box<commands::demo::Args>),
     /// Evaluation metrics (VOC, IQM with bootstrap CIs) on values or scores you already have.
     #[command(subcommand)]
     Metrics(MetricsCommand),
     /// Encode a dataset (BridgeData V2 or a JSONL manifest) into a feature store.
     Encode(Box<commands::encode::Args>),
-    /// Meta-train the VITA value head on feature stores.
+    /// Meta-train the VITA value head (or a learned baseline) on feature stores.
     Train(Box<commands::train::Args>),
-    /// Per-frame values of one trajectory from a checkpoint.
+    /// Per-frame values of one trajectory from a checkpoint or a training-free baseline.
     Score(Box<commands::score::Args>),
+    /// The paper's evaluation: VOC table, BinVOC, TTT ablation, sweep and plots.
+    Eval(Box<commands::eval::Args>),
     /// Write the procedural benchmark world (BridgeData V2 layout) for the offline demo.
     Synth(commands::synth::Args),
     /// Check or merge feature stores.
@@ -75,6 +80,8 @@ fn main() -> ExitCode {
         Command::Train(args) => commands::train::run(*args),
         Command::Synth(args) => commands::synth::run(args),
         Command::Score(args) => commands::score::run(*args),
+        Command::Demo(args) => commands::demo::run(*args),
+        Command::Eval(args) => commands::eval::run(*args),
         Command::Store(StoreCommand::Check(args)) => commands::store_check::run(args),
         Command::Store(StoreCommand::Merge(args)) => commands::store_merge::run(args),
         Command::Info(args) => commands::info::run(args),

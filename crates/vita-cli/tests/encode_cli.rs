@@ -3,31 +3,14 @@
 #[path = "../../vita-encoder/tests/common/mod.rs"]
 mod common;
 
+mod cli;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use cli::{ok, s, vita};
 use vita_store::Store;
-
-fn vita(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_vita"))
-        .args(args)
-        .output()
-        .expect("run vita")
-}
-
-fn ok(out: Output) -> Output {
-    assert!(
-        out.status.success(),
-        "vita failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 /// Copies of the encoder fixtures' images as BridgeData frames, in an order set by `seed`.
 fn frames(dir: &Path, n: usize, seed: usize) {
@@ -539,7 +522,7 @@ fn train_then_score_and_bad_features() {
         s(&feats("ok.safetensors", 5, 64, 0.1)),
     ]));
     for (file, what) in [
-        (feats("wide.safetensors", 5, 32, 0.1), "checkpoint needs 64"),
+        (feats("wide.safetensors", 5, 32, 0.1), "vita needs 64"),
         (feats("nan.safetensors", 5, 64, f32::NAN), "NaN"),
         (feats("empty.safetensors", 0, 64, 0.1), "no frames"),
     ] {

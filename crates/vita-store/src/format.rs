@@ -49,19 +49,25 @@ impl StoreMeta {
         source: SourceSpec,
         shard: Option<ShardSpec>,
     ) -> std::result::Result<StoreMeta, serde_json::Error> {
-        use sha2::Digest;
-        let hash = sha2::Sha256::digest(encoder_json);
         Ok(StoreMeta {
             schema_version: STORE_SCHEMA_VERSION,
             vita_version: env!("CARGO_PKG_VERSION").to_string(),
             encoder: serde_json::from_slice(encoder_json)?,
-            encoder_hash: hash.iter().map(|b| format!("{b:02x}")).collect(),
+            encoder_hash: encoder_hash(encoder_json),
             embed_dim,
             source,
             shard,
             merged_from: Vec::new(),
         })
     }
+}
+
+/// sha256 (lower-case hex) of an `encoder.json`'s bytes: what [`StoreMeta::encoder_hash`]
+/// holds, to check that an encoder is the one a store was made with.
+pub fn encoder_hash(encoder_json: &[u8]) -> String {
+    use sha2::Digest;
+    let hash = sha2::Sha256::digest(encoder_json);
+    hash.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// The input of `vita encode` and its options.

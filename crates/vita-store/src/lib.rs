@@ -22,7 +22,8 @@ mod writer;
 pub use atomic::write_atomic;
 pub use error::{Error, Result};
 pub use format::{
-    ErrorRecord, ManifestEntry, ShardSpec, SourceSpec, StoreMeta, STORE_SCHEMA_VERSION,
+    encoder_hash, ErrorRecord, ManifestEntry, ShardSpec, SourceSpec, StoreMeta,
+    STORE_SCHEMA_VERSION,
 };
 pub use shard::TrajectoryFeatures;
 pub use sources::{

@@ -1,6 +1,8 @@
 //! One file per subcommand.
 
+pub mod demo;
 pub mod encode;
+pub mod eval;
 pub mod info;
 pub mod metrics_iqm;
 pub mod metrics_voc;

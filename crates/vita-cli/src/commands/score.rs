@@ -1,21 +1,32 @@
-//! `vita score`: per-frame values of one trajectory from a checkpoint.
+//! `vita score`: per-frame values of one trajectory from a checkpoint (VITA, CLIP-FT,
+//! CLIP-GRU) or a training-free baseline (VLM-CL, VLM-RM).
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
-use tch::{Device, Kind, Tensor};
-use vita_ttt::{load_checkpoint, InnerConfig, Mode};
+use tch::{Kind, Tensor};
+use vita_ttt::{InnerConfig, Mode};
 
 use crate::commands::device_arg;
+use crate::methods::Method;
 use crate::output::{fixed4, print_json, print_stdout};
 
 /// Flags of `vita score`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Checkpoint folder (made by `vita train`).
-    #[arg(long, value_name = "DIR")]
-    checkpoint: PathBuf,
+    /// Checkpoint folder (made by `vita train`, any --method).
+    #[arg(
+        long,
+        value_name = "DIR",
+        required_unless_present = "method",
+        conflicts_with = "method"
+    )]
+    checkpoint: Option<PathBuf>,
+    /// A training-free baseline instead of a checkpoint: vlm-cl, or vlm-rm (needs --encoder
+    /// for its baseline prompt).
+    #[arg(long, value_name = "NAME", value_parser = ["vlm-cl", "vlm-rm"])]
+    method: Option<String>,
     /// A safetensors file with `image_embeds [T, D]` and `text_embeds [D]`.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["store", "frames"])]
     features: Option<PathBuf>,
@@ -31,7 +42,7 @@ pub struct Args {
     /// The task text of --frames.
     #[arg(long)]
     task: Option<String>,
-    /// The encoder folder of --frames.
+    /// The encoder folder of --frames (and of vlm-rm's baseline prompt).
     #[arg(long, value_name = "DIR")]
     encoder: Option<PathBuf>,
     /// How the fast weights adapt.
@@ -83,10 +94,11 @@ pub enum ScoreFormat {
 #[derive(Debug, Serialize)]
 struct Report {
     vita_version: &'static str,
-    checkpoint: String,
+    method: &'static str,
+    checkpoint: Option<String>,
     input: String,
     mode: Mode,
-    inner: InnerConfig,
+    inner: Option<InnerConfig>,
     frames: usize,
     values: Vec<f64>,
     voc: f64,
@@ -154,24 +166,31 @@ fn read_features(path: &Path) -> Result<(Vec<f32>, Vec<f32>, String)> {
 /// Runs `vita score`.
 pub fn run(args: Args) -> Result<()> {
     let device = device_arg(&args.device)?;
-    let (head, meta) = load_checkpoint(&args.checkpoint, device, Kind::Float)?;
+    let method = match (&args.checkpoint, &args.method) {
+        (Some(dir), _) => Method::from_checkpoint(dir, device)?,
+        (None, Some(name)) => Method::training_free(name, args.encoder.as_deref(), device)?,
+        (None, None) => bail!("give --checkpoint DIR or --method vlm-cl|vlm-rm"),
+    };
     let (image, text, input) = features(&args)?;
-    let d = head.config().embed_dim;
-    if text.len() != d {
-        bail!("{input}: embeddings are {} wide, the checkpoint needs {d} (same encoder as its training stores)", text.len());
-    }
     if image.is_empty() {
         bail!("{input}: the trajectory has no frames");
     }
     if let Some(i) = image.iter().chain(&text).position(|v| !v.is_finite()) {
         bail!("{input}: the embeddings hold NaN or Inf (value {i}); re-encode the trajectory");
     }
-    let mut inner = meta.inner;
-    if let Some(lr) = args.inner_lr {
-        inner.lr = lr;
-    }
-    if let Some(s) = args.inner_steps {
-        inner.steps = s;
+    let mut inner = method.default_inner();
+    if let Some(inner) = inner.as_mut() {
+        if let Some(lr) = args.inner_lr {
+            inner.lr = lr;
+        }
+        if let Some(s) = args.inner_steps {
+            inner.steps = s;
+        }
+    } else if args.inner_lr.is_some() || args.inner_steps.is_some() {
+        bail!(
+            "--inner-lr and --inner-steps apply only to VITA checkpoints, not {}",
+            method.name()
+        );
     }
     let mode = match args.mode {
         ModeArg::Vita => Mode::Vita,
@@ -180,40 +199,35 @@ pub fn run(args: Args) -> Result<()> {
         ModeArg::Trajectory => Mode::Trajectory,
         ModeArg::Frozen => Mode::Frozen,
     };
-    let seq = vita_ttt::Sequence::from_embeddings(&image, &text);
-    let z = Tensor::from_slice(&seq.joint)
-        .view([1, seq.frames as i64, 2 * d as i64])
-        .to_device(device);
-    let mask = Tensor::ones([1, seq.frames as i64], (Kind::Float, device));
-    let values = head.score(&z, &mask, mode, &inner)?;
-    let values = Vec::<f64>::try_from(
-        values
-            .flatten(0, -1)
-            .to_kind(Kind::Double)
-            .to_device(Device::Cpu),
-    )?;
+    let values = method
+        .score(&image, &text, mode, &inner.unwrap_or_default())
+        .with_context(|| input.clone())?;
     let voc = if values.len() >= 2 {
         vita_metrics::voc_spearman("trajectory", &values)?
     } else {
         0.0
     };
     if let Some(png) = &args.plot {
-        let title = format!(
-            "{input} ({} mode): VOC {voc:.3}",
-            format!("{mode:?}").to_lowercase()
-        );
+        let title = match inner {
+            Some(_) => format!(
+                "{input} ({} mode): VOC {voc:.3}",
+                format!("{mode:?}").to_lowercase()
+            ),
+            None => format!("{input} ({}): VOC {voc:.3}", method.name()),
+        };
         crate::plot::value_curves(
             png,
             &title,
             &[crate::plot::Curve {
-                label: "VITA",
+                label: method.name(),
                 values: &values,
             }],
         )?;
     }
     let report = Report {
         vita_version: env!("CARGO_PKG_VERSION"),
-        checkpoint: args.checkpoint.display().to_string(),
+        method: method.name(),
+        checkpoint: args.checkpoint.as_ref().map(|p| p.display().to_string()),
         input,
         mode,
         inner,

@@ -1,4 +1,5 @@
-//! `vita train`: meta-trains the VITA value head on feature stores.
+//! `vita train`: meta-trains the VITA value head on feature stores, or trains a learned
+//! baseline (CLIP-FT, CLIP-GRU) on the same windows.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -6,11 +7,15 @@ use std::path::PathBuf;
 use anyhow::{anyhow, bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
+use vita_baselines::learned::{
+    load_learned, read_learned_meta, save_learned, LearnedConfig, LearnedMeta, LearnedMethod,
+    LearnedModel,
+};
 use vita_sampling::SamplerKind;
 use vita_store::Store;
 use vita_ttt::{
     load_checkpoint, load_optimizer, read_checkpoint_meta, save_checkpoint, train, AdamW,
-    CheckpointMeta, HeadConfig, InnerConfig, Mode, Sequence, TrainConfig, ValueHead,
+    CheckpointMeta, HeadConfig, InnerConfig, Mode, Objective, Sequence, TrainConfig, ValueHead,
 };
 
 use crate::commands::device_arg;
@@ -22,13 +27,21 @@ pub struct Args {
     /// Feature store(s) to train on (their expert trajectories).
     #[arg(long = "store", value_name = "DIR", required = true)]
     stores: Vec<PathBuf>,
+    /// Train only on these datasets of the stores (repeatable; default: all).
+    #[arg(long = "dataset", value_name = "NAME")]
+    datasets: Vec<String>,
+    /// What to train: VITA, or a learned baseline on the same windows (CLIP-FT gets 10x
+    /// the optimizer steps, as in the paper).
+    #[arg(long, value_enum, default_value = "vita")]
+    method: MethodArg,
     /// Checkpoint folder to write.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// JSON config: {"head": {...}, "train": {...}, "inner": {...}} (any part may be left out).
+    /// JSON config: {"head": {...}, "train": {...}, "inner": {...}, "baseline": {...}} (any
+    /// part may be left out; "baseline" holds CLIP-FT/CLIP-GRU widths).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Epochs (overrides the config).
+    /// Epochs (overrides the config; for CLIP-FT, VITA-equivalent epochs, run 10x).
     #[arg(long)]
     epochs: Option<usize>,
     /// Seed of the initialization, shuffles and sampler (overrides the config).
@@ -46,6 +59,17 @@ pub struct Args {
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu")]
     device: String,
+}
+
+/// `--method` of `vita train`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MethodArg {
+    /// The meta-learned TTT value head.
+    Vita,
+    /// Per-frame MLP on the frozen embeddings.
+    ClipFt,
+    /// GRU over time with VITA's head.
+    ClipGru,
 }
 
 /// `--sampler`.
@@ -66,6 +90,7 @@ struct RunConfig {
     head: HeadConfig,
     train: TrainConfig,
     inner: InnerConfig,
+    baseline: LearnedConfig,
     init_seed: Option<u64>,
 }
 
@@ -73,6 +98,7 @@ struct RunConfig {
 pub fn load_sequences(
     stores: &[PathBuf],
     experts_only: bool,
+    datasets: &[String],
 ) -> Result<(Vec<Sequence>, usize, serde_json::Value)> {
     let mut sequences = Vec::new();
     let mut dim = None;
@@ -89,7 +115,9 @@ pub fn load_sequences(
         }
         let mut n = 0;
         for (entry, f) in store.load_all()? {
-            if experts_only && !entry.expert {
+            if (experts_only && !entry.expert)
+                || (!datasets.is_empty() && !datasets.contains(&entry.dataset))
+            {
                 continue;
             }
             sequences.push(Sequence::from_embeddings(&f.image_embeds, &f.text_embeds));
@@ -100,6 +128,7 @@ pub fn load_sequences(
             "encoder_hash": store.meta().encoder_hash,
             "encoder_model": store.meta().encoder["model"],
             "trajectories": n,
+            "datasets": datasets,
         }));
     }
     Ok((
@@ -109,15 +138,23 @@ pub fn load_sequences(
     ))
 }
 
-/// Mean VOC of `head` in `vita` mode over `val`.
-pub fn validation_voc(head: &ValueHead, val: &[Sequence], inner: &InnerConfig) -> Result<f64> {
-    let two_d = 2 * head.config().embed_dim as i64;
+/// Mean VOC of `score` (one trajectory's values) over `val`.
+pub fn validation_voc(
+    val: &[Sequence],
+    mut score: impl FnMut(&Tensor, &Tensor) -> vita_ttt::Result<Tensor>,
+    two_d: usize,
+) -> Result<f64> {
     let mut total = 0.0;
     for (i, s) in val.iter().enumerate() {
-        let z = Tensor::from_slice(&s.joint).view([1, s.frames as i64, two_d]);
+        let z = Tensor::from_slice(&s.joint).view([1, s.frames as i64, two_d as i64]);
         let mask = Tensor::ones([1, s.frames as i64], (Kind::Float, Device::Cpu));
-        let values = head.score(&z, &mask, Mode::Vita, inner)?;
-        let values = Vec::<f64>::try_from(values.flatten(0, -1).to_kind(Kind::Double))?;
+        let values = score(&z, &mask)?;
+        let values = Vec::<f64>::try_from(
+            values
+                .flatten(0, -1)
+                .to_kind(Kind::Double)
+                .to_device(Device::Cpu),
+        )?;
         total += vita_metrics::voc_spearman(&format!("validation trajectory {i}"), &values)?;
     }
     Ok(total / val.len().max(1) as f64)
@@ -144,71 +181,142 @@ pub fn run(args: Args) -> Result<()> {
             SamplerArg::Full => SamplerKind::Full,
         };
     }
-    let (sequences, dim, data) = load_sequences(&args.stores, true)?;
+    let (sequences, dim, data) = load_sequences(&args.stores, true, &args.datasets)?;
     if sequences.is_empty() {
-        bail!("the stores hold no expert trajectories to train on");
+        match args.datasets.is_empty() {
+            true => bail!("the stores hold no expert trajectories to train on"),
+            false => bail!(
+                "the stores hold no expert trajectories of --dataset {}",
+                args.datasets.join(", ")
+            ),
+        }
     }
     run.head.embed_dim = dim;
+    run.baseline.embed_dim = dim;
     run.train
         .validate()
         .map_err(|e| anyhow!("{e} (config field train.{})", field_of(&e)))?;
     run.inner.validate()?;
     let val = match &args.val_store {
-        Some(dir) => Some(load_sequences(std::slice::from_ref(dir), false)?.0),
+        Some(dir) => Some(load_sequences(std::slice::from_ref(dir), false, &[])?.0),
         None => None,
     };
-
-    let meta = |epochs_done| CheckpointMeta {
-        vita_version: env!("CARGO_PKG_VERSION").to_string(),
-        method: "vita".to_string(),
-        head: run.head,
-        train: run.train,
-        inner: run.inner,
-        init_seed: run.init_seed.unwrap_or(run.train.seed),
-        epochs_done,
-        data: data.clone(),
-    };
-    let (head, mut optimizer, start_epoch) = if args.resume
-        && args.out.join("config.json").is_file()
-    {
-        let found = read_checkpoint_meta(&args.out)?;
-        let want = meta(found.epochs_done);
-        if found != want {
-            bail!(
-                "{}: the checkpoint was trained with other settings or data; resume with the same flags or use another --out",
-                args.out.display()
-            );
-        }
-        let (head, found) = load_checkpoint(&args.out, device, Kind::Float)?;
-        let mut opt = AdamW::new(run.train.weight_decay);
-        load_optimizer(&args.out, &mut opt, device)?;
-        eprintln!(
-            "resuming {} after epoch {}",
-            args.out.display(),
-            found.epochs_done
+    if args.out.join("config.json").is_file() && !args.resume {
+        bail!(
+            "{} already holds a checkpoint; pass --resume to continue it or choose another --out",
+            args.out.display()
         );
-        (head, opt, found.epochs_done)
-    } else {
-        if args.out.join("config.json").is_file() {
-            bail!("{} already holds a checkpoint; pass --resume to continue it or choose another --out", args.out.display());
+    }
+    let resuming = args.resume && args.out.join("config.json").is_file();
+    let init_seed = run.init_seed.unwrap_or(run.train.seed);
+    match args.method {
+        MethodArg::Vita => {
+            let meta = |epochs_done| CheckpointMeta {
+                vita_version: env!("CARGO_PKG_VERSION").to_string(),
+                method: "vita".to_string(),
+                head: run.head,
+                train: run.train,
+                inner: run.inner,
+                init_seed,
+                epochs_done,
+                data: data.clone(),
+            };
+            let (head, optimizer, start_epoch) = if resuming {
+                let found = read_checkpoint_meta(&args.out)?;
+                if found != meta(found.epochs_done) {
+                    bail!("{}: the checkpoint was trained with other settings or data; resume with the same flags or use another --out", args.out.display());
+                }
+                let (head, _) = load_checkpoint(&args.out, device, Kind::Float)?;
+                let mut opt = AdamW::new(run.train.weight_decay);
+                load_optimizer(&args.out, &mut opt, device)?;
+                (head, opt, found.epochs_done)
+            } else {
+                let head = ValueHead::new(run.head, device, Kind::Float, init_seed)?;
+                (head, AdamW::new(run.train.weight_decay), 0)
+            };
+            let inner = run.inner;
+            fit(
+                &args,
+                &head,
+                optimizer,
+                &sequences,
+                &run.train,
+                start_epoch,
+                val.as_deref(),
+                |h: &ValueHead, z, m| h.score(z, m, Mode::Vita, &inner),
+                |epoch, h, opt| save_checkpoint(&args.out, h, opt, &meta(epoch + 1)),
+            )
         }
-        let head = ValueHead::new(
-            run.head,
-            device,
-            Kind::Float,
-            run.init_seed.unwrap_or(run.train.seed),
-        )?;
-        (head, AdamW::new(run.train.weight_decay), 0)
-    };
-    if start_epoch >= run.train.epochs {
+        MethodArg::ClipFt | MethodArg::ClipGru => {
+            let method = match args.method {
+                MethodArg::ClipFt => LearnedMethod::ClipFt,
+                _ => LearnedMethod::ClipGru,
+            };
+            let mut train_cfg = run.train;
+            train_cfg.epochs *= method.step_factor();
+            let meta = |epochs_done| LearnedMeta {
+                vita_version: env!("CARGO_PKG_VERSION").to_string(),
+                method,
+                model: run.baseline,
+                train: train_cfg,
+                init_seed,
+                epochs_done,
+                data: data.clone(),
+            };
+            let (model, optimizer, start_epoch) = if resuming {
+                let found = read_learned_meta(&args.out)?;
+                if found != meta(found.epochs_done) {
+                    bail!("{}: the checkpoint was trained with other settings or data; resume with the same flags or use another --out", args.out.display());
+                }
+                let (model, _) = load_learned(&args.out, device, Kind::Float)?;
+                let mut opt = AdamW::new(train_cfg.weight_decay);
+                load_optimizer(&args.out, &mut opt, device)?;
+                (model, opt, found.epochs_done)
+            } else {
+                let model =
+                    LearnedModel::new(method, run.baseline, device, Kind::Float, init_seed)?;
+                (model, AdamW::new(train_cfg.weight_decay), 0)
+            };
+            fit(
+                &args,
+                &model,
+                optimizer,
+                &sequences,
+                &train_cfg,
+                start_epoch,
+                val.as_deref(),
+                |m: &LearnedModel, z, mask| m.score(z, mask),
+                |epoch, m, opt| save_learned(&args.out, m, opt, &meta(epoch + 1)),
+            )
+        }
+    }
+}
+
+/// The training loop with progress, `train_log.jsonl`, validation and a checkpoint after
+/// every epoch, for any method.
+#[allow(clippy::too_many_arguments)]
+fn fit<M: Objective>(
+    args: &Args,
+    model: &M,
+    mut optimizer: AdamW,
+    sequences: &[Sequence],
+    config: &TrainConfig,
+    start_epoch: usize,
+    val: Option<&[Sequence]>,
+    score: impl Fn(&M, &Tensor, &Tensor) -> vita_ttt::Result<Tensor>,
+    mut save: impl FnMut(usize, &M, &AdamW) -> vita_ttt::Result<()>,
+) -> Result<()> {
+    if start_epoch >= config.epochs {
         eprintln!(
             "{}: all {} epochs are done",
             args.out.display(),
-            run.train.epochs
+            config.epochs
         );
         return Ok(());
     }
-
+    if start_epoch > 0 {
+        eprintln!("resuming {} after epoch {start_epoch}", args.out.display());
+    }
     std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
     let log_path = args.out.join("train_log.jsonl");
     let mut log = std::fs::OpenOptions::new()
@@ -216,11 +324,8 @@ pub fn run(args: Args) -> Result<()> {
         .append(true)
         .open(&log_path)
         .with_context(|| log_path.display().to_string())?;
-    let per_epoch = sequences.len().div_ceil(run.train.batch_trajectories);
-    let mut progress = Progress::new(
-        (per_epoch * (run.train.epochs - start_epoch)) as u64,
-        "steps",
-    );
+    let per_epoch = sequences.len().div_ceil(config.batch_trajectories);
+    let mut progress = Progress::new((per_epoch * (config.epochs - start_epoch)) as u64, "steps");
     let mut log_err = None;
     let mut write_log = |value: serde_json::Value, log: &mut std::fs::File| {
         if let Err(e) = writeln!(log, "{value}") {
@@ -230,11 +335,12 @@ pub fn run(args: Args) -> Result<()> {
     let mut log2 = log
         .try_clone()
         .with_context(|| log_path.display().to_string())?;
+    let two_d = 2 * model.embed_dim();
     train(
-        &head,
+        model,
         &mut optimizer,
-        &sequences,
-        &run.train,
+        sequences,
+        config,
         start_epoch,
         |r| {
             write_log(
@@ -244,10 +350,10 @@ pub fn run(args: Args) -> Result<()> {
             );
             progress.advance(1, &format!("epoch {} loss {:.4}", r.epoch + 1, r.loss));
         },
-        |epoch, head, opt| {
+        |epoch, m, opt| {
             let mut line = serde_json::json!({"epoch_done": epoch + 1});
-            if let Some(val) = &val {
-                let voc = validation_voc(head, val, &run.inner).map_err(|e| {
+            if let Some(val) = val {
+                let voc = validation_voc(val, |z, mask| score(m, z, mask), two_d).map_err(|e| {
                     vita_ttt::Error::InvalidConfig {
                         field: "val_store",
                         reason: format!("{e:#}"),
@@ -257,7 +363,7 @@ pub fn run(args: Args) -> Result<()> {
                 line["val_voc"] = serde_json::json!(voc);
             }
             let _ = writeln!(log2, "{line}");
-            save_checkpoint(&args.out, head, opt, &meta(epoch + 1))
+            save(epoch, m, opt)
         },
     )?;
     progress.finish();
@@ -267,7 +373,7 @@ pub fn run(args: Args) -> Result<()> {
     eprintln!(
         "{}: trained {} epochs on {} trajectories",
         args.out.display(),
-        run.train.epochs,
+        config.epochs,
         sequences.len()
     );
     Ok(())
