@@ -314,7 +314,7 @@ pub fn run(args: Args) -> Result<()> {
         args.lr,
         args.epochs
     ));
-    report.push_str("## What ran\n\n| step | command | seconds |\n|---|---|---:|\n");
+    report.push_str("## What ran\n\nSeconds of this run; a step that found its results from an earlier run reused them.\n\n| step | command | seconds |\n|---|---|---:|\n");
     for st in &steps {
         report.push_str(&format!(
             "| {} | `{}` | {:.1} |\n",
