@@ -191,10 +191,10 @@ pub fn generate(
             reason: "need 2 <= min_frames <= max_frames".into(),
         });
     }
-    if config.width < 32 {
+    if !(32..=4096).contains(&config.width) {
         return Err(Error::InvalidConfig {
             field: "width",
-            reason: "at least 32 pixels".into(),
+            reason: "from 32 to 4096 pixels".into(),
         });
     }
     let record = serde_json::json!({"vita_version": env!("CARGO_PKG_VERSION"), "config": config, "datasets": datasets()});
@@ -239,15 +239,15 @@ pub fn generate(
     result
 }
 
-/// An RGB frame as a quality-90 JPEG (libjpeg-turbo, fastest settings).
+/// An RGB frame as a quality-90 baseline JPEG with 4:2:0 chroma (the `jpeg-encoder` crate,
+/// AVX2 where the CPU has it, chosen at run time).
 fn encode_jpeg(rgb: &[u8], w: usize, h: usize) -> std::io::Result<Vec<u8>> {
-    let mut c = mozjpeg::Compress::new(mozjpeg::ColorSpace::JCS_RGB);
-    c.set_fastest_defaults();
-    c.set_size(w, h);
-    c.set_quality(90.0);
-    let mut started = c.start_compress(Vec::with_capacity(8 * 1024))?;
-    started.write_scanlines(rgb)?;
-    started.finish()
+    let mut out = Vec::with_capacity(8 * 1024);
+    let mut enc = jpeg_encoder::Encoder::new(&mut out, 90);
+    enc.set_sampling_factor(jpeg_encoder::SamplingFactor::F_2_2);
+    enc.encode(rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+        .map_err(std::io::Error::other)?;
+    Ok(out)
 }
 
 fn write_world(
