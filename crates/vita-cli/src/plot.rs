@@ -18,6 +18,18 @@ fn register_font() {
     });
 }
 
+/// "vita <version>" in the bottom-right corner, so a plot says what made it.
+fn stamp(
+    root: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+    width: u32,
+    height: u32,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let text = format!("vita {}", env!("CARGO_PKG_VERSION"));
+    let (x, y) = (width as i32 - 80, height as i32 - 16);
+    root.draw(&Text::new(text, (x, y), ("sans-serif", 11).into_font().color(&BLACK.mix(0.6))))?;
+    Ok(())
+}
+
 /// One curve of a plot.
 pub struct Curve<'a> {
     /// Legend label.
@@ -58,6 +70,7 @@ pub fn value_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
     let draw = || -> Result<(), Box<dyn std::error::Error>> {
         let root = BitMapBackend::new(&tmp, (800, 500)).into_drawing_area();
         root.fill(&WHITE)?;
+        stamp(&root, 800, 500)?;
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 22))
             .margin(15)
@@ -120,6 +133,7 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
         let width = (220 * groups.len().max(1) as u32).clamp(800, 2400);
         let root = BitMapBackend::new(&tmp, (width, 560)).into_drawing_area();
         root.fill(&WHITE)?;
+        stamp(&root, width, 560)?;
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 22))
             .margin(15)

@@ -340,6 +340,49 @@ fn encodes_a_manifest_with_frames_and_videos() {
         errors.contains("bad.mp4") && errors.contains("ffmpeg cannot decode"),
         "{errors}"
     );
+
+    // `vita score --video` decodes and encodes the same frames as the store holds.
+    let feats = opened.features(vid).unwrap();
+    let want = vita_baselines::vlm_cl(&feats.image_embeds, &feats.text_embeds);
+    let out = ok(Command::new(env!("CARGO_BIN_EXE_vita"))
+        .args([
+            "score",
+            "--method",
+            "vlm-cl",
+            "--video",
+            s(&d.join("clip.mp4")),
+        ])
+        .args(["--task", "wipe the table", "--encoder", s(&encoder)])
+        .args(["--stride", "2", "--format", "json"])
+        .env("VITA_FFMPEG", &ffmpeg)
+        .output()
+        .unwrap());
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let got: Vec<f64> = report["values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(got.len(), want.len());
+    assert!(
+        got.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-5),
+        "{got:?} vs {want:?}"
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_vita"))
+        .args([
+            "score",
+            "--method",
+            "vlm-cl",
+            "--video",
+            s(&d.join("bad.mp4")),
+        ])
+        .args(["--task", "wipe the table", "--encoder", s(&encoder)])
+        .env("VITA_FFMPEG", &ffmpeg)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bad.mp4"));
 }
 
 #[test]

@@ -26,10 +26,10 @@ pub struct Args {
     /// training-free baseline, vlm-cl or vlm-rm; `LABEL=SPEC` names its column (repeatable).
     #[arg(long = "method", value_name = "[LABEL=]DIR|NAME", required = true)]
     methods: Vec<String>,
-    /// Feature store(s) to evaluate on; each trajectory's dataset comes from its manifest line
-    /// (repeatable).
-    #[arg(long = "store", value_name = "DIR", required = true)]
-    stores: Vec<PathBuf>,
+    /// Feature store(s) to evaluate on (repeatable); each trajectory's dataset comes from its
+    /// manifest line, or is NAME for every trajectory of a store given as `NAME=DIR`.
+    #[arg(long = "store", value_name = "[NAME=]DIR", required = true)]
+    stores: Vec<String>,
     /// Evaluate only these datasets (repeatable; default: every dataset in the stores).
     #[arg(long = "dataset", value_name = "NAME")]
     datasets: Vec<String>,
@@ -196,17 +196,22 @@ fn load_datasets(args: &Args) -> Result<(Vec<Dataset>, String, serde_json::Value
     let mut datasets: Vec<Dataset> = Vec::new();
     let mut hash: Option<String> = None;
     let mut record = Vec::new();
-    for dir in &args.stores {
+    for spec in &args.stores {
+        let (name, path) = split_label(spec);
+        let dir = Path::new(path);
         let store = Store::open(dir)?;
         let h = &store.meta().encoder_hash;
         if let Some(first) = &hash {
             if first != h {
-                bail!("{}: made with another encoder than {} (encoder_hash {h} vs {first}); evaluate stores of one encoder together", dir.display(), args.stores[0].display());
+                bail!("{}: made with another encoder than {} (encoder_hash {h} vs {first}); evaluate stores of one encoder together", dir.display(), split_label(&args.stores[0]).1);
             }
         }
         hash = Some(h.clone());
         let mut n = 0;
-        for (entry, f) in store.load_all()? {
+        for (mut entry, f) in store.load_all()? {
+            if let Some(name) = name {
+                entry.dataset = name.to_string();
+            }
             if !args.datasets.is_empty() && !args.datasets.contains(&entry.dataset) {
                 continue;
             }
@@ -231,6 +236,7 @@ fn load_datasets(args: &Args) -> Result<(Vec<Dataset>, String, serde_json::Value
         }
         record.push(serde_json::json!({
             "store": dir.display().to_string(),
+            "dataset": name,
             "encoder_hash": h,
             "encoder_model": store.meta().encoder["model"],
             "encoder_weights": store.meta().encoder["weights"],

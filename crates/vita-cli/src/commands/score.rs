@@ -28,21 +28,30 @@ pub struct Args {
     #[arg(long, value_name = "NAME", value_parser = ["vlm-cl", "vlm-rm"])]
     method: Option<String>,
     /// A safetensors file with `image_embeds [T, D]` and `text_embeds [D]`.
-    #[arg(long, value_name = "FILE", conflicts_with_all = ["store", "frames"])]
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["store", "frames", "video"])]
     features: Option<PathBuf>,
     /// A feature store (with --id).
-    #[arg(long, value_name = "DIR", requires = "id", conflicts_with = "frames")]
+    #[arg(long, value_name = "DIR", requires = "id", conflicts_with_all = ["frames", "video"])]
     store: Option<PathBuf>,
     /// The trajectory of --store.
     #[arg(long)]
     id: Option<String>,
     /// A folder of frames (with --task and --encoder).
-    #[arg(long, value_name = "DIR", requires_all = ["task", "encoder"])]
+    #[arg(long, value_name = "DIR", requires_all = ["task", "encoder"], conflicts_with = "video")]
     frames: Option<PathBuf>,
-    /// The task text of --frames.
+    /// A video file, decoded by ffmpeg (with --task and --encoder).
+    #[arg(long, value_name = "FILE", requires_all = ["task", "encoder"])]
+    video: Option<PathBuf>,
+    /// Every N-th frame of --frames or --video.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    stride: u64,
+    /// At most this many frames of --frames or --video (after --stride).
+    #[arg(long)]
+    max_frames: Option<usize>,
+    /// The task text of --frames or --video.
     #[arg(long)]
     task: Option<String>,
-    /// The encoder folder of --frames (and of vlm-rm's baseline prompt).
+    /// The encoder folder of --frames or --video (and of vlm-rm's baseline prompt).
     #[arg(long, value_name = "DIR")]
     encoder: Option<PathBuf>,
     /// How the fast weights adapt.
@@ -121,18 +130,35 @@ fn features(args: &Args) -> Result<(Vec<f32>, Vec<f32>, String)> {
             format!("{}#{id}", dir.display()),
         ));
     }
-    if let (Some(frames), Some(task), Some(enc)) = (&args.frames, &args.task, &args.encoder) {
-        let encoder = vita_encoder::Encoder::load(enc, device_arg(&args.device)?)?;
-        let files = vita_store::image_files(frames)?;
-        if files.is_empty() {
-            bail!("{}: no .jpg/.jpeg/.png frames", frames.display());
+    if let (Some(task), Some(enc)) = (&args.task, &args.encoder) {
+        let stride = args.stride as usize;
+        if let Some(frames) = &args.frames {
+            let encoder = vita_encoder::Encoder::load(enc, device_arg(&args.device)?)?;
+            let mut files = vita_store::image_files(frames)?;
+            if files.is_empty() {
+                bail!("{}: no .jpg/.jpeg/.png frames", frames.display());
+            }
+            files = files.into_iter().step_by(stride).collect();
+            if let Some(n) = args.max_frames {
+                files.truncate(n);
+            }
+            let pixels = encoder.preprocess_files(&files)?;
+            let image = encoder.encode_preprocessed(&pixels, 32)?;
+            let text = Vec::<f32>::try_from(encoder.encode_texts(&[task])?.flatten(0, -1))?;
+            return Ok((image, text, frames.display().to_string()));
         }
-        let pixels = encoder.preprocess_files(&files)?;
-        let image = encoder.encode_preprocessed(&pixels, 32)?;
-        let text = Vec::<f32>::try_from(encoder.encode_texts(&[task])?.flatten(0, -1))?;
-        return Ok((image, text, frames.display().to_string()));
+        if let Some(video) = &args.video {
+            let encoder = vita_encoder::Encoder::load(enc, device_arg(&args.device)?)?;
+            let (pixels, frames) = encoder.preprocess_video(video, stride, args.max_frames)?;
+            if frames == 0 {
+                bail!("{}: ffmpeg decoded no frames", video.display());
+            }
+            let image = encoder.encode_preprocessed(&pixels, 32)?;
+            let text = Vec::<f32>::try_from(encoder.encode_texts(&[task])?.flatten(0, -1))?;
+            return Ok((image, text, video.display().to_string()));
+        }
     }
-    bail!("give --features FILE, --store DIR --id ID, or --frames DIR --task TEXT --encoder DIR")
+    bail!("give --features FILE, --store DIR --id ID, or --frames DIR | --video FILE with --task TEXT --encoder DIR")
 }
 
 fn read_features(path: &Path) -> Result<(Vec<f32>, Vec<f32>, String)> {
