@@ -26,7 +26,11 @@ fn stamp(
 ) -> Result<(), Box<dyn std::error::Error>> {
     let text = format!("vita {}", env!("CARGO_PKG_VERSION"));
     let (x, y) = (width as i32 - 80, height as i32 - 16);
-    root.draw(&Text::new(text, (x, y), ("sans-serif", 11).into_font().color(&BLACK.mix(0.6))))?;
+    root.draw(&Text::new(
+        text,
+        (x, y),
+        ("sans-serif", 11).into_font().color(&BLACK.mix(0.6)),
+    ))?;
     Ok(())
 }
 
