@@ -144,6 +144,24 @@ impl Method {
         }
     }
 
+    /// A checkpoint trained on features of another encoder than `hash` (an `encoder.json`'s
+    /// sha256, as stores record it) is an error: its numbers would mean nothing.
+    pub fn check_encoder(&self, hash: &str) -> Result<()> {
+        let data = match self {
+            Method::Vita { meta, .. } => &meta.data,
+            Method::Learned { meta, .. } => &meta.data,
+            _ => return Ok(()),
+        };
+        for store in data.as_array().into_iter().flatten() {
+            if let Some(h) = store["encoder_hash"].as_str() {
+                if h != hash {
+                    bail!("trained on features of another encoder (store {}, encoder_hash {h}) than these ({hash}); use features made with its encoder", store["store"]);
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Per-frame values of one trajectory: `image [T, D]`, `text [D]`. `mode` and `inner`
     /// apply to VITA (the others have no test-time adaptation; `mode` must be `vita`).
     pub fn score(

@@ -355,6 +355,28 @@ fn every_method_scores_through_vita_score_and_bad_input_is_named() {
         eval(&["--method", "vlm-rm", "--encoder", s(&other)]),
         "not the encoder the stores were made with",
     );
+    // A checkpoint refuses features of another encoder than its training stores'.
+    let frames = dir
+        .path()
+        .join("world/synth_test_id/raw/traj_group0/traj0/images0");
+    let score_other = |enc: &Path| {
+        vita(&[
+            "score",
+            "--checkpoint",
+            s(&ckpt("clip-gru")),
+            "--frames",
+            s(&frames),
+            "--task",
+            "put it in the bowl",
+            "--encoder",
+            s(enc),
+        ])
+    };
+    fails(
+        score_other(&other),
+        "trained on features of another encoder",
+    );
+    ok(score_other(&encoder));
 
     // Labels, a dataset subset in the order given, and bit-identical reruns.
     let run = |o: &Path| {

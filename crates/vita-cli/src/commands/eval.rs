@@ -268,23 +268,6 @@ fn load_datasets(args: &Args) -> Result<(Vec<Dataset>, String, serde_json::Value
     ))
 }
 
-/// A checkpoint's training stores must come from the evaluated stores' encoder.
-fn check_encoder(label: &str, method: &Method, hash: &str) -> Result<()> {
-    let data = match method {
-        Method::Vita { meta, .. } => &meta.data,
-        Method::Learned { meta, .. } => &meta.data,
-        _ => return Ok(()),
-    };
-    for store in data.as_array().into_iter().flatten() {
-        if let Some(h) = store["encoder_hash"].as_str() {
-            if h != hash {
-                bail!("method {label}: trained on features of another encoder (store {}, encoder_hash {h}) than the evaluated stores' ({hash}); evaluate it on stores made with its encoder", store["store"]);
-            }
-        }
-    }
-    Ok(())
-}
-
 struct Loaded {
     label: String,
     spec: String,
@@ -457,7 +440,9 @@ pub fn run(args: Args) -> Result<()> {
         if methods.iter().any(|m| m.label == label) {
             label = format!("{label}-{}", methods.len() + 1);
         }
-        check_encoder(&label, &method, &hash)?;
+        method
+            .check_encoder(&hash)
+            .with_context(|| format!("method {label}"))?;
         methods.push(Loaded {
             label,
             spec: path.to_string(),

@@ -113,6 +113,21 @@ struct Report {
     voc: f64,
 }
 
+/// The `encoder.json` hash of the features' encoder, where it is known.
+fn features_encoder_hash(args: &Args) -> Result<Option<String>> {
+    if let Some(dir) = &args.store {
+        return Ok(Some(
+            vita_store::Store::open(dir)?.meta().encoder_hash.clone(),
+        ));
+    }
+    if args.frames.is_some() || args.video.is_some() {
+        if let Some(enc) = &args.encoder {
+            return crate::methods::encoder_hash(enc).map(Some);
+        }
+    }
+    Ok(None)
+}
+
 /// The embeddings to score: `[T, D]` image and `[D]` text, and what they came from.
 fn features(args: &Args) -> Result<(Vec<f32>, Vec<f32>, String)> {
     if let Some(path) = &args.features {
@@ -197,6 +212,14 @@ pub fn run(args: Args) -> Result<()> {
         (None, Some(name)) => Method::training_free(name, args.encoder.as_deref(), device)?,
         (None, None) => bail!("give --checkpoint DIR or --method vlm-cl|vlm-rm"),
     };
+    if let Some(hash) = features_encoder_hash(&args)? {
+        method.check_encoder(&hash).with_context(|| {
+            args.checkpoint
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default()
+        })?;
+    }
     let (image, text, input) = features(&args)?;
     if image.is_empty() {
         bail!("{input}: the trajectory has no frames");
