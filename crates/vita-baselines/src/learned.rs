@@ -110,10 +110,10 @@ impl LearnedModel {
             ("head_hidden", config.head_hidden),
             ("gru_hidden", config.gru_hidden),
         ] {
-            if v == 0 {
+            if v == 0 || v > vita_ttt::MAX_WIDTH {
                 return Err(Error::InvalidConfig {
                     field,
-                    reason: "must be at least 1".into(),
+                    reason: format!("{v} is not in 1..={}", vita_ttt::MAX_WIDTH),
                 });
             }
         }
@@ -353,7 +353,11 @@ pub fn read_learned_meta(dir: &Path) -> Result<LearnedMeta> {
 /// Loads a learned baseline's checkpoint onto `device` in `kind`.
 pub fn load_learned(dir: &Path, device: Device, kind: Kind) -> Result<(LearnedModel, LearnedMeta)> {
     let meta = read_learned_meta(dir)?;
-    let mut model = LearnedModel::new(meta.method, meta.model, device, kind, meta.init_seed)?;
+    let mut model = LearnedModel::new(meta.method, meta.model, device, kind, meta.init_seed)
+        .map_err(|e| Error::Checkpoint {
+            path: dir.join("config.json"),
+            reason: e.to_string(),
+        })?;
     vita_ttt::load_variables(dir, model.var_store_mut(), device, kind)?;
     Ok((model, meta))
 }

@@ -69,14 +69,22 @@ impl Method {
 
     /// The training-free method `name`; VLM-RM embeds its baseline prompt with `encoder`
     /// (which must be the encoder of the features it will score).
-    pub fn training_free(name: &str, encoder: Option<&Path>, device: Device) -> Result<Method> {
+    pub fn training_free(
+        name: &str,
+        encoder: Option<&Path>,
+        vlm_rm: &VlmRmConfig,
+        device: Device,
+    ) -> Result<Method> {
         match name {
             "vlm-cl" => Ok(Method::VlmCl),
             "vlm-rm" => {
                 let Some(dir) = encoder else {
                     bail!("vlm-rm needs the text embedding of its baseline prompt: give --encoder DIR (the encoder the features were made with)");
                 };
-                let config = VlmRmConfig::default();
+                if !(vlm_rm.alpha.is_finite() && (0.0..=1.0).contains(&vlm_rm.alpha)) {
+                    bail!("--vlm-rm-alpha {}: must be in [0, 1]", vlm_rm.alpha);
+                }
+                let config = vlm_rm.clone();
                 let encoder = vita_encoder::Encoder::load(dir, device)?;
                 let baseline = Vec::<f32>::try_from(
                     encoder
@@ -91,10 +99,15 @@ impl Method {
         }
     }
 
-    /// A checkpoint folder, or `vlm-cl` / `vlm-rm`.
-    pub fn load(spec: &str, encoder: Option<&Path>, device: Device) -> Result<Method> {
+    /// A checkpoint folder, or `vlm-cl` / `vlm-rm` (with `vlm_rm`'s prompt and α).
+    pub fn load(
+        spec: &str,
+        encoder: Option<&Path>,
+        vlm_rm: &VlmRmConfig,
+        device: Device,
+    ) -> Result<Method> {
         if TRAINING_FREE.contains(&spec) {
-            Method::training_free(spec, encoder, device)
+            Method::training_free(spec, encoder, vlm_rm, device)
         } else {
             let dir = PathBuf::from(spec);
             if !dir.is_dir() {
@@ -216,6 +229,27 @@ impl Method {
             Method::VlmRm { config, baseline } => {
                 Ok(vita_baselines::vlm_rm(image, text, baseline, config.alpha))
             }
+        }
+    }
+}
+
+/// The flags that set VLM-RM (SPEC: α configurable; the prompt should describe the scene).
+#[derive(Debug, Clone, clap::Args)]
+pub struct VlmRmArgs {
+    /// VLM-RM's baseline prompt b.
+    #[arg(long = "vlm-rm-prompt", value_name = "TEXT", default_value_t = VlmRmConfig::default().baseline_prompt)]
+    pub prompt: String,
+    /// VLM-RM's α, the weight of the projection onto g − b, in [0, 1].
+    #[arg(long = "vlm-rm-alpha", value_name = "A", default_value_t = VlmRmConfig::default().alpha)]
+    pub alpha: f64,
+}
+
+impl VlmRmArgs {
+    /// As the library's config.
+    pub fn config(&self) -> VlmRmConfig {
+        VlmRmConfig {
+            baseline_prompt: self.prompt.clone(),
+            alpha: self.alpha,
         }
     }
 }

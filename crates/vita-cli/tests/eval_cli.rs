@@ -9,7 +9,7 @@ mod common;
 mod cli;
 
 use std::path::Path;
-use std::process::Output;
+use std::process::{Command, Output};
 
 use cli::{ok, s, vita};
 use vita_store::Store;
@@ -197,6 +197,19 @@ fn the_demo_protocol_end_to_end() {
     );
     assert_eq!(std::fs::read(eval.join("voc.json")).unwrap(), voc_before);
     assert_eq!(String::from_utf8_lossy(&second.stdout), table);
+
+    // Other settings: the demo starts over instead of reusing results made with others.
+    let mut other = args.to_vec();
+    let at = other.iter().position(|a| *a == "--epochs").unwrap();
+    other[at + 1] = "1";
+    let third = ok(vita(&other));
+    let err = String::from_utf8_lossy(&third.stderr);
+    assert!(err.contains("starting over"), "{err}");
+    assert_eq!(
+        json(&out.join("checkpoints/vita/config.json"))["epochs_done"],
+        1
+    );
+    assert_eq!(json(&out.join("demo.json"))["epochs"], 1);
 }
 
 /// A small store of the synthetic world, encoded with the tiny encoder.
@@ -423,5 +436,239 @@ fn every_method_scores_through_vita_score_and_bad_input_is_named() {
     assert!(
         !a.join("ablation.json").exists(),
         "no VITA checkpoint given"
+    );
+}
+
+#[test]
+fn eval_and_score_options_and_their_errors() {
+    let encoder = common::encoder_dir("tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let store = small_store(dir.path(), &encoder);
+    let vita_ckpt = dir.path().join("vita");
+    ok(vita(&[
+        "train",
+        "--store",
+        s(&store),
+        "--dataset",
+        "synth_train",
+        "--out",
+        s(&vita_ckpt),
+        "--epochs",
+        "1",
+    ]));
+    let opened = Store::open(&store).unwrap();
+    let entry = opened
+        .entries()
+        .iter()
+        .find(|e| e.dataset == "synth_test_id")
+        .unwrap();
+    let feats = opened.features(entry).unwrap();
+    let base = [
+        "score",
+        "--store",
+        s(&store),
+        "--id",
+        &entry.id,
+        "--format",
+        "json",
+    ];
+    let with = |extra: &[&str]| {
+        let mut a = base.to_vec();
+        a.extend_from_slice(extra);
+        vita(&a)
+    };
+    let values = |out: Output| -> Vec<f64> {
+        let r: serde_json::Value = serde_json::from_slice(&ok(out).stdout).unwrap();
+        r["values"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+
+    // VLM-RM's prompt and α reach the formula; α = 0 is 1 − ½‖x − g‖².
+    let enc = s(&encoder);
+    let rm = values(with(&["--method", "vlm-rm", "--encoder", enc]));
+    let alpha0 = values(with(&[
+        "--method",
+        "vlm-rm",
+        "--encoder",
+        enc,
+        "--vlm-rm-alpha",
+        "0",
+    ]));
+    let plain: Vec<f64> = feats
+        .image_embeds
+        .chunks(feats.dim)
+        .map(|row| {
+            let d2: f64 = row
+                .iter()
+                .zip(&feats.text_embeds)
+                .map(|(a, b)| (f64::from(*a) - f64::from(*b)).powi(2))
+                .sum();
+            1.0 - 0.5 * d2
+        })
+        .collect();
+    assert!(alpha0.iter().zip(&plain).all(|(a, b)| (a - b).abs() < 1e-9));
+    let kitchen = values(with(&[
+        "--method",
+        "vlm-rm",
+        "--encoder",
+        enc,
+        "--vlm-rm-prompt",
+        "a kitchen",
+    ]));
+    assert_ne!(kitchen, rm);
+    fails(
+        with(&[
+            "--method",
+            "vlm-rm",
+            "--encoder",
+            enc,
+            "--vlm-rm-alpha",
+            "2",
+        ]),
+        "--vlm-rm-alpha",
+    );
+
+    // Diverging inner settings and zero steps are named; so is what differs on --resume.
+    let ck = s(&vita_ckpt);
+    fails(
+        with(&[
+            "--checkpoint",
+            ck,
+            "--inner-lr",
+            "50",
+            "--inner-steps",
+            "10",
+        ]),
+        "diverged",
+    );
+    fails(
+        with(&["--checkpoint", ck, "--inner-steps", "0"]),
+        "inner_steps",
+    );
+    fails(
+        vita(&[
+            "train",
+            "--store",
+            s(&store),
+            "--dataset",
+            "synth_train",
+            "--out",
+            ck,
+            "--epochs",
+            "1",
+            "--seed",
+            "8",
+            "--resume",
+        ]),
+        "train.seed",
+    );
+    // The same run resumed from another working folder (relative store path) is done.
+    let rel = ok(Command::new(env!("CARGO_BIN_EXE_vita"))
+        .current_dir(dir.path())
+        .args([
+            "train",
+            "--store",
+            "store",
+            "--dataset",
+            "synth_train",
+            "--out",
+            "vita",
+        ])
+        .args(["--epochs", "1", "--resume"])
+        .output()
+        .unwrap());
+    assert!(String::from_utf8_lossy(&rel.stderr).contains("all 1 epochs are done"));
+
+    let out = dir.path().join("eval");
+    let eval = |extra: &[&str]| {
+        let mut a = vec![
+            "eval",
+            "--store",
+            s(&store),
+            "--out",
+            s(&out),
+            "--bootstrap-reps",
+            "20",
+        ];
+        a.extend_from_slice(extra);
+        vita(&a)
+    };
+    fails(
+        eval(&["--method", "vlm-cl", "--expert", "moon"]),
+        "--expert moon",
+    );
+    fails(
+        eval(&["--method", ck, "--sweep", "--sweep-lr=-1"]),
+        "--sweep-lr -1",
+    );
+    fails(eval(&["--method", "vlm-cl", "--store", "a="]), "a=");
+
+    // NAME=DIR makes one dataset of a whole store; mixed expert/scripted counts as expert.
+    let whole = dir.path().join("whole");
+    let named = format!("everything={}", s(&store));
+    let printed = ok(vita(&[
+        "eval",
+        "--store",
+        &named,
+        "--method",
+        "vlm-cl",
+        "--method",
+        "Ours (v1)=vlm-cl",
+        "--out",
+        s(&whole),
+        "--bootstrap-reps",
+        "20",
+        "--plot-trajectories",
+        "0",
+    ]));
+    let printed = String::from_utf8_lossy(&printed.stdout).to_string();
+    assert!(
+        printed.lines().next().unwrap().contains("Ours (v1)"),
+        "{printed}"
+    );
+    assert!(
+        printed.lines().nth(1).unwrap().starts_with("everything"),
+        "{printed}"
+    );
+    let voc = json(&whole.join("voc.json"));
+    assert_eq!(voc["results"][0]["voc"]["trajectories"], 8 + 6 * 3);
+    assert_eq!(
+        voc["datasets"][0]["expert"], true,
+        "scripted only when all are"
+    );
+
+    // --expert makes a scripted dataset a row of the VOC table and the ablation.
+    let forced = dir.path().join("forced");
+    ok(vita(&[
+        "eval",
+        "--store",
+        s(&store),
+        "--method",
+        ck,
+        "--out",
+        s(&forced),
+        "--bootstrap-reps",
+        "20",
+        "--plot-trajectories",
+        "0",
+        "--dataset",
+        "scripted_synth_pnp",
+        "--expert",
+        "scripted_synth_pnp",
+    ]));
+    assert_eq!(
+        json(&forced.join("ablation.json"))["results"]
+            .as_array()
+            .unwrap()
+            .len(),
+        5
+    );
+    assert_eq!(
+        json(&forced.join("voc.json"))["results"][0]["dataset"],
+        "scripted_synth_pnp"
     );
 }

@@ -137,6 +137,10 @@ pub fn load_checkpoint(
     kind: Kind,
 ) -> Result<(ValueHead, CheckpointMeta)> {
     let meta = read_checkpoint_meta(dir)?;
+    meta.head
+        .validate()
+        .and_then(|()| meta.inner.validate())
+        .map_err(|e| io_err(&dir.join("config.json"), e))?;
     let mut head = ValueHead::new(meta.head, device, kind, meta.init_seed)?;
     load_variables(dir, head.var_store_mut(), device, kind)?;
     Ok((head, meta))

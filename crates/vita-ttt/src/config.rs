@@ -14,6 +14,10 @@ pub enum SelfLossReduction {
     Mean,
 }
 
+/// The largest width a config may ask for (a guard against a corrupt config allocating
+/// terabytes; the paper's widths are 64 and 512).
+pub const MAX_WIDTH: usize = 1 << 16;
+
 /// Widths of the value head; the defaults are the paper's (appendix D).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -55,6 +59,12 @@ impl HeadConfig {
                 return Err(Error::InvalidConfig {
                     field,
                     reason: "must be at least 1".into(),
+                });
+            }
+            if v > MAX_WIDTH {
+                return Err(Error::InvalidConfig {
+                    field,
+                    reason: format!("{v} is above the limit of {MAX_WIDTH}"),
                 });
             }
         }
@@ -102,12 +112,18 @@ impl Default for InnerConfig {
 }
 
 impl InnerConfig {
-    /// Rejects a negative or non-finite η and a zero window.
+    /// Rejects a negative or non-finite η, zero steps and a zero window.
     pub fn validate(&self) -> Result<()> {
         if !(self.lr.is_finite() && self.lr >= 0.0) {
             return Err(Error::InvalidConfig {
                 field: "inner_lr",
                 reason: format!("{} is not a finite number >= 0", self.lr),
+            });
+        }
+        if self.steps == 0 {
+            return Err(Error::InvalidConfig {
+                field: "inner_steps",
+                reason: "must be at least 1 (mode frozen is the no-update variant)".into(),
             });
         }
         if self.window == 0 {

@@ -33,7 +33,7 @@ pub struct Args {
     #[arg(long, default_value_t = 40)]
     epochs: usize,
     /// Outer learning rate of the demo's training.
-    #[arg(long, default_value_t = 1e-2)]
+    #[arg(long, default_value_t = 3e-3)]
     lr: f64,
     /// Seed of the world, the training runs and the bootstrap.
     #[arg(long, default_value_t = 0)]
@@ -195,6 +195,42 @@ pub fn run(args: Args) -> Result<()> {
         }
     };
     let first_line = disclaimer(&encoder)?;
+
+    // What the cached steps depend on: with other settings, start over (the demo's own
+    // folders only), so no step reuses results made with something else.
+    let settings = serde_json::json!({
+        "vita_version": env!("CARGO_PKG_VERSION"),
+        "encoder_hash": crate::methods::encoder_hash(&encoder)?,
+        "seed": args.seed,
+        "train": args.train,
+        "eval": args.eval,
+        "epochs": args.epochs,
+        "lr": args.lr,
+    });
+    let record = out.join("demo.json");
+    let same = std::fs::read_to_string(&record)
+        .ok()
+        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+        .is_some_and(|found| found == settings);
+    if !same {
+        let stale: Vec<PathBuf> = ["world", "store", "checkpoints", "eval"]
+            .iter()
+            .map(|sub| out.join(sub))
+            .filter(|d| d.exists())
+            .collect();
+        if !stale.is_empty() {
+            eprintln!(
+                "note: {} holds a demo run with other settings (or from another vita; see demo.json); starting over",
+                out.display()
+            );
+        }
+        for dir in stale {
+            std::fs::remove_dir_all(&dir).with_context(|| s(&dir))?;
+        }
+    }
+    let mut bytes = serde_json::to_vec_pretty(&settings)?;
+    bytes.push(b'\n');
+    vita_store::write_atomic(&record, &bytes).with_context(|| s(&record))?;
 
     // 2. The world, 3. its features.
     let world = out.join("world");

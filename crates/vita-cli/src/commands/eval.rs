@@ -41,6 +41,9 @@ pub struct Args {
     /// marked non-expert in the store).
     #[arg(long = "scripted", value_name = "NAME")]
     scripted: Vec<String>,
+    /// Treat these datasets as expert whatever their manifest lines say.
+    #[arg(long = "expert", value_name = "NAME", conflicts_with = "scripted")]
+    expert: Vec<String>,
     /// The encoder the stores were made with: vlm-rm embeds its baseline prompt with it.
     #[arg(long, value_name = "DIR")]
     encoder: Option<PathBuf>,
@@ -57,6 +60,8 @@ pub struct Args {
     /// Inner steps of --sweep.
     #[arg(long, value_delimiter = ',', default_value = "1,5,10")]
     sweep_steps: Vec<usize>,
+    #[command(flatten)]
+    vlm_rm: crate::methods::VlmRmArgs,
     /// Skip the TTT-variant ablation of VITA checkpoints.
     #[arg(long)]
     no_ablation: bool,
@@ -155,10 +160,18 @@ fn md_cell(c: &Cell) -> String {
     )
 }
 
+/// How many trajectories got VOC 0 by convention: constant values, or diverged ones.
 fn diverged_note(c: &Cell) -> String {
-    match c.diverged {
-        0 => String::new(),
-        n => format!(" ({n}/{} diverged)", c.trajectories),
+    let mut notes = Vec::new();
+    if c.constant > 0 {
+        notes.push(format!("{}/{} constant", c.constant, c.trajectories));
+    }
+    if c.diverged > 0 {
+        notes.push(format!("{}/{} diverged", c.diverged, c.trajectories));
+    }
+    match notes.is_empty() {
+        true => String::new(),
+        false => format!(" ({})", notes.join(", ")),
     }
 }
 
@@ -178,13 +191,11 @@ struct Scored {
 /// Splits `LABEL=SPEC`; a spec without a label (or whose '=' belongs to a path) is labelled
 /// by the method's name.
 fn split_label(spec: &str) -> (Option<&str>, &str) {
+    if Path::new(spec).exists() {
+        return (None, spec);
+    }
     match spec.split_once('=') {
-        Some((label, rest))
-            if !label.is_empty()
-                && label
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || "-_.+".contains(c)) =>
-        {
+        Some((label, rest)) if !label.is_empty() && !rest.is_empty() && !label.contains('/') => {
             (Some(label), rest)
         }
         _ => (None, spec),
@@ -224,7 +235,8 @@ fn load_datasets(args: &Args) -> Result<(Vec<Dataset>, String, serde_json::Value
             };
             match datasets.iter_mut().find(|d| d.name == entry.dataset) {
                 Some(d) => {
-                    d.expert &= entry.expert;
+                    // Scripted only when every trajectory is non-expert.
+                    d.expert |= entry.expert;
                     d.trajectories.push(t);
                 }
                 None => datasets.push(Dataset {
@@ -255,11 +267,24 @@ fn load_datasets(args: &Args) -> Result<(Vec<Dataset>, String, serde_json::Value
         // The order the user listed them in.
         datasets.sort_by_key(|d| args.datasets.iter().position(|n| n == &d.name));
     }
-    for name in &args.scripted {
-        match datasets.iter_mut().find(|d| &d.name == name) {
-            Some(d) => d.expert = false,
-            None => bail!("--scripted {name}: no such dataset in the stores"),
+    for (flag, names, expert) in [
+        ("--scripted", &args.scripted, false),
+        ("--expert", &args.expert, true),
+    ] {
+        for name in names {
+            match datasets.iter_mut().find(|d| &d.name == name) {
+                Some(d) => d.expert = expert,
+                None => bail!("{flag} {name}: no such dataset in the stores"),
+            }
         }
+    }
+    let short: usize = datasets
+        .iter()
+        .flat_map(|d| &d.trajectories)
+        .filter(|t| t.image.len() < 2 * t.text.len().max(1))
+        .count();
+    if short > 0 {
+        eprintln!("note: {short} trajectories have fewer than 2 frames; VOC is undefined for them and they are left out");
     }
     Ok((
         datasets,
@@ -434,11 +459,14 @@ pub fn run(args: Args) -> Result<()> {
     let mut methods: Vec<Loaded> = Vec::new();
     for spec in &args.methods {
         let (label, path) = split_label(spec);
-        let method = Method::load(path, args.encoder.as_deref(), device)
+        let method = Method::load(path, args.encoder.as_deref(), &args.vlm_rm.config(), device)
             .with_context(|| format!("--method {spec}"))?;
-        let mut label = label.unwrap_or(method.name()).to_string();
-        if methods.iter().any(|m| m.label == label) {
-            label = format!("{label}-{}", methods.len() + 1);
+        let base = label.unwrap_or(method.name()).to_string();
+        let mut label = base.clone();
+        let mut n = 2;
+        while methods.iter().any(|m| m.label == label) {
+            label = format!("{base}-{n}");
+            n += 1;
         }
         method
             .check_encoder(&hash)
@@ -482,7 +510,30 @@ pub fn run(args: Args) -> Result<()> {
         Mode::Trajectory,
         Mode::Frozen,
     ];
-    let expert_trajs: usize = experts.iter().map(|d| d.trajectories.len()).sum();
+    // The rows of the VOC table, the ablation and the sweep: the expert datasets, or every
+    // dataset when none is expert.
+    let main_idx: Vec<usize> = (0..datasets.len())
+        .filter(|&i| datasets[i].expert || experts.is_empty())
+        .collect();
+    let expert_trajs: usize = main_idx
+        .iter()
+        .map(|&i| datasets[i].trajectories.len())
+        .sum();
+    if args.sweep && vita_methods.is_empty() {
+        eprintln!("note: --sweep sweeps VITA checkpoints' inner lr x steps; no --method is one, so there is no sweep table");
+    }
+    // Every test-time setting is checked before any work.
+    for &lr in &args.sweep_lr {
+        for &steps in &args.sweep_steps {
+            InnerConfig {
+                lr,
+                steps,
+                ..InnerConfig::default()
+            }
+            .validate()
+            .map_err(|e| anyhow::anyhow!("--sweep-lr {lr} --sweep-steps {steps}: {e}"))?;
+        }
+    }
     let all_trajs: usize = datasets.iter().map(|d| d.trajectories.len()).sum();
     let ablation = !args.no_ablation && !vita_methods.is_empty();
     let grid = args.sweep_lr.len() * args.sweep_steps.len();
@@ -531,7 +582,11 @@ pub fn run(args: Args) -> Result<()> {
             let inner = m.method.default_inner().unwrap_or_default();
             let mut table = BTreeMap::new();
             for (k, &mode) in modes.iter().enumerate() {
-                for (di, ds) in datasets.iter().enumerate().filter(|(_, d)| d.expert) {
+                for (di, ds) in datasets
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| main_idx.contains(i))
+                {
                     let c = if mode == Mode::Vita {
                         cells[&(mi, di)].clone()
                     } else {
@@ -557,7 +612,11 @@ pub fn run(args: Args) -> Result<()> {
                     let inner = InnerConfig { lr, steps, ..base };
                     let label = format!("{} lr {lr} x {steps}", m.label);
                     let mut per = BTreeMap::new();
-                    for (di, ds) in datasets.iter().enumerate().filter(|(_, d)| d.expert) {
+                    for (di, ds) in datasets
+                        .iter()
+                        .enumerate()
+                        .filter(|(i, _)| main_idx.contains(i))
+                    {
                         let scored = score_dataset(
                             &m.method,
                             ds,
@@ -608,13 +667,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut report = String::new();
 
     // VOC table: expert datasets (all datasets if none is expert) × methods.
-    let voc_rows: Vec<usize> = if experts.is_empty() {
-        (0..datasets.len()).collect()
-    } else {
-        (0..datasets.len())
-            .filter(|&i| datasets[i].expert)
-            .collect()
-    };
+    let voc_rows: Vec<usize> = main_idx.clone();
     let mut md_header = vec!["dataset".to_string()];
     md_header.extend(labels.iter().cloned());
     let md_rows: Vec<Vec<String>> = voc_rows
@@ -769,9 +822,7 @@ pub fn run(args: Args) -> Result<()> {
         .map(String::from)
         .to_vec()];
         let mut json = Vec::new();
-        let expert_idx: Vec<usize> = (0..datasets.len())
-            .filter(|&i| datasets[i].expert)
-            .collect();
+        let expert_idx: Vec<usize> = main_idx.clone();
         for (label, t) in &ablations {
             for (k, &mode) in modes.iter().enumerate() {
                 let mut row = vec![format!("{label}: {}", mode_name(mode))];
@@ -809,9 +860,7 @@ pub fn run(args: Args) -> Result<()> {
 
     // The sweep.
     if !sweeps.is_empty() {
-        let expert_idx: Vec<usize> = (0..datasets.len())
-            .filter(|&i| datasets[i].expert)
-            .collect();
+        let expert_idx: Vec<usize> = main_idx.clone();
         let mut md_rows = Vec::new();
         let mut csv = vec![[
             "checkpoint",
@@ -956,7 +1005,7 @@ pub fn run(args: Args) -> Result<()> {
     tables.write("eval.json", &bytes)?;
     tables.write("tables.md", report.as_bytes())?;
     eprintln!(
-        "{}: {} tables, {} plots (the markdown with CIs in tables.md)",
+        "{}: {} files of tables, {} plots (the markdown with CIs in tables.md)",
         args.out.display(),
         tables.written.len() - 1,
         plots.len()

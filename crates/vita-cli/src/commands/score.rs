@@ -63,6 +63,8 @@ pub struct Args {
     /// Inner steps per frame t_ep (default: the checkpoint's).
     #[arg(long)]
     inner_steps: Option<usize>,
+    #[command(flatten)]
+    vlm_rm: crate::methods::VlmRmArgs,
     /// Output format.
     #[arg(long, value_enum, default_value = "text")]
     format: ScoreFormat,
@@ -209,7 +211,9 @@ pub fn run(args: Args) -> Result<()> {
     let device = device_arg(&args.device)?;
     let method = match (&args.checkpoint, &args.method) {
         (Some(dir), _) => Method::from_checkpoint(dir, device)?,
-        (None, Some(name)) => Method::training_free(name, args.encoder.as_deref(), device)?,
+        (None, Some(name)) => {
+            Method::training_free(name, args.encoder.as_deref(), &args.vlm_rm.config(), device)?
+        }
         (None, None) => bail!("give --checkpoint DIR or --method vlm-cl|vlm-rm"),
     };
     if let Some(hash) = features_encoder_hash(&args)? {
@@ -219,6 +223,13 @@ pub fn run(args: Args) -> Result<()> {
                 .map(|p| p.display().to_string())
                 .unwrap_or_default()
         })?;
+        // VLM-RM's baseline prompt must come from the features' own encoder.
+        if let (Method::VlmRm { .. }, Some(enc)) = (&method, &args.encoder) {
+            let h = crate::methods::encoder_hash(enc)?;
+            if h != hash {
+                bail!("--encoder {}: not the encoder the features were made with (encoder_hash {h}, the store's {hash})", enc.display());
+            }
+        }
     }
     let (image, text, input) = features(&args)?;
     if image.is_empty() {
@@ -251,8 +262,14 @@ pub fn run(args: Args) -> Result<()> {
     let values = method
         .score(&image, &text, mode, &inner.unwrap_or_default())
         .with_context(|| input.clone())?;
+    if let Some(t) = values.iter().position(|v| !v.is_finite()) {
+        match inner {
+            Some(i) => bail!("{input}: the values diverged (not finite from frame {t} on) with inner lr {} x {} steps; lower --inner-lr or --inner-steps", i.lr, i.steps),
+            None => bail!("{input}: {} gave a non-finite value at frame {t}; check the features", method.name()),
+        }
+    }
     let voc = if values.len() >= 2 {
-        vita_metrics::voc_spearman("trajectory", &values)?
+        vita_metrics::voc_spearman(&input, &values)?
     } else {
         0.0
     };

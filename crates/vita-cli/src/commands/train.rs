@@ -50,7 +50,7 @@ pub struct Args {
     /// Window sampler (overrides the config).
     #[arg(long, value_enum)]
     sampler: Option<SamplerArg>,
-    /// A store whose trajectories give the validation VOC after every epoch.
+    /// A store whose expert trajectories give the validation VOC after every epoch.
     #[arg(long, value_name = "DIR")]
     val_store: Option<PathBuf>,
     /// Continue the run in --out from its last completed epoch.
@@ -123,8 +123,10 @@ pub fn load_sequences(
             sequences.push(Sequence::from_embeddings(&f.image_embeds, &f.text_embeds));
             n += 1;
         }
+        // The absolute path, so that a resumed run matches from any working folder.
+        let shown = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
         record.push(serde_json::json!({
-            "store": dir.display().to_string(),
+            "store": shown.display().to_string(),
             "encoder_hash": store.meta().encoder_hash,
             "encoder_model": store.meta().encoder["model"],
             "trajectories": n,
@@ -198,7 +200,7 @@ pub fn run(args: Args) -> Result<()> {
         .map_err(|e| anyhow!("{e} (config field train.{})", field_of(&e)))?;
     run.inner.validate()?;
     let val = match &args.val_store {
-        Some(dir) => Some(load_sequences(std::slice::from_ref(dir), false, &[])?.0),
+        Some(dir) => Some(load_sequences(std::slice::from_ref(dir), true, &[])?.0),
         None => None,
     };
     if args.out.join("config.json").is_file() && !args.resume {
@@ -223,9 +225,7 @@ pub fn run(args: Args) -> Result<()> {
             };
             let (head, optimizer, start_epoch) = if resuming {
                 let found = read_checkpoint_meta(&args.out)?;
-                if found != meta(found.epochs_done) {
-                    bail!("{}: the checkpoint was trained with other settings or data; resume with the same flags or use another --out", args.out.display());
-                }
+                mismatch(&args.out, &found, &meta(found.epochs_done))?;
                 let (head, _) = load_checkpoint(&args.out, device, Kind::Float)?;
                 let mut opt = AdamW::new(run.train.weight_decay);
                 load_optimizer(&args.out, &mut opt, device)?;
@@ -265,9 +265,7 @@ pub fn run(args: Args) -> Result<()> {
             };
             let (model, optimizer, start_epoch) = if resuming {
                 let found = read_learned_meta(&args.out)?;
-                if found != meta(found.epochs_done) {
-                    bail!("{}: the checkpoint was trained with other settings or data; resume with the same flags or use another --out", args.out.display());
-                }
+                mismatch(&args.out, &found, &meta(found.epochs_done))?;
                 let (model, _) = load_learned(&args.out, device, Kind::Float)?;
                 let mut opt = AdamW::new(train_cfg.weight_decay);
                 load_optimizer(&args.out, &mut opt, device)?;
@@ -377,6 +375,36 @@ fn fit<M: Objective>(
         sequences.len()
     );
     Ok(())
+}
+
+/// `--resume` continues a run only with the settings and data it was started with; the error
+/// names the fields of config.json that differ.
+fn mismatch<T: Serialize>(out: &std::path::Path, found: &T, want: &T) -> Result<()> {
+    let (f, w) = (serde_json::to_value(found)?, serde_json::to_value(want)?);
+    let mut differ = Vec::new();
+    if let (Some(f), Some(w)) = (f.as_object(), w.as_object()) {
+        for (key, wv) in w {
+            match (f.get(key), wv) {
+                (Some(serde_json::Value::Object(fo)), serde_json::Value::Object(wo)) => {
+                    for (k, v) in wo {
+                        if fo.get(k) != Some(v) {
+                            differ.push(format!("{key}.{k}"));
+                        }
+                    }
+                }
+                (fv, wv) if fv != Some(wv) => differ.push(key.clone()),
+                _ => {}
+            }
+        }
+    }
+    if differ.is_empty() {
+        return Ok(());
+    }
+    bail!(
+        "{}: the checkpoint was trained with other settings or data ({} differ in config.json); resume with the same flags and stores, or use another --out",
+        out.display(),
+        differ.join(", ")
+    )
 }
 
 fn field_of(err: &vita_ttt::Error) -> &'static str {
