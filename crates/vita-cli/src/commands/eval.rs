@@ -246,6 +246,17 @@ fn load_datasets(args: &Args) -> Result<(Vec<Dataset>, String, serde_json::Value
                 }),
             }
         }
+        if n == 0 {
+            eprintln!(
+                "note: {} contributes no trajectories{}",
+                dir.display(),
+                if args.datasets.is_empty() {
+                    ""
+                } else {
+                    " of the --dataset names"
+                }
+            );
+        }
         record.push(serde_json::json!({
             "store": dir.display().to_string(),
             "dataset": name,
