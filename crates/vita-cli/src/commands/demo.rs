@@ -145,6 +145,15 @@ fn disclaimer(encoder: &Path) -> Result<String> {
 
 /// Runs `vita demo`.
 pub fn run(args: Args) -> Result<()> {
+    for (flag, v) in [
+        ("--train", args.train),
+        ("--eval", args.eval),
+        ("--epochs", args.epochs),
+    ] {
+        if v == 0 {
+            bail!("{flag} 0: the demo needs at least 1");
+        }
+    }
     let total = Instant::now();
     let exe = std::env::current_exe().context("cannot locate the vita binary")?;
     let out = &args.out;
