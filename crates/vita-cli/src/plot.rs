@@ -18,7 +18,7 @@ fn register_font() {
     });
 }
 
-/// "vita <version>" in the bottom-right corner, so a plot says what made it.
+/// `vita <version>` in the bottom-right corner, so a plot says what made it.
 fn stamp(
     root: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
     width: u32,
