@@ -80,6 +80,24 @@ impl Default for LearnedConfig {
     }
 }
 
+impl LearnedConfig {
+    /// The number of learned values of `method` with these widths.
+    pub fn parameters(&self, method: LearnedMethod) -> u128 {
+        let (two_d, d, h, g) = (
+            2 * self.embed_dim as u128,
+            self.adapt_dim as u128,
+            self.head_hidden as u128,
+            self.gru_hidden as u128,
+        );
+        match method {
+            LearnedMethod::ClipFt => 8 * d * two_d + 8 * d + h * 8 * d + h + h + 1,
+            LearnedMethod::ClipGru => {
+                d * two_d + d + 3 * g * d + 3 * g * g + 6 * g + h * g + h + h + 1
+            }
+        }
+    }
+}
+
 /// A CLIP-FT or CLIP-GRU model. Tensor names (weights `[out, in]` like `torch.nn.Linear`;
 /// the GRU's like `torch.nn.GRU`, gates in the order r, z, n):
 /// CLIP-FT `l1.weight, l1.bias, l2.weight, l2.bias, l3.weight, l3.bias`;
@@ -116,6 +134,16 @@ impl LearnedModel {
                     reason: format!("{v} is not in 1..={}", vita_ttt::MAX_WIDTH),
                 });
             }
+        }
+        let n = config.parameters(method);
+        if n > vita_ttt::MAX_PARAMETERS {
+            return Err(Error::InvalidConfig {
+                field: "baseline",
+                reason: format!(
+                    "{n} parameters, above the limit of {}",
+                    vita_ttt::MAX_PARAMETERS
+                ),
+            });
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut vs = nn::VarStore::new(device);

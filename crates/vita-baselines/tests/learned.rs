@@ -141,6 +141,25 @@ fn bad_shapes_are_errors() {
     };
     let err = LearnedModel::new(LearnedMethod::ClipGru, zero, Device::Cpu, Kind::Float, 0);
     assert!(err.unwrap_err().to_string().contains("gru_hidden"));
+    // The parameter count is what the model allocates; a huge one is refused before that.
+    for method in [LearnedMethod::ClipFt, LearnedMethod::ClipGru] {
+        let m = model(method, 1);
+        let numel: i64 = m
+            .var_store()
+            .variables()
+            .values()
+            .map(|t| t.numel() as i64)
+            .sum();
+        assert_eq!(small().parameters(method), numel as u128, "{method:?}");
+        let huge = LearnedConfig {
+            head_hidden: 1 << 16,
+            gru_hidden: 1 << 16,
+            adapt_dim: 1 << 16,
+            ..small()
+        };
+        let err = LearnedModel::new(method, huge, Device::Cpu, Kind::Float, 0).unwrap_err();
+        assert!(err.to_string().contains("parameters"), "{err}");
+    }
 }
 
 /// Frames whose content rotates with progress (as in vita-ttt's training test).

@@ -582,6 +582,53 @@ fn eval_and_score_options_and_their_errors() {
         .output()
         .unwrap());
     assert!(String::from_utf8_lossy(&rel.stderr).contains("all 1 epochs are done"));
+    // A validation store of another width, or without expert trajectories, is named.
+    let scripted_only = dir.path().join("scripted-store");
+    ok(vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&dir.path().join("world/scripted_synth_pnp")),
+        "--out",
+        s(&scripted_only),
+        "--scripted",
+    ]));
+    let train_val = |val: &Path| {
+        vita(&[
+            "train",
+            "--store",
+            s(&store),
+            "--dataset",
+            "synth_train",
+            "--out",
+            s(&dir.path().join("v2")),
+            "--epochs",
+            "1",
+            "--val-store",
+            s(val),
+        ])
+    };
+    fails(train_val(&scripted_only), "no expert trajectories");
+    // A folder with demo-named subfolders but no demo.json is not the demo's to delete.
+    let foreign = dir.path().join("foreign");
+    std::fs::create_dir_all(foreign.join("eval")).unwrap();
+    std::fs::write(foreign.join("eval/mine.txt"), "keep").unwrap();
+    fails(
+        vita(&[
+            "demo",
+            "--encoder",
+            s(&encoder),
+            "--out",
+            s(&foreign),
+            "--train",
+            "2",
+            "--eval",
+            "1",
+        ]),
+        "no demo.json",
+    );
+    assert!(foreign.join("eval/mine.txt").is_file());
 
     let out = dir.path().join("eval");
     let eval = |extra: &[&str]| {
@@ -606,6 +653,37 @@ fn eval_and_score_options_and_their_errors() {
         "--sweep-lr -1",
     );
     fails(eval(&["--method", "vlm-cl", "--store", "a="]), "a=");
+    fails(
+        eval(&[
+            "--method",
+            "vlm-cl",
+            "--expert",
+            "synth_train",
+            "--scripted",
+            "synth_train",
+        ]),
+        "choose one",
+    );
+    // Without --sweep the sweep grid is not looked at.
+    ok(eval(&[
+        "--method",
+        "vlm-cl",
+        "--sweep-steps",
+        "0",
+        "--plot-trajectories",
+        "0",
+    ]));
+    // A label with '|' keeps the markdown table's columns.
+    ok(eval(&[
+        "--method",
+        "a|b=vlm-cl",
+        "--plot-trajectories",
+        "0",
+        "--dataset",
+        "synth_test_id",
+    ]));
+    let md = std::fs::read_to_string(out.join("voc.md")).unwrap();
+    assert!(md.contains("| dataset | a\\|b |"), "{md}");
 
     // NAME=DIR makes one dataset of a whole store; mixed expert/scripted counts as expert.
     let whole = dir.path().join("whole");

@@ -18,6 +18,10 @@ pub enum SelfLossReduction {
 /// terabytes; the paper's widths are 64 and 512).
 pub const MAX_WIDTH: usize = 1 << 16;
 
+/// The most parameters a model's config may ask for: 2^28 (1 GiB of f32; the paper's head
+/// has about 0.2 M).
+pub const MAX_PARAMETERS: u128 = 1 << 28;
+
 /// Widths of the value head; the defaults are the paper's (appendix D).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -68,7 +72,25 @@ impl HeadConfig {
                 });
             }
         }
+        let n = self.parameters();
+        if n > MAX_PARAMETERS {
+            return Err(Error::InvalidConfig {
+                field: "head",
+                reason: format!("{n} parameters, above the limit of {MAX_PARAMETERS}"),
+            });
+        }
         Ok(())
+    }
+
+    /// The number of learned values: `3·d·2D` projections, θ₀ and the head.
+    pub fn parameters(&self) -> u128 {
+        let (two_d, d, ha, hh) = (
+            2 * self.embed_dim as u128,
+            self.adapt_dim as u128,
+            self.adapt_hidden as u128,
+            self.head_hidden as u128,
+        );
+        3 * d * two_d + (ha * d + ha + d * ha + d) + (hh * d + hh + hh + 1)
     }
 }
 

@@ -25,7 +25,7 @@ pub use checkpoint::{
     load_checkpoint, load_optimizer, load_variables, read_checkpoint_meta, read_method,
     save_checkpoint, save_variables, CheckpointMeta,
 };
-pub use config::{HeadConfig, InnerConfig, Mode, SelfLossReduction, MAX_WIDTH};
+pub use config::{HeadConfig, InnerConfig, Mode, SelfLossReduction, MAX_PARAMETERS, MAX_WIDTH};
 pub use error::{Error, Result};
 pub use meta::MetaLoss;
 pub use model::{FastWeights, ValueHead};

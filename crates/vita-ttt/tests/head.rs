@@ -157,6 +157,39 @@ fn shapes_are_checked() {
     assert!(err.unwrap_err().to_string().contains("[B, T, 12]"));
 }
 
+#[test]
+fn configs_count_their_parameters_and_refuse_huge_ones() {
+    let head = small_head(Kind::Float);
+    let numel: i64 = head
+        .var_store()
+        .variables()
+        .values()
+        .map(|t| t.numel() as i64)
+        .sum();
+    assert_eq!(head.config().parameters(), numel as u128);
+    assert_eq!(
+        HeadConfig::default().parameters(),
+        3 * 64 * 1024 + 8320 + 4225
+    );
+    // Each width under its own cap, together far above the parameter cap: refused up front.
+    let huge = HeadConfig {
+        embed_dim: 1 << 16,
+        adapt_dim: 1 << 16,
+        ..HeadConfig::default()
+    };
+    let err = ValueHead::new(huge, Device::Cpu, Kind::Float, 0).unwrap_err();
+    assert!(err.to_string().contains("parameters"), "{err}");
+    let steps0 = InnerConfig {
+        steps: 0,
+        ..InnerConfig::default()
+    };
+    assert!(steps0
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("inner_steps"));
+}
+
 /// The loss of `meta_loss` on fixed data, as a function of the parameters.
 fn loss(head: &ValueHead, z: &Tensor, mask: &Tensor, labels: &Tensor) -> Tensor {
     head.meta_loss(z, mask, labels, 0.4, 2, 0.5).unwrap().loss

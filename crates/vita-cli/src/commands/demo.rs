@@ -217,25 +217,38 @@ pub fn run(args: Args) -> Result<()> {
         "lr": args.lr,
     });
     let record = out.join("demo.json");
-    let same = std::fs::read_to_string(&record)
-        .ok()
-        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
-        .is_some_and(|found| found == settings);
-    if !same {
-        let stale: Vec<PathBuf> = ["world", "store", "checkpoints", "eval"]
-            .iter()
-            .map(|sub| out.join(sub))
-            .filter(|d| d.exists())
-            .collect();
-        if !stale.is_empty() {
-            eprintln!(
-                "note: {} holds a demo run with other settings (or from another vita; see demo.json); starting over",
-                out.display()
-            );
+    let ours = ["world", "store", "checkpoints", "eval"];
+    let present: Vec<PathBuf> = ours
+        .iter()
+        .map(|sub| out.join(sub))
+        .filter(|d| d.exists())
+        .collect();
+    match std::fs::read_to_string(&record) {
+        Ok(text) => {
+            let found = serde_json::from_str::<serde_json::Value>(&text).ok();
+            if found.as_ref() != Some(&settings) && !present.is_empty() {
+                eprintln!(
+                    "note: {} holds a demo run with other settings ({}); removing its {} and starting over",
+                    out.display(),
+                    record.display(),
+                    ours.join(", ")
+                );
+                for dir in &present {
+                    std::fs::remove_dir_all(dir).with_context(|| s(dir))?;
+                }
+            }
         }
-        for dir in stale {
-            std::fs::remove_dir_all(&dir).with_context(|| s(&dir))?;
-        }
+        // Folders of those names without a demo.json are not the demo's to delete.
+        Err(_) if !present.is_empty() => bail!(
+            "{} holds {} but no demo.json, so it is not a folder `vita demo` made (or one made by an older vita); remove them or give another --out",
+            out.display(),
+            present
+                .iter()
+                .map(|p| s(p))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        Err(_) => {}
     }
     let mut bytes = serde_json::to_vec_pretty(&settings)?;
     bytes.push(b'\n');

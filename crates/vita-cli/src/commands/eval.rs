@@ -42,7 +42,7 @@ pub struct Args {
     #[arg(long = "scripted", value_name = "NAME")]
     scripted: Vec<String>,
     /// Treat these datasets as expert whatever their manifest lines say.
-    #[arg(long = "expert", value_name = "NAME", conflicts_with = "scripted")]
+    #[arg(long = "expert", value_name = "NAME")]
     expert: Vec<String>,
     /// The encoder the stores were made with: vlm-rm embeds its baseline prompt with it.
     #[arg(long, value_name = "DIR")]
@@ -278,6 +278,9 @@ fn load_datasets(args: &Args) -> Result<(Vec<Dataset>, String, serde_json::Value
         // The order the user listed them in.
         datasets.sort_by_key(|d| args.datasets.iter().position(|n| n == &d.name));
     }
+    if let Some(both) = args.scripted.iter().find(|n| args.expert.contains(n)) {
+        bail!("--scripted {both} and --expert {both}: choose one");
+    }
     for (flag, names, expert) in [
         ("--scripted", &args.scripted, false),
         ("--expert", &args.expert, true),
@@ -389,13 +392,15 @@ impl Tables<'_> {
         csv: &[Vec<String>],
         json: serde_json::Value,
     ) -> Result<String> {
-        let mut md = format!("## {title}\n\n| {} |\n|", md_header.join(" | "));
+        let header: Vec<String> = md_header.iter().map(|c| c.replace('|', "\\|")).collect();
+        let mut md = format!("## {title}\n\n| {} |\n|", header.join(" | "));
         for i in 0..md_header.len() {
             md.push_str(if i == 0 { "---|" } else { "---:|" });
         }
         md.push('\n');
         for row in md_rows {
-            md.push_str(&format!("| {} |\n", row.join(" | ")));
+            let cells: Vec<String> = row.iter().map(|c| c.replace('|', "\\|")).collect();
+            md.push_str(&format!("| {} |\n", cells.join(" | ")));
         }
         md.push_str(&format!("\n{}\n", self.footer));
         self.write(&format!("{stem}.md"), md.as_bytes())?;
@@ -533,8 +538,8 @@ pub fn run(args: Args) -> Result<()> {
     if args.sweep && vita_methods.is_empty() {
         eprintln!("note: --sweep sweeps VITA checkpoints' inner lr x steps; no --method is one, so there is no sweep table");
     }
-    // Every test-time setting is checked before any work.
-    for &lr in &args.sweep_lr {
+    // Every test-time setting of the sweep is checked before any scoring.
+    for &lr in args.sweep_lr.iter().filter(|_| args.sweep) {
         for &steps in &args.sweep_steps {
             InnerConfig {
                 lr,

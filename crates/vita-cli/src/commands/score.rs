@@ -264,7 +264,7 @@ pub fn run(args: Args) -> Result<()> {
         .with_context(|| input.clone())?;
     if let Some(t) = values.iter().position(|v| !v.is_finite()) {
         match inner {
-            Some(i) => bail!("{input}: the values diverged (not finite from frame {t} on) with inner lr {} x {} steps; lower --inner-lr or --inner-steps", i.lr, i.steps),
+            Some(i) => bail!("{input}: the values diverged (not finite from frame {t} on) with inner lr {:?} x {} steps; lower --inner-lr or --inner-steps", i.lr, i.steps),
             None => bail!("{input}: {} gave a non-finite value at frame {t}; check the features", method.name()),
         }
     }

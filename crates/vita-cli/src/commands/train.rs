@@ -200,7 +200,23 @@ pub fn run(args: Args) -> Result<()> {
         .map_err(|e| anyhow!("{e} (config field train.{})", field_of(&e)))?;
     run.inner.validate()?;
     let val = match &args.val_store {
-        Some(dir) => Some(load_sequences(std::slice::from_ref(dir), true, &[])?.0),
+        Some(dir) => {
+            let (val, val_dim, record) = load_sequences(std::slice::from_ref(dir), true, &[])?;
+            if val.is_empty() {
+                bail!(
+                    "--val-store {}: no expert trajectories to validate on",
+                    dir.display()
+                );
+            }
+            if val_dim != dim {
+                bail!("--val-store {}: embeddings are {val_dim} wide, the training stores' {dim}; validate on features of the same encoder", dir.display());
+            }
+            let hash = |r: &serde_json::Value| r[0]["encoder_hash"].clone();
+            if hash(&record) != hash(&data) {
+                bail!("--val-store {}: made with another encoder than the training stores (encoder_hash {} vs {})", dir.display(), hash(&record), hash(&data));
+            }
+            Some(val)
+        }
         None => None,
     };
     if args.out.join("config.json").is_file() && !args.resume {
@@ -380,7 +396,18 @@ fn fit<M: Objective>(
 /// `--resume` continues a run only with the settings and data it was started with; the error
 /// names the fields of config.json that differ.
 fn mismatch<T: Serialize>(out: &std::path::Path, found: &T, want: &T) -> Result<()> {
-    let (f, w) = (serde_json::to_value(found)?, serde_json::to_value(want)?);
+    let (mut f, w) = (serde_json::to_value(found)?, serde_json::to_value(want)?);
+    // Checkpoints of vita 0.1.0 before this check recorded store paths as typed: compare them
+    // as the folders they name.
+    if let Some(stores) = f.get_mut("data").and_then(|d| d.as_array_mut()) {
+        for store in stores {
+            if let Some(path) = store["store"].as_str() {
+                if let Ok(abs) = std::fs::canonicalize(path) {
+                    store["store"] = serde_json::json!(abs.display().to_string());
+                }
+            }
+        }
+    }
     let mut differ = Vec::new();
     if let (Some(f), Some(w)) = (f.as_object(), w.as_object()) {
         for (key, wv) in w {
@@ -389,6 +416,18 @@ fn mismatch<T: Serialize>(out: &std::path::Path, found: &T, want: &T) -> Result<
                     for (k, v) in wo {
                         if fo.get(k) != Some(v) {
                             differ.push(format!("{key}.{k}"));
+                        }
+                    }
+                }
+                (Some(serde_json::Value::Array(fa)), serde_json::Value::Array(wa)) => {
+                    if fa.len() != wa.len() {
+                        differ.push(format!("{key} ({} entries vs {})", fa.len(), wa.len()));
+                    }
+                    for (i, (fe, we)) in fa.iter().zip(wa).enumerate() {
+                        for (k, v) in we.as_object().into_iter().flatten() {
+                            if fe.get(k) != Some(v) {
+                                differ.push(format!("{key}[{i}].{k}"));
+                            }
                         }
                     }
                 }
