@@ -19,11 +19,7 @@ fn register_font() {
 }
 
 /// `vita <version>` in the bottom-right corner, so a plot says what made it.
-fn stamp(
-    root: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
-    width: u32,
-    height: u32,
-) -> Result<(), Box<dyn std::error::Error>> {
+fn stamp(root: &Area, width: u32, height: u32) -> DrawResult {
     let text = format!("vita {}", env!("CARGO_PKG_VERSION"));
     let (x, y) = (width as i32 - 80, height as i32 - 16);
     root.draw(&Text::new(
@@ -42,8 +38,20 @@ pub struct Curve<'a> {
     pub values: &'a [f64],
 }
 
-/// The temporary file beside `path` that a plot is drawn into before the rename.
-fn tmp_beside(path: &Path) -> std::path::PathBuf {
+/// The drawing area of a plot.
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+
+/// What draws a plot's contents onto its (white, stamped) area.
+type DrawResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Draws a `width × height` PNG with `draw` into a temporary file beside `path` (white
+/// background, the version stamp), then renames it to `path`.
+fn write_png(
+    path: &Path,
+    (width, height): (u32, u32),
+    draw: impl FnOnce(&Area) -> DrawResult,
+) -> Result<()> {
+    register_font();
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -52,14 +60,22 @@ fn tmp_beside(path: &Path) -> std::path::PathBuf {
         .file_name()
         .and_then(|n| n.to_str())
         .unwrap_or("plot.png");
-    dir.join(format!(".tmp-{}-{name}", std::process::id()))
+    let tmp = dir.join(format!(".tmp-{}-{name}", std::process::id()));
+    let render = || -> DrawResult {
+        let root = BitMapBackend::new(&tmp, (width, height)).into_drawing_area();
+        root.fill(&WHITE)?;
+        stamp(&root, width, height)?;
+        draw(&root)?;
+        root.present()?;
+        Ok(())
+    };
+    render().map_err(|e| anyhow!("{}: cannot draw the plot: {e}", path.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| path.display().to_string())
 }
 
 /// Draws value curves against the frame index into the PNG `path`. The value axis spans
 /// [0, 1], widened to hold every value (VLM-CL and VLM-RM are not in (0, 1)).
 pub fn value_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
-    register_font();
-    let tmp = tmp_beside(path);
     let (lo, hi) = curves
         .iter()
         .flat_map(|c| c.values.iter().copied())
@@ -71,11 +87,8 @@ pub fn value_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
         .max()
         .unwrap_or(1)
         .max(2);
-    let draw = || -> Result<(), Box<dyn std::error::Error>> {
-        let root = BitMapBackend::new(&tmp, (800, 500)).into_drawing_area();
-        root.fill(&WHITE)?;
-        stamp(&root, 800, 500)?;
-        let mut chart = ChartBuilder::on(&root)
+    write_png(path, (800, 500), |root| {
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 22))
             .margin(15)
             .x_label_area_size(40)
@@ -105,11 +118,8 @@ pub fn value_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
             .border_style(BLACK)
             .label_font(("sans-serif", 14))
             .draw()?;
-        root.present()?;
         Ok(())
-    };
-    draw().map_err(|e| anyhow!("{}: cannot draw the plot: {e}", path.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| path.display().to_string())
+    })
 }
 
 /// One method's bars: per group, (value, interval lower, interval upper).
@@ -124,8 +134,6 @@ pub struct Bars {
 /// `groups` (e.g. datasets), one bar per series (e.g. methods) in each; the value axis spans
 /// [−1, 1] like a correlation's range, or wider.
 pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -> Result<()> {
-    register_font();
-    let tmp = tmp_beside(path);
     let (lo, hi) = series
         .iter()
         .flat_map(|s| s.values.iter().flat_map(|&(v, a, b)| [v, a, b]))
@@ -133,12 +141,9 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
         .fold((-1f64, 1f64), |(lo, hi), v| (lo.min(v), hi.max(v)));
     let n = groups.len().max(1) as f64;
     let per = series.len().max(1) as f64;
-    let draw = || -> Result<(), Box<dyn std::error::Error>> {
-        let width = (220 * groups.len().max(1) as u32).clamp(800, 2400);
-        let root = BitMapBackend::new(&tmp, (width, 560)).into_drawing_area();
-        root.fill(&WHITE)?;
-        stamp(&root, width, 560)?;
-        let mut chart = ChartBuilder::on(&root)
+    let width = (220 * groups.len().max(1) as u32).clamp(800, 2400);
+    write_png(path, (width, 560), |root| {
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 22))
             .margin(15)
             .x_label_area_size(10)
@@ -186,9 +191,6 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
             .border_style(BLACK)
             .label_font(("sans-serif", 14))
             .draw()?;
-        root.present()?;
         Ok(())
-    };
-    draw().map_err(|e| anyhow!("{}: cannot draw the plot: {e}", path.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| path.display().to_string())
+    })
 }
