@@ -113,7 +113,7 @@ pub struct LearnedModel {
 
 impl LearnedModel {
     /// A freshly initialized model: every tensor U(−1/√fan_in, 1/√fan_in) as torch's
-    /// defaults (the GRU's fan_in is its hidden width), drawn from a ChaCha8 stream of `seed`.
+    /// defaults (the GRU's fan_in is its hidden width), drawn by [`vita_ttt::LinearInit`] from `seed`.
     pub fn new(
         method: LearnedMethod,
         config: LearnedConfig,
@@ -121,7 +121,6 @@ impl LearnedModel {
         kind: Kind,
         seed: u64,
     ) -> Result<Self> {
-        use rand::{Rng, SeedableRng};
         for (field, v) in [
             ("embed_dim", config.embed_dim),
             ("adapt_dim", config.adapt_dim),
@@ -145,7 +144,7 @@ impl LearnedModel {
                 ),
             });
         }
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut init = vita_ttt::LinearInit::new(seed);
         let mut vs = nn::VarStore::new(device);
         let root = vs.root();
         let (two_d, d, h, g) = (
@@ -155,14 +154,8 @@ impl LearnedModel {
             config.gru_hidden as i64,
         );
         let mut var = |name: &str, shape: &[i64], fan_in: i64| -> Tensor {
-            let bound = 1.0 / (fan_in as f64).sqrt();
-            let n: i64 = shape.iter().product();
-            let values: Vec<f32> = (0..n)
-                .map(|_| rng.random_range(-bound..bound) as f32)
-                .collect();
             let (module, leaf) = name.split_once('.').expect("names are module.leaf");
-            root.sub(module)
-                .var_copy(leaf, &Tensor::from_slice(&values).view(shape))
+            root.sub(module).var_copy(leaf, &init.draw(shape, fan_in))
         };
         let params = match method {
             LearnedMethod::ClipFt => vec![

@@ -28,6 +28,6 @@ pub use checkpoint::{
 pub use config::{HeadConfig, InnerConfig, Mode, SelfLossReduction, MAX_PARAMETERS, MAX_WIDTH};
 pub use error::{Error, Result};
 pub use meta::MetaLoss;
-pub use model::{FastWeights, ValueHead};
+pub use model::{FastWeights, LinearInit, ValueHead};
 pub use optim::AdamW;
 pub use train::{scheduled_lr, train, Objective, Sequence, StepReport, TrainConfig, WindowBatch};

@@ -51,15 +51,39 @@ impl FastWeights {
     }
 }
 
+/// `torch.nn.Linear`'s default initialization, U(−1/√fan_in, 1/√fan_in), drawn from a
+/// ChaCha8 stream of a seed rather than libtorch's global generator, so a seed gives the same
+/// tensors whatever else runs. Shared by every model of the project.
+#[derive(Debug)]
+pub struct LinearInit(rand_chacha::ChaCha8Rng);
+
+impl LinearInit {
+    /// The stream of `seed`.
+    pub fn new(seed: u64) -> Self {
+        use rand::SeedableRng;
+        LinearInit(rand_chacha::ChaCha8Rng::seed_from_u64(seed))
+    }
+
+    /// The next `shape`-sized f32 tensor (row-major draws) for a layer with `fan_in` inputs.
+    pub fn draw(&mut self, shape: &[i64], fan_in: i64) -> Tensor {
+        use rand::Rng;
+        let bound = 1.0 / (fan_in as f64).sqrt();
+        let n: i64 = shape.iter().product();
+        let values: Vec<f32> = (0..n)
+            .map(|_| self.0.random_range(-bound..bound) as f32)
+            .collect();
+        Tensor::from_slice(&values).view(shape)
+    }
+}
+
 impl ValueHead {
     /// A freshly initialized head on `device` in `kind` (f32 for use, f64 for gradient
     /// checks). Every tensor is drawn like `torch.nn.Linear`'s default, U(−1/√in, 1/√in), from
     /// a ChaCha8 stream of `seed` (not libtorch's global generator), so a seed gives the same
     /// head whatever else runs.
     pub fn new(config: HeadConfig, device: Device, kind: Kind, seed: u64) -> Result<Self> {
-        use rand::{Rng, SeedableRng};
         config.validate()?;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut init = LinearInit::new(seed);
         let mut vs = nn::VarStore::new(device);
         let root = vs.root();
         let (two_d, d, ha, hh) = (
@@ -69,12 +93,7 @@ impl ValueHead {
             config.head_hidden as i64,
         );
         let mut var = |path: &nn::Path, name: &str, shape: &[i64], fan_in: i64| -> Tensor {
-            let bound = 1.0 / (fan_in as f64).sqrt();
-            let n: i64 = shape.iter().product();
-            let values: Vec<f32> = (0..n)
-                .map(|_| rng.random_range(-bound..bound) as f32)
-                .collect();
-            path.var_copy(name, &Tensor::from_slice(&values).view(shape))
+            path.var_copy(name, &init.draw(shape, fan_in))
         };
         let p_k = var(&root, "p_k", &[d, two_d], two_d);
         let p_v = var(&root, "p_v", &[d, two_d], two_d);
