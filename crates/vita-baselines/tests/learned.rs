@@ -2,6 +2,9 @@
 //! arithmetic for CLIP-FT, libtorch's own `gru` kernel for CLIP-GRU), causality, training on
 //! features where progress is learnable, reproducibility, and checkpoints.
 
+#[path = "../../vita-ttt/tests/support/mod.rs"]
+mod support;
+
 use tch::{Device, Kind, Tensor};
 use vita_baselines::learned::{
     load_learned, read_learned_meta, save_learned, LearnedConfig, LearnedMeta, LearnedMethod,
@@ -162,28 +165,9 @@ fn bad_shapes_are_errors() {
     }
 }
 
-/// Frames whose content rotates with progress (as in vita-ttt's training test).
+/// The shared progress features at this file's width.
 fn trajectory(seed: u64, frames: usize) -> Sequence {
-    let mut state = seed
-        .wrapping_mul(2862933555777941757)
-        .wrapping_add(3037000493);
-    let mut noise = move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) as f32
-    };
-    let text: Vec<f32> = (0..D).map(|_| noise()).collect();
-    let mut image = Vec::with_capacity(frames * D);
-    for t in 0..frames {
-        let angle = std::f32::consts::FRAC_PI_2 * t as f32 / (frames - 1) as f32;
-        let mut row: Vec<f32> = (0..D).map(|_| 0.15 * noise()).collect();
-        row[0] += angle.cos();
-        row[1] += angle.sin();
-        let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt();
-        image.extend(row.iter().map(|v| v / norm));
-    }
-    Sequence::from_embeddings(&image, &text)
+    support::trajectory(seed, frames, D)
 }
 
 fn config(seed: u64, epochs: usize) -> TrainConfig {

@@ -212,6 +212,21 @@ fn the_demo_protocol_end_to_end() {
     assert_eq!(json(&out.join("demo.json"))["epochs"], 1);
 }
 
+/// `vita eval --store STORE --out OUT --bootstrap-reps REPS EXTRA...`.
+fn eval_in(store: &Path, out: &Path, reps: &str, extra: &[&str]) -> Output {
+    let mut a = vec![
+        "eval",
+        "--store",
+        s(store),
+        "--out",
+        s(out),
+        "--bootstrap-reps",
+        reps,
+    ];
+    a.extend_from_slice(extra);
+    vita(&a)
+}
+
 /// A small store of the synthetic world, encoded with the tiny encoder.
 fn small_store(dir: &Path, encoder: &Path) -> std::path::PathBuf {
     let world = dir.join("world");
@@ -323,19 +338,7 @@ fn every_method_scores_through_vita_score_and_bad_input_is_named() {
 
     // vita eval's own errors.
     let out = dir.path().join("eval");
-    let eval = |extra: &[&str]| {
-        let mut a = vec![
-            "eval",
-            "--store",
-            s(&store),
-            "--out",
-            s(&out),
-            "--bootstrap-reps",
-            "50",
-        ];
-        a.extend_from_slice(extra);
-        vita(&a)
-    };
+    let eval = |extra: &[&str]| eval_in(&store, &out, "50", extra);
     fails(eval(&["--method", "nowhere/ckpt"]), "nowhere/ckpt");
     fails(eval(&["--method", "vlm-rm"]), "--encoder");
     fails(
@@ -631,19 +634,7 @@ fn eval_and_score_options_and_their_errors() {
     assert!(foreign.join("eval/mine.txt").is_file());
 
     let out = dir.path().join("eval");
-    let eval = |extra: &[&str]| {
-        let mut a = vec![
-            "eval",
-            "--store",
-            s(&store),
-            "--out",
-            s(&out),
-            "--bootstrap-reps",
-            "20",
-        ];
-        a.extend_from_slice(extra);
-        vita(&a)
-    };
+    let eval = |extra: &[&str]| eval_in(&store, &out, "20", extra);
     fails(
         eval(&["--method", "vlm-cl", "--expert", "moon"]),
         "--expert moon",

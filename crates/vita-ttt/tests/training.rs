@@ -1,6 +1,8 @@
 //! Meta-training on small synthetic features where progress is learnable: the validation
 //! VOC must rise well above the untrained head's, and a seed must reproduce the run exactly.
 
+mod support;
+
 use tch::{Device, Kind, Tensor};
 use vita_metrics::voc_spearman;
 use vita_sampling::SamplerConfig;
@@ -8,29 +10,9 @@ use vita_ttt::{train, AdamW, HeadConfig, InnerConfig, Mode, Sequence, TrainConfi
 
 const D: usize = 8;
 
-/// A trajectory whose frames rotate from one direction to another as the task progresses,
-/// with noise, and a task text of its own: progress is in the frames, not in their index.
+/// The shared progress features at this file's width.
 fn trajectory(seed: u64, frames: usize) -> Sequence {
-    let mut state = seed
-        .wrapping_mul(2862933555777941757)
-        .wrapping_add(3037000493);
-    let mut noise = move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) as f32
-    };
-    let text: Vec<f32> = (0..D).map(|_| noise()).collect();
-    let mut image = Vec::with_capacity(frames * D);
-    for t in 0..frames {
-        let angle = std::f32::consts::FRAC_PI_2 * t as f32 / (frames - 1) as f32;
-        let mut row: Vec<f32> = (0..D).map(|_| 0.15 * noise()).collect();
-        row[0] += angle.cos();
-        row[1] += angle.sin();
-        let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt();
-        image.extend(row.iter().map(|v| v / norm));
-    }
-    Sequence::from_embeddings(&image, &text)
+    support::trajectory(seed, frames, D)
 }
 
 fn config(seed: u64) -> TrainConfig {
