@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """The VITA head in straightforward PyTorch (eager) beside the Rust one, same machine, same
-threads, the same SPEC math and sizes (D = 512, d' = 64, h = 64):
+threads, the same math (docs/METHOD.md) and sizes (D = 512, d' = 64, h = 64):
 
   (1) meta-training throughput: one AdamW step on 32 trajectories x 8 windows x 8 frames,
       the inner step through torch.autograd.grad(create_graph=True), 2 threads;

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite, from a fresh clone: installs what is missing (scripts/bootstrap.sh),
-# then rustfmt check, clippy with warnings as errors, and every test of the workspace.
+# then rustfmt check, clippy with warnings as errors, the docs without warnings, and every
+# test of the workspace (unit, integration, end-to-end under tests/, doctests, examples).
 #
 # Under CI (CI=true) the venv and cargo's target folder live in a cache outside the clone
 # (${VITA_CACHE:-~/.cache/vita}), so a second run in a new clone reinstalls and rebuilds nothing.
@@ -25,5 +26,7 @@ echo "== cargo fmt --check" >&2
 cargo fmt --all -- --check
 echo "== cargo clippy -D warnings" >&2
 cargo clippy --workspace --all-targets --all-features --locked -- -D warnings
+echo "== cargo doc (warnings, broken intra-doc links included, are errors)" >&2
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --all-features --locked
 echo "== cargo test" >&2
 cargo test --workspace --all-features --locked

@@ -1,4 +1,4 @@
-//! The learned baselines (SPEC "Baselines"; paper appendix G), trained on the same windows,
+//! The learned baselines (docs/METHOD.md "Baselines"; paper appendix D.3), trained on the same windows,
 //! sampler, optimizer and schedule as VITA through [`vita_ttt::train`]:
 //!
 //! - CLIP-FT: frozen `z_t` → Linear(2D, 8·d) → GELU → Linear(8·d, h) → GELU → Linear(h, 1)
@@ -15,7 +15,10 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
-use vita_ttt::{AdamW, Error, MetaLoss, Objective, Result, TrainConfig, WindowBatch};
+use vita_artifacts::TrainingData;
+use vita_ttt::{
+    batch_values, AdamW, Error, MetaLoss, Objective, Result, Sequence, TrainConfig, WindowBatch,
+};
 
 /// Which learned baseline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -39,14 +42,10 @@ impl LearnedMethod {
 
     /// Parses [`LearnedMethod::name`].
     pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            "clip-ft" => Some(LearnedMethod::ClipFt),
-            "clip-gru" => Some(LearnedMethod::ClipGru),
-            _ => None,
-        }
+        name.parse().ok()
     }
 
-    /// Optimizer steps relative to VITA's for the same data (SPEC: CLIP-FT gets 10×).
+    /// Optimizer steps relative to VITA's for the same data (docs/METHOD.md: CLIP-FT gets 10×).
     pub fn step_factor(self) -> usize {
         match self {
             LearnedMethod::ClipFt => 10,
@@ -55,7 +54,27 @@ impl LearnedMethod {
     }
 }
 
-/// Widths of a learned baseline; the defaults are SPEC's (d = 64, h = 64, GRU hidden 64).
+impl std::fmt::Display for LearnedMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for LearnedMethod {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "clip-ft" => Ok(LearnedMethod::ClipFt),
+            "clip-gru" => Ok(LearnedMethod::ClipGru),
+            other => Err(format!(
+                "unknown learned baseline '{other}' (clip-ft, clip-gru)"
+            )),
+        }
+    }
+}
+
+/// Widths of a learned baseline; the defaults are the paper's (d = 64, h = 64, GRU hidden 64).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LearnedConfig {
@@ -293,6 +312,22 @@ impl LearnedModel {
     }
 }
 
+impl LearnedModel {
+    /// Per-frame values of one trajectory ([`LearnedModel::score`] on a batch of one).
+    pub fn score_sequence(&self, sequence: &Sequence) -> Result<Vec<f64>> {
+        let (z, mask) = sequence.to_batch(self.vs.device());
+        batch_values(&self.score(&z, &mask)?)
+    }
+
+    /// Per-frame values of one trajectory from its embeddings.
+    ///
+    /// # Shapes
+    /// `image: [T, D]` row-major and `text: [D]` → `T` values in (0, 1).
+    pub fn score_features(&self, image: &[f32], text: &[f32]) -> Result<Vec<f64>> {
+        self.score_sequence(&Sequence::checked(image, text)?)
+    }
+}
+
 impl Objective for LearnedModel {
     fn var_store(&self) -> &nn::VarStore {
         &self.vs
@@ -341,7 +376,7 @@ pub struct LearnedMeta {
     /// Epochs completed.
     pub epochs_done: usize,
     /// Where the training data came from.
-    pub data: serde_json::Value,
+    pub data: Vec<TrainingData>,
 }
 
 /// Writes a learned baseline's checkpoint into `dir` (VITA's format and atomicity).
@@ -367,8 +402,7 @@ pub fn read_learned_meta(dir: &Path) -> Result<LearnedMeta> {
             "method '{method}' is not a learned baseline (clip-ft, clip-gru)"
         )));
     }
-    let text = std::fs::read_to_string(&path).map_err(|e| bad(e.to_string()))?;
-    serde_json::from_str(&text).map_err(|e| bad(e.to_string()))
+    vita_ttt::read_meta(&path)
 }
 
 /// Loads a learned baseline's checkpoint onto `device` in `kind`.

@@ -1,4 +1,4 @@
-//! Baselines of the paper (sec. 4.2, appendix G; SPEC "Baselines") on the same frozen CLIP
+//! Baselines of the paper (sec. 4.2, appendix D.3; docs/METHOD.md "Baselines") on the same frozen CLIP
 //! embeddings as VITA. The training-free ones:
 //!
 //! - [`vlm_cl`]: `V_t = cos(img_t, txt)`.
@@ -11,6 +11,16 @@
 //!
 //! The learned ones, CLIP-FT and CLIP-GRU, are in [`learned`] (feature `learned`, on by
 //! default; it brings libtorch).
+//!
+//! ```
+//! use vita_baselines::{vlm_cl, vlm_rm};
+//!
+//! // Two frames of 2-wide embeddings: away from the goal, then at it.
+//! let (image, goal, baseline) = ([0.0, 1.0, 1.0, 0.0], [1.0, 0.0], [0.0, 1.0]);
+//! assert_eq!(vlm_cl(&image, &goal), [0.0, 1.0]);
+//! let reward = vlm_rm(&image, &goal, &baseline, 0.5);
+//! assert!(reward[0] < reward[1] && reward[1] == 1.0);
+//! ```
 
 #[cfg(feature = "learned")]
 pub mod learned;

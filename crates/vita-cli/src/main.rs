@@ -4,11 +4,9 @@
 //! its flags and files, calls a library and prints the result. Exit codes: 0 success, 1 bad
 //! input or usage, 2 internal failure.
 
+mod args;
 mod commands;
-mod input;
-mod methods;
 mod output;
-mod plot;
 mod progress;
 
 use std::process::ExitCode;
@@ -89,7 +87,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", output::render(&err));
             ExitCode::from(if output::is_internal(&err) { 2 } else { 1 })
         }
     }

@@ -32,6 +32,40 @@ pub fn is_internal(err: &anyhow::Error) -> bool {
     err.chain().any(|e| e.is::<Internal>())
 }
 
+/// `err` and its causes on one line, each once (`what: cause: cause`); the library's
+/// settings are named as the flags they are (`expert_dataset` as `--expert-dataset`).
+pub fn render(err: &anyhow::Error) -> String {
+    let parts: Vec<String> = err
+        .chain()
+        .map(|e| {
+            let boxed = || e.downcast_ref::<Box<vita::Error>>().map(|b| &**b);
+            (e, e.downcast_ref::<vita::Error>().or_else(boxed))
+        })
+        .map(|(e, vita)| match vita {
+            Some(vita::Error::Setting {
+                setting,
+                value,
+                reason,
+            }) => {
+                format!("{}: {reason}", flag(setting, value))
+            }
+            Some(vita::Error::InSetting { setting, value, .. }) => flag(setting, value),
+            _ => e.to_string(),
+        })
+        .filter(|p| !p.is_empty())
+        .collect();
+    parts.join(": ")
+}
+
+/// `--setting value` (the value left out when empty).
+fn flag(setting: &str, value: &str) -> String {
+    let name = setting.replace('_', "-");
+    match value.is_empty() {
+        true => format!("--{name}"),
+        false => format!("--{name} {value}"),
+    }
+}
+
 /// Writes `text` to stdout; a closed pipe (`vita ... | head`) is not an error.
 pub fn print_stdout(text: &str) -> Result<()> {
     let mut out = std::io::stdout().lock();

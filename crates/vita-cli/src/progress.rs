@@ -1,13 +1,15 @@
 //! The one progress printer: an indicatif bar when stderr is a terminal, otherwise a plain
-//! line every few seconds (for logs of cluster jobs).
+//! line every few seconds (for logs of cluster jobs); the libraries' other events as lines
+//! on stderr.
 
 use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
+use vita::Event;
 
 /// Progress over a known number of units (frames, trajectories, steps).
-pub struct Progress {
+struct Progress {
     bar: Option<ProgressBar>,
     what: &'static str,
     total: u64,
@@ -18,30 +20,30 @@ pub struct Progress {
 
 impl Progress {
     /// Starts counting `total` units called `what` (e.g. "frames").
-    pub fn new(total: u64, what: &'static str) -> Self {
+    fn new(total: u64, what: &'static str) -> Self {
         let bar = std::io::stderr().is_terminal().then(|| {
             let bar = ProgressBar::new(total);
-            bar.set_style(
-                ProgressStyle::with_template(&format!(
-                    "{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {what} {{per_sec}} ETA {{eta}} {{msg}}"
-                ))
-                .expect("valid template")
-                .progress_chars("=> "),
+            let template = format!(
+                "{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {what} {{per_sec}} ETA {{eta}} {{msg}}"
             );
+            if let Ok(style) = ProgressStyle::with_template(&template) {
+                bar.set_style(style.progress_chars("=> "));
+            }
             bar
         });
+        let now = Instant::now();
         Progress {
             bar,
             what,
             total,
             done: 0,
-            started: Instant::now(),
-            last_line: Instant::now(),
+            started: now,
+            last_line: now,
         }
     }
 
     /// Adds `n` finished units; `msg` says what is going on.
-    pub fn advance(&mut self, n: u64, msg: &str) {
+    fn advance(&mut self, n: u64, msg: &str) {
         self.done += n;
         match &self.bar {
             Some(bar) => {
@@ -53,22 +55,44 @@ impl Progress {
             {
                 self.last_line = Instant::now();
                 let secs = self.started.elapsed().as_secs_f64().max(1e-9);
+                let rate = self.done as f64 / secs;
                 eprintln!(
-                    "{}/{} {} ({:.1}/s) {msg}",
-                    self.done,
-                    self.total,
-                    self.what,
-                    self.done as f64 / secs
+                    "{}/{} {} ({rate:.1}/s) {msg}",
+                    self.done, self.total, self.what
                 );
             }
             None => {}
         }
     }
+}
 
-    /// Ends the bar.
-    pub fn finish(self) {
-        if let Some(bar) = self.bar {
-            bar.finish_and_clear();
+/// Shows a library's [`Event`]s on stderr.
+#[derive(Default)]
+pub struct Printer {
+    progress: Option<Progress>,
+}
+
+impl Printer {
+    /// Shows one event.
+    pub fn show(&mut self, event: Event<'_>) {
+        match event {
+            Event::Begin { total, unit } => self.progress = Some(Progress::new(total, unit)),
+            Event::Advance { n, message } => {
+                if let Some(p) = &mut self.progress {
+                    p.advance(n, message);
+                }
+            }
+            Event::End => {
+                if let Some(bar) = self.progress.take().and_then(|p| p.bar) {
+                    bar.finish_and_clear();
+                }
+            }
+            Event::Log(line) => match self.progress.as_ref().and_then(|p| p.bar.as_ref()) {
+                Some(bar) => bar.suspend(|| eprintln!("{line}")),
+                None => eprintln!("{line}"),
+            },
+            Event::Step { what, command } => eprintln!("\n==> {what}\n$ {command}"),
+            _ => {}
         }
     }
 }

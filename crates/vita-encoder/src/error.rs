@@ -4,13 +4,15 @@ use std::path::PathBuf;
 
 /// What can go wrong loading an encoder, reading an image or encoding.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// A file could not be read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The underlying error.
+        #[source]
         source: std::io::Error,
     },
     /// No encoder folder (or no `encoder.json` in it).
@@ -35,7 +37,7 @@ pub enum Error {
         reason: String,
     },
     /// A TorchScript file failed to load or run.
-    #[error("{}: TorchScript failed: {source}", path.display())]
+    #[error("{}: TorchScript failed", path.display())]
     TorchScript {
         /// The `.pt` file.
         path: PathBuf,
@@ -91,7 +93,7 @@ pub enum Error {
         asked: String,
     },
     /// Any other libtorch failure.
-    #[error("libtorch: {0}")]
+    #[error("libtorch")]
     Torch(#[from] tch::TchError),
 }
 

@@ -1,4 +1,4 @@
-//! VITA's frozen encoder (paper sec. 3.1.1, appendix D; SPEC "Encoder"): OpenCLIP towers
+//! VITA's frozen encoder (paper sec. 3.1.1, appendix D; docs/METHOD.md "The encoder"): OpenCLIP towers
 //! exported to TorchScript by `scripts/export_openclip.py`, with open_clip's preprocessing and
 //! tokenization reproduced in Rust so that embeddings match open_clip's own pipeline.
 //!
@@ -8,6 +8,21 @@
 //!   antialiased), center crop, [0, 1], mean/std.
 //! - [`ClipTokenizer`] and [`clean_text`]: open_clip's cleaning, CLIP BPE, context 77, pad 0.
 //! - [`load_image`] (JPEG through libjpeg-turbo, like PIL; PNG) and [`decode_video`] (ffmpeg).
+//!
+//! Preprocessing alone, on any image (shortest side to 224, center crop, normalized):
+//!
+//! ```
+//! use image::{DynamicImage, RgbImage};
+//!
+//! let frame = DynamicImage::ImageRgb8(RgbImage::from_pixel(640, 480, image::Rgb([128, 64, 32])));
+//! let mean = [0.48145466, 0.4578275, 0.40821073];
+//! let std = [0.26862954, 0.26130258, 0.27577711];
+//! let pixels = vita_encoder::preprocess(&frame, 224, mean, std); // 3 × 224 × 224, channel-major
+//! assert_eq!(pixels.len(), 3 * 224 * 224);
+//! assert!((pixels[0] - (128.0 / 255.0 - mean[0]) / std[0]).abs() < 1e-5);
+//! ```
+//!
+//! An exported encoder folder:
 //!
 //! ```no_run
 //! use vita_encoder::{load_image, Encoder};
@@ -30,9 +45,10 @@ mod tokenizer;
 mod video;
 
 pub use clean::clean_text;
-pub use config::{EncoderConfig, EncoderFiles, SCHEMA_VERSION};
+pub use config::read_config;
 pub use error::{Error, Result};
 pub use model::Encoder;
 pub use preprocess::{decode_image, load_image, preprocess, resize_crop, to_chw};
 pub use tokenizer::{ClipTokenizer, EOT_TOKEN, PAD_TOKEN, SOT_TOKEN};
 pub use video::{decode_video, ffmpeg_command};
+pub use vita_artifacts::{EncoderConfig, EncoderFiles, Weights, ENCODER_SCHEMA_VERSION};

@@ -5,7 +5,9 @@ use std::path::{Path, PathBuf};
 use image::DynamicImage;
 use tch::{CModule, Device, Kind, Tensor};
 
-use crate::config::EncoderConfig;
+use vita_artifacts::EncoderConfig;
+
+use crate::config::read_config;
 use crate::error::{Error, Result};
 use crate::preprocess::{load_image, preprocess};
 use crate::tokenizer::ClipTokenizer;
@@ -38,7 +40,7 @@ impl Encoder {
     /// schema version or a device other than the one traced on (re-export), a TorchScript
     /// file that does not load.
     pub fn load(dir: &Path, device: Device) -> Result<Self> {
-        let config = EncoderConfig::load(dir)?;
+        let config = read_config(dir)?;
         if config.traced_device != device_name(device) {
             return Err(Error::Device {
                 dir: dir.to_path_buf(),
@@ -111,8 +113,8 @@ impl Encoder {
         preprocess(
             image,
             self.config.image_size as u32,
-            self.config.mean,
-            self.config.std,
+            self.config.mean.map(|m| m as f32),
+            self.config.std.map(|s| s as f32),
         )
     }
 
@@ -203,6 +205,13 @@ impl Encoder {
         }
         let pixels = Tensor::from_slice(&flat).view([images.len() as i64, 3, s, s]);
         self.encode_pixels(&pixels)
+    }
+
+    /// Embeds one task text: `[D]` f32, L2-normalized (what a store's `text_embeds` holds).
+    pub fn encode_text(&self, text: &str) -> Result<Vec<f32>> {
+        Ok(Vec::<f32>::try_from(
+            self.encode_texts(&[text])?.flatten(0, -1),
+        )?)
     }
 
     /// Embeds task texts (tokenized as `open_clip.tokenize`).

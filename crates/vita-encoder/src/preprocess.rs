@@ -1,4 +1,4 @@
-//! Image preprocessing as open_clip's ViT transform does it (SPEC "Encoder"): resize the
+//! Image preprocessing as open_clip's ViT transform does it (docs/METHOD.md "The encoder"): resize the
 //! shortest side to the model's image size (bicubic, antialiased, like PIL), center crop,
 //! RGB in [0, 1], normalize with the encoder's mean/std.
 //!

@@ -2,6 +2,7 @@
 
 /// What can go wrong when computing a metric.
 #[derive(Debug, thiserror::Error, PartialEq)]
+#[non_exhaustive]
 pub enum Error {
     /// A trajectory needs at least two frames for a rank correlation.
     #[error("trajectory '{trajectory}' has {len} frame(s); VOC needs at least 2")]

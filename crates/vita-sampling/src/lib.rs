@@ -1,4 +1,4 @@
-//! Training-window samplers of VITA (paper sec. 3.2.2, appendices D and H; SPEC "Samplers").
+//! Training-window samplers of VITA (paper sec. 3.2.2, appendices D, F.1 and G; docs/METHOD.md "Samplers").
 //!
 //! Meta-training adapts on windows of `w_tr` consecutive frames. [`candidate_windows`] lists
 //! them (stride `s`); [`select_windows`] keeps `k` per trajectory:

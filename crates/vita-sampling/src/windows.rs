@@ -47,7 +47,7 @@ pub fn top_k(scores: &[f64], k: usize) -> Vec<usize> {
     order
 }
 
-/// The dissimilarity score of every window (SPEC "Samplers"): the row sum
+/// The dissimilarity score of every window (docs/METHOD.md "Samplers"): the row sum
 /// `s(w) = Σ_v ‖x_w − x_v‖²` of the squared-distance matrix between the windows flattened
 /// to vectors `x` of `len · feature_dim` values.
 ///

@@ -4,15 +4,20 @@ use std::path::PathBuf;
 
 /// What can go wrong reading datasets or reading and writing a store.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// A file or folder could not be read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file or folder.
         path: PathBuf,
         /// The underlying error.
+        #[source]
         source: std::io::Error,
     },
+    /// A crash-safe write failed.
+    #[error(transparent)]
+    Artifact(#[from] vita_artifacts::Error),
     /// A file the store or a reader needs is malformed; `line` is 1-based where known.
     #[error("{}{}: {reason}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
     Malformed {
@@ -22,6 +27,28 @@ pub enum Error {
         line: Option<usize>,
         /// What is wrong.
         reason: String,
+    },
+    /// A JSON file or JSONL line of the store or a reader does not parse.
+    #[error("{}{}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The line, for JSONL files.
+        line: Option<usize>,
+        /// What serde_json said.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A shard's tensors cannot be read or written.
+    #[error("{}: {what}", path.display())]
+    Tensors {
+        /// The shard file.
+        path: PathBuf,
+        /// What was being done.
+        what: &'static str,
+        /// What the safetensors crate said.
+        #[source]
+        source: safetensors::SafeTensorError,
     },
     /// A store exists with other settings than the ones asked for.
     #[error(

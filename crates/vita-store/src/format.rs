@@ -13,6 +13,7 @@
 //! ```
 
 use serde::{Deserialize, Serialize};
+use vita_artifacts::{encoder_hash, EncoderConfig};
 
 /// The `store.json` schema this crate writes and reads.
 pub const STORE_SCHEMA_VERSION: u32 = 1;
@@ -25,8 +26,8 @@ pub struct StoreMeta {
     pub schema_version: u32,
     /// Version of vita that made the store.
     pub vita_version: String,
-    /// The encoder's `encoder.json`, verbatim.
-    pub encoder: serde_json::Value,
+    /// A copy of the encoder's `encoder.json`.
+    pub encoder: EncoderConfig,
     /// sha256 of the encoder's `encoder.json` bytes.
     pub encoder_hash: String,
     /// Embedding width `D`.
@@ -42,7 +43,7 @@ pub struct StoreMeta {
 
 impl StoreMeta {
     /// The metadata of a new store of embeddings from the encoder whose `encoder.json` is
-    /// `encoder_json` (its bytes are hashed, its JSON copied), reading `source`.
+    /// `encoder_json` (its bytes are hashed, its fields copied), reading `source`.
     pub fn new(
         encoder_json: &[u8],
         embed_dim: usize,
@@ -60,14 +61,6 @@ impl StoreMeta {
             merged_from: Vec::new(),
         })
     }
-}
-
-/// sha256 (lower-case hex) of an `encoder.json`'s bytes: what [`StoreMeta::encoder_hash`]
-/// holds, to check that an encoder is the one a store was made with.
-pub fn encoder_hash(encoder_json: &[u8]) -> String {
-    use sha2::Digest;
-    let hash = sha2::Sha256::digest(encoder_json);
-    hash.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// The input of `vita encode` and its options.

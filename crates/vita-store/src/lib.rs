@@ -10,6 +10,25 @@
 //! Formats in [`format`](StoreMeta): `store.json`, `manifest.jsonl`, `errors.jsonl`,
 //! `shards/*.safetensors` (`"<id>.image_embeds"` `[T, D]` and `"<id>.text_embeds"` `[D]`,
 //! f32), readable from Python with the `safetensors` package. No libtorch here.
+//!
+//! ```no_run
+//! use vita_store::Store;
+//!
+//! let store = Store::open("stores/bridge".as_ref())?;
+//! for (entry, features) in store.load_all()? {
+//!     // features.image_embeds: [T, D] row-major; features.text_embeds: [D].
+//!     println!("{} ({}, {} frames): {}", entry.id, entry.dataset, entry.frames, entry.task);
+//!     assert_eq!(features.image_embeds.len(), entry.frames * features.dim);
+//! }
+//! # Ok::<(), vita_store::Error>(())
+//! ```
+//!
+//! Which frames a reader keeps, every `stride`-th up to `max_frames`:
+//!
+//! ```
+//! let frames = vita_store::select_frames((0..10).collect(), 3, Some(3));
+//! assert_eq!(frames, [0, 3, 6]);
+//! ```
 
 mod atomic;
 mod error;
@@ -19,15 +38,14 @@ mod sources;
 mod store;
 mod writer;
 
-pub use atomic::write_atomic;
 pub use error::{Error, Result};
 pub use format::{
-    encoder_hash, ErrorRecord, ManifestEntry, ShardSpec, SourceSpec, StoreMeta,
-    STORE_SCHEMA_VERSION,
+    ErrorRecord, ManifestEntry, ShardSpec, SourceSpec, StoreMeta, STORE_SCHEMA_VERSION,
 };
 pub use shard::TrajectoryFeatures;
 pub use sources::{
     image_files, list_trajectories, select_frames, FrameSource, Listed, TrajectorySource,
 };
 pub use store::{merge_stores, CheckReport, Store};
+pub use vita_artifacts::{encoder_hash, EncoderConfig};
 pub use writer::{FlushPolicy, StoreWriter, WriteSummary};

@@ -61,10 +61,10 @@ pub(crate) fn write_shard(
         ENTRIES_KEY.to_string(),
         serde_json::to_string(&entries).expect("entries serialize"),
     )]);
-    let bytes = safetensors::serialize(views, Some(metadata)).map_err(|e| Error::Malformed {
+    let bytes = safetensors::serialize(views, Some(metadata)).map_err(|source| Error::Tensors {
         path: path.to_path_buf(),
-        line: None,
-        reason: format!("cannot serialize shard: {e}"),
+        what: "cannot serialize the shard",
+        source,
     })?;
     write_atomic(path, &bytes)
 }
@@ -84,8 +84,11 @@ impl Shard {
             line: None,
             reason,
         };
-        let (_, meta) = SafeTensors::read_metadata(&bytes)
-            .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+        let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|source| Error::Tensors {
+            path: path.to_path_buf(),
+            what: "not a safetensors file",
+            source,
+        })?;
         let json = meta
             .metadata()
             .as_ref()
@@ -95,9 +98,17 @@ impl Shard {
                     "no '{ENTRIES_KEY}' in the metadata; not a vita shard"
                 ))
             })?;
-        let entries: Vec<ManifestEntry> = serde_json::from_str(json)
-            .map_err(|e| bad(format!("metadata '{ENTRIES_KEY}': {e}")))?;
-        SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("corrupt tensors: {e}")))?;
+        let entries: Vec<ManifestEntry> =
+            serde_json::from_str(json).map_err(|source| Error::Json {
+                path: path.to_path_buf(),
+                line: None,
+                source,
+            })?;
+        SafeTensors::deserialize(&bytes).map_err(|source| Error::Tensors {
+            path: path.to_path_buf(),
+            what: "corrupt tensors",
+            source,
+        })?;
         Ok(Shard { bytes, entries })
     }
 
@@ -108,10 +119,10 @@ impl Shard {
         entry: &ManifestEntry,
         dim: usize,
     ) -> Result<TrajectoryFeatures> {
-        let tensors = SafeTensors::deserialize(&self.bytes).map_err(|e| Error::Malformed {
+        let tensors = SafeTensors::deserialize(&self.bytes).map_err(|source| Error::Tensors {
             path: path.to_path_buf(),
-            line: None,
-            reason: format!("corrupt tensors: {e}"),
+            what: "corrupt tensors",
+            source,
         })?;
         let read = |key: &str, shape: &[usize]| -> Result<Vec<f32>> {
             let view = tensors.tensor(key).map_err(|_| Error::Malformed {

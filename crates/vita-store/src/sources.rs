@@ -260,7 +260,11 @@ pub fn list_manifest(spec: &SourceSpec) -> Result<Vec<Listed>> {
             line: Some(i + 1),
             reason,
         };
-        let line: ManifestLine = serde_json::from_str(raw).map_err(|e| bad(e.to_string()))?;
+        let line: ManifestLine = serde_json::from_str(raw).map_err(|source| Error::Json {
+            path: path.to_path_buf(),
+            line: Some(i + 1),
+            source,
+        })?;
         if line.id.is_empty() || line.task.trim().is_empty() {
             return Err(bad(
                 "field `id` and field `task` must be non-empty".to_string()

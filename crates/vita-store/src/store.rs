@@ -3,7 +3,7 @@
 use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
-use crate::atomic::{remove_temporaries, sync_dir};
+use crate::atomic::remove_temporaries;
 use crate::error::{io, Error, Result};
 use crate::format::{ManifestEntry, StoreMeta};
 use crate::shard::{write_shard, Shard, TrajectoryFeatures};
@@ -48,10 +48,10 @@ impl Store {
                 continue;
             }
             let entry: ManifestEntry =
-                serde_json::from_str(line).map_err(|e| Error::Malformed {
+                serde_json::from_str(line).map_err(|source| Error::Json {
                     path: path.clone(),
                     line: Some(i + 1),
-                    reason: e.to_string(),
+                    source,
                 })?;
             entries.push(entry);
         }
@@ -207,18 +207,8 @@ pub fn merge_stores(inputs: &[&Path], out: &Path) -> Result<CheckReport> {
             });
         }
     }
-    let parent = out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).map_err(io(parent))?;
-    let name = out.file_name().and_then(|n| n.to_str()).unwrap_or("store");
-    let tmp = parent.join(format!(".tmp-merge-{}-{name}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
-    }
-    std::fs::create_dir_all(tmp.join(SHARDS_DIR)).map_err(io(&tmp))?;
-    let result = (|| {
+    vita_artifacts::build_dir_atomic(out, |tmp| {
+        std::fs::create_dir_all(tmp.join(SHARDS_DIR)).map_err(io(tmp))?;
         let mut entries = Vec::new();
         let mut ids = HashSet::new();
         for (k, s) in stores.iter().enumerate() {
@@ -248,21 +238,10 @@ pub fn merge_stores(inputs: &[&Path], out: &Path) -> Result<CheckReport> {
         let mut meta = first.meta.clone();
         meta.shard = None;
         meta.merged_from = stores.iter().map(|s| s.dir.display().to_string()).collect();
-        write_meta(&tmp, &meta)?;
-        write_manifest(&tmp, &entries)?;
-        std::fs::write(tmp.join("errors.jsonl"), b"").map_err(io(&tmp))?;
-        remove_temporaries(&tmp)?;
-        Store::open(&tmp)?.check()
-    })();
-    match result {
-        Ok(report) => {
-            std::fs::rename(&tmp, out).map_err(io(out))?;
-            sync_dir(parent)?;
-            Ok(report)
-        }
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            Err(e)
-        }
-    }
+        write_meta(tmp, &meta)?;
+        write_manifest(tmp, &entries)?;
+        std::fs::write(tmp.join("errors.jsonl"), b"").map_err(io(tmp))?;
+        remove_temporaries(tmp)?;
+        Store::open(tmp)?.check()
+    })
 }

@@ -100,10 +100,10 @@ pub(crate) fn write_meta(dir: &Path, meta: &StoreMeta) -> Result<()> {
 pub(crate) fn read_meta(dir: &Path) -> Result<StoreMeta> {
     let path = dir.join("store.json");
     let text = std::fs::read_to_string(&path).map_err(io(&path))?;
-    let meta: StoreMeta = serde_json::from_str(&text).map_err(|e| Error::Malformed {
+    let meta: StoreMeta = serde_json::from_str(&text).map_err(|source| Error::Json {
         path: path.clone(),
-        line: Some(e.line()),
-        reason: e.to_string(),
+        line: Some(source.line()),
+        source,
     })?;
     if meta.schema_version != STORE_SCHEMA_VERSION {
         return Err(Error::Malformed {
@@ -279,12 +279,12 @@ fn check_same_settings(dir: &Path, found: &StoreMeta, asked: &StoreMeta) -> Resu
             "encoder",
             format!(
                 "{} ({})",
-                found.encoder["model"],
+                found.encoder.model,
                 &found.encoder_hash[..12.min(found.encoder_hash.len())]
             ),
             format!(
                 "{} ({})",
-                asked.encoder["model"],
+                asked.encoder.model,
                 &asked.encoder_hash[..12.min(asked.encoder_hash.len())]
             ),
         ));

@@ -22,14 +22,19 @@ fn spec(path: &str) -> SourceSpec {
     }
 }
 
+/// An `encoder.json` as `scripts/export_openclip.py` writes it.
+const ENCODER_JSON: &[u8] = br#"{
+  "schema_version": 1, "model": "test", "embed_dim": 4, "image_size": 32,
+  "mean": [0.5, 0.5, 0.5], "std": [0.25, 0.25, 0.25],
+  "interpolation": "bicubic", "resize_mode": "shortest", "context_length": 77,
+  "vocab_size": 49408, "weights": {"kind": "random-init", "seed": 0},
+  "traced_device": "cpu",
+  "files": {"image": "image.pt", "text": "text.pt", "tokenizer": "tokenizer.json"},
+  "versions": {"open_clip": "4.3.0", "torch": "2.13.0"}
+}"#;
+
 fn meta(shard: Option<ShardSpec>) -> StoreMeta {
-    StoreMeta::new(
-        br#"{"model": "test", "embed_dim": 4}"#,
-        D,
-        spec("in.jsonl"),
-        shard,
-    )
-    .unwrap()
+    StoreMeta::new(ENCODER_JSON, D, spec("in.jsonl"), shard).unwrap()
 }
 
 fn entry(i: usize) -> ManifestEntry {

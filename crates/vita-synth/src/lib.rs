@@ -10,6 +10,18 @@
 //! stacking, closing a drawer), `synth_embodiment` (another arm and viewpoint),
 //! `synth_both_shifts` (both), and `scripted_synth_pnp` (a randomized controller in the
 //! training world, for BinVOC; its folder name marks it scripted for the reader).
+//!
+//! ```
+//! use vita_synth::{generate, SynthConfig};
+//!
+//! let out = tempfile::tempdir()?;
+//! let config = SynthConfig { train_trajectories: 1, eval_trajectories: 1, width: 64, ..SynthConfig::default() };
+//! let summary = generate(&out.path().join("world"), &config, |_, _| {})?;
+//! assert_eq!(summary.trajectories, 7); // one per split
+//! let traj = out.path().join("world/synth_train/raw/traj_group0/traj0");
+//! assert!(traj.join("lang.txt").is_file() && traj.join("images0/im_0.jpg").is_file());
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 mod canvas;
 mod world;
@@ -24,13 +36,15 @@ use world::{episode, Behaviour, TaskKind, ARMS, SCENES};
 
 /// What can go wrong writing the world.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// A file could not be written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file or folder.
         path: PathBuf,
         /// The underlying error.
+        #[source]
         source: std::io::Error,
     },
     /// The output folder holds a world made with other settings.
@@ -39,6 +53,9 @@ pub enum Error {
         /// The folder.
         path: PathBuf,
     },
+    /// A crash-safe write failed.
+    #[error(transparent)]
+    Artifact(#[from] vita_artifacts::Error),
     /// A setting out of range.
     #[error("invalid {field}: {reason}")]
     InvalidConfig {
@@ -217,26 +234,12 @@ pub fn generate(
             path: out.to_path_buf(),
         });
     }
-    let parent = out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).map_err(io(parent))?;
-    let name = out.file_name().and_then(|n| n.to_str()).unwrap_or("synth");
-    let tmp = parent.join(format!(".tmp-{}-{name}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
-    }
-    let result = write_world(&tmp, config, &mut on_trajectory).and_then(|summary| {
+    vita_artifacts::build_dir_atomic(out, |tmp| {
+        let summary = write_world(tmp, config, &mut on_trajectory)?;
         let text = serde_json::to_string_pretty(&record).expect("serializes") + "\n";
-        std::fs::write(tmp.join("synth.json"), text).map_err(io(&tmp))?;
-        std::fs::rename(&tmp, out).map_err(io(out))?;
+        std::fs::write(tmp.join("synth.json"), text).map_err(io(tmp))?;
         Ok(summary)
-    });
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    result
+    })
 }
 
 /// An RGB frame as a quality-90 baseline JPEG with 4:2:0 chroma (the `jpeg-encoder` crate,

@@ -1,12 +1,15 @@
-//! Checkpoints: a folder with `model.safetensors` (the SPEC's tensor names, `[out, in]`
+//! Checkpoints: a folder with `model.safetensors` (the tensor names of docs/METHOD.md, `[out, in]`
 //! weights, f32), `optimizer.safetensors` (AdamW's moments, for `--resume`) and
 //! `config.json` (the resolved config, seeds, epochs done, project version, provenance).
-//! Every file is written to a temporary name in the folder and renamed; `config.json` last.
+//! Every file is written through the workspace's atomic writer
+//! ([`vita_artifacts::write_atomic_with`]: a temporary name in the folder, synced, renamed);
+//! `config.json` last.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
+use vita_artifacts::{write_atomic, write_atomic_with, TrainingData};
 
 use crate::config::{HeadConfig, InnerConfig};
 use crate::error::{Error, Result};
@@ -33,23 +36,38 @@ pub struct CheckpointMeta {
     /// Epochs completed.
     pub epochs_done: usize,
     /// Where the training data came from (stores, their encoder hashes, trajectory counts).
-    pub data: serde_json::Value,
+    pub data: Vec<TrainingData>,
 }
 
-fn io_err(path: &Path, e: impl std::fmt::Display) -> Error {
+/// `Error::Checkpoint` for `path`.
+fn bad(path: &Path, reason: impl Into<String>) -> Error {
     Error::Checkpoint {
         path: path.to_path_buf(),
-        reason: e.to_string(),
+        reason: reason.into(),
     }
 }
 
-fn tmp_path(dir: &Path, name: &str) -> PathBuf {
-    dir.join(format!(".tmp-{}-{name}", std::process::id()))
+/// `Error::Io` for `path`.
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
-fn rename(dir: &Path, name: &str) -> Result<()> {
-    let (tmp, path) = (tmp_path(dir, name), dir.join(name));
-    std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, e))
+/// Writes named tensors as safetensors to `path`, atomically.
+fn write_tensors(path: &Path, named: &[(String, Tensor)]) -> Result<()> {
+    Ok(write_atomic_with(path, |tmp| {
+        Tensor::write_safetensors(named, tmp).map_err(std::io::Error::other)
+    })?)
+}
+
+/// Reads a safetensors file of the checkpoint.
+fn read_tensors(path: &Path) -> Result<Vec<(String, Tensor)>> {
+    Tensor::read_safetensors(path).map_err(|source| Error::Tensors {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Writes `head`, `optimizer` and `meta` into `dir` (created if needed).
@@ -72,7 +90,7 @@ pub fn save_variables(
     optimizer: &AdamW,
     meta: &impl Serialize,
 ) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
     // The model in f32 whatever kind it trains in.
     let mut named: Vec<(String, Tensor)> = vars
         .variables()
@@ -80,39 +98,41 @@ pub fn save_variables(
         .map(|(n, t)| (n, t.to_kind(Kind::Float).to_device(Device::Cpu)))
         .collect();
     named.sort_by(|a, b| a.0.cmp(&b.0));
-    let model_tmp = tmp_path(dir, "model.safetensors");
-    Tensor::write_safetensors(&named, &model_tmp).map_err(|e| io_err(&model_tmp, e))?;
-    rename(dir, "model.safetensors")?;
-    let opt_tmp = tmp_path(dir, "optimizer.safetensors");
+    write_tensors(&dir.join("model.safetensors"), &named)?;
     let state: Vec<(String, Tensor)> = optimizer
         .state()
         .into_iter()
         .map(|(n, t)| (n, t.to_device(Device::Cpu)))
         .collect();
-    Tensor::write_safetensors(&state, &opt_tmp).map_err(|e| io_err(&opt_tmp, e))?;
-    rename(dir, "optimizer.safetensors")?;
-    let mut json = serde_json::to_string_pretty(meta).expect("meta serializes");
+    write_tensors(&dir.join("optimizer.safetensors"), &state)?;
+    let path = dir.join("config.json");
+    let mut json = serde_json::to_string_pretty(meta).map_err(|source| Error::Json {
+        path: path.clone(),
+        source,
+    })?;
     json.push('\n');
-    let cfg_tmp = tmp_path(dir, "config.json");
-    std::fs::write(&cfg_tmp, json).map_err(|e| io_err(&cfg_tmp, e))?;
-    rename(dir, "config.json")
+    Ok(write_atomic(&path, json.as_bytes())?)
 }
 
 /// The `method` field of a checkpoint's `config.json` (`vita`, `clip-ft`, `clip-gru`), to
 /// know which loader reads it.
 pub fn read_method(dir: &Path) -> Result<String> {
     let path = dir.join("config.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| {
-        io_err(
+    if !path.is_file() {
+        return Err(bad(
             &path,
-            format!("{e}; a checkpoint folder is made by `vita train --out DIR`"),
-        )
+            "no such file; a checkpoint folder is made by `vita train --out DIR`",
+        ));
+    }
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|source| Error::Json {
+        path: path.clone(),
+        source,
     })?;
-    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| io_err(&path, e))?;
     value["method"]
         .as_str()
         .map(str::to_string)
-        .ok_or_else(|| io_err(&path, "no string field 'method'"))
+        .ok_or_else(|| bad(&path, "no string field 'method'"))
 }
 
 /// Reads a VITA checkpoint's `config.json` (another method's is an error naming it).
@@ -120,13 +140,21 @@ pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta> {
     let method = read_method(dir)?;
     let path = dir.join("config.json");
     if method != "vita" {
-        return Err(io_err(
+        return Err(bad(
             &path,
             format!("a '{method}' checkpoint, not a VITA one (vita-baselines loads it)"),
         ));
     }
-    let text = std::fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
-    serde_json::from_str(&text).map_err(|e| io_err(&path, e))
+    read_meta(&path)
+}
+
+/// Reads a checkpoint's `config.json` as `T` (any method's meta).
+pub fn read_meta<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    serde_json::from_str(&text).map_err(|source| Error::Json {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Loads a checkpoint onto `device` in `kind`; a tensor whose name or shape does not match
@@ -140,7 +168,7 @@ pub fn load_checkpoint(
     meta.head
         .validate()
         .and_then(|()| meta.inner.validate())
-        .map_err(|e| io_err(&dir.join("config.json"), e))?;
+        .map_err(|e| bad(&dir.join("config.json"), e.to_string()))?;
     let mut head = ValueHead::new(meta.head, device, kind, meta.init_seed)?;
     load_variables(dir, head.var_store_mut(), device, kind)?;
     Ok((head, meta))
@@ -155,10 +183,10 @@ pub fn load_variables(
     kind: Kind,
 ) -> Result<()> {
     let path = dir.join("model.safetensors");
-    let tensors = Tensor::read_safetensors(&path).map_err(|e| io_err(&path, e))?;
+    let tensors = read_tensors(&path)?;
     let vars = vars.variables();
     if tensors.len() != vars.len() {
-        return Err(io_err(
+        return Err(bad(
             &path,
             format!(
                 "{} tensors, the config's model has {}",
@@ -172,9 +200,9 @@ pub fn load_variables(
             let mut var = vars
                 .get(name)
                 .map(Tensor::shallow_clone)
-                .ok_or_else(|| io_err(&path, format!("unknown tensor '{name}'")))?;
+                .ok_or_else(|| bad(&path, format!("unknown tensor '{name}'")))?;
             if var.size() != t.size() {
-                return Err(io_err(
+                return Err(bad(
                     &path,
                     format!(
                         "tensor '{name}' is {:?}, config.json's model needs {:?}",
@@ -192,7 +220,7 @@ pub fn load_variables(
 /// Restores the optimizer state saved beside the model.
 pub fn load_optimizer(dir: &Path, optimizer: &mut AdamW, device: Device) -> Result<()> {
     let path = dir.join("optimizer.safetensors");
-    let state = Tensor::read_safetensors(&path).map_err(|e| io_err(&path, e))?;
+    let state = read_tensors(&path)?;
     optimizer.load_state(
         state
             .into_iter()

@@ -2,6 +2,7 @@
 
 /// What can go wrong building or running the value head.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// A tensor of the wrong shape.
     #[error("{what}: expected shape {expected}, got {got:?}")]
@@ -21,7 +22,7 @@ pub enum Error {
         /// Why the value was rejected.
         reason: String,
     },
-    /// A checkpoint file could not be written or read, or does not match its config.
+    /// A checkpoint file does not match its config, or is not what a checkpoint holds.
     #[error("{}: {reason}", path.display())]
     Checkpoint {
         /// The file.
@@ -29,8 +30,38 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// A checkpoint file could not be read.
+    #[error("{}", path.display())]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A checkpoint's `config.json` does not parse (or serialize).
+    #[error("{}", path.display())]
+    Json {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What serde_json said.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A checkpoint's safetensors file cannot be read.
+    #[error("{}", path.display())]
+    Tensors {
+        /// The file.
+        path: std::path::PathBuf,
+        /// libtorch's error.
+        #[source]
+        source: tch::TchError,
+    },
+    /// A crash-safe write failed.
+    #[error(transparent)]
+    Artifact(#[from] vita_artifacts::Error),
     /// A libtorch failure.
-    #[error("libtorch: {0}")]
+    #[error("libtorch")]
     Torch(#[from] tch::TchError),
 }
 

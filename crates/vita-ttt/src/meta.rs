@@ -1,4 +1,4 @@
-//! The meta-training forward pass (sec. 3.2.1, SPEC "Meta-training"): `vita`-mode updates
+//! The meta-training forward pass (sec. 3.2.1, docs/METHOD.md "Meta-training"): `vita`-mode updates
 //! over each window with the graph kept, so the outer loss differentiates through every
 //! inner step (second order, not first-order MAML).
 

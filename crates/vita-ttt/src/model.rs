@@ -1,4 +1,4 @@
-//! The value head's parameters (SPEC "Value head"; paper sec. 3.1.2, eq. (1)–(3)).
+//! The value head's parameters (docs/METHOD.md "The value head"; paper sec. 3.1.2, eq. (1)–(3)).
 
 use tch::{nn, Device, Kind, Tensor};
 
@@ -136,7 +136,7 @@ impl ValueHead {
         &self.config
     }
 
-    /// The variables, for optimizers and checkpoints (names as in SPEC).
+    /// The variables, for optimizers and checkpoints (names as in docs/METHOD.md).
     pub fn var_store(&self) -> &nn::VarStore {
         &self.vs
     }

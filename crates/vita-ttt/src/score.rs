@@ -8,7 +8,7 @@ use crate::inner::self_loss_grad;
 use crate::model::{FastWeights, ValueHead};
 
 impl ValueHead {
-    /// Per-frame values of a batch of trajectories (SPEC "Inference modes"), with the
+    /// Per-frame values of a batch of trajectories (docs/METHOD.md "Test-time modes"), with the
     /// closed-form inner gradient (no autograd graph). Padded frames (`mask` 0) never update
     /// θ and get value 0.
     ///

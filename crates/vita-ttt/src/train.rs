@@ -1,4 +1,4 @@
-//! The outer loop of meta-training (sec. 3.2; SPEC "Meta-training"): windows chosen by the
+//! The outer loop of meta-training (sec. 3.2; docs/METHOD.md "Meta-training"): windows chosen by the
 //! sampler, batches of trajectories, AdamW with a cosine schedule and linear warm-up.
 
 use rand::seq::SliceRandom;
@@ -12,6 +12,7 @@ use crate::error::{Error, Result};
 use crate::meta::MetaLoss;
 use crate::model::ValueHead;
 use crate::optim::AdamW;
+use crate::sequence::Sequence;
 
 /// A model the outer loop can train on batches of windows: the VITA head, or a learned
 /// baseline (vita-baselines' CLIP-FT and CLIP-GRU) trained on the same windows.
@@ -124,29 +125,6 @@ impl TrainConfig {
                 field: "sampler",
                 reason,
             })
-    }
-}
-
-/// One training trajectory: joint features `[T, 2D]` row-major (`z_t = [img_t ; txt]`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Sequence {
-    /// `T · 2D` values.
-    pub joint: Vec<f32>,
-    /// `T`.
-    pub frames: usize,
-}
-
-impl Sequence {
-    /// Joins `[T, D]` image embeddings and a `[D]` text embedding into `[T, 2D]`.
-    pub fn from_embeddings(image: &[f32], text: &[f32]) -> Sequence {
-        let d = text.len();
-        let frames = image.len() / d.max(1);
-        let mut joint = Vec::with_capacity(frames * 2 * d);
-        for row in image.chunks_exact(d) {
-            joint.extend_from_slice(row);
-            joint.extend_from_slice(text);
-        }
-        Sequence { joint, frames }
     }
 }
 

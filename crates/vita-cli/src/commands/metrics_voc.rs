@@ -1,17 +1,12 @@
-//! `vita metrics voc`: VOC of per-frame values read from a JSON file.
+//! `vita metrics voc`: VOC of per-frame values read from a JSON file (`vita::voc_of_values`).
 
-use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
-use serde::{Deserialize, Serialize};
-use vita_metrics::{dataset_voc, voc, DatasetVoc, TrajectoryVoc};
+use anyhow::Result;
+use serde::Serialize;
+use vita::{DatasetRow, TrajectoryRow};
 
-use crate::input::read_json;
 use crate::output::{fixed4, print_json, print_stdout, table, Format};
-
-/// The dataset of trajectories that name none.
-const DEFAULT_DATASET: &str = "default";
 
 /// Flags of `vita metrics voc`.
 #[derive(Debug, clap::Args)]
@@ -25,91 +20,18 @@ pub struct Args {
     format: Format,
 }
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ValuesFile {
-    trajectories: Vec<TrajectoryValues>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct TrajectoryValues {
-    id: String,
-    #[serde(default)]
-    dataset: Option<String>,
-    values: Vec<f64>,
-}
-
-#[derive(Debug, Serialize)]
-struct TrajectoryRow<'a> {
-    id: &'a str,
-    dataset: &'a str,
-    #[serde(flatten)]
-    voc: TrajectoryVoc,
-}
-
-#[derive(Debug, Serialize)]
-struct DatasetRow<'a> {
-    dataset: &'a str,
-    #[serde(flatten)]
-    voc: DatasetVoc,
-}
-
 #[derive(Debug, Serialize)]
 struct Report<'a> {
     vita_version: &'static str,
     command: &'static str,
     input: &'a Path,
-    trajectories: Vec<TrajectoryRow<'a>>,
-    datasets: Vec<DatasetRow<'a>>,
+    trajectories: Vec<TrajectoryRow>,
+    datasets: Vec<DatasetRow>,
 }
 
 /// Runs `vita metrics voc`.
 pub fn run(args: Args) -> Result<()> {
-    let file: ValuesFile = read_json(&args.input)?;
-    let path = args.input.display();
-    if file.trajectories.is_empty() {
-        bail!("{path}: field `trajectories` is empty; give at least one trajectory");
-    }
-    let mut seen = HashSet::new();
-    let mut trajectories = Vec::with_capacity(file.trajectories.len());
-    for (i, traj) in file.trajectories.iter().enumerate() {
-        if !seen.insert(traj.id.as_str()) {
-            bail!(
-                "{path}: trajectories[{i}]: field `id`: '{}' appears twice; ids must be unique",
-                traj.id
-            );
-        }
-        let voc = voc(&traj.id, &traj.values)
-            .with_context(|| format!("{path}: trajectories[{i}]: field `values`"))?;
-        let dataset = traj.dataset.as_deref().unwrap_or(DEFAULT_DATASET);
-        trajectories.push(TrajectoryRow {
-            id: &traj.id,
-            dataset,
-            voc,
-        });
-    }
-
-    // Datasets in order of first appearance.
-    let mut names: Vec<&str> = Vec::new();
-    for row in &trajectories {
-        if !names.contains(&row.dataset) {
-            names.push(row.dataset);
-        }
-    }
-    let mut datasets = Vec::with_capacity(names.len());
-    for name in names {
-        let members: Vec<TrajectoryVoc> = trajectories
-            .iter()
-            .filter(|r| r.dataset == name)
-            .map(|r| r.voc)
-            .collect();
-        datasets.push(DatasetRow {
-            dataset: name,
-            voc: dataset_voc(name, &members)?,
-        });
-    }
-
+    let (trajectories, datasets) = vita::voc_of_values(&args.input)?;
     let report = Report {
         vita_version: env!("CARGO_PKG_VERSION"),
         command: "metrics voc",
@@ -129,14 +51,16 @@ fn render_text(report: &Report) -> String {
         .trajectories
         .iter()
         .map(|r| {
+            let v = &r.voc;
+            let (s, p, k) = (fixed4(v.spearman), fixed4(v.pearson), fixed4(v.kendall));
             vec![
-                r.id.to_string(),
-                r.dataset.to_string(),
-                r.voc.frames.to_string(),
-                fixed4(r.voc.spearman),
-                fixed4(r.voc.pearson),
-                fixed4(r.voc.kendall),
-                note(r.voc.constant),
+                r.id.clone(),
+                r.dataset.clone(),
+                v.frames.to_string(),
+                s,
+                p,
+                k,
+                note(v.constant),
             ]
         })
         .collect();
@@ -157,13 +81,15 @@ fn render_text(report: &Report) -> String {
         .datasets
         .iter()
         .map(|d| {
+            let v = &d.voc;
+            let (s, p, k) = (fixed4(v.spearman), fixed4(v.pearson), fixed4(v.kendall));
             vec![
-                d.dataset.to_string(),
-                d.voc.trajectories.to_string(),
-                fixed4(d.voc.spearman),
-                fixed4(d.voc.pearson),
-                fixed4(d.voc.kendall),
-                d.voc.constant.to_string(),
+                d.dataset.clone(),
+                v.trajectories.to_string(),
+                s,
+                p,
+                k,
+                v.constant.to_string(),
             ]
         })
         .collect();

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use serde::Serialize;
-use vita_store::Store;
+use vita::Store;
 
 use crate::output::{print_json, print_stdout, Format};
 
@@ -29,7 +29,7 @@ struct Report {
     shards: usize,
     datasets: Vec<String>,
     embed_dim: usize,
-    encoder: serde_json::Value,
+    encoder: vita::EncoderConfig,
 }
 
 /// Runs `vita store check`: exit 0 and a summary when valid, exit 1 naming the first problem.

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use vita_store::merge_stores;
+use vita::merge_stores;
 
 use crate::output::print_stdout;
 

@@ -3,9 +3,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use vita_synth::{generate, SynthConfig};
+use vita::SynthConfig;
 
-use crate::progress::Progress;
+use crate::progress::Printer;
 
 /// Flags of `vita synth`.
 #[derive(Debug, clap::Args)]
@@ -36,22 +36,7 @@ pub fn run(args: Args) -> Result<()> {
         width: args.width,
         ..SynthConfig::default()
     };
-    let total = (config.train_trajectories + 6 * config.eval_trajectories) as u64;
-    let mut progress = Progress::new(total, "trajectories");
-    let started = std::time::Instant::now();
-    let summary = generate(&args.out, &config, |_, _| progress.advance(1, ""))?;
-    progress.finish();
-    if summary.trajectories == 0 {
-        eprintln!("{}: already holds this world", args.out.display());
-    } else {
-        let secs = started.elapsed().as_secs_f64();
-        eprintln!(
-            "{}: {} trajectories, {} frames in {secs:.1} s ({:.0} trajectories/s)",
-            args.out.display(),
-            summary.trajectories,
-            summary.frames,
-            summary.trajectories as f64 / secs.max(1e-9)
-        );
-    }
+    let mut printer = Printer::default();
+    vita::synthesize(&args.out, &config, &mut |e| printer.show(e))?;
     Ok(())
 }

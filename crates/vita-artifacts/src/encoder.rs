@@ -1,0 +1,185 @@
+//! `encoder.json`: what an exported encoder folder holds (written by
+//! `scripts/export_openclip.py`, read by `vita-encoder`, copied into every feature store).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{io, Result};
+
+/// The `encoder.json` schema this crate reads and describes.
+pub const ENCODER_SCHEMA_VERSION: u32 = 1;
+
+/// The description of an exported encoder (`encoder.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EncoderConfig {
+    /// Version of this file's layout ([`ENCODER_SCHEMA_VERSION`]).
+    pub schema_version: u32,
+    /// open_clip model name, e.g. `ViT-B-32-quickgelu`, or `vita-tiny`.
+    pub model: String,
+    /// Embedding width `D` of both towers.
+    pub embed_dim: usize,
+    /// Side of the square model input, e.g. 224.
+    pub image_size: usize,
+    /// Per-channel mean of the normalization (RGB), as written (the encoder uses it as f32).
+    pub mean: [f64; 3],
+    /// Per-channel standard deviation of the normalization (RGB), as written.
+    pub std: [f64; 3],
+    /// Resize filter; only `bicubic` is supported.
+    pub interpolation: String,
+    /// Resize mode; only `shortest` (shortest side to `image_size`, then center crop).
+    pub resize_mode: String,
+    /// Token context length, 77 for CLIP.
+    pub context_length: usize,
+    /// Vocabulary size of the text tower.
+    pub vocab_size: usize,
+    /// Where the weights came from.
+    pub weights: Weights,
+    /// Device the TorchScript graphs were traced on (`cpu` or `cuda`).
+    pub traced_device: String,
+    /// File names inside the folder.
+    pub files: EncoderFiles,
+    /// Versions of open_clip and torch that exported it.
+    pub versions: ExportVersions,
+}
+
+/// Where an encoder's weights came from.
+///
+/// Fields are declared in the order `serde_json` sorts keys, so that a record written from
+/// this type reads the same as one copied from `encoder.json` as a JSON value.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Weights {
+    /// open_clip's pretrained weights of a tag, e.g. `openai`.
+    Pretrained {
+        /// sha256 of the weights file.
+        sha256: String,
+        /// The pretrained tag.
+        tag: String,
+    },
+    /// A local weights file.
+    File {
+        /// Its file name.
+        file: String,
+        /// Its sha256.
+        sha256: String,
+    },
+    /// Untrained weights drawn from a seed: numbers made with them are not the paper's.
+    RandomInit {
+        /// The exporter's preset (`tiny`), if any.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        preset: Option<String>,
+        /// The seed.
+        seed: u64,
+    },
+}
+
+impl Weights {
+    /// A short label: `pretrained:openai`, `file:<name>`, `random-init:seed=0`.
+    pub fn label(&self) -> String {
+        match self {
+            Weights::Pretrained { tag, .. } => format!("pretrained:{tag}"),
+            Weights::File { file, .. } => format!("file:{file}"),
+            Weights::RandomInit { seed, .. } => format!("random-init:seed={seed}"),
+        }
+    }
+
+    /// Whether the weights are untrained.
+    pub fn is_random_init(&self) -> bool {
+        matches!(self, Weights::RandomInit { .. })
+    }
+}
+
+/// The versions of the Python packages that exported an encoder.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ExportVersions {
+    /// open_clip's version.
+    pub open_clip: String,
+    /// torch's version (without the `+cu…` suffix).
+    pub torch: String,
+}
+
+/// File names of an encoder folder's parts.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EncoderFiles {
+    /// TorchScript image tower.
+    pub image: String,
+    /// TorchScript text tower.
+    pub text: String,
+    /// Hugging Face `tokenizer.json`.
+    pub tokenizer: String,
+}
+
+impl EncoderConfig {
+    /// Checks what the Rust side supports: the schema version, the preprocessing, positive
+    /// widths and a positive std. The message says what is wrong.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.schema_version != ENCODER_SCHEMA_VERSION {
+            return Err(format!(
+                "schema_version {} (this vita reads {ENCODER_SCHEMA_VERSION})",
+                self.schema_version
+            ));
+        }
+        if self.interpolation != "bicubic" || self.resize_mode != "shortest" {
+            return Err(format!(
+                "preprocessing {}/{} is not supported (only bicubic/shortest)",
+                self.interpolation, self.resize_mode
+            ));
+        }
+        if self.embed_dim == 0 || self.image_size == 0 || self.context_length < 2 {
+            return Err("embed_dim, image_size and context_length must be positive".into());
+        }
+        if self.std.iter().any(|&s| s <= 0.0) {
+            return Err(format!("std {:?} must be positive", self.std));
+        }
+        Ok(())
+    }
+}
+
+/// sha256 (lower-case hex) of an `encoder.json`'s bytes: how stores, checkpoints and
+/// results name the encoder of their features.
+pub fn encoder_hash(encoder_json: &[u8]) -> String {
+    use sha2::Digest;
+    let hash = sha2::Sha256::digest(encoder_json);
+    hash.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// [`encoder_hash`] of `dir/encoder.json`.
+pub fn encoder_dir_hash(dir: &Path) -> Result<String> {
+    let path = dir.join("encoder.json");
+    let bytes = std::fs::read(&path).map_err(io(&path))?;
+    Ok(encoder_hash(&bytes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weights_read_as_the_exporter_writes_them() {
+        let w: Weights =
+            serde_json::from_str(r#"{"kind": "random-init", "seed": 0, "preset": "tiny"}"#)
+                .unwrap();
+        assert!(w.is_random_init());
+        assert_eq!(w.label(), "random-init:seed=0");
+        // The same bytes as the JSON value with its keys sorted.
+        assert_eq!(
+            serde_json::to_string(&w).unwrap(),
+            r#"{"kind":"random-init","preset":"tiny","seed":0}"#
+        );
+        let w: Weights =
+            serde_json::from_str(r#"{"kind": "pretrained", "tag": "openai", "sha256": "ab"}"#)
+                .unwrap();
+        assert_eq!(w.label(), "pretrained:openai");
+        assert!(serde_json::from_str::<Weights>(r#"{"kind": "magic"}"#).is_err());
+    }
+
+    #[test]
+    fn the_hash_is_the_sha256_of_the_bytes() {
+        // sha256("abc"), FIPS 180-2's test vector.
+        assert_eq!(
+            encoder_hash(b"abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+    }
+}

@@ -1,0 +1,39 @@
+//! What the files of VITA have in common, below every other crate of the workspace (no
+//! libtorch):
+//!
+//! - [`write_atomic`] / [`write_atomic_with`]: the one crash-safe writer. A file is written
+//!   to a temporary name in its own folder, synced and renamed over the target, so after a
+//!   crash the target is the old file or the new one, never half of either;
+//!   [`build_dir_atomic`] does the same for a whole folder.
+//! - [`EncoderConfig`]: the schema of an encoder folder's `encoder.json` (written by
+//!   `scripts/export_openclip.py`), with typed [`Weights`] provenance and [`ExportVersions`];
+//!   [`encoder_hash`] identifies an encoder by the sha256 of that file's bytes.
+//! - [`TrainingData`]: the record of one feature store a checkpoint was trained on, which is
+//!   what ties a checkpoint to the encoder of its features.
+//!
+//! ```
+//! use vita_artifacts::{encoder_hash, write_atomic};
+//!
+//! let dir = tempfile::tempdir()?;
+//! let path = dir.path().join("table.csv");
+//! write_atomic(&path, b"dataset,voc\nsynth_test_id,0.5\n")?;
+//! assert_eq!(std::fs::read(&path)?, b"dataset,voc\nsynth_test_id,0.5\n");
+//! // An encoder is known by the sha256 of its encoder.json.
+//! assert_eq!(encoder_hash(b"").len(), 64);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+mod atomic;
+mod encoder;
+mod error;
+mod provenance;
+
+pub use atomic::{
+    build_dir_atomic, remove_temporaries, write_atomic, write_atomic_with, TMP_PREFIX,
+};
+pub use encoder::{
+    encoder_dir_hash, encoder_hash, EncoderConfig, EncoderFiles, ExportVersions, Weights,
+    ENCODER_SCHEMA_VERSION,
+};
+pub use error::{Error, Result};
+pub use provenance::TrainingData;

@@ -1,0 +1,23 @@
+//! Where a checkpoint's training data came from.
+
+use serde::{Deserialize, Serialize};
+
+/// One feature store a model was trained on, as its checkpoint's `config.json` records it
+/// (the `data` list): the store, the encoder of its features, and what was taken from it.
+///
+/// Fields are declared in the order `serde_json` sorts keys (checkpoints written before this
+/// type existed have the same bytes).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingData {
+    /// The `--dataset` names the run was restricted to (empty: every dataset).
+    pub datasets: Vec<String>,
+    /// sha256 of the store's `encoder.json` ([`crate::encoder_hash`]).
+    pub encoder_hash: String,
+    /// The encoder's model name.
+    pub encoder_model: String,
+    /// The store folder (absolute).
+    pub store: String,
+    /// Trajectories taken from it.
+    pub trajectories: usize,
+}

@@ -1,0 +1,4 @@
+//! The integration tests of `vita-baselines`, one binary.
+
+mod learned;
+mod properties;

@@ -1,0 +1,4 @@
+//! The integration tests of `vita-metrics`, one binary.
+
+mod golden;
+mod properties;

@@ -1,0 +1,4 @@
+//! The integration tests of `vita-sampling`, one binary.
+
+mod properties;
+mod tensor;

@@ -1,0 +1,4 @@
+//! The integration tests of `vita-ttt`, one binary.
+
+mod head;
+mod training;

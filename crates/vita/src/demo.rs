@@ -1,0 +1,625 @@
+//! The whole protocol offline in one call: export the `tiny` encoder (random-init: weights
+//! cannot be fetched here) unless one is given, synthesize the benchmark world, encode it,
+//! train VITA and the learned baselines, evaluate every method and write `report.md`. The
+//! steps run in this process; each is recorded with the `vita` command that does the same,
+//! and each reuses what an earlier run left, so a second run only re-evaluates.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use tch::Device;
+use vita_artifacts::{write_atomic, EncoderConfig, Weights};
+use vita_baselines::VlmRmConfig;
+use vita_metrics::BootstrapConfig;
+use vita_store::{FlushPolicy, SourceSpec};
+use vita_synth::SynthConfig;
+use vita_ttt::TrainConfig;
+
+use crate::encode::{encode_dataset, EncodePlan};
+use crate::error::{io, Error, Result};
+use crate::eval::{evaluate, write_report, EvalPlan, EvalReport, MethodSpec, StoreSpec, Sweep};
+use crate::event::{log, Event, OnEvent};
+use crate::method::MethodKind;
+use crate::training::{run_training, TrainPlan, TrainingConfig};
+
+/// The demo's settings (the flags of `vita demo`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemoPlan {
+    /// Folder for everything the demo makes.
+    pub out: PathBuf,
+    /// An exported encoder to use instead of exporting the random-init `tiny` one.
+    pub encoder: Option<PathBuf>,
+    /// Training trajectories of the synthetic world.
+    pub train: usize,
+    /// Trajectories of each held-out split.
+    pub eval: usize,
+    /// Training epochs of VITA and CLIP-GRU (CLIP-FT runs 10× the steps).
+    pub epochs: usize,
+    /// Outer learning rate of the training runs.
+    pub lr: f64,
+    /// Seed of the world, the training runs and the bootstrap.
+    pub seed: u64,
+    /// Bootstrap resamples of the intervals.
+    pub bootstrap_reps: usize,
+    /// The sweep's grid.
+    pub sweep: Sweep,
+}
+
+impl Default for DemoPlan {
+    fn default() -> Self {
+        DemoPlan {
+            out: PathBuf::from("runs/demo"),
+            encoder: None,
+            train: 200,
+            eval: 40,
+            epochs: 40,
+            lr: 3e-3,
+            seed: 0,
+            bootstrap_reps: 10_000,
+            sweep: Sweep::default(),
+        }
+    }
+}
+
+/// One step the demo ran.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemoStep {
+    /// What it did.
+    pub what: &'static str,
+    /// The command that does the same.
+    pub command: String,
+    /// Seconds it took in this run.
+    pub seconds: f64,
+}
+
+/// What [`run_demo`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemoReport {
+    /// The steps, in order.
+    pub steps: Vec<DemoStep>,
+    /// The evaluation.
+    pub eval: EvalReport,
+    /// The report's first line: what the numbers can and cannot mean.
+    pub disclaimer: String,
+    /// Seconds of the whole run.
+    pub seconds: f64,
+}
+
+/// A command line as a shell would read it back.
+fn command_line(program: &str, args: &[String]) -> String {
+    let quote = |arg: &String| {
+        if arg
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_./=:,".contains(c))
+        {
+            arg.clone()
+        } else {
+            format!("'{}'", arg.replace('\'', r"'\''"))
+        }
+    };
+    std::iter::once(program.to_string())
+        .chain(args.iter().map(quote))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn strings(args: &[&str]) -> Vec<String> {
+    args.iter().map(|a| a.to_string()).collect()
+}
+
+/// The steps of one demo run, timed and recorded.
+struct Steps<'e, 'f> {
+    done: Vec<DemoStep>,
+    on_event: &'e mut (dyn FnMut(Event<'_>) + 'f),
+}
+
+impl Steps<'_, '_> {
+    /// Runs `step` as the step `what`, recorded as `program args`.
+    fn run<T>(
+        &mut self,
+        what: &'static str,
+        program: &str,
+        args: &[String],
+        step: impl FnOnce(OnEvent<'_>) -> Result<T>,
+    ) -> Result<T> {
+        let command = command_line(program, args);
+        (self.on_event)(Event::Step {
+            what,
+            command: &command,
+        });
+        let started = Instant::now();
+        let out = step(&mut *self.on_event)
+            .map_err(|e| e.context(format!("{what} failed (the same as: {command})")))?;
+        self.done.push(DemoStep {
+            what,
+            command,
+            seconds: started.elapsed().as_secs_f64(),
+        });
+        Ok(out)
+    }
+
+    /// Runs an external program (bootstrap, the Python exporter); its output goes to this
+    /// process's stderr.
+    fn external(
+        &mut self,
+        what: &'static str,
+        program: &Path,
+        shown: &str,
+        args: &[String],
+        cwd: &Path,
+    ) -> Result<()> {
+        self.run(what, shown, args, |_| {
+            let mut cmd = Command::new(program);
+            // Their stdout goes to stderr: stdout is the demo's result.
+            cmd.args(args).current_dir(cwd).stdout(std::io::stderr());
+            let status = cmd.status().map_err(io(program))?;
+            match status.success() {
+                true => Ok(()),
+                false => Err(Error::invalid(
+                    shown,
+                    format!("exited with {status}; its message is above"),
+                )),
+            }
+        })
+    }
+}
+
+/// The checkout holding `scripts/export_openclip.py`: the current folder or one above it,
+/// else the one this crate was built from.
+fn project_root() -> Result<PathBuf> {
+    let marker = |d: &Path| d.join("scripts/export_openclip.py").is_file();
+    if let Ok(cwd) = std::env::current_dir() {
+        if let Some(d) = cwd.ancestors().find(|d| marker(d)) {
+            return Ok(d.to_path_buf());
+        }
+    }
+    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    match marker(&built) {
+        true => Ok(built),
+        false => Err(Error::setting("encoder", "", "cannot find the vita checkout (scripts/export_openclip.py) to export the tiny encoder; run from the checkout or give an encoder folder")),
+    }
+}
+
+/// The encoder folder: the plan's, or the tiny one exported into `out/encoder-tiny`.
+fn encoder(plan: &DemoPlan, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
+    if let Some(dir) = &plan.encoder {
+        return Ok(dir.clone());
+    }
+    let dir = plan.out.join("encoder-tiny");
+    if dir.join("encoder.json").is_file() {
+        return Ok(dir);
+    }
+    let root = project_root()?;
+    steps.external(
+        "bootstrap the Python side (torch, open_clip) if missing",
+        Path::new("bash"),
+        "bash",
+        &strings(&["scripts/bootstrap.sh", "--export"]),
+        &root,
+    )?;
+    // bootstrap.sh's venv: VITA_VENV when set, else .venv in the checkout.
+    let venv = std::env::var_os("VITA_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root.join(".venv"));
+    let abs = std::path::absolute(&dir).map_err(io(&dir))?;
+    let args = strings(&[
+        "scripts/export_openclip.py",
+        "--preset",
+        "tiny",
+        "--seed",
+        "0",
+        "--out",
+        &s(&abs),
+    ]);
+    steps.external(
+        "export the tiny encoder (random-init)",
+        &venv.join("bin/python"),
+        ".venv/bin/python",
+        &args,
+        &root,
+    )?;
+    Ok(dir)
+}
+
+/// The first line of the report: what the numbers can and cannot mean.
+pub fn disclaimer(encoder: &EncoderConfig) -> String {
+    let model = &encoder.model;
+    match &encoder.weights {
+        Weights::RandomInit { seed, .. } => format!(
+            "> **Encoder `{model}` with random-init weights (seed {seed}): pretrained weights cannot be downloaded here, so these numbers test the pipeline on a synthetic world; they are not the paper's results.**"
+        ),
+        weights => format!(
+            "> **Encoder `{model}` with weights {} on the synthetic world of `vita synth`: a protocol check, not the paper's BridgeData V2 results.**",
+            serde_json::to_string(weights).unwrap_or_default()
+        ),
+    }
+}
+
+/// With settings other than the ones `out/demo.json` records, the demo's own folders are
+/// removed so that no step reuses results made with something else; folders of those names
+/// without a `demo.json` are not the demo's, and an error.
+fn start_over_if_changed(
+    out: &Path,
+    settings: &serde_json::Value,
+    on_event: OnEvent<'_>,
+) -> Result<()> {
+    let record = out.join("demo.json");
+    let ours = ["world", "store", "checkpoints", "eval"];
+    let present: Vec<PathBuf> = ours
+        .iter()
+        .map(|sub| out.join(sub))
+        .filter(|d| d.exists())
+        .collect();
+    match std::fs::read_to_string(&record) {
+        Ok(text) => {
+            let found = serde_json::from_str::<serde_json::Value>(&text).ok();
+            if found.as_ref() != Some(settings) && !present.is_empty() {
+                log(on_event, &format!(
+                    "note: {} holds a demo run with other settings ({}); removing its {} and starting over",
+                    out.display(),
+                    record.display(),
+                    ours.join(", ")
+                ));
+                for dir in &present {
+                    std::fs::remove_dir_all(dir).map_err(io(dir))?;
+                }
+            }
+        }
+        Err(_) if !present.is_empty() => {
+            let listed: Vec<String> = present.iter().map(|p| s(p)).collect();
+            return Err(Error::setting("out", out.display(), format!("holds {} but no demo.json, so it is not a folder `vita demo` made (or one made by an older vita); remove them or give another --out", listed.join(", "))));
+        }
+        Err(_) => {}
+    }
+    write_json(&record, settings)
+}
+
+fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
+    let mut bytes = serde_json::to_vec_pretty(value).map_err(|e| Error::Json {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    bytes.push(b'\n');
+    Ok(write_atomic(path, &bytes)?)
+}
+
+/// Runs the demo of `plan`, reporting each step (`Event::Step`), its progress and notes
+/// through `on_event`.
+pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<DemoReport> {
+    for (setting, v) in [
+        ("train", plan.train),
+        ("eval", plan.eval),
+        ("epochs", plan.epochs),
+    ] {
+        if v == 0 {
+            return Err(Error::setting(setting, 0, "the demo needs at least 1"));
+        }
+    }
+    let total = Instant::now();
+    let out = &plan.out;
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let mut steps = Steps {
+        done: Vec::new(),
+        on_event,
+    };
+    let encoder = encoder(plan, &mut steps)?;
+    let config = vita_encoder::read_config(&encoder)?;
+    let disclaimer = disclaimer(&config);
+    let settings = serde_json::json!({
+        "vita_version": env!("CARGO_PKG_VERSION"),
+        "encoder_hash": vita_artifacts::encoder_dir_hash(&encoder)?,
+        "seed": plan.seed,
+        "train": plan.train,
+        "eval": plan.eval,
+        "epochs": plan.epochs,
+        "lr": plan.lr,
+    });
+    start_over_if_changed(out, &settings, steps.on_event)?;
+    let store = world_and_store(plan, &encoder, &mut steps)?;
+    let checkpoints = train_methods(plan, &store, &mut steps)?;
+    let eval = evaluation(plan, &encoder, &store, &checkpoints, &mut steps)?;
+    let report = DemoReport {
+        steps: steps.done,
+        eval,
+        disclaimer,
+        seconds: 0.0,
+    };
+    write_markdown(plan, &report)?;
+    Ok(DemoReport {
+        seconds: total.elapsed().as_secs_f64(),
+        ..report
+    })
+}
+
+/// Steps 2 and 3: the world, and its features in one store.
+fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
+    let world = plan.out.join("world");
+    let synth = SynthConfig {
+        seed: plan.seed,
+        train_trajectories: plan.train,
+        eval_trajectories: plan.eval,
+        ..SynthConfig::default()
+    };
+    let args = strings(&[
+        "synth",
+        "--out",
+        &s(&world),
+        "--seed",
+        &plan.seed.to_string(),
+        "--train",
+        &plan.train.to_string(),
+        "--eval",
+        &plan.eval.to_string(),
+    ]);
+    steps.run(
+        "synthesize the benchmark world",
+        "vita",
+        &args,
+        |on_event| crate::synthesize(&world, &synth, on_event),
+    )?;
+    let store = plan.out.join("store");
+    let encode = EncodePlan {
+        encoder: encoder.to_path_buf(),
+        out: store.clone(),
+        source: SourceSpec {
+            kind: "bridge".into(),
+            path: s(&world),
+            camera: "images0".into(),
+            stride: 1,
+            max_frames: None,
+            dataset: None,
+            expert: None,
+            split: None,
+        },
+        shard: None,
+        batch: 32,
+        device: Device::Cpu,
+        flush: FlushPolicy::default(),
+        threads: None,
+        strict: true,
+    };
+    let args = strings(&[
+        "encode",
+        "--encoder",
+        &s(encoder),
+        "--bridge",
+        &s(&world),
+        "--out",
+        &s(&store),
+        "--strict",
+    ]);
+    steps.run(
+        "encode every split into one feature store",
+        "vita",
+        &args,
+        |on_event| encode_dataset(&encode, on_event),
+    )?;
+    Ok(store)
+}
+
+/// Step 4: VITA, CLIP-FT and CLIP-GRU on `synth_train`, each resumed where it stopped.
+fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
+    let config_path = plan.out.join("train_config.json");
+    write_json(
+        &config_path,
+        &serde_json::json!({
+            "train": {"lr": plan.lr, "epochs": plan.epochs, "seed": plan.seed},
+            "init_seed": plan.seed,
+        }),
+    )?;
+    // What `--config train_config.json` reads.
+    let config = TrainingConfig {
+        train: TrainConfig {
+            lr: plan.lr,
+            epochs: plan.epochs,
+            seed: plan.seed,
+            ..TrainConfig::default()
+        },
+        init_seed: Some(plan.seed),
+        ..TrainingConfig::default()
+    };
+    let checkpoints = plan.out.join("checkpoints");
+    for (method, what) in [
+        (MethodKind::Vita, "meta-train VITA on synth_train"),
+        (MethodKind::ClipFt, "train CLIP-FT (10x the steps)"),
+        (MethodKind::ClipGru, "train CLIP-GRU"),
+    ] {
+        let train = TrainPlan {
+            method,
+            stores: vec![store.to_path_buf()],
+            datasets: vec!["synth_train".into()],
+            out: checkpoints.join(method.name()),
+            config: config.clone(),
+            val_store: None,
+            resume: true,
+            device: Device::Cpu,
+        };
+        let args = strings(&[
+            "train",
+            "--method",
+            method.name(),
+            "--store",
+            &s(store),
+            "--dataset",
+            "synth_train",
+            "--config",
+            &s(&config_path),
+            "--out",
+            &s(&train.out),
+            "--resume",
+        ]);
+        steps.run(what, "vita", &args, |on_event| {
+            run_training(&train, on_event)
+        })?;
+    }
+    Ok(checkpoints)
+}
+
+/// Step 5: every method on the held-out splits, with BinVOC, the ablation and the sweep.
+fn evaluation(
+    plan: &DemoPlan,
+    encoder: &Path,
+    store: &Path,
+    checkpoints: &Path,
+    steps: &mut Steps<'_, '_>,
+) -> Result<EvalReport> {
+    let eval_dir = plan.out.join("eval");
+    let mut specs: Vec<String> = MethodKind::ALL[..3]
+        .iter()
+        .map(|m| s(&checkpoints.join(m.name())))
+        .collect();
+    specs.extend(["vlm-cl".to_string(), "vlm-rm".to_string()]);
+    // The held-out splits, in vita-synth's order (the paper's table's).
+    let datasets: Vec<String> = vita_synth::datasets()
+        .into_iter()
+        .filter(|d| *d != "synth_train")
+        .map(String::from)
+        .collect();
+    let mut eval = EvalPlan::new(
+        specs
+            .iter()
+            .map(|m| MethodSpec {
+                label: None,
+                spec: m.clone(),
+            })
+            .collect(),
+        vec![StoreSpec {
+            name: None,
+            dir: store.to_path_buf(),
+        }],
+    );
+    eval.datasets = datasets.clone();
+    eval.encoder = Some(encoder.to_path_buf());
+    eval.expert_dataset = Some("synth_test_id".into());
+    eval.sweep = Some(plan.sweep.clone());
+    eval.vlm_rm = VlmRmConfig::default();
+    eval.bootstrap = BootstrapConfig {
+        reps: plan.bootstrap_reps,
+        seed: plan.seed,
+        ..BootstrapConfig::default()
+    };
+    let args = eval_command(&eval, &eval_dir);
+    steps.run("evaluate every method", "vita", &args, |on_event| {
+        let report = evaluate(&eval, on_event)?;
+        let files = write_report(&report, &eval_dir)?;
+        let (tables, plots) = (files.tables.len(), files.plots.len());
+        log(
+            on_event,
+            &format!(
+                "{}: {tables} files of tables, {plots} plots (the markdown with CIs in tables.md)",
+                eval_dir.display()
+            ),
+        );
+        Ok(report)
+    })
+}
+
+/// The `vita eval` command line of the demo's evaluation.
+fn eval_command(eval: &EvalPlan, out: &Path) -> Vec<String> {
+    let mut args = vec!["eval".to_string()];
+    for m in &eval.methods {
+        args.extend(["--method".into(), m.spec.clone()]);
+    }
+    let encoder = eval.encoder.as_deref().map(s).unwrap_or_default();
+    args.extend([
+        "--encoder".into(),
+        encoder,
+        "--store".into(),
+        s(&eval.stores[0].dir),
+    ]);
+    for d in &eval.datasets {
+        args.extend(["--dataset".into(), d.clone()]);
+    }
+    args.extend(strings(&["--expert-dataset", "synth_test_id", "--sweep"]));
+    if let Some(sweep) = &eval.sweep {
+        let lrs: Vec<String> = sweep.inner_lrs.iter().map(|x| format!("{x:?}")).collect();
+        let steps: Vec<String> = sweep.inner_steps.iter().map(|x| x.to_string()).collect();
+        args.extend([
+            "--sweep-lr".into(),
+            lrs.join(","),
+            "--sweep-steps".into(),
+            steps.join(","),
+        ]);
+    }
+    let (reps, seed) = (
+        eval.bootstrap.reps.to_string(),
+        eval.bootstrap.seed.to_string(),
+    );
+    args.extend(strings(&[
+        "--bootstrap-reps",
+        &reps,
+        "--seed",
+        &seed,
+        "--out",
+        &s(out),
+    ]));
+    args
+}
+
+/// Step 6: `report.md`, the steps with their commands, every table and the plots.
+fn write_markdown(plan: &DemoPlan, report: &DemoReport) -> Result<()> {
+    let eval_dir = plan.out.join("eval");
+    let tables_path = eval_dir.join("tables.md");
+    let tables = std::fs::read_to_string(&tables_path).map_err(io(&tables_path))?;
+    let mut md = format!("{}\n\n# VITA demo\n\n", report.disclaimer);
+    md.push_str(&format!(
+        "vita {}, seed {}, {}. Training: lr {} for {} epochs (VITA, CLIP-GRU; CLIP-FT 10x the steps), batch 32 trajectories x 8 windows, the paper's other settings; the paper trains at lr 1e-4 for 5 epochs on far more data. Resolved configs: `eval/eval.json`, `checkpoints/*/config.json`.\n\n",
+        env!("CARGO_PKG_VERSION"),
+        plan.seed,
+        date_utc(),
+        plan.lr,
+        plan.epochs
+    ));
+    md.push_str("## What ran\n\nSeconds of this run; a step that found its results from an earlier run reused them.\n\n| step | command | seconds |\n|---|---|---:|\n");
+    for st in &report.steps {
+        md.push_str(&format!(
+            "| {} | `{}` | {:.1} |\n",
+            st.what,
+            st.command.replace('|', "\\|"),
+            st.seconds
+        ));
+    }
+    md.push('\n');
+    md.push_str(&tables);
+    md.push_str("\n## Plots\n\n");
+    let plots_path = eval_dir.join("eval.json");
+    let text = std::fs::read_to_string(&plots_path).map_err(io(&plots_path))?;
+    let eval_json: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Json {
+        path: plots_path,
+        source: e,
+    })?;
+    for p in eval_json["plots"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|p| p.as_str())
+    {
+        md.push_str(&format!("- [`{p}`](eval/{p})\n"));
+    }
+    md.push_str("\n![VOC per dataset](eval/plots/voc.png)\n");
+    Ok(write_atomic(&plan.out.join("report.md"), md.as_bytes())?)
+}
+
+/// Today's date (UTC) as YYYY-MM-DD, from the system clock.
+pub fn date_utc() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    // Days since 1970-01-01 to a civil date (Howard Hinnant's algorithm).
+    let z = (secs / 86_400) as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}-{month:02}-{day:02}")
+}

@@ -1,0 +1,308 @@
+//! Encoding a dataset (BridgeData V2 raw layout or a JSONL manifest) through the frozen
+//! encoder into a feature store: resumable (a rerun skips what is done), crash-safe (shards
+//! are written atomically and carry their manifest lines), bad trajectories recorded in
+//! `errors.jsonl` and skipped.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use tch::Device;
+use vita_encoder::Encoder;
+use vita_store::{
+    list_trajectories, ErrorRecord, FlushPolicy, FrameSource, Listed, ManifestEntry, ShardSpec,
+    SourceSpec, StoreMeta, StoreWriter, TrajectoryFeatures, TrajectorySource,
+};
+
+use crate::error::{io, Error, Result};
+use crate::event::{log, Event, OnEvent};
+
+/// One `vita encode` run.
+#[derive(Debug, Clone)]
+pub struct EncodePlan {
+    /// The encoder folder (made by `scripts/export_openclip.py`).
+    pub encoder: PathBuf,
+    /// The store folder to write (or resume).
+    pub out: PathBuf,
+    /// What to read and how (`kind` `bridge` or `manifest`, camera, stride, overrides).
+    pub source: SourceSpec,
+    /// Only this part of a job array.
+    pub shard: Option<ShardSpec>,
+    /// Frames per forward pass of the image tower.
+    pub batch: usize,
+    /// Where the encoder runs.
+    pub device: Device,
+    /// When shards are written.
+    pub flush: FlushPolicy,
+    /// CPU threads of libtorch and of image decoding for this process (default: libtorch's).
+    pub threads: Option<usize>,
+    /// Fail at the end if any trajectory was skipped.
+    pub strict: bool,
+}
+
+/// What [`encode_dataset`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EncodeSummary {
+    /// Trajectories in the store now.
+    pub trajectories: usize,
+    /// Trajectories added by this run.
+    pub added: usize,
+    /// Trajectories skipped with an error (listed in `errors.jsonl`).
+    pub errors: usize,
+    /// Frames encoded by this run.
+    pub frames: usize,
+    /// Seconds this run took.
+    pub seconds: f64,
+}
+
+/// A trajectory's frames, decoded and preprocessed.
+type Prepared = std::result::Result<(TrajectorySource, Vec<f32>, usize), ErrorRecord>;
+
+/// The encoder, the resolved input and the store writer of a run, with what there is to read.
+struct Opened {
+    encoder: Encoder,
+    source: SourceSpec,
+    writer: StoreWriter,
+    listed: Vec<Listed>,
+}
+
+/// Sets the threads, loads the encoder, lists the input and opens (or resumes) the store.
+fn open(plan: &EncodePlan) -> Result<Opened> {
+    if let Some(n) = plan.threads {
+        tch::set_num_threads(n as i32);
+        // Fails only if a pool exists already, which nothing here has made.
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global();
+    }
+    let mut source = plan.source.clone();
+    let input = PathBuf::from(&source.path);
+    let input = input.canonicalize().map_err(|e| {
+        let what = format!("{} input", source.kind);
+        Error::Io {
+            path: input.clone(),
+            source: e,
+        }
+        .context(what)
+    })?;
+    source.path = input.display().to_string();
+    let encoder = Encoder::load(&plan.encoder, plan.device)?;
+    let json_path = plan.encoder.join("encoder.json");
+    let json = std::fs::read(&json_path).map_err(io(&json_path))?;
+    let listed = list_trajectories(&source)?;
+    let meta =
+        StoreMeta::new(&json, encoder.embed_dim(), source.clone(), plan.shard).map_err(|e| {
+            Error::Json {
+                path: json_path,
+                source: e,
+            }
+        })?;
+    let writer = StoreWriter::open(&plan.out, meta, plan.flush)?;
+    Ok(Opened {
+        encoder,
+        source,
+        writer,
+        listed,
+    })
+}
+
+/// Encodes what `plan` names into its store, reporting progress (frames) and every skipped
+/// trajectory through `on_event`.
+pub fn encode_dataset(
+    plan: &EncodePlan,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<EncodeSummary> {
+    let Opened {
+        encoder,
+        source,
+        mut writer,
+        listed,
+    } = open(plan)?;
+    let mine = listed
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| plan.shard.is_none_or(|s| s.owns(*i)))
+        .map(|(_, l)| l);
+    let (done, todo): (Vec<_>, Vec<_>) =
+        mine.partition(|l| l.as_ref().is_ok_and(|t| writer.contains(&t.id)));
+    if !done.is_empty() {
+        log(
+            on_event,
+            &format!(
+                "resuming {}: {} trajectories already encoded",
+                plan.out.display(),
+                done.len()
+            ),
+        );
+    }
+    let total_frames: usize = todo
+        .iter()
+        .map(|l| match l {
+            Ok(TrajectorySource {
+                frames: FrameSource::Files(f),
+                ..
+            }) => f.len(),
+            _ => 1,
+        })
+        .sum();
+    on_event(Event::Begin {
+        total: total_frames as u64,
+        unit: "frames",
+    });
+    let started = Instant::now();
+    let mut run = Run {
+        encoder: &encoder,
+        writer: &mut writer,
+        texts: HashMap::new(),
+        frames: 0,
+    };
+    // Decoding runs on all cores (rayon), then the model does (libtorch's threads); running
+    // both at once on the same cores makes libtorch's fork-join threads wait for each other.
+    for listed in todo {
+        run.one(
+            listed.and_then(|t| prepare(&encoder, t, &source)),
+            plan.batch,
+            on_event,
+        )?;
+    }
+    let frames = run.frames;
+    on_event(Event::End);
+    finish(plan, writer, frames, started, on_event)
+}
+
+/// Closes the store and reports what the run did; with `strict`, skipped trajectories are
+/// an error.
+fn finish(
+    plan: &EncodePlan,
+    writer: StoreWriter,
+    frames: usize,
+    started: Instant,
+    on_event: OnEvent<'_>,
+) -> Result<EncodeSummary> {
+    let summary = writer.finish()?;
+    let seconds = started.elapsed().as_secs_f64();
+    if frames > 0 {
+        log(
+            on_event,
+            &format!(
+                "encoded {frames} frames in {seconds:.1} s ({:.2} frames/s)",
+                frames as f64 / seconds.max(1e-9)
+            ),
+        );
+    }
+    let listed_in = match summary.errors {
+        0 => String::new(),
+        _ => format!(", listed in {}", plan.out.join("errors.jsonl").display()),
+    };
+    let (n, added, errors) = (summary.trajectories, summary.added, summary.errors);
+    log(
+        on_event,
+        &format!(
+            "{}: {n} trajectories ({added} added now, {errors} skipped{listed_in})",
+            plan.out.display()
+        ),
+    );
+    if plan.strict && errors > 0 {
+        return Err(Error::setting(
+            "strict",
+            "",
+            format!("{errors} trajectories were skipped (see errors.jsonl)"),
+        ));
+    }
+    Ok(EncodeSummary {
+        trajectories: n,
+        added,
+        errors,
+        frames,
+        seconds,
+    })
+}
+
+/// The state of an encoding run: the writer, the task texts embedded so far.
+struct Run<'a> {
+    encoder: &'a Encoder,
+    writer: &'a mut StoreWriter,
+    texts: HashMap<String, Vec<f32>>,
+    frames: usize,
+}
+
+impl Run<'_> {
+    /// Encodes and stores one prepared trajectory, or records why it was skipped.
+    fn one(&mut self, prepared: Prepared, batch: usize, on_event: OnEvent<'_>) -> Result<()> {
+        let (t, pixels, frames) = match prepared {
+            Err(record) => {
+                log(
+                    on_event,
+                    &format!("skipped {}: {}: {}", record.id, record.path, record.message),
+                );
+                self.writer.record_error(&record)?;
+                on_event(Event::Advance { n: 1, message: "" });
+                return Ok(());
+            }
+            Ok(p) => p,
+        };
+        let image_embeds = self.encoder.encode_preprocessed(&pixels, batch)?;
+        let text_embeds = match self.texts.get(&t.task) {
+            Some(v) => v.clone(),
+            None => {
+                let v = self.encoder.encode_text(&t.task)?;
+                self.texts.insert(t.task.clone(), v.clone());
+                v
+            }
+        };
+        let counted = match t.frames {
+            FrameSource::Files(_) => frames,
+            FrameSource::Video(_) => 1,
+        };
+        let entry = ManifestEntry {
+            id: t.id.clone(),
+            dataset: t.dataset,
+            task: t.task,
+            expert: t.expert,
+            split: t.split,
+            frames,
+            source: t.source,
+            shard: String::new(),
+        };
+        let dim = self.encoder.embed_dim();
+        let features = TrajectoryFeatures {
+            image_embeds,
+            text_embeds,
+            frames,
+            dim,
+        };
+        self.writer.add(entry, features)?;
+        self.frames += frames;
+        on_event(Event::Advance {
+            n: counted as u64,
+            message: &t.id,
+        });
+        Ok(())
+    }
+}
+
+/// Decodes and preprocesses one trajectory's frames; a bad file becomes its error record.
+fn prepare(encoder: &Encoder, t: TrajectorySource, source: &SourceSpec) -> Prepared {
+    let result = match &t.frames {
+        FrameSource::Files(files) => encoder.preprocess_files(files).map(|p| (p, files.len())),
+        FrameSource::Video(video) => {
+            encoder.preprocess_video(video, source.stride, source.max_frames)
+        }
+    };
+    match result {
+        Ok((pixels, frames)) => Ok((t, pixels, frames)),
+        Err(e) => {
+            let path = match &e {
+                vita_encoder::Error::Image { path, .. }
+                | vita_encoder::Error::Io { path, .. }
+                | vita_encoder::Error::Video { path, .. } => path.display().to_string(),
+                _ => t.source.clone(),
+            };
+            Err(ErrorRecord {
+                id: t.id.clone(),
+                path,
+                message: crate::error_chain(&e),
+            })
+        }
+    }
+}

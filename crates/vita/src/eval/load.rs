@@ -1,0 +1,219 @@
+//! Loading what an evaluation needs: the stores' trajectories grouped by dataset, and the
+//! methods with their columns' labels.
+
+use vita_store::Store;
+
+use super::tables::{DatasetRecord, StoreRecord};
+use super::EvalPlan;
+use crate::error::{Error, Result};
+use crate::event::{log, OnEvent};
+use crate::method::{Method, MethodOptions};
+
+/// One trajectory to score.
+pub(super) struct Trajectory {
+    pub(super) id: String,
+    pub(super) task: String,
+    pub(super) image: Vec<f32>,
+    pub(super) text: Vec<f32>,
+}
+
+/// A dataset of the stores.
+pub(super) struct Dataset {
+    pub(super) name: String,
+    pub(super) expert: bool,
+    pub(super) trajectories: Vec<Trajectory>,
+}
+
+impl Dataset {
+    /// The report's record of the dataset, with its first `plotted` trajectories.
+    pub(super) fn record(&self, plotted: usize) -> DatasetRecord {
+        DatasetRecord {
+            name: self.name.clone(),
+            expert: self.expert,
+            trajectories: self.trajectories.len(),
+            plotted: self
+                .trajectories
+                .iter()
+                .take(plotted)
+                .map(|t| (t.id.clone(), t.task.clone()))
+                .collect(),
+        }
+    }
+}
+
+/// The datasets of the stores, the stores' encoder hash and their records.
+pub(super) struct Loaded {
+    pub(super) datasets: Vec<Dataset>,
+    pub(super) hash: String,
+    pub(super) stores: Vec<StoreRecord>,
+}
+
+/// The trajectories of the stores, grouped by dataset in order of first appearance.
+pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Loaded> {
+    let mut datasets: Vec<Dataset> = Vec::new();
+    let mut hash: Option<String> = None;
+    let mut records = Vec::new();
+    for spec in &plan.stores {
+        let dir = &spec.dir;
+        let store = Store::open(dir)?;
+        let h = &store.meta().encoder_hash;
+        if let Some(first) = &hash {
+            if first != h {
+                let other = plan.stores[0].dir.display();
+                return Err(Error::invalid(dir.display(), format!("made with another encoder than {other} (encoder_hash {h} vs {first}); evaluate stores of one encoder together")));
+            }
+        }
+        hash = Some(h.clone());
+        let mut n = 0;
+        for (mut entry, f) in store.load_all()? {
+            if let Some(name) = &spec.name {
+                entry.dataset = name.clone();
+            }
+            if !plan.datasets.is_empty() && !plan.datasets.contains(&entry.dataset) {
+                continue;
+            }
+            n += 1;
+            let t = Trajectory {
+                id: entry.id,
+                task: entry.task,
+                image: f.image_embeds,
+                text: f.text_embeds,
+            };
+            match datasets.iter_mut().find(|d| d.name == entry.dataset) {
+                Some(d) => {
+                    // Scripted only when every trajectory is non-expert.
+                    d.expert |= entry.expert;
+                    d.trajectories.push(t);
+                }
+                None => datasets.push(Dataset {
+                    name: entry.dataset,
+                    expert: entry.expert,
+                    trajectories: vec![t],
+                }),
+            }
+        }
+        if n == 0 {
+            let of = if plan.datasets.is_empty() {
+                ""
+            } else {
+                " of the --dataset names"
+            };
+            log(
+                on_event,
+                &format!("note: {} contributes no trajectories{of}", dir.display()),
+            );
+        }
+        records.push(StoreRecord {
+            dataset: spec.name.clone(),
+            encoder_hash: h.clone(),
+            encoder_model: store.meta().encoder.model.clone(),
+            encoder_weights: store.meta().encoder.weights.clone(),
+            store: dir.display().to_string(),
+            trajectories: n,
+        });
+    }
+    select_datasets(plan, &mut datasets)?;
+    let short = datasets
+        .iter()
+        .flat_map(|d| &d.trajectories)
+        .filter(|t| t.image.len() < 2 * t.text.len().max(1))
+        .count();
+    if short > 0 {
+        log(on_event, &format!("note: {short} trajectories have fewer than 2 frames; VOC is undefined for them and they are left out"));
+    }
+    Ok(Loaded {
+        datasets,
+        hash: hash.unwrap_or_default(),
+        stores: records,
+    })
+}
+
+/// Checks the plan's dataset names, orders the datasets as listed and applies `scripted` /
+/// `expert`.
+fn select_datasets(plan: &EvalPlan, datasets: &mut [Dataset]) -> Result<()> {
+    for name in &plan.datasets {
+        if !datasets.iter().any(|d| &d.name == name) {
+            return Err(Error::setting(
+                "dataset",
+                name,
+                "no such dataset in the stores",
+            ));
+        }
+    }
+    if datasets.is_empty() {
+        return Err(Error::invalid("stores", "they hold no trajectories"));
+    }
+    if !plan.datasets.is_empty() {
+        // The order the user listed them in.
+        datasets.sort_by_key(|d| plan.datasets.iter().position(|n| n == &d.name));
+    }
+    if let Some(both) = plan.scripted.iter().find(|n| plan.expert.contains(n)) {
+        return Err(Error::setting(
+            "scripted",
+            both,
+            format!("and --expert {both}: choose one"),
+        ));
+    }
+    for (setting, names, expert) in [
+        ("scripted", &plan.scripted, false),
+        ("expert", &plan.expert, true),
+    ] {
+        for name in names {
+            match datasets.iter_mut().find(|d| &d.name == name) {
+                Some(d) => d.expert = expert,
+                None => {
+                    return Err(Error::setting(
+                        setting,
+                        name,
+                        "no such dataset in the stores",
+                    ))
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A loaded method and its column's label.
+pub(super) struct Column {
+    pub(super) label: String,
+    pub(super) spec: String,
+    pub(super) method: Method,
+}
+
+/// Loads the plan's methods with unique labels; each must fit the stores' encoder.
+pub(super) fn load_methods(plan: &EvalPlan, hash: &str) -> Result<Vec<Column>> {
+    let options = MethodOptions {
+        device: plan.device,
+        encoder: plan.encoder.clone(),
+        vlm_rm: plan.vlm_rm.clone(),
+    };
+    let mut columns: Vec<Column> = Vec::new();
+    for spec in &plan.methods {
+        let method = Method::open(&spec.spec, &options).map_err(|e| match e {
+            Error::Setting {
+                setting: "method", ..
+            } => e,
+            e => e.in_setting("method", &spec.spec),
+        })?;
+        let base = spec
+            .label
+            .clone()
+            .unwrap_or_else(|| method.kind().name().to_string());
+        let mut label = base.clone();
+        let mut n = 2;
+        while columns.iter().any(|m| m.label == label) {
+            label = format!("{base}-{n}");
+            n += 1;
+        }
+        method
+            .check_encoder(hash)
+            .map_err(|e| e.context(format!("method {label}")))?;
+        columns.push(Column {
+            label,
+            spec: spec.spec.clone(),
+            method,
+        });
+    }
+    Ok(columns)
+}

@@ -1,0 +1,134 @@
+//! What to evaluate: the stores, the methods and the settings of [`evaluate`](super::evaluate)
+//! (the flags of `vita eval`).
+
+use std::path::{Path, PathBuf};
+
+use tch::Device;
+use vita_baselines::VlmRmConfig;
+use vita_metrics::BootstrapConfig;
+
+/// A store to evaluate on; with a `name`, all its trajectories form that dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoreSpec {
+    /// The dataset name of all its trajectories (default: each one's manifest line).
+    pub name: Option<String>,
+    /// The store folder.
+    pub dir: PathBuf,
+}
+
+/// A method to evaluate: a checkpoint folder or `vlm-cl` / `vlm-rm`, and its column's label
+/// (default: the method's name, made unique).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MethodSpec {
+    /// The column's label.
+    pub label: Option<String>,
+    /// A checkpoint folder or a training-free method's name.
+    pub spec: String,
+}
+
+/// Splits `LABEL=REST`; text without a label (or whose `=` belongs to an existing path, or
+/// whose label holds a `/`) has none.
+fn split_label(text: &str) -> (Option<&str>, &str) {
+    if Path::new(text).exists() {
+        return (None, text);
+    }
+    match text.split_once('=') {
+        Some((label, rest)) if !label.is_empty() && !rest.is_empty() && !label.contains('/') => {
+            (Some(label), rest)
+        }
+        _ => (None, text),
+    }
+}
+
+impl StoreSpec {
+    /// Parses `[NAME=]DIR`.
+    pub fn parse(text: &str) -> StoreSpec {
+        let (name, dir) = split_label(text);
+        StoreSpec {
+            name: name.map(str::to_string),
+            dir: PathBuf::from(dir),
+        }
+    }
+}
+
+impl MethodSpec {
+    /// Parses `[LABEL=]DIR|NAME`.
+    pub fn parse(text: &str) -> MethodSpec {
+        let (label, spec) = split_label(text);
+        MethodSpec {
+            label: label.map(str::to_string),
+            spec: spec.to_string(),
+        }
+    }
+}
+
+/// The inner lr × steps grid of the sweep (the paper's Table 4).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sweep {
+    /// Inner learning rates.
+    pub inner_lrs: Vec<f64>,
+    /// Inner steps.
+    pub inner_steps: Vec<usize>,
+}
+
+impl Default for Sweep {
+    fn default() -> Self {
+        Sweep {
+            inner_lrs: vec![5.0, 1.0, 0.1, 0.05, 0.01, 0.001],
+            inner_steps: vec![1, 5, 10],
+        }
+    }
+}
+
+/// What to evaluate and how (the flags of `vita eval`).
+#[derive(Debug, Clone)]
+pub struct EvalPlan {
+    /// The methods, one column each.
+    pub methods: Vec<MethodSpec>,
+    /// The stores; their trajectories are grouped by dataset.
+    pub stores: Vec<StoreSpec>,
+    /// Only these datasets, in this order (empty: all, in order of first appearance).
+    pub datasets: Vec<String>,
+    /// The expert dataset scripted datasets are compared with (BinVOC).
+    pub expert_dataset: Option<String>,
+    /// Datasets to treat as scripted (default: those whose trajectories are all non-expert).
+    pub scripted: Vec<String>,
+    /// Datasets to treat as expert.
+    pub expert: Vec<String>,
+    /// The stores' encoder (VLM-RM embeds its baseline prompt with it).
+    pub encoder: Option<PathBuf>,
+    /// VLM-RM's prompt and α.
+    pub vlm_rm: VlmRmConfig,
+    /// The sweep of VITA checkpoints' inner settings, if any.
+    pub sweep: Option<Sweep>,
+    /// The TTT-variant ablation of VITA checkpoints.
+    pub ablation: bool,
+    /// Trajectories per dataset whose values are kept for the value-curve plots.
+    pub plot_trajectories: usize,
+    /// The bootstrap of the intervals (its seed is the evaluation's).
+    pub bootstrap: BootstrapConfig,
+    /// Where the models run.
+    pub device: Device,
+}
+
+impl EvalPlan {
+    /// A plan with the defaults of `vita eval` (ablation on, no sweep, 3 curves per dataset,
+    /// 10,000 bootstrap resamples, seed 0, CPU).
+    pub fn new(methods: Vec<MethodSpec>, stores: Vec<StoreSpec>) -> EvalPlan {
+        EvalPlan {
+            methods,
+            stores,
+            datasets: Vec::new(),
+            expert_dataset: None,
+            scripted: Vec::new(),
+            expert: Vec::new(),
+            encoder: None,
+            vlm_rm: VlmRmConfig::default(),
+            sweep: None,
+            ablation: true,
+            plot_trajectories: 3,
+            bootstrap: BootstrapConfig::default(),
+            device: Device::Cpu,
+        }
+    }
+}

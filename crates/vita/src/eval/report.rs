@@ -1,0 +1,421 @@
+//! Writing an [`EvalReport`]: each table as `<stem>.md`, `<stem>.csv` (long format, one
+//! `# vita …` provenance line first) and `<stem>.json` (the resolved config and the
+//! results), all tables in `tables.md`, the config and the list of files in `eval.json`,
+//! and the plots under `plots/` (feature `plot`). Every file is written atomically.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde_json::{json, Value};
+
+use super::{Cell, EvalReport, ABLATION_MODES};
+use crate::error::{io, Error, Result};
+
+/// What [`write_report`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportFiles {
+    /// The tables' files, relative to the folder (`voc.md`, `voc.csv`, …).
+    pub tables: Vec<String>,
+    /// The plots, relative to the folder.
+    pub plots: Vec<String>,
+    /// All markdown tables in one text (what `tables.md` holds).
+    pub markdown: String,
+}
+
+/// One table in its three forms.
+struct Table {
+    stem: &'static str,
+    title: String,
+    md_header: Vec<String>,
+    md_rows: Vec<Vec<String>>,
+    /// Rows of the long CSV, the first one its header.
+    csv: Vec<Vec<String>>,
+    /// The JSON document's `results`.
+    json: Value,
+}
+
+fn fixed4(x: f64) -> String {
+    format!("{x:.4}")
+}
+
+fn md_cell(c: &Cell) -> String {
+    format!(
+        "{} [{}, {}]{}",
+        fixed4(c.voc),
+        fixed4(c.ci_lower),
+        fixed4(c.ci_upper),
+        convention_note(c)
+    )
+}
+
+/// How many trajectories got VOC 0 by convention: constant values, or diverged ones.
+fn convention_note(c: &Cell) -> String {
+    let mut notes = Vec::new();
+    if c.constant > 0 {
+        notes.push(format!("{}/{} constant", c.constant, c.trajectories));
+    }
+    if c.diverged > 0 {
+        notes.push(format!("{}/{} diverged", c.diverged, c.trajectories));
+    }
+    match notes.is_empty() {
+        true => String::new(),
+        false => format!(" ({})", notes.join(", ")),
+    }
+}
+
+fn header(cells: &[&str]) -> Vec<String> {
+    cells.iter().map(|c| c.to_string()).collect()
+}
+
+/// Writes every table, plot and `eval.json` of `report` into `out` (created if needed).
+pub fn write_report(report: &EvalReport, out: &Path) -> Result<ReportFiles> {
+    std::fs::create_dir_all(out.join("plots")).map_err(io(out))?;
+    let version = env!("CARGO_PKG_VERSION");
+    let boot = &report.bootstrap;
+    let header_json = json!({
+        "vita_version": version,
+        "seed": boot.seed,
+        "bootstrap": boot,
+        "stores": report.stores,
+        "methods": report.methods,
+        "datasets": report.datasets,
+        "expert_dataset": report.expert_dataset,
+    });
+    let footer = format!(
+        "vita {version}; bootstrap {} resamples, {:.0} % percentile CI over trajectories, seed {}; resolved config in eval.json",
+        boot.reps,
+        boot.confidence * 100.0,
+        boot.seed
+    );
+    let mut writer = Writer {
+        out,
+        written: Vec::new(),
+    };
+    let mut markdown = String::new();
+    let tables = [
+        Some(voc_table(report)),
+        bin_voc_table(report)?,
+        ablation_table(report),
+        sweep_table(report),
+    ];
+    for (i, table) in tables.into_iter().flatten().enumerate() {
+        if i > 0 {
+            markdown.push('\n');
+        }
+        markdown.push_str(&writer.emit(&table, &header_json, &footer)?);
+    }
+    let plots = plots(report, out)?;
+    let mut doc = header_json;
+    doc["tables"] = json!(writer.written);
+    doc["plots"] = json!(plots);
+    let tables = writer.written.clone();
+    writer.write("eval.json", &pretty(&doc)?)?;
+    writer.write("tables.md", markdown.as_bytes())?;
+    Ok(ReportFiles {
+        tables,
+        plots,
+        markdown,
+    })
+}
+
+#[cfg(feature = "plot")]
+fn plots(report: &EvalReport, out: &Path) -> Result<Vec<String>> {
+    super::plot::write_plots(report, out)
+}
+
+#[cfg(not(feature = "plot"))]
+fn plots(_: &EvalReport, _: &Path) -> Result<Vec<String>> {
+    Ok(Vec::new())
+}
+
+fn pretty(doc: &Value) -> Result<Vec<u8>> {
+    let mut bytes = serde_json::to_vec_pretty(doc)
+        .map_err(|e| Error::invalid("eval.json", format!("does not serialize: {e}")))?;
+    bytes.push(b'\n');
+    Ok(bytes)
+}
+
+/// Writes into the out folder and remembers what.
+struct Writer<'a> {
+    out: &'a Path,
+    written: Vec<String>,
+}
+
+impl Writer<'_> {
+    fn write(&mut self, name: &str, bytes: &[u8]) -> Result<()> {
+        let path: PathBuf = self.out.join(name);
+        vita_artifacts::write_atomic(&path, bytes)?;
+        self.written.push(name.to_string());
+        Ok(())
+    }
+
+    /// Writes `table` as `.md`, `.csv` and `.json`; returns the markdown.
+    fn emit(&mut self, table: &Table, header_json: &Value, footer: &str) -> Result<String> {
+        let escape = |c: &String| c.replace('|', "\\|");
+        let header: Vec<String> = table.md_header.iter().map(escape).collect();
+        let mut md = format!("## {}\n\n| {} |\n|", table.title, header.join(" | "));
+        for i in 0..table.md_header.len() {
+            md.push_str(if i == 0 { "---|" } else { "---:|" });
+        }
+        md.push('\n');
+        for row in &table.md_rows {
+            let cells: Vec<String> = row.iter().map(escape).collect();
+            md.push_str(&format!("| {} |\n", cells.join(" | ")));
+        }
+        md.push_str(&format!("\n{footer}\n"));
+        self.write(&format!("{}.md", table.stem), md.as_bytes())?;
+        let mut text = format!("# {footer}\n");
+        for row in &table.csv {
+            let cells: Vec<String> = row
+                .iter()
+                .map(|c| match c.contains([',', '"', '\n']) {
+                    true => format!("\"{}\"", c.replace('"', "\"\"")),
+                    false => c.clone(),
+                })
+                .collect();
+            text.push_str(&cells.join(","));
+            text.push('\n');
+        }
+        self.write(&format!("{}.csv", table.stem), text.as_bytes())?;
+        let mut doc = header_json.clone();
+        doc["table"] = json!(table.stem);
+        doc["results"] = table.json.clone();
+        self.write(&format!("{}.json", table.stem), &pretty(&doc)?)?;
+        Ok(md)
+    }
+}
+
+/// The VOC table (Table 1): row datasets × methods.
+fn voc_table(r: &EvalReport) -> Table {
+    let labels: Vec<&String> = r.methods.iter().map(|m| &m.label).collect();
+    let mut md_header = vec!["dataset".to_string()];
+    md_header.extend(labels.iter().map(|l| l.to_string()));
+    let md_rows = r
+        .rows
+        .iter()
+        .map(|&di| {
+            let mut row = vec![r.datasets[di].name.clone()];
+            row.extend(r.voc.iter().map(|m| md_cell(&m[di])));
+            row
+        })
+        .collect();
+    let mut csv = vec![header(&[
+        "dataset",
+        "method",
+        "trajectories",
+        "voc",
+        "ci_lower",
+        "ci_upper",
+        "pearson",
+        "kendall",
+        "constant",
+        "diverged",
+    ])];
+    let mut json = Vec::new();
+    for &di in &r.rows {
+        let name = &r.datasets[di].name;
+        for (mi, label) in labels.iter().enumerate() {
+            let c = &r.voc[mi][di];
+            csv.push(vec![
+                name.clone(),
+                label.to_string(),
+                c.trajectories.to_string(),
+                c.voc.to_string(),
+                c.ci_lower.to_string(),
+                c.ci_upper.to_string(),
+                c.pearson.to_string(),
+                c.kendall.to_string(),
+                c.constant.to_string(),
+                c.diverged.to_string(),
+            ]);
+            json.push(json!({"dataset": name, "method": label, "voc": c}));
+        }
+    }
+    Table {
+        stem: "voc",
+        title: "VOC (mean over trajectories, bootstrap CI)".into(),
+        md_header,
+        md_rows,
+        csv,
+        json: Value::Array(json),
+    }
+}
+
+/// BinVOC (Table 2a) of every scripted dataset against the expert reference, and Avg
+/// BinVOC; `None` without a reference or a scripted dataset.
+fn bin_voc_table(r: &EvalReport) -> Result<Option<Table>> {
+    let Some(ri) = r.reference() else {
+        return Ok(None);
+    };
+    let (rows, averages) = r.bin_voc()?;
+    let reference = &r.datasets[ri].name;
+    let mut md_rows = Vec::new();
+    let mut csv = vec![header(&[
+        "scripted_dataset",
+        "method",
+        "bin_voc",
+        "voc_expert",
+        "voc_scripted",
+    ])];
+    let mut json = Vec::new();
+    for row in &rows {
+        let si = row.scripted;
+        let name = &r.datasets[si].name;
+        let mut md = vec![name.clone()];
+        for (mi, m) in r.methods.iter().enumerate() {
+            let (e, s, b) = (&r.voc[mi][ri], &r.voc[mi][si], row.bin_voc[mi]);
+            md.push(format!("{b:.0} ({} vs {})", fixed4(e.voc), fixed4(s.voc)));
+            csv.push(vec![
+                name.clone(),
+                m.label.clone(),
+                b.to_string(),
+                e.voc.to_string(),
+                s.voc.to_string(),
+            ]);
+            json.push(json!({
+                "scripted_dataset": name, "method": m.label, "bin_voc": b,
+                "voc_expert": e, "voc_scripted": s,
+            }));
+        }
+        md_rows.push(md);
+    }
+    let mut avg_row = vec!["Avg BinVOC".to_string()];
+    let mut by_label = serde_json::Map::new();
+    for (mi, m) in r.methods.iter().enumerate() {
+        let avg = averages[mi];
+        avg_row.push(fixed4(avg));
+        by_label.insert(m.label.clone(), json!(avg));
+        csv.push(vec![
+            "avg".into(),
+            m.label.clone(),
+            avg.to_string(),
+            r.voc[mi][ri].voc.to_string(),
+            String::new(),
+        ]);
+    }
+    md_rows.push(avg_row);
+    let mut md_header = vec![format!("scripted vs {reference}")];
+    md_header.extend(r.methods.iter().map(|m| m.label.clone()));
+    Ok(Some(Table {
+        stem: "binvoc",
+        title: format!("BinVOC: 1[VOC(expert {reference}) > VOC(scripted)], VOCs in brackets"),
+        md_header,
+        md_rows,
+        csv,
+        json: json!({"per_dataset": json, "avg_bin_voc": by_label}),
+    }))
+}
+
+/// The TTT variants (Table 6) of every VITA checkpoint on the row datasets.
+fn ablation_table(r: &EvalReport) -> Option<Table> {
+    if r.ablations.is_empty() {
+        return None;
+    }
+    let mut md_rows = Vec::new();
+    let mut csv = vec![header(&[
+        "checkpoint",
+        "mode",
+        "dataset",
+        "voc",
+        "ci_lower",
+        "ci_upper",
+    ])];
+    let mut json = Vec::new();
+    for a in &r.ablations {
+        for (k, mode) in ABLATION_MODES.iter().enumerate() {
+            let mut row = vec![format!("{}: {mode}", a.label)];
+            for (j, &di) in r.rows.iter().enumerate() {
+                let (c, name) = (&a.cells[k][j], &r.datasets[di].name);
+                row.push(md_cell(c));
+                csv.push(vec![
+                    a.label.clone(),
+                    mode.to_string(),
+                    name.clone(),
+                    c.voc.to_string(),
+                    c.ci_lower.to_string(),
+                    c.ci_upper.to_string(),
+                ]);
+                json.push(json!({"checkpoint": a.label, "mode": mode.to_string(), "dataset": name, "voc": c}));
+            }
+            md_rows.push(row);
+        }
+    }
+    let mut md_header = vec!["checkpoint: mode".to_string()];
+    md_header.extend(r.rows.iter().map(|&i| r.datasets[i].name.clone()));
+    Some(Table {
+        stem: "ablation",
+        title: "TTT variants (vita = sequential, reset = TTT-RS, window = TTT-EX, trajectory = TTT-TR, frozen = no update)".into(),
+        md_header,
+        md_rows,
+        csv,
+        json: Value::Array(json),
+    })
+}
+
+/// The inner lr × steps sweep (Table 4) of every VITA checkpoint.
+fn sweep_table(r: &EvalReport) -> Option<Table> {
+    if r.sweeps.is_empty() {
+        return None;
+    }
+    let names: Vec<&String> = r.rows.iter().map(|&i| &r.datasets[i].name).collect();
+    let mut md_rows = Vec::new();
+    let mut csv = vec![header(&[
+        "checkpoint",
+        "inner_lr",
+        "inner_steps",
+        "dataset",
+        "voc",
+        "diverged",
+    ])];
+    let mut json = Vec::new();
+    for (label, points) in &r.sweeps {
+        for p in points {
+            let (lr, steps, mean) = (
+                p.inner_lr.to_string(),
+                p.inner_steps.to_string(),
+                p.mean_voc(),
+            );
+            let mut row = vec![label.clone(), lr.clone(), steps.clone(), fixed4(mean)];
+            row.extend(
+                p.cells
+                    .iter()
+                    .map(|c| format!("{}{}", fixed4(c.voc), convention_note(c))),
+            );
+            md_rows.push(row);
+            for (c, name) in p.cells.iter().zip(&names) {
+                csv.push(vec![
+                    label.clone(),
+                    lr.clone(),
+                    steps.clone(),
+                    name.to_string(),
+                    c.voc.to_string(),
+                    c.diverged.to_string(),
+                ]);
+            }
+            let diverged: usize = p.cells.iter().map(|c| c.diverged).sum();
+            csv.push(vec![
+                label.clone(),
+                lr,
+                steps,
+                "mean".into(),
+                mean.to_string(),
+                diverged.to_string(),
+            ]);
+            let per: BTreeMap<&String, &Cell> = names.iter().copied().zip(&p.cells).collect();
+            json.push(json!({
+                "checkpoint": label, "inner_lr": p.inner_lr, "inner_steps": p.inner_steps, "mean_voc": mean,
+                "per_dataset": per,
+            }));
+        }
+    }
+    let mut md_header = header(&["checkpoint", "inner lr", "steps", "mean VOC"]);
+    md_header.extend(names.iter().map(|n| n.to_string()));
+    Some(Table {
+        stem: "sweep",
+        title: "Test-time inner lr × steps (vita mode, mean VOC over the expert datasets)".into(),
+        md_header,
+        md_rows,
+        csv,
+        json: Value::Array(json),
+    })
+}

@@ -1,0 +1,219 @@
+//! The tables of an evaluation as data: [`EvalReport`] and its cells and records.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+use vita_artifacts::Weights;
+use vita_metrics::BootstrapConfig;
+use vita_ttt::Mode;
+
+use crate::error::Result;
+use crate::method::MethodKind;
+
+/// The VOC of one dataset under one method (or mode, or sweep point).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Cell {
+    /// Trajectories scored.
+    pub trajectories: usize,
+    /// Mean Spearman VOC.
+    pub voc: f64,
+    /// Bootstrap interval of the mean over trajectories.
+    pub ci_lower: f64,
+    /// Upper end.
+    pub ci_upper: f64,
+    /// Mean Pearson variant.
+    pub pearson: f64,
+    /// Mean Kendall tau-b variant.
+    pub kendall: f64,
+    /// Trajectories whose values were constant (VOC 0 by convention).
+    pub constant: usize,
+    /// Trajectories whose values were not finite (the fast weights diverged, e.g. at a
+    /// large inner lr): VOC 0 by the same convention as a constant prediction.
+    pub diverged: usize,
+    /// Per-trajectory Spearman VOC, by id.
+    pub per_trajectory: BTreeMap<String, f64>,
+}
+
+/// A store as the report records it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StoreRecord {
+    /// The `name` it was given, if any.
+    pub dataset: Option<String>,
+    /// sha256 of its `encoder.json`.
+    pub encoder_hash: String,
+    /// Its encoder's model.
+    pub encoder_model: String,
+    /// Its encoder's weights.
+    pub encoder_weights: Weights,
+    /// The folder, as given.
+    pub store: String,
+    /// Trajectories taken from it.
+    pub trajectories: usize,
+}
+
+/// A method as the report records it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MethodRecord {
+    /// Its column's label.
+    pub label: String,
+    /// The checkpoint folder or name it was loaded from.
+    pub spec: String,
+    /// Which method.
+    pub method: MethodKind,
+    /// Its resolved config (a checkpoint's `config.json`).
+    pub config: serde_json::Value,
+}
+
+/// A dataset as the report records it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DatasetRecord {
+    /// Its name.
+    pub name: String,
+    /// Expert (true) or scripted.
+    pub expert: bool,
+    /// Its trajectories.
+    pub trajectories: usize,
+    /// Ids and tasks of the first trajectories, whose values are in [`EvalReport::curves`].
+    #[serde(skip)]
+    pub plotted: Vec<(String, String)>,
+}
+
+/// One VITA checkpoint's TTT variants: `cells[mode][row]`, modes as [`ABLATION_MODES`],
+/// rows as [`EvalReport::rows`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ablation {
+    /// The checkpoint's label.
+    pub label: String,
+    /// VOC per mode and row.
+    pub cells: Vec<Vec<Cell>>,
+}
+
+/// One point of the sweep: cells per row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepPoint {
+    /// Inner learning rate.
+    pub inner_lr: f64,
+    /// Inner steps.
+    pub inner_steps: usize,
+    /// VOC per row of [`EvalReport::rows`].
+    pub cells: Vec<Cell>,
+}
+
+impl SweepPoint {
+    /// The mean VOC over the rows.
+    pub fn mean_voc(&self) -> f64 {
+        self.cells.iter().map(|c| c.voc).sum::<f64>() / self.cells.len().max(1) as f64
+    }
+}
+
+/// The modes of the ablation, in the order of its rows.
+pub const ABLATION_MODES: [Mode; 5] = [
+    Mode::Vita,
+    Mode::Reset,
+    Mode::Window,
+    Mode::Trajectory,
+    Mode::Frozen,
+];
+
+/// Everything [`evaluate`](super::evaluate) measured: the tables as data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalReport {
+    /// The bootstrap (and the seed) of every interval.
+    pub bootstrap: BootstrapConfig,
+    /// The stores.
+    pub stores: Vec<StoreRecord>,
+    /// The methods, in column order.
+    pub methods: Vec<MethodRecord>,
+    /// The datasets, in row order.
+    pub datasets: Vec<DatasetRecord>,
+    /// The expert dataset BinVOC compares with.
+    pub expert_dataset: Option<String>,
+    /// The datasets (indices) of the VOC table's, the ablation's and the sweep's rows: the
+    /// expert ones, or all when none is expert.
+    pub rows: Vec<usize>,
+    /// `voc[method][dataset]`, for every dataset.
+    pub voc: Vec<Vec<Cell>>,
+    /// The TTT variants of each VITA checkpoint (empty without the ablation).
+    pub ablations: Vec<Ablation>,
+    /// The sweep of each VITA checkpoint: label and points (empty without a sweep).
+    pub sweeps: Vec<(String, Vec<SweepPoint>)>,
+    /// `curves[method][dataset][k]`: the values of the first plotted trajectories.
+    pub curves: Vec<Vec<Vec<Vec<f64>>>>,
+}
+
+/// BinVOC of one scripted dataset against the expert reference, per method.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BinVocRow {
+    /// The scripted dataset's index.
+    pub scripted: usize,
+    /// Per method: `1[VOC(expert) > VOC(scripted)]`.
+    pub bin_voc: Vec<f64>,
+}
+
+impl EvalReport {
+    /// The index of the BinVOC reference, when there is one and a scripted dataset.
+    pub fn reference(&self) -> Option<usize> {
+        let name = self.expert_dataset.as_ref()?;
+        self.datasets.iter().any(|d| !d.expert).then(|| {
+            self.datasets
+                .iter()
+                .position(|d| &d.name == name)
+                .unwrap_or(0)
+        })
+    }
+
+    /// The scripted datasets' indices.
+    pub fn scripted(&self) -> Vec<usize> {
+        (0..self.datasets.len())
+            .filter(|&i| !self.datasets[i].expert)
+            .collect()
+    }
+
+    /// The BinVOC table: one row per scripted dataset and the Avg BinVOC per method (empty
+    /// without an expert reference).
+    pub fn bin_voc(&self) -> Result<(Vec<BinVocRow>, Vec<f64>)> {
+        let Some(ri) = self.reference() else {
+            return Ok((Vec::new(), Vec::new()));
+        };
+        let scripted = self.scripted();
+        let rows = scripted
+            .iter()
+            .map(|&si| BinVocRow {
+                scripted: si,
+                bin_voc: self
+                    .voc
+                    .iter()
+                    .map(|m| vita_metrics::bin_voc(m[ri].voc, m[si].voc))
+                    .collect(),
+            })
+            .collect();
+        let averages = self
+            .voc
+            .iter()
+            .map(|m| {
+                vita_metrics::avg_bin_voc(
+                    m[ri].voc,
+                    &scripted.iter().map(|&si| m[si].voc).collect::<Vec<_>>(),
+                )
+            })
+            .collect::<std::result::Result<_, _>>()?;
+        Ok((rows, averages))
+    }
+
+    /// The VOC table as text cells: a header (`dataset`, then the labels) and one row of
+    /// 4-decimal VOCs per row dataset (what `vita eval` prints).
+    pub fn voc_summary(&self) -> (Vec<String>, Vec<Vec<String>>) {
+        let mut header = vec!["dataset".to_string()];
+        header.extend(self.methods.iter().map(|m| m.label.clone()));
+        let rows = self
+            .rows
+            .iter()
+            .map(|&di| {
+                let mut row = vec![self.datasets[di].name.clone()];
+                row.extend(self.voc.iter().map(|m| format!("{:.4}", m[di].voc)));
+                row
+            })
+            .collect();
+        (header, rows)
+    }
+}

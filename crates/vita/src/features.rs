@@ -1,0 +1,272 @@
+//! One trajectory's features from wherever they are: a safetensors file, a store, a folder
+//! of frames or a video (encoded on the fly), and scoring them with any [`Method`].
+
+use std::path::{Path, PathBuf};
+
+use tch::{Device, Kind, Tensor};
+use vita_encoder::Encoder;
+use vita_store::{Store, TrajectoryFeatures};
+use vita_ttt::{InnerConfig, Mode};
+
+use crate::error::{Error, Result};
+use crate::method::{Method, ScoreOptions};
+
+/// Where one trajectory's features come from.
+#[derive(Debug, Clone)]
+pub enum FeatureSource {
+    /// A safetensors file with `image_embeds [T, D]` and `text_embeds [D]`.
+    File(PathBuf),
+    /// Trajectory `id` of a feature store.
+    Store {
+        /// The store folder.
+        dir: PathBuf,
+        /// The trajectory's id.
+        id: String,
+    },
+    /// Frames (a folder of images in natural order, or a video file) encoded now.
+    Encode {
+        /// The folder or video.
+        input: PathBuf,
+        /// Whether `input` is a video (decoded by ffmpeg).
+        video: bool,
+        /// The task text.
+        task: String,
+        /// The encoder folder.
+        encoder: PathBuf,
+        /// Every `stride`-th frame.
+        stride: usize,
+        /// At most this many frames (after the stride).
+        max_frames: Option<usize>,
+    },
+}
+
+/// Features loaded from a [`FeatureSource`].
+#[derive(Debug, Clone)]
+pub struct LoadedFeatures {
+    /// The embeddings.
+    pub features: TrajectoryFeatures,
+    /// What they came from, for messages and reports (`store#id`, a path).
+    pub input: String,
+    /// The `encoder.json` hash of their encoder, where it is known (not for a bare file).
+    pub encoder_hash: Option<String>,
+}
+
+impl FeatureSource {
+    /// The encoder hash of the features, where it is known without loading them.
+    pub fn encoder_hash(&self) -> Result<Option<String>> {
+        Ok(match self {
+            FeatureSource::File(_) => None,
+            FeatureSource::Store { dir, .. } => Some(Store::open(dir)?.meta().encoder_hash.clone()),
+            FeatureSource::Encode { encoder, .. } => {
+                Some(vita_artifacts::encoder_dir_hash(encoder)?)
+            }
+        })
+    }
+
+    /// Loads (or encodes) the features on `device`.
+    pub fn load(&self, device: Device) -> Result<LoadedFeatures> {
+        let encoder_hash = self.encoder_hash()?;
+        let (features, input) = match self {
+            FeatureSource::File(path) => (read_features(path)?, path.display().to_string()),
+            FeatureSource::Store { dir, id } => {
+                let store = Store::open(dir)?;
+                let entry = store.entry(id).ok_or_else(|| {
+                    Error::invalid(
+                        dir.display(),
+                        format!("no trajectory '{id}' in manifest.jsonl"),
+                    )
+                })?;
+                (store.features(entry)?, format!("{}#{id}", dir.display()))
+            }
+            FeatureSource::Encode {
+                input,
+                video,
+                task,
+                encoder,
+                stride,
+                max_frames,
+            } => {
+                let encoder = Encoder::load(encoder, device)?;
+                let features = if *video {
+                    encode_video(&encoder, input, task, *stride, *max_frames)?
+                } else {
+                    let files = vita_store::image_files(input)?;
+                    if files.is_empty() {
+                        return Err(Error::invalid(input.display(), "no .jpg/.jpeg/.png frames"));
+                    }
+                    encode_frames(
+                        &encoder,
+                        &vita_store::select_frames(files, *stride, *max_frames),
+                        task,
+                    )?
+                };
+                (features, input.display().to_string())
+            }
+        };
+        Ok(LoadedFeatures {
+            features,
+            input,
+            encoder_hash,
+        })
+    }
+}
+
+/// Reads a safetensors file with `image_embeds [T, D]` and `text_embeds [D]` (any float
+/// kind; returned as f32).
+pub fn read_features(path: &Path) -> Result<TrajectoryFeatures> {
+    let bad = |reason: String| Error::invalid(path.display(), reason);
+    let tensors =
+        Tensor::read_safetensors(path).map_err(|e| bad(format!("not a safetensors file ({e})")))?;
+    let get = |name: &str| {
+        tensors
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, t)| t.shallow_clone())
+            .ok_or_else(|| {
+                bad(format!(
+                    "no tensor '{name}' (need image_embeds [T, D] and text_embeds [D])"
+                ))
+            })
+    };
+    let (image, text) = (get("image_embeds")?, get("text_embeds")?);
+    if image.dim() != 2 || text.dim() != 1 || image.size()[1] != text.size()[0] {
+        return Err(bad(format!(
+            "image_embeds is {:?} and text_embeds {:?}; need [T, D] and [D]",
+            image.size(),
+            text.size()
+        )));
+    }
+    let to_vec = |t: Tensor| Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1));
+    let (frames, dim) = (image.size()[0] as usize, text.size()[0] as usize);
+    Ok(TrajectoryFeatures {
+        image_embeds: to_vec(image)?,
+        text_embeds: to_vec(text)?,
+        frames,
+        dim,
+    })
+}
+
+/// Encodes image files (in order) and the task text.
+pub fn encode_frames(
+    encoder: &Encoder,
+    files: &[PathBuf],
+    task: &str,
+) -> Result<TrajectoryFeatures> {
+    if files.is_empty() {
+        return Err(Error::invalid("frames", "no .jpg/.jpeg/.png frames"));
+    }
+    let pixels = encoder.preprocess_files(files)?;
+    features(encoder, &pixels, files.len(), task)
+}
+
+/// Decodes a video with ffmpeg (every `stride`-th frame, at most `max_frames`) and encodes
+/// its frames and the task text.
+pub fn encode_video(
+    encoder: &Encoder,
+    video: &Path,
+    task: &str,
+    stride: usize,
+    max_frames: Option<usize>,
+) -> Result<TrajectoryFeatures> {
+    let (pixels, frames) = encoder.preprocess_video(video, stride, max_frames)?;
+    if frames == 0 {
+        return Err(Error::invalid(video.display(), "ffmpeg decoded no frames"));
+    }
+    features(encoder, &pixels, frames, task)
+}
+
+fn features(
+    encoder: &Encoder,
+    pixels: &[f32],
+    frames: usize,
+    task: &str,
+) -> Result<TrajectoryFeatures> {
+    Ok(TrajectoryFeatures {
+        image_embeds: encoder.encode_preprocessed(pixels, 32)?,
+        text_embeds: encoder.encode_text(task)?,
+        frames,
+        dim: encoder.embed_dim(),
+    })
+}
+
+/// One trajectory scored by [`score_trajectory`].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ScoredTrajectory {
+    /// The method's name.
+    pub method: &'static str,
+    /// What the features came from.
+    pub input: String,
+    /// The mode the values were computed in.
+    pub mode: Mode,
+    /// VITA's test-time settings (`None` for the other methods).
+    pub inner: Option<InnerConfig>,
+    /// Frames scored.
+    pub frames: usize,
+    /// One value per frame.
+    pub values: Vec<f64>,
+    /// Their VOC (0 for a single frame).
+    pub voc: f64,
+}
+
+/// Loads the features of `source`, checks that they come from the method's encoder (and,
+/// for VLM-RM, that `encoder` is theirs), scores them and takes their VOC. Non-finite
+/// embeddings and values that diverge are errors that say what to do.
+pub fn score_trajectory(
+    method: &Method,
+    source: &FeatureSource,
+    options: &ScoreOptions,
+    encoder: Option<&Path>,
+    device: Device,
+) -> Result<ScoredTrajectory> {
+    if let Some(hash) = source.encoder_hash()? {
+        method.check_encoder(&hash)?;
+        if let (crate::MethodKind::VlmRm, Some(enc)) = (method.kind(), encoder) {
+            let h = vita_artifacts::encoder_dir_hash(enc)?;
+            if h != hash {
+                return Err(Error::setting("encoder", enc.display(), format!("not the encoder the features were made with (encoder_hash {h}, theirs {hash})")));
+            }
+        }
+    }
+    let LoadedFeatures {
+        features, input, ..
+    } = source.load(device)?;
+    if features.frames == 0 {
+        return Err(Error::invalid(&input, "the trajectory has no frames"));
+    }
+    let all = features.image_embeds.iter().chain(&features.text_embeds);
+    if let Some(i) = all.clone().position(|v| !v.is_finite()) {
+        return Err(Error::invalid(
+            &input,
+            format!("the embeddings hold NaN or Inf (value {i}); re-encode the trajectory"),
+        ));
+    }
+    let (mode, inner) = method.resolve(options)?;
+    let values = method
+        .score_embeddings(
+            &features.image_embeds,
+            &features.text_embeds,
+            mode,
+            &inner.unwrap_or_default(),
+        )
+        .map_err(|e| e.context(input.clone()))?;
+    if let Some(t) = values.iter().position(|v| !v.is_finite()) {
+        return Err(Error::invalid(&input, match inner {
+            Some(i) => format!("the values diverged (not finite from frame {t} on) with inner lr {:?} x {} steps; lower --inner-lr or --inner-steps", i.lr, i.steps),
+            None => format!("{} gave a non-finite value at frame {t}; check the features", method.kind()),
+        }));
+    }
+    let voc = if values.len() >= 2 {
+        vita_metrics::voc_spearman(&input, &values)?
+    } else {
+        0.0
+    };
+    Ok(ScoredTrajectory {
+        method: method.kind().name(),
+        input,
+        mode,
+        inner,
+        frames: values.len(),
+        values,
+        voc,
+    })
+}

@@ -1,0 +1,391 @@
+//! Every method behind one scoring path: VITA checkpoints, the learned baselines' checkpoints
+//! (CLIP-FT, CLIP-GRU) and the training-free baselines (VLM-CL, VLM-RM). `vita score`,
+//! `vita eval` and library users all go through [`Method::score_with`].
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use tch::{Device, Kind};
+use vita_artifacts::TrainingData;
+use vita_baselines::learned::{load_learned, LearnedMeta, LearnedMethod, LearnedModel};
+use vita_baselines::VlmRmConfig;
+use vita_store::TrajectoryFeatures;
+use vita_ttt::{load_checkpoint, CheckpointMeta, InnerConfig, Mode, ValueHead};
+
+use crate::error::{Error, Result};
+
+/// The methods of the paper's tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MethodKind {
+    /// The meta-learned test-time-training value head.
+    Vita,
+    /// A per-frame MLP on the frozen joint embedding.
+    ClipFt,
+    /// A GRU over time with VITA's head.
+    ClipGru,
+    /// `V_t = cos(img_t, txt)`, training-free.
+    VlmCl,
+    /// VLM-RM (Rocamonde et al. 2024), training-free.
+    VlmRm,
+}
+
+impl MethodKind {
+    /// Every method, in the order of the paper's tables.
+    pub const ALL: [MethodKind; 5] = [
+        MethodKind::Vita,
+        MethodKind::ClipFt,
+        MethodKind::ClipGru,
+        MethodKind::VlmCl,
+        MethodKind::VlmRm,
+    ];
+
+    /// `vita`, `clip-ft`, `clip-gru`, `vlm-cl` or `vlm-rm`.
+    pub fn name(self) -> &'static str {
+        match self {
+            MethodKind::Vita => "vita",
+            MethodKind::ClipFt => "clip-ft",
+            MethodKind::ClipGru => "clip-gru",
+            MethodKind::VlmCl => "vlm-cl",
+            MethodKind::VlmRm => "vlm-rm",
+        }
+    }
+
+    /// Whether the method has nothing to train (VLM-CL, VLM-RM).
+    pub fn is_training_free(self) -> bool {
+        matches!(self, MethodKind::VlmCl | MethodKind::VlmRm)
+    }
+
+    /// The learned baseline this is, if it is one.
+    pub fn learned(self) -> Option<LearnedMethod> {
+        match self {
+            MethodKind::ClipFt => Some(LearnedMethod::ClipFt),
+            MethodKind::ClipGru => Some(LearnedMethod::ClipGru),
+            _ => None,
+        }
+    }
+}
+
+impl fmt::Display for MethodKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for MethodKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        MethodKind::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                format!("unknown method '{s}' (vita, clip-ft, clip-gru, vlm-cl, vlm-rm)")
+            })
+    }
+}
+
+/// How [`Method::open`] loads a method.
+#[derive(Debug, Clone)]
+pub struct MethodOptions {
+    /// Where the model runs.
+    pub device: Device,
+    /// The encoder the features were made with: VLM-RM embeds its baseline prompt with it.
+    pub encoder: Option<PathBuf>,
+    /// VLM-RM's prompt and α.
+    pub vlm_rm: VlmRmConfig,
+}
+
+impl Default for MethodOptions {
+    fn default() -> Self {
+        MethodOptions {
+            device: Device::Cpu,
+            encoder: None,
+            vlm_rm: VlmRmConfig::default(),
+        }
+    }
+}
+
+/// Test-time settings that override a method's own (VITA only): `None` keeps the
+/// checkpoint's.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ScoreOptions {
+    /// How the fast weights adapt (default [`Mode::Vita`]).
+    pub mode: Option<Mode>,
+    /// Inner learning rate η.
+    pub inner_lr: Option<f64>,
+    /// Inner steps per frame `t_ep`.
+    pub inner_steps: Option<usize>,
+}
+
+/// A method ready to score.
+#[derive(Debug)]
+pub struct Method {
+    model: Model,
+}
+
+#[derive(Debug)]
+enum Model {
+    Vita {
+        head: ValueHead,
+        meta: Box<CheckpointMeta>,
+    },
+    Learned {
+        model: LearnedModel,
+        meta: Box<LearnedMeta>,
+    },
+    VlmCl,
+    VlmRm {
+        config: VlmRmConfig,
+        /// The embedding of `config.baseline_prompt`.
+        baseline: Vec<f32>,
+    },
+}
+
+impl Method {
+    /// A checkpoint folder (any method's, from `vita train`), or the name of a training-free
+    /// method (`vlm-cl`, `vlm-rm`).
+    pub fn open(spec: &str, options: &MethodOptions) -> Result<Method> {
+        match spec.parse::<MethodKind>() {
+            Ok(kind) if kind.is_training_free() => Method::training_free(kind, options),
+            _ if Path::new(spec).is_dir() => Method::from_checkpoint(Path::new(spec), options.device),
+            _ => Err(Error::setting(
+                "method",
+                spec,
+                "not a checkpoint folder (made by `vita train --out DIR`) nor one of vlm-cl, vlm-rm",
+            )),
+        }
+    }
+
+    /// Loads the checkpoint in `dir`, whichever method wrote it.
+    pub fn from_checkpoint(dir: &Path, device: Device) -> Result<Method> {
+        let method = vita_ttt::read_method(dir)?;
+        let model = match method.parse::<MethodKind>() {
+            Ok(MethodKind::Vita) => {
+                let (head, meta) = load_checkpoint(dir, device, Kind::Float)?;
+                Model::Vita {
+                    head,
+                    meta: Box::new(meta),
+                }
+            }
+            Ok(MethodKind::ClipFt | MethodKind::ClipGru) => {
+                let (model, meta) = load_learned(dir, device, Kind::Float)?;
+                Model::Learned {
+                    model,
+                    meta: Box::new(meta),
+                }
+            }
+            _ => {
+                return Err(Error::invalid(
+                    dir.join("config.json").display(),
+                    format!("unknown method '{method}' (this vita knows vita, clip-ft, clip-gru)"),
+                ))
+            }
+        };
+        Ok(Method { model })
+    }
+
+    /// The training-free method `kind`; VLM-RM embeds its baseline prompt with
+    /// `options.encoder` (which must be the encoder of the features it will score).
+    pub fn training_free(kind: MethodKind, options: &MethodOptions) -> Result<Method> {
+        let model = match kind {
+            MethodKind::VlmCl => Model::VlmCl,
+            MethodKind::VlmRm => {
+                let Some(dir) = &options.encoder else {
+                    return Err(Error::setting("encoder", "", "vlm-rm needs the text embedding of its baseline prompt: give the encoder the features were made with"));
+                };
+                let alpha = options.vlm_rm.alpha;
+                if !(alpha.is_finite() && (0.0..=1.0).contains(&alpha)) {
+                    return Err(Error::setting("vlm_rm_alpha", alpha, "must be in [0, 1]"));
+                }
+                let encoder = vita_encoder::Encoder::load(dir, options.device)?;
+                Model::VlmRm {
+                    baseline: encoder.encode_text(&options.vlm_rm.baseline_prompt)?,
+                    config: options.vlm_rm.clone(),
+                }
+            }
+            other => {
+                return Err(Error::setting(
+                    "method",
+                    other,
+                    "is trained: load its checkpoint folder",
+                ))
+            }
+        };
+        Ok(Method { model })
+    }
+
+    /// Which method this is.
+    pub fn kind(&self) -> MethodKind {
+        match &self.model {
+            Model::Vita { .. } => MethodKind::Vita,
+            Model::Learned { model, .. } => match model.method() {
+                LearnedMethod::ClipFt => MethodKind::ClipFt,
+                LearnedMethod::ClipGru => MethodKind::ClipGru,
+            },
+            Model::VlmCl => MethodKind::VlmCl,
+            Model::VlmRm { .. } => MethodKind::VlmRm,
+        }
+    }
+
+    /// The embedding width the method needs, if it is fixed.
+    pub fn embed_dim(&self) -> Option<usize> {
+        match &self.model {
+            Model::Vita { head, .. } => Some(head.config().embed_dim),
+            Model::Learned { model, .. } => Some(model.config().embed_dim),
+            Model::VlmCl => None,
+            Model::VlmRm { baseline, .. } => Some(baseline.len()),
+        }
+    }
+
+    /// The test-time settings of a VITA checkpoint (`None` for the other methods).
+    pub fn default_inner(&self) -> Option<InnerConfig> {
+        match &self.model {
+            Model::Vita { meta, .. } => Some(meta.inner),
+            _ => None,
+        }
+    }
+
+    /// The stores a checkpoint was trained on (`None` for the training-free methods).
+    pub fn trained_on(&self) -> Option<&[TrainingData]> {
+        match &self.model {
+            Model::Vita { meta, .. } => Some(&meta.data),
+            Model::Learned { meta, .. } => Some(&meta.data),
+            _ => None,
+        }
+    }
+
+    /// The resolved config to record beside results: a checkpoint's `config.json`, or the
+    /// training-free method's settings.
+    pub fn describe(&self) -> serde_json::Value {
+        let value = match &self.model {
+            Model::Vita { meta, .. } => serde_json::to_value(meta),
+            Model::Learned { meta, .. } => serde_json::to_value(meta),
+            Model::VlmCl => Ok(serde_json::json!({"method": "vlm-cl"})),
+            Model::VlmRm { config, .. } => {
+                Ok(serde_json::json!({"method": "vlm-rm", "config": config}))
+            }
+        };
+        value.unwrap_or(serde_json::Value::Null)
+    }
+
+    /// A checkpoint trained on features of another encoder than `encoder_hash` (an
+    /// `encoder.json`'s sha256, as stores record it) is an error: its numbers would mean
+    /// nothing.
+    pub fn check_encoder(&self, encoder_hash: &str) -> Result<()> {
+        for data in self.trained_on().unwrap_or_default() {
+            if data.encoder_hash != encoder_hash {
+                return Err(Error::EncoderMismatch {
+                    store: data.store.clone(),
+                    trained: data.encoder_hash.clone(),
+                    given: encoder_hash.to_string(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The mode and test-time settings `options` resolve to: the checkpoint's unless
+    /// overridden. Overrides are errors for methods without test-time adaptation.
+    pub fn resolve(&self, options: &ScoreOptions) -> Result<(Mode, Option<InnerConfig>)> {
+        let mode = options.mode.unwrap_or(Mode::Vita);
+        let Some(mut inner) = self.default_inner() else {
+            if mode != Mode::Vita {
+                return Err(Error::setting(
+                    "mode",
+                    mode,
+                    format!("applies only to VITA checkpoints, not {}", self.kind()),
+                ));
+            }
+            if options.inner_lr.is_some() || options.inner_steps.is_some() {
+                let (setting, value) = match (options.inner_lr, options.inner_steps) {
+                    (Some(lr), _) => ("inner_lr", lr.to_string()),
+                    (_, steps) => ("inner_steps", steps.unwrap_or_default().to_string()),
+                };
+                return Err(Error::setting(
+                    setting,
+                    value,
+                    format!(
+                        "test-time settings apply only to VITA checkpoints, not {}",
+                        self.kind()
+                    ),
+                ));
+            }
+            return Ok((mode, None));
+        };
+        inner.lr = options.inner_lr.unwrap_or(inner.lr);
+        inner.steps = options.inner_steps.unwrap_or(inner.steps);
+        Ok((mode, Some(inner)))
+    }
+
+    /// Per-frame values of one trajectory with the method's own settings.
+    pub fn score(&self, features: &TrajectoryFeatures) -> Result<Vec<f64>> {
+        self.score_with(features, &ScoreOptions::default())
+    }
+
+    /// Per-frame values of one trajectory, with `options` overriding the test-time settings.
+    ///
+    /// # Shapes
+    /// `features.image_embeds: [T, D]`, `features.text_embeds: [D]` → `T` values (in (0, 1)
+    /// for the learned methods; VLM-CL and VLM-RM have their own ranges).
+    pub fn score_with(
+        &self,
+        features: &TrajectoryFeatures,
+        options: &ScoreOptions,
+    ) -> Result<Vec<f64>> {
+        let (mode, inner) = self.resolve(options)?;
+        self.score_embeddings(
+            &features.image_embeds,
+            &features.text_embeds,
+            mode,
+            &inner.unwrap_or_default(),
+        )
+    }
+
+    /// Per-frame values of `image [T, D]` (row-major) and `text [D]`; `mode` and `inner`
+    /// apply to VITA (the others have no test-time adaptation; `mode` must be `vita`).
+    pub fn score_embeddings(
+        &self,
+        image: &[f32],
+        text: &[f32],
+        mode: Mode,
+        inner: &InnerConfig,
+    ) -> Result<Vec<f64>> {
+        let d = text.len();
+        if let Some(want) = self.embed_dim() {
+            if d != want {
+                return Err(Error::invalid(
+                    "features",
+                    format!("embeddings are {d} wide, {} needs {want} (the same encoder as its training stores)", self.kind()),
+                ));
+            }
+        }
+        if image.is_empty() || d == 0 || image.len() % d != 0 {
+            return Err(Error::invalid("features", "the trajectory has no frames"));
+        }
+        if !matches!(self.model, Model::Vita { .. }) && mode != Mode::Vita {
+            return Err(Error::setting(
+                "mode",
+                mode,
+                format!("applies only to VITA checkpoints, not {}", self.kind()),
+            ));
+        }
+        Ok(match &self.model {
+            Model::Vita { head, .. } => head.score_features(image, text, mode, inner)?,
+            Model::Learned { model, .. } => model.score_features(image, text)?,
+            Model::VlmCl => vita_baselines::vlm_cl(image, text),
+            Model::VlmRm { config, baseline } => {
+                vita_baselines::vlm_rm(image, text, baseline, config.alpha)
+            }
+        })
+    }
+
+    /// The VITA head, for a VITA checkpoint.
+    pub fn value_head(&self) -> Option<&ValueHead> {
+        match &self.model {
+            Model::Vita { head, .. } => Some(head),
+            _ => None,
+        }
+    }
+}

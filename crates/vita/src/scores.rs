@@ -1,0 +1,318 @@
+//! Metrics of numbers users already have: the VOC of per-frame values in a JSON file, the
+//! IQM with a stratified bootstrap interval of per-run scores in a CSV file. Errors name the
+//! file, the line and the field.
+
+use std::collections::HashSet;
+use std::path::Path;
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use vita_metrics::{dataset_voc, iqm_interval, voc, BootstrapConfig, DatasetVoc, TrajectoryVoc};
+
+use crate::error::{Error, Result};
+
+/// The dataset of trajectories that name none, and the method of rows without a `method`.
+pub const DEFAULT_GROUP: &str = "default";
+
+/// Reads `path` as JSON into `T`. A malformed file fails with one message:
+/// `FILE:LINE:COLUMN: field `PATH`: what is wrong`.
+pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        Error::Io {
+            path: path.to_path_buf(),
+            source: e,
+        }
+        .context("cannot read")
+    })?;
+    let mut de = serde_json::Deserializer::from_str(&text);
+    serde_path_to_error::deserialize(&mut de).map_err(|err| {
+        let field = err.path().to_string();
+        let inner = err.inner();
+        let (line, column) = (inner.line(), inner.column());
+        // serde_json appends " at line L column C"; the position leads the message instead.
+        let mut what = inner.to_string();
+        if let Some(at) = what.rfind(" at line ") {
+            what.truncate(at);
+        }
+        if starts_with_non_json_number(&text, line, column) {
+            what.push_str(" (NaN and Infinity are not JSON; values must be finite numbers)");
+        }
+        let field = if field == "." {
+            String::new()
+        } else {
+            format!(": field `{field}`")
+        };
+        Error::invalid(format!("{}:{line}:{column}{field}", path.display()), what)
+    })
+}
+
+/// Whether the text at 1-based (`line`, `column`) reads NaN or [-]Infinity, which Python's
+/// `json.dump` writes by default but JSON does not allow.
+fn starts_with_non_json_number(text: &str, line: usize, column: usize) -> bool {
+    let Some(row) = text.lines().nth(line.saturating_sub(1)) else {
+        return false;
+    };
+    let start = column.saturating_sub(1).min(row.len());
+    // serde_json points at the offending character or just past it; look around both.
+    let from = row[..start].rfind([',', '[', ':']).map_or(0, |i| i + 1);
+    let rest = row[from..].trim_start();
+    ["NaN", "Infinity", "-Infinity"]
+        .iter()
+        .any(|w| rest.starts_with(w))
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ValuesFile {
+    trajectories: Vec<TrajectoryValues>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TrajectoryValues {
+    id: String,
+    #[serde(default)]
+    dataset: Option<String>,
+    values: Vec<f64>,
+}
+
+/// One trajectory's VOC.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrajectoryRow {
+    /// Its id.
+    pub id: String,
+    /// Its dataset ([`DEFAULT_GROUP`] when the file names none).
+    pub dataset: String,
+    /// Its VOC and variants.
+    #[serde(flatten)]
+    pub voc: TrajectoryVoc,
+}
+
+/// One dataset's mean VOC.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DatasetRow {
+    /// Its name.
+    pub dataset: String,
+    /// Means over its trajectories.
+    #[serde(flatten)]
+    pub voc: DatasetVoc,
+}
+
+/// The VOC of every trajectory of a values file, and of every dataset (in order of first
+/// appearance).
+pub fn voc_of_values(path: &Path) -> Result<(Vec<TrajectoryRow>, Vec<DatasetRow>)> {
+    let file: ValuesFile = read_json(path)?;
+    let shown = path.display();
+    if file.trajectories.is_empty() {
+        return Err(Error::invalid(
+            shown,
+            "field `trajectories` is empty; give at least one trajectory",
+        ));
+    }
+    let mut seen = HashSet::new();
+    let mut rows = Vec::with_capacity(file.trajectories.len());
+    for (i, t) in file.trajectories.into_iter().enumerate() {
+        if !seen.insert(t.id.clone()) {
+            return Err(Error::invalid(
+                format!("{shown}: trajectories[{i}]: field `id`"),
+                format!("'{}' appears twice; ids must be unique", t.id),
+            ));
+        }
+        let v = voc(&t.id, &t.values).map_err(|e| {
+            Error::from(e).context(format!("{shown}: trajectories[{i}]: field `values`"))
+        })?;
+        let dataset = t.dataset.unwrap_or_else(|| DEFAULT_GROUP.to_string());
+        rows.push(TrajectoryRow {
+            id: t.id,
+            dataset,
+            voc: v,
+        });
+    }
+    let mut names: Vec<&str> = Vec::new();
+    for row in &rows {
+        if !names.contains(&row.dataset.as_str()) {
+            names.push(&row.dataset);
+        }
+    }
+    let mut datasets = Vec::with_capacity(names.len());
+    for name in names {
+        let members: Vec<TrajectoryVoc> = rows
+            .iter()
+            .filter(|r| r.dataset == name)
+            .map(|r| r.voc)
+            .collect();
+        datasets.push(DatasetRow {
+            dataset: name.to_string(),
+            voc: dataset_voc(name, &members)?,
+        });
+    }
+    Ok((rows, datasets))
+}
+
+/// One method's IQM over its runs.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MethodIqm {
+    /// The method ([`DEFAULT_GROUP`] without a `method` column).
+    pub method: String,
+    /// Its tasks.
+    pub tasks: usize,
+    /// Its runs.
+    pub runs: usize,
+    /// The IQM of all its runs.
+    pub iqm: f64,
+    /// Lower end of the stratified bootstrap interval.
+    pub ci_lower: f64,
+    /// Upper end.
+    pub ci_upper: f64,
+}
+
+/// One method's runs, grouped by task in order of first appearance.
+struct MethodRuns {
+    method: String,
+    tasks: Vec<String>,
+    /// `scores[i]` are the runs of `tasks[i]`; `seeds[i]` their seeds, for duplicate checks.
+    scores: Vec<Vec<f64>>,
+    seeds: Vec<Vec<String>>,
+}
+
+/// The IQM and its interval per method of a scores CSV (columns `method,task,seed,score`,
+/// `method` optional, any order, other columns ignored; one row per run).
+pub fn iqm_of_scores(path: &Path, config: &BootstrapConfig) -> Result<Vec<MethodIqm>> {
+    let mut rows = Vec::new();
+    for m in read_scores(path)? {
+        let ci = iqm_interval(&m.scores, config).map_err(|e| {
+            Error::from(e).context(format!("{}: method '{}'", path.display(), m.method))
+        })?;
+        rows.push(MethodIqm {
+            runs: m.scores.iter().map(Vec::len).sum(),
+            tasks: m.tasks.len(),
+            method: m.method,
+            iqm: ci.estimate,
+            ci_lower: ci.lower,
+            ci_upper: ci.upper,
+        });
+    }
+    Ok(rows)
+}
+
+/// Adds one run to its method and task; a (method, task, seed) seen before is an error.
+fn add_run(
+    methods: &mut Vec<MethodRuns>,
+    method: &str,
+    task: &str,
+    seed: &str,
+    score: f64,
+) -> std::result::Result<(), String> {
+    let m = match methods.iter().position(|m| m.method == method) {
+        Some(i) => i,
+        None => {
+            methods.push(MethodRuns {
+                method: method.to_string(),
+                tasks: Vec::new(),
+                scores: Vec::new(),
+                seeds: Vec::new(),
+            });
+            methods.len() - 1
+        }
+    };
+    let m = &mut methods[m];
+    let t = match m.tasks.iter().position(|t| t == task) {
+        Some(i) => i,
+        None => {
+            m.tasks.push(task.to_string());
+            m.scores.push(Vec::new());
+            m.seeds.push(Vec::new());
+            m.tasks.len() - 1
+        }
+    };
+    if m.seeds[t].iter().any(|s| s == seed) {
+        return Err(format!("field `seed`: method '{method}', task '{task}' has seed '{seed}' twice; each (method, task, seed) is one run"));
+    }
+    m.seeds[t].push(seed.to_string());
+    m.scores[t].push(score);
+    Ok(())
+}
+
+/// Reads the CSV into runs per method and task; errors name the file, line and column.
+fn read_scores(path: &Path) -> Result<Vec<MethodRuns>> {
+    let name = path.display();
+    let at = |line: u64, reason: String| Error::invalid(format!("{name}:{line}"), reason);
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_path(path)
+        .map_err(|e| Error::invalid(format!("cannot read {name}"), e.to_string()))?;
+    let header = reader
+        .headers()
+        .map_err(|e| at(1, format!("cannot read the header: {e}")))?
+        .clone();
+    let column = |want: &str| header.iter().position(|h| h == want);
+    let need = |want: &str| {
+        column(want).ok_or_else(|| {
+            let found = header.iter().collect::<Vec<_>>().join(",");
+            at(1, format!("the header has no column `{want}` (expected method,task,seed,score; method is optional), found: {found}"))
+        })
+    };
+    let (task_col, seed_col, score_col) = (need("task")?, need("seed")?, need("score")?);
+    let method_col = column("method");
+    let mut methods: Vec<MethodRuns> = Vec::new();
+    for record in reader.records() {
+        let record = record.map_err(|e| {
+            let line = e.position().map_or(0, |p| p.line());
+            match e.kind() {
+                csv::ErrorKind::UnequalLengths {
+                    expected_len, len, ..
+                } => at(
+                    line,
+                    format!("the row has {len} field(s), the header {expected_len}"),
+                ),
+                _ => at(line, e.to_string()),
+            }
+        })?;
+        let line = record.position().map_or(0, |p| p.line());
+        let field = |col: usize, what: &str| -> Result<&str> {
+            match record.get(col) {
+                Some(v) if !v.is_empty() => Ok(v),
+                _ => Err(at(line, format!("field `{what}` is empty"))),
+            }
+        };
+        let method = match method_col {
+            Some(c) => field(c, "method")?,
+            None => DEFAULT_GROUP,
+        };
+        let (task, seed, text) = (
+            field(task_col, "task")?,
+            field(seed_col, "seed")?,
+            field(score_col, "score")?,
+        );
+        let score: f64 = text
+            .parse()
+            .ok()
+            .filter(|s: &f64| s.is_finite())
+            .ok_or_else(|| {
+                at(
+                    line,
+                    format!("field `score`: '{text}' is not a finite number"),
+                )
+            })?;
+        add_run(&mut methods, method, task, seed, score).map_err(|reason| at(line, reason))?;
+    }
+    if methods.is_empty() {
+        return Err(Error::invalid(
+            name,
+            "no rows after the header; give one row per (method, task, seed)",
+        ));
+    }
+    Ok(methods)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spots_python_nan() {
+        let text = "{\"values\": [0.1,\n NaN, 2]}";
+        assert!(starts_with_non_json_number(text, 2, 2));
+        assert!(!starts_with_non_json_number(text, 1, 14));
+    }
+}

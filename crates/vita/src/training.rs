@@ -1,0 +1,567 @@
+//! Training runs: meta-train VITA, or train a learned baseline on the same windows, from
+//! feature stores into a checkpoint folder, with validation VOC after every epoch, a
+//! checkpoint after every epoch, and `resume` that continues a crashed run bit-identically.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind};
+use vita_artifacts::TrainingData;
+use vita_baselines::learned::{
+    load_learned, read_learned_meta, save_learned, LearnedConfig, LearnedMeta, LearnedMethod,
+    LearnedModel,
+};
+use vita_sampling::SamplerKind;
+use vita_store::Store;
+use vita_ttt::{
+    load_checkpoint, load_optimizer, read_checkpoint_meta, save_checkpoint, AdamW, CheckpointMeta,
+    HeadConfig, InnerConfig, Mode, Objective, Sequence, StepReport, TrainConfig, ValueHead,
+};
+
+use crate::error::{io, Error, Result};
+use crate::event::{log, Event, OnEvent};
+use crate::method::MethodKind;
+
+/// The `--config` file of `vita train`: any part may be left out.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainingConfig {
+    /// VITA's widths (`embed_dim` is set from the stores).
+    pub head: HeadConfig,
+    /// The outer loop: epochs, lr, batch, sampler, seed, inner settings of training.
+    pub train: TrainConfig,
+    /// Test-time settings recorded in the checkpoint as its scoring defaults.
+    pub inner: InnerConfig,
+    /// Widths of CLIP-FT and CLIP-GRU.
+    pub baseline: LearnedConfig,
+    /// Seed of the initialization (default: `train.seed`).
+    pub init_seed: Option<u64>,
+}
+
+impl TrainingConfig {
+    /// Applies the command line's overrides: `epochs`, `seed` (of training and of the
+    /// initialization) and the window sampler.
+    pub fn with_overrides(
+        mut self,
+        epochs: Option<usize>,
+        seed: Option<u64>,
+        sampler: Option<SamplerKind>,
+    ) -> Self {
+        if let Some(e) = epochs {
+            self.train.epochs = e;
+        }
+        if let Some(s) = seed {
+            self.train.seed = s;
+            self.init_seed = Some(s);
+        }
+        if let Some(k) = sampler {
+            self.train.sampler.kind = k;
+        }
+        self
+    }
+}
+
+/// One training run.
+#[derive(Debug, Clone)]
+pub struct TrainPlan {
+    /// What to train: `vita`, `clip-ft` (10× the optimizer steps) or `clip-gru`.
+    pub method: MethodKind,
+    /// The stores whose expert trajectories are the training data.
+    pub stores: Vec<PathBuf>,
+    /// Only these datasets of the stores (empty: all).
+    pub datasets: Vec<String>,
+    /// The checkpoint folder.
+    pub out: PathBuf,
+    /// The resolved settings.
+    pub config: TrainingConfig,
+    /// A store whose expert trajectories give the validation VOC after every epoch.
+    pub val_store: Option<PathBuf>,
+    /// Continue the run in `out` from its last completed epoch.
+    pub resume: bool,
+    /// Where to train.
+    pub device: Device,
+}
+
+/// What a training run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainSummary {
+    /// Epochs of the run (for CLIP-FT, after the step factor).
+    pub epochs: usize,
+    /// The epoch the run started from (0 unless resumed).
+    pub start_epoch: usize,
+    /// Training trajectories.
+    pub trajectories: usize,
+    /// Validation VOC after each epoch trained now (with a validation store).
+    pub val_voc: Vec<f64>,
+}
+
+/// Expert trajectories of `stores` (only `datasets`, when given) as joint sequences, their
+/// embedding width and the record of where they came from.
+pub fn load_sequences(
+    stores: &[PathBuf],
+    experts_only: bool,
+    datasets: &[String],
+) -> Result<(Vec<Sequence>, usize, Vec<TrainingData>)> {
+    let mut sequences = Vec::new();
+    let mut dim = None;
+    let mut record = Vec::new();
+    for dir in stores {
+        let store = Store::open(dir)?;
+        let d = store.meta().embed_dim;
+        if *dim.get_or_insert(d) != d {
+            let first = dim.unwrap_or(0);
+            return Err(Error::invalid(
+                dir.display(),
+                format!("embeddings are {d} wide, the other stores' {first}"),
+            ));
+        }
+        let mut n = 0;
+        for (entry, f) in store.load_all()? {
+            if (experts_only && !entry.expert)
+                || (!datasets.is_empty() && !datasets.contains(&entry.dataset))
+            {
+                continue;
+            }
+            sequences.push(Sequence::from_embeddings(&f.image_embeds, &f.text_embeds));
+            n += 1;
+        }
+        // The absolute path, so that a resumed run matches from any working folder.
+        let shown = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
+        record.push(TrainingData {
+            datasets: datasets.to_vec(),
+            encoder_hash: store.meta().encoder_hash.clone(),
+            encoder_model: store.meta().encoder.model.clone(),
+            store: shown.display().to_string(),
+            trajectories: n,
+        });
+    }
+    Ok((sequences, dim.unwrap_or(0), record))
+}
+
+/// Mean VOC of `score` (one trajectory's values) over `val`.
+pub fn validation_voc(
+    val: &[Sequence],
+    mut score: impl FnMut(&Sequence) -> vita_ttt::Result<Vec<f64>>,
+) -> Result<f64> {
+    let mut total = 0.0;
+    for (i, s) in val.iter().enumerate() {
+        let values = score(s)?;
+        total += vita_metrics::voc_spearman(&format!("validation trajectory {i}"), &values)?;
+    }
+    Ok(total / val.len().max(1) as f64)
+}
+
+/// The training data of a plan, checked: sequences, width, provenance and the validation set.
+struct Data {
+    sequences: Vec<Sequence>,
+    dim: usize,
+    record: Vec<TrainingData>,
+    val: Option<Vec<Sequence>>,
+}
+
+fn load_data(plan: &TrainPlan) -> Result<Data> {
+    let (sequences, dim, record) = load_sequences(&plan.stores, true, &plan.datasets)?;
+    if sequences.is_empty() {
+        return Err(match plan.datasets.is_empty() {
+            true => Error::invalid("stores", "they hold no expert trajectories to train on"),
+            false => Error::setting(
+                "dataset",
+                plan.datasets.join(", "),
+                "the stores hold no expert trajectories of it",
+            ),
+        });
+    }
+    let Some(dir) = &plan.val_store else {
+        return Ok(Data {
+            sequences,
+            dim,
+            record,
+            val: None,
+        });
+    };
+    let shown = dir.display();
+    let (val, val_dim, val_record) = load_sequences(std::slice::from_ref(dir), true, &[])?;
+    if val.is_empty() {
+        return Err(Error::setting(
+            "val_store",
+            shown,
+            "no expert trajectories to validate on",
+        ));
+    }
+    if val_dim != dim {
+        return Err(Error::setting("val_store", shown, format!("embeddings are {val_dim} wide, the training stores' {dim}; validate on features of the same encoder")));
+    }
+    let (v, t) = (&val_record[0].encoder_hash, &record[0].encoder_hash);
+    if v != t {
+        return Err(Error::setting(
+            "val_store",
+            shown,
+            format!("made with another encoder than the training stores (encoder_hash {v} vs {t})"),
+        ));
+    }
+    Ok(Data {
+        sequences,
+        dim,
+        record,
+        val: Some(val),
+    })
+}
+
+/// Runs `plan`: trains, writes a checkpoint into `plan.out` after every epoch (and
+/// `train_log.jsonl`), and reports progress, validation VOC and a summary through
+/// `on_event`.
+pub fn run_training(plan: &TrainPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<TrainSummary> {
+    let mut run = plan.config.clone();
+    let data = load_data(plan)?;
+    run.head.embed_dim = data.dim;
+    run.baseline.embed_dim = data.dim;
+    run.train.validate().map_err(|e| {
+        let field = match &e {
+            vita_ttt::Error::InvalidConfig { field, .. } => *field,
+            _ => "?",
+        };
+        Error::invalid("config", format!("{e} (config field train.{field})"))
+    })?;
+    run.inner.validate()?;
+    let out = &plan.out;
+    if out.join("config.json").is_file() && !plan.resume {
+        return Err(Error::invalid(
+            out.display(),
+            "already holds a checkpoint; pass --resume to continue it or choose another --out",
+        ));
+    }
+    let start = Start {
+        resuming: plan.resume && out.join("config.json").is_file(),
+        init_seed: run.init_seed.unwrap_or(run.train.seed),
+    };
+    match plan.method {
+        MethodKind::Vita => train_vita(plan, &run, &data, start, on_event),
+        kind => {
+            let method = kind.learned().ok_or_else(|| {
+                Error::setting(
+                    "method",
+                    kind,
+                    "is training-free: there is nothing to train",
+                )
+            })?;
+            train_learned(plan, method, &run, &data, start, on_event)
+        }
+    }
+}
+
+/// How a run starts: from a checkpoint to resume, or from an initialization seed.
+#[derive(Clone, Copy)]
+struct Start {
+    resuming: bool,
+    init_seed: u64,
+}
+
+/// Meta-trains the VITA head.
+fn train_vita(
+    plan: &TrainPlan,
+    run: &TrainingConfig,
+    data: &Data,
+    start: Start,
+    on_event: OnEvent<'_>,
+) -> Result<TrainSummary> {
+    let (out, device) = (&plan.out, plan.device);
+    let meta = |epochs_done| CheckpointMeta {
+        vita_version: env!("CARGO_PKG_VERSION").to_string(),
+        method: "vita".to_string(),
+        head: run.head,
+        train: run.train,
+        inner: run.inner,
+        init_seed: start.init_seed,
+        epochs_done,
+        data: data.record.clone(),
+    };
+    let mut optimizer = AdamW::new(run.train.weight_decay);
+    let (head, first) = if start.resuming {
+        let found = read_checkpoint_meta(out)?;
+        mismatch(out, &found, &meta(found.epochs_done))?;
+        load_optimizer(out, &mut optimizer, device)?;
+        (
+            load_checkpoint(out, device, Kind::Float)?.0,
+            found.epochs_done,
+        )
+    } else {
+        (
+            ValueHead::new(run.head, device, Kind::Float, start.init_seed)?,
+            0,
+        )
+    };
+    let inner = run.inner;
+    let fit = Fit {
+        out,
+        sequences: &data.sequences,
+        config: &run.train,
+        start: first,
+        val: data.val.as_deref(),
+    };
+    fit.run(
+        &head,
+        optimizer,
+        |h: &ValueHead, s| h.score_sequence(s, Mode::Vita, &inner),
+        |epoch, h, opt| save_checkpoint(out, h, opt, &meta(epoch + 1)),
+        on_event,
+    )
+}
+
+/// Trains CLIP-FT or CLIP-GRU on the same windows (CLIP-FT for its step factor × the
+/// epochs).
+fn train_learned(
+    plan: &TrainPlan,
+    method: LearnedMethod,
+    run: &TrainingConfig,
+    data: &Data,
+    start: Start,
+    on_event: OnEvent<'_>,
+) -> Result<TrainSummary> {
+    let (out, device) = (&plan.out, plan.device);
+    let mut train = run.train;
+    train.epochs *= method.step_factor();
+    let meta = |epochs_done| LearnedMeta {
+        vita_version: env!("CARGO_PKG_VERSION").to_string(),
+        method,
+        model: run.baseline,
+        train,
+        init_seed: start.init_seed,
+        epochs_done,
+        data: data.record.clone(),
+    };
+    let mut optimizer = AdamW::new(train.weight_decay);
+    let (model, first) = if start.resuming {
+        let found = read_learned_meta(out)?;
+        mismatch(out, &found, &meta(found.epochs_done))?;
+        load_optimizer(out, &mut optimizer, device)?;
+        (load_learned(out, device, Kind::Float)?.0, found.epochs_done)
+    } else {
+        (
+            LearnedModel::new(method, run.baseline, device, Kind::Float, start.init_seed)?,
+            0,
+        )
+    };
+    let fit = Fit {
+        out,
+        sequences: &data.sequences,
+        config: &train,
+        start: first,
+        val: data.val.as_deref(),
+    };
+    fit.run(
+        &model,
+        optimizer,
+        |m: &LearnedModel, s| m.score_sequence(s),
+        |epoch, m, opt| save_learned(out, m, opt, &meta(epoch + 1)),
+        on_event,
+    )
+}
+
+/// The training loop of one run with its log, validation and checkpoints, for any method.
+struct Fit<'a> {
+    out: &'a Path,
+    sequences: &'a [Sequence],
+    config: &'a TrainConfig,
+    start: usize,
+    val: Option<&'a [Sequence]>,
+}
+
+impl Fit<'_> {
+    fn run<M: Objective>(
+        &self,
+        model: &M,
+        mut optimizer: AdamW,
+        score: impl Fn(&M, &Sequence) -> vita_ttt::Result<Vec<f64>>,
+        mut save: impl FnMut(usize, &M, &AdamW) -> vita_ttt::Result<()>,
+        on_event: OnEvent<'_>,
+    ) -> Result<TrainSummary> {
+        let (out, config, start) = (self.out, self.config, self.start);
+        let mut summary = self.summary();
+        if self.announce(on_event) {
+            return Ok(summary);
+        }
+        let (log_path, mut steps_log, mut epochs_log) = self.open_log()?;
+        let per_epoch = self.sequences.len().div_ceil(config.batch_trajectories);
+        on_event(Event::Begin {
+            total: (per_epoch * (config.epochs - start)) as u64,
+            unit: "steps",
+        });
+        let mut log_err = None;
+        // on_step and on_epoch both report; they take turns with `on_event`.
+        let on_event = std::cell::RefCell::new(on_event);
+        let on_step = |r: &StepReport| {
+            if let Err(e) = writeln!(steps_log, "{}", step_line(r)) {
+                log_err.get_or_insert(e);
+            }
+            let message = format!("epoch {} loss {:.4}", r.epoch + 1, r.loss);
+            (on_event.borrow_mut())(Event::Advance {
+                n: 1,
+                message: &message,
+            });
+        };
+        let on_epoch = |epoch: usize, m: &M, opt: &AdamW| {
+            let mut line = serde_json::json!({"epoch_done": epoch + 1});
+            if let Some(val) = self.val {
+                let voc = validation_voc(val, |s| score(m, s)).map_err(|e| {
+                    vita_ttt::Error::InvalidConfig {
+                        field: "val_store",
+                        reason: crate::error_chain(&e),
+                    }
+                })?;
+                log(
+                    *on_event.borrow_mut(),
+                    &format!("epoch {}: validation VOC {voc:.4}", epoch + 1),
+                );
+                line["val_voc"] = serde_json::json!(voc);
+                summary.val_voc.push(voc);
+            }
+            let _ = writeln!(epochs_log, "{line}");
+            save(epoch, m, opt)
+        };
+        vita_ttt::train(
+            model,
+            &mut optimizer,
+            self.sequences,
+            config,
+            start,
+            on_step,
+            on_epoch,
+        )?;
+        let on_event = on_event.into_inner();
+        on_event(Event::End);
+        if let Some(e) = log_err {
+            return Err(Error::Io {
+                path: log_path,
+                source: e,
+            });
+        }
+        let n = self.sequences.len();
+        log(
+            on_event,
+            &format!(
+                "{}: trained {} epochs on {n} trajectories",
+                out.display(),
+                config.epochs
+            ),
+        );
+        Ok(summary)
+    }
+
+    /// What the run does, before any validation.
+    fn summary(&self) -> TrainSummary {
+        TrainSummary {
+            epochs: self.config.epochs,
+            start_epoch: self.start,
+            trajectories: self.sequences.len(),
+            val_voc: Vec::new(),
+        }
+    }
+
+    /// Says whether the run is done already, or from which epoch it resumes; true when
+    /// there is nothing left to train.
+    fn announce(&self, on_event: OnEvent<'_>) -> bool {
+        let (out, epochs) = (self.out.display(), self.config.epochs);
+        if self.start >= epochs {
+            log(on_event, &format!("{out}: all {epochs} epochs are done"));
+            return true;
+        }
+        if self.start > 0 {
+            log(
+                on_event,
+                &format!("resuming {out} after epoch {}", self.start),
+            );
+        }
+        false
+    }
+
+    /// Opens `train_log.jsonl` for appending, twice: for the steps and for the epochs.
+    fn open_log(&self) -> Result<(PathBuf, std::fs::File, std::fs::File)> {
+        std::fs::create_dir_all(self.out).map_err(io(self.out))?;
+        let path = self.out.join("train_log.jsonl");
+        let open = || {
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&path)
+                .map_err(io(&path))
+        };
+        let (steps, epochs) = (open()?, open()?);
+        Ok((path, steps, epochs))
+    }
+}
+
+/// One step's line of `train_log.jsonl`.
+fn step_line(r: &StepReport) -> serde_json::Value {
+    serde_json::json!({"epoch": r.epoch, "step": r.step, "loss": r.loss, "pred": r.pred,
+                       "self": r.self_loss, "lr": r.lr, "windows": r.windows})
+}
+
+/// `resume` continues a run only with the settings and data it was started with; the error
+/// names the fields of config.json that differ.
+fn mismatch<T: Serialize>(out: &Path, found: &T, want: &T) -> Result<()> {
+    let json = |v: &T| {
+        serde_json::to_value(v).map_err(|e| {
+            Error::invalid(
+                out.display(),
+                format!("config.json does not serialize: {e}"),
+            )
+        })
+    };
+    let (mut f, w) = (json(found)?, json(want)?);
+    // Checkpoints of vita 0.1.0 before this check recorded store paths as typed: compare them
+    // as the folders they name.
+    if let Some(stores) = f.get_mut("data").and_then(|d| d.as_array_mut()) {
+        for store in stores {
+            if let Some(abs) = store["store"]
+                .as_str()
+                .and_then(|p| std::fs::canonicalize(p).ok())
+            {
+                store["store"] = serde_json::json!(abs.display().to_string());
+            }
+        }
+    }
+    let differ = differing_fields(&f, &w);
+    if differ.is_empty() {
+        return Ok(());
+    }
+    Err(Error::invalid(out.display(), format!(
+        "the checkpoint was trained with other settings or data ({} differ in config.json); resume with the same flags and stores, or use another --out",
+        differ.join(", ")
+    )))
+}
+
+/// The top-level fields (`key`, `key.sub`, `key[i].sub`) where `found` differs from `want`.
+fn differing_fields(found: &serde_json::Value, want: &serde_json::Value) -> Vec<String> {
+    use serde_json::Value;
+    let mut differ = Vec::new();
+    let (Some(f), Some(w)) = (found.as_object(), want.as_object()) else {
+        return differ;
+    };
+    for (key, wv) in w {
+        match (f.get(key), wv) {
+            (Some(Value::Object(fo)), Value::Object(wo)) => {
+                differ.extend(
+                    wo.iter()
+                        .filter(|(k, v)| fo.get(*k) != Some(*v))
+                        .map(|(k, _)| format!("{key}.{k}")),
+                );
+            }
+            (Some(Value::Array(fa)), Value::Array(wa)) => {
+                if fa.len() != wa.len() {
+                    differ.push(format!("{key} ({} entries vs {})", fa.len(), wa.len()));
+                }
+                for (i, (fe, we)) in fa.iter().zip(wa).enumerate() {
+                    for (k, v) in we.as_object().into_iter().flatten() {
+                        if fe.get(k) != Some(v) {
+                            differ.push(format!("{key}[{i}].{k}"));
+                        }
+                    }
+                }
+            }
+            (fv, wv) if fv != Some(wv) => differ.push(key.clone()),
+            _ => {}
+        }
+    }
+    differ
+}

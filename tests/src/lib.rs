@@ -1,0 +1,247 @@
+//! What the workspace's tests share (not published): test encoders exported once per target
+//! folder with the project's own `scripts/export_openclip.py` (deterministic for a seed),
+//! fixtures, ffmpeg and test videos, synthetic embeddings whose progress is in the frames,
+//! and the `vita` binary and examples built on demand for the end-to-end tests in `e2e/`.
+//!
+//! ```
+//! let (image, text) = vita_tests::progress_embeddings(0, 10, 4);
+//! assert_eq!((image.len(), text.len()), (40, 4));
+//! ```
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::{Mutex, OnceLock};
+
+static EXPORT: Mutex<()> = Mutex::new(());
+
+/// The workspace root.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .canonicalize()
+        .unwrap()
+}
+
+/// cargo's target folder of the running test (`<target>/<profile>/deps/<test>` is the test
+/// binary).
+pub fn target_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test binary's path");
+    exe.ancestors()
+        .nth(3)
+        .expect("<target>/<profile>/deps/<test>")
+        .to_path_buf()
+}
+
+/// A folder for files the tests keep between runs (`<target>/tmp`).
+pub fn target_tmp() -> PathBuf {
+    target_dir().join("tmp")
+}
+
+/// The Python of the project's venv (`VITA_VENV`, else `.venv`), which has open_clip after
+/// `scripts/bootstrap.sh --export` (done by `scripts/test.sh`).
+pub fn python() -> PathBuf {
+    let venv = std::env::var_os("VITA_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv"));
+    venv.join("bin/python")
+}
+
+/// The export arguments of the fixtures' encoders (as in scripts/make_encoder_fixtures.py).
+pub fn export_args(name: &str) -> &'static [&'static str] {
+    match name {
+        "tiny" => &["--preset", "tiny", "--seed", "0"],
+        "vit-b-32-random" => &[
+            "--model",
+            "ViT-B-32-quickgelu",
+            "--random-init",
+            "--seed",
+            "0",
+        ],
+        other => panic!("no test encoder {other}"),
+    }
+}
+
+/// An exported encoder folder, made on first use.
+pub fn encoder_dir(name: &str) -> PathBuf {
+    let _guard = EXPORT.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = target_tmp().join("encoders").join(name);
+    if dir.join("encoder.json").is_file() {
+        return dir;
+    }
+    let script = root().join("scripts/export_openclip.py");
+    let out = Command::new(python())
+        .arg(&script)
+        .args(export_args(name))
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .expect("run scripts/export_openclip.py (scripts/bootstrap.sh --export installs it)");
+    assert!(
+        out.status.success(),
+        "export of {name} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    dir
+}
+
+/// A fixture file's path.
+pub fn fixture(name: &str) -> PathBuf {
+    root().join("crates/vita-encoder/tests/fixtures").join(name)
+}
+
+/// An ffmpeg: `$VITA_FFMPEG`, else the static binary of the venv's imageio-ffmpeg (installed
+/// by `scripts/bootstrap.sh --export`).
+pub fn ffmpeg() -> PathBuf {
+    if let Some(f) = std::env::var_os("VITA_FFMPEG") {
+        return f.into();
+    }
+    let out = Command::new(python())
+        .args([
+            "-c",
+            "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())",
+        ])
+        .output()
+        .expect("python with imageio-ffmpeg (scripts/bootstrap.sh --export)");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    PathBuf::from(String::from_utf8(out.stdout).unwrap().trim())
+}
+
+/// Writes a 160×120 test-pattern video of `frames` frames (MPEG-4) with `ffmpeg`.
+pub fn make_video(ffmpeg: &Path, path: &Path, frames: usize) {
+    let status = Command::new(ffmpeg)
+        .args([
+            "-v",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=160x120:rate=10",
+        ])
+        .args(["-frames:v", &frames.to_string(), "-c:v", "mpeg4", "-y"])
+        .arg(path)
+        .status()
+        .expect("run ffmpeg");
+    assert!(
+        status.success(),
+        "ffmpeg could not write {}",
+        path.display()
+    );
+}
+
+/// A trajectory of `dim`-wide embeddings whose frames rotate from one direction to another
+/// as the task progresses, with noise, and a task text of its own: progress is in the
+/// frames, not in their index. Deterministic for `seed`. Returns `image [T, D]` row-major
+/// and `text [D]`.
+pub fn progress_embeddings(seed: u64, frames: usize, dim: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut state = seed
+        .wrapping_mul(2862933555777941757)
+        .wrapping_add(3037000493);
+    let mut noise = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) as f32
+    };
+    let text: Vec<f32> = (0..dim).map(|_| noise()).collect();
+    let mut image = Vec::with_capacity(frames * dim);
+    for t in 0..frames {
+        let angle = std::f32::consts::FRAC_PI_2 * t as f32 / (frames - 1) as f32;
+        let mut row: Vec<f32> = (0..dim).map(|_| 0.15 * noise()).collect();
+        row[0] += angle.cos();
+        row[1] += angle.sin();
+        let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt();
+        image.extend(row.iter().map(|v| v / norm));
+    }
+    (image, text)
+}
+
+static BUILT: Mutex<Option<HashMap<String, PathBuf>>> = Mutex::new(None);
+
+/// Builds `cargo build <args>` in the workspace, in the profile of the running test, and
+/// returns the executable called `name` (a binary or example) among what it built. The
+/// build is a no-op when nothing changed.
+pub fn built(args: &[&str], name: &str) -> PathBuf {
+    let mut cache = BUILT.lock().unwrap_or_else(|e| e.into_inner());
+    let key = format!("{args:?} {name}");
+    if let Some(path) = cache.get_or_insert_with(HashMap::new).get(&key) {
+        return path.clone();
+    }
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| env!("CARGO").into());
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(root())
+        .args(["build", "--message-format=json-render-diagnostics"])
+        .args(args)
+        .env("CARGO_TARGET_DIR", target_dir());
+    if !cfg!(debug_assertions) {
+        cmd.arg("--release");
+    }
+    let out = cmd.output().expect("run cargo build");
+    assert!(
+        out.status.success(),
+        "cargo build {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let exe = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json_executable(l, name))
+        .next()
+        .unwrap_or_else(|| panic!("cargo build {args:?} made no executable {name}"));
+    cache
+        .get_or_insert_with(HashMap::new)
+        .insert(key, exe.clone());
+    exe
+}
+
+/// The `"executable"` of a cargo `compiler-artifact` message whose target is `name`.
+fn serde_json_executable(line: &str, name: &str) -> Option<PathBuf> {
+    if !line.contains("\"compiler-artifact\"") || !line.contains(&format!("\"name\":\"{name}\"")) {
+        return None;
+    }
+    let key = "\"executable\":\"";
+    let start = line.find(key)? + key.len();
+    let end = start + line[start..].find('"')?;
+    Some(PathBuf::from(&line[start..end]))
+}
+
+/// The `vita` binary of this checkout, built when missing or stale.
+pub fn vita_exe() -> PathBuf {
+    static EXE: OnceLock<PathBuf> = OnceLock::new();
+    EXE.get_or_init(|| built(&["-p", "vita-cli", "--bin", "vita"], "vita"))
+        .clone()
+}
+
+/// Runs `vita args`.
+pub fn vita(args: &[&str]) -> Output {
+    Command::new(vita_exe())
+        .args(args)
+        .output()
+        .expect("run vita")
+}
+
+/// Asserts success, showing stderr otherwise.
+pub fn ok(out: Output) -> Output {
+    assert!(
+        out.status.success(),
+        "vita failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Asserts a failure with exit code 1 whose message holds `what` and is no panic.
+pub fn fails(out: Output, what: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains(what), "expected '{what}' in: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+/// A path as `&str`.
+pub fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
