@@ -198,7 +198,7 @@ fn the_examples_run() {
     let want = cli_values(&store, &entry.id, &["--checkpoint", s(&ckpt)]);
     let shown: Vec<String> = want.iter().map(|v| format!("{v:.4}")).collect();
 
-    let score = common::built(&["-p", "vita", "--example", "score"], "score");
+    let score = common::built("score");
     let printed = run_linked(&score, &[s(&store), s(&ckpt), &entry.id]);
     let values: Vec<&str> = printed
         .lines()
@@ -214,10 +214,7 @@ fn the_examples_run() {
     // The trajectory's frames, encoded again by the example: the same values as the store's
     // (the same encoder and pixels).
     let frames = dir.path().join("world").join(&entry.id).join("images0");
-    let example = common::built(
-        &["-p", "vita", "--example", "encode_and_score"],
-        "encode_and_score",
-    );
+    let example = common::built("encode_and_score");
     let printed = run_linked(&example, &[s(&frames), &entry.task, s(&encoder), s(&ckpt)]);
     let values: Vec<&str> = printed
         .lines()

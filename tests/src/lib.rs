@@ -160,59 +160,64 @@ pub fn progress_embeddings(seed: u64, frames: usize, dim: usize) -> (Vec<f32>, V
     (image, text)
 }
 
-static BUILT: Mutex<Option<HashMap<String, PathBuf>>> = Mutex::new(None);
-
-/// Builds `cargo build <args>` in the workspace, in the profile of the running test, and
-/// returns the executable called `name` (a binary or example) among what it built. The
-/// build is a no-op when nothing changed.
-pub fn built(args: &[&str], name: &str) -> PathBuf {
-    let mut cache = BUILT.lock().unwrap_or_else(|e| e.into_inner());
-    let key = format!("{args:?} {name}");
-    if let Some(path) = cache.get_or_insert_with(HashMap::new).get(&key) {
-        return path.clone();
-    }
-    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| env!("CARGO").into());
-    let mut cmd = Command::new(cargo);
-    cmd.current_dir(root())
-        .args(["build", "--message-format=json-render-diagnostics"])
-        .args(args)
-        .env("CARGO_TARGET_DIR", target_dir());
-    if !cfg!(debug_assertions) {
-        cmd.arg("--release");
-    }
-    let out = cmd.output().expect("run cargo build");
-    assert!(
-        out.status.success(),
-        "cargo build {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let exe = String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| serde_json_executable(l, name))
-        .next()
-        .unwrap_or_else(|| panic!("cargo build {args:?} made no executable {name}"));
-    cache
-        .get_or_insert_with(HashMap::new)
-        .insert(key, exe.clone());
-    exe
+/// The executables of the workspace (`vita` and the examples), as `cargo build` reports
+/// them: built when missing or stale. The build asks for what `cargo test --workspace
+/// --all-features` (the test command) has just built, so there it is a no-op; run under
+/// other flags it builds once more.
+fn executables() -> &'static HashMap<String, PathBuf> {
+    static EXES: OnceLock<HashMap<String, PathBuf>> = OnceLock::new();
+    EXES.get_or_init(|| {
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| env!("CARGO").into());
+        let mut cmd = Command::new(cargo);
+        cmd.current_dir(root())
+            .args(["build", "--workspace", "--all-features"])
+            .args(["--lib", "--bins", "--tests", "--examples"])
+            .arg("--message-format=json-render-diagnostics")
+            .env("CARGO_TARGET_DIR", target_dir());
+        if !cfg!(debug_assertions) {
+            cmd.arg("--release");
+        }
+        let out = cmd.output().expect("run cargo build");
+        assert!(
+            out.status.success(),
+            "cargo build failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(artifact_executable)
+            .collect()
+    })
 }
 
-/// The `"executable"` of a cargo `compiler-artifact` message whose target is `name`.
-fn serde_json_executable(line: &str, name: &str) -> Option<PathBuf> {
-    if !line.contains("\"compiler-artifact\"") || !line.contains(&format!("\"name\":\"{name}\"")) {
+/// The target name and `"executable"` of a cargo `compiler-artifact` message of a binary or
+/// an example.
+fn artifact_executable(line: &str) -> Option<(String, PathBuf)> {
+    let runnable = line.contains("\"kind\":[\"bin\"]") || line.contains("\"kind\":[\"example\"]");
+    // Not the test harnesses of binaries (`"test":true`).
+    if !line.contains("\"compiler-artifact\"") || !runnable || line.contains("\"test\":true") {
         return None;
     }
-    let key = "\"executable\":\"";
-    let start = line.find(key)? + key.len();
-    let end = start + line[start..].find('"')?;
-    Some(PathBuf::from(&line[start..end]))
+    let field = |key: &str| {
+        let key = format!("\"{key}\":\"");
+        let start = line.find(&key)? + key.len();
+        let end = start + line[start..].find('"')?;
+        Some(line[start..end].to_string())
+    };
+    Some((field("name")?, PathBuf::from(field("executable")?)))
 }
 
-/// The `vita` binary of this checkout, built when missing or stale.
-pub fn vita_exe() -> PathBuf {
-    static EXE: OnceLock<PathBuf> = OnceLock::new();
-    EXE.get_or_init(|| built(&["-p", "vita-cli", "--bin", "vita"], "vita"))
+/// The binary or example `name` of this checkout, current (see [`executables`]).
+pub fn built(name: &str) -> PathBuf {
+    executables()
+        .get(name)
+        .unwrap_or_else(|| panic!("cargo build made no executable {name}"))
         .clone()
+}
+
+/// The `vita` binary of this checkout.
+pub fn vita_exe() -> PathBuf {
+    built("vita")
 }
 
 /// Runs `vita args`.
