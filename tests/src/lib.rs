@@ -207,7 +207,8 @@ fn artifact_executable(line: &str) -> Option<(String, PathBuf)> {
     Some((field("name")?, PathBuf::from(field("executable")?)))
 }
 
-/// The binary or example `name` of this checkout, current (see [`executables`]).
+/// The binary or example `name` of this checkout, current: built by the same `cargo build`
+/// as the test command, so a no-op under it.
 pub fn built(name: &str) -> PathBuf {
     executables()
         .get(name)
