@@ -191,20 +191,16 @@ fn executables() -> &'static HashMap<String, PathBuf> {
 }
 
 /// The target name and `"executable"` of a cargo `compiler-artifact` message of a binary or
-/// an example.
+/// an example (not of a test harness).
 fn artifact_executable(line: &str) -> Option<(String, PathBuf)> {
-    let runnable = line.contains("\"kind\":[\"bin\"]") || line.contains("\"kind\":[\"example\"]");
-    // Not the test harnesses of binaries (`"test":true`).
-    if !line.contains("\"compiler-artifact\"") || !runnable || line.contains("\"test\":true") {
+    let msg: serde_json::Value = serde_json::from_str(line).ok()?;
+    let kind = msg["target"]["kind"][0].as_str()?;
+    let runnable = msg["reason"] == "compiler-artifact" && (kind == "bin" || kind == "example");
+    if !runnable || msg["profile"]["test"] == true {
         return None;
     }
-    let field = |key: &str| {
-        let key = format!("\"{key}\":\"");
-        let start = line.find(&key)? + key.len();
-        let end = start + line[start..].find('"')?;
-        Some(line[start..end].to_string())
-    };
-    Some((field("name")?, PathBuf::from(field("executable")?)))
+    let name = msg["target"]["name"].as_str()?.to_string();
+    Some((name, PathBuf::from(msg["executable"].as_str()?)))
 }
 
 /// The binary or example `name` of this checkout, current: built by the same `cargo build`
