@@ -20,6 +20,19 @@ const MAIN: &str = r#"fn main() -> Result<(), vita::Error> {
 }
 "#;
 
+/// The workspace's crates and their opt-level in its dev profile (the root Cargo.toml).
+const VITA_CRATES: [(&str, u8); 9] = [
+    ("vita", 0),
+    ("vita-artifacts", 0),
+    ("vita-baselines", 0),
+    ("vita-encoder", 3),
+    ("vita-metrics", 0),
+    ("vita-sampling", 0),
+    ("vita-store", 0),
+    ("vita-synth", 3),
+    ("vita-ttt", 0),
+];
+
 /// Writes the downstream crate: its own workspace, the workspace's lock file (the same
 /// dependency versions) and profiles (the same builds, shared in the target folder).
 fn downstream_crate(dir: &Path) {
@@ -36,16 +49,16 @@ vita = {{ path = "{}" }}
 
 [workspace]
 
+# The workspace's test profile: dependencies optimized, the vita crates as they are there.
 [profile.dev.package."*"]
 opt-level = 2
-
-[profile.dev.package.vita-encoder]
-opt-level = 3
-
-[profile.dev.package.vita-synth]
-opt-level = 3
+{}
 "#,
-        root.join("crates/vita").display()
+        root.join("crates/vita").display(),
+        VITA_CRATES
+            .iter()
+            .map(|(name, level)| format!("\n[profile.dev.package.{name}]\nopt-level = {level}\n"))
+            .collect::<String>()
     );
     std::fs::create_dir_all(dir.join("src")).unwrap();
     std::fs::write(dir.join("Cargo.toml"), manifest).unwrap();
@@ -113,7 +126,7 @@ fn run_linked(exe: &Path, args: &[&str]) -> String {
 }
 
 #[test]
-fn a_downstream_crate_scores_every_method_as_vita_score_does() {
+fn a_downstream_crate_scores_every_method_as_vita_score_does_and_the_examples_run() {
     let body = MAIN.lines().skip(1).take_while(|l| *l != "}").count();
     assert!(body <= 10, "main has {body} lines");
     let encoder = common::encoder_dir("tiny");
@@ -170,36 +183,22 @@ fn a_downstream_crate_scores_every_method_as_vita_score_does() {
         };
         assert_eq!(values, cli_values(&store, &id, &method), "{spec}");
     }
+    the_examples_run(dir.path(), &store, &encoder, &dir.path().join("vita"));
 }
 
-#[test]
-fn the_examples_run() {
-    let encoder = common::encoder_dir("tiny");
-    let dir = tempfile::tempdir().unwrap();
-    let store = crate::eval::small_store(dir.path(), &encoder);
-    let ckpt = dir.path().join("vita");
-    ok(vita(&[
-        "train",
-        "--store",
-        s(&store),
-        "--dataset",
-        "synth_train",
-        "--out",
-        s(&ckpt),
-        "--epochs",
-        "1",
-    ]));
-    let opened = vita::Store::open(&store).unwrap();
+/// The examples on a stored trajectory and on its frames: `vita score`'s values.
+fn the_examples_run(dir: &Path, store: &Path, encoder: &Path, ckpt: &Path) {
+    let opened = vita::Store::open(store).unwrap();
     let entry = opened
         .entries()
         .iter()
         .find(|e| e.dataset == "synth_test_id")
         .unwrap();
-    let want = cli_values(&store, &entry.id, &["--checkpoint", s(&ckpt)]);
+    let want = cli_values(store, &entry.id, &["--checkpoint", s(ckpt)]);
     let shown: Vec<String> = want.iter().map(|v| format!("{v:.4}")).collect();
 
     let score = common::built("score");
-    let printed = run_linked(&score, &[s(&store), s(&ckpt), &entry.id]);
+    let printed = run_linked(&score, &[s(store), s(ckpt), &entry.id]);
     let values: Vec<&str> = printed
         .lines()
         .skip(1)
@@ -213,9 +212,9 @@ fn the_examples_run() {
 
     // The trajectory's frames, encoded again by the example: the same values as the store's
     // (the same encoder and pixels).
-    let frames = dir.path().join("world").join(&entry.id).join("images0");
+    let frames = dir.join("world").join(&entry.id).join("images0");
     let example = common::built("encode_and_score");
-    let printed = run_linked(&example, &[s(&frames), &entry.task, s(&encoder), s(&ckpt)]);
+    let printed = run_linked(&example, &[s(&frames), &entry.task, s(encoder), s(ckpt)]);
     let values: Vec<&str> = printed
         .lines()
         .filter_map(|l| l.split_whitespace().last())
