@@ -4,28 +4,30 @@
 // tch sets no rpath, so without this a binary fails at start with "libtorch_cpu.so: cannot open
 // shared object file" unless LD_LIBRARY_PATH is set. torch-sys (`links = "tch"`) tells its direct
 // dependents where libtorch lives as DEP_TCH_LIBTORCH_LIB; we bake that folder in as an rpath.
-// `--no-as-needed -ltorch` keeps libtorch.so (and through it libtorch_cuda.so) as a dependency
-// even though no symbol of it is referenced directly, so that CUDA is found on GPU machines.
+//
+// libtorch_cuda.so is not linked: the linker drops it (--as-needed) since nothing references
+// it directly, so a binary starts with libtorch_cpu alone (0.27 s and 120 MB here, against
+// 0.45 s and 510 MB with the CUDA libraries). `vita::load_cuda` opens it at run time, from this
+// folder, when a CUDA device is asked for.
 
-/// Emits the rpath and link arguments for this package's binaries, tests, benches and examples.
+/// Emits the rpath for this package's binaries, tests, benches and examples.
 fn link_libtorch() {
     println!("cargo:rerun-if-env-changed=DEP_TCH_LIBTORCH_LIB");
+    // This file is include!d: name it, or a change here would not rerun the build scripts.
+    let manifest = std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_default());
+    if let Some(me) = manifest
+        .ancestors()
+        .map(|d| d.join("build-support/link_libtorch.rs"))
+        .find(|f| f.is_file())
+    {
+        println!("cargo:rerun-if-changed={}", me.display());
+    }
+    println!("cargo:rerun-if-changed=build.rs");
     let Ok(lib_dir) = std::env::var("DEP_TCH_LIBTORCH_LIB") else {
         // torch-sys built with its doc-only feature: nothing is linked.
         return;
     };
     println!("cargo:rustc-link-arg=-Wl,-rpath,{lib_dir}");
-    if cfg!(target_os = "linux") {
-        let has = |name: &str| std::path::Path::new(&lib_dir).join(name).exists();
-        if has("libtorch.so") {
-            println!("cargo:rustc-link-arg=-Wl,--no-as-needed");
-            println!("cargo:rustc-link-arg=-ltorch");
-            if has("libtorch_cuda.so") {
-                println!("cargo:rustc-link-arg=-ltorch_cuda");
-            }
-            println!("cargo:rustc-link-arg=-Wl,--as-needed");
-        }
-    }
-    // The folder linked against, for `vita info`.
+    // The folder linked against, for `vita info` and for `vita::load_cuda`.
     println!("cargo:rustc-env=VITA_LIBTORCH_LIB={lib_dir}");
 }

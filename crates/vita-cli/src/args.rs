@@ -41,7 +41,7 @@ pub fn device(text: &str) -> Result<vita::Device, String> {
             None => return Err("expected cpu, cuda or cuda:N".into()),
         },
     };
-    match tch::Cuda::is_available() {
+    match vita::load_cuda() {
         true => Ok(device),
         false => {
             Err("CUDA is not available on this machine (see `vita info`); use --device cpu".into())

@@ -47,6 +47,7 @@
 //! # Ok::<(), vita::Error>(())
 //! ```
 
+mod cuda;
 mod demo;
 mod encode;
 mod error;
@@ -57,6 +58,7 @@ mod method;
 mod scores;
 mod training;
 
+pub use cuda::load_cuda;
 pub use demo::{date_utc, disclaimer, run_demo, DemoPlan, DemoReport, DemoStep};
 pub use encode::{encode_dataset, EncodePlan, EncodeSummary};
 pub use error::{Error, Result};

@@ -29,7 +29,8 @@ pub fn run(args: Args) -> Result<()> {
         vita_version: env!("CARGO_PKG_VERSION"),
         libtorch_lib: option_env!("VITA_LIBTORCH_LIB"),
         cpu_threads: tch::get_num_threads(),
-        cuda_available: tch::Cuda::is_available(),
+        // Opens libtorch's CUDA library first (binaries start without it).
+        cuda_available: vita::load_cuda(),
         cudnn_available: tch::Cuda::cudnn_is_available(),
         cuda_devices: tch::Cuda::device_count(),
     };
