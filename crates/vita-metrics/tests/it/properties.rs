@@ -77,7 +77,10 @@ proptest! {
         let ci = iqm_interval(&s, &config).unwrap();
         let pooled: Vec<f64> = s.iter().flatten().copied().collect();
         prop_assert_eq!(ci.estimate, iqm(&pooled).unwrap());
-        prop_assert!(ci.lower <= ci.estimate && ci.estimate <= ci.upper, "{:?}", ci);
+        // The resamples' IQMs are summed in another order than the estimate's: a point
+        // interval (one run per task) may sit an ulp or two away from it.
+        let slack = 1e-12 * ci.estimate.abs().max(1.0);
+        prop_assert!(ci.lower <= ci.estimate + slack && ci.estimate <= ci.upper + slack, "{:?}", ci);
     }
 
     #[test]
