@@ -50,8 +50,12 @@ vita = {{ path = "{}" }}
 [workspace]
 
 # The workspace's test profile: dependencies optimized, the vita crates as they are there.
+[profile.dev]
+debug = "line-tables-only"
+
 [profile.dev.package."*"]
 opt-level = 2
+debug = false
 {}
 "#,
         root.join("crates/vita").display(),

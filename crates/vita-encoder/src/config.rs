@@ -21,10 +21,11 @@ pub fn read_config(dir: &Path) -> Result<EncoderConfig> {
         path: path.clone(),
         source,
     })?;
-    let config: EncoderConfig = serde_json::from_str(&text).map_err(|e| Error::BadConfig {
-        path: path.clone(),
-        reason: e.to_string(),
-    })?;
+    let config: EncoderConfig =
+        serde_json::from_str(&text).map_err(|source| Error::ConfigJson {
+            path: path.clone(),
+            source,
+        })?;
     config
         .validate()
         .map_err(|reason| Error::BadConfig { path, reason })?;

@@ -36,6 +36,15 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// `encoder.json` does not parse as the exporter's schema.
+    #[error("{}: not an encoder.json of this vita; re-export it with scripts/export_openclip.py", path.display())]
+    ConfigJson {
+        /// The `encoder.json`.
+        path: PathBuf,
+        /// What serde_json said.
+        #[source]
+        source: serde_json::Error,
+    },
     /// A TorchScript file failed to load or run.
     #[error("{}: TorchScript failed", path.display())]
     TorchScript {
