@@ -242,28 +242,68 @@ pub(crate) fn small_store(dir: &Path, encoder: &Path) -> std::path::PathBuf {
     store
 }
 
-#[test]
-fn every_method_scores_through_vita_score_and_bad_input_is_named() {
-    let encoder = common::encoder_dir("tiny");
-    let dir = tempfile::tempdir().unwrap();
-    let store = small_store(dir.path(), &encoder);
-    let ckpt = |m: &str| dir.path().join(m);
-    for m in ["clip-ft", "clip-gru"] {
+/// The small store that several tests read, made once per test process in
+/// `<target>/tmp/e2e-shared/<pid>` (`world/`, `store/`), with the checkpoints they score.
+pub(crate) struct Shared {
+    /// The folder.
+    pub dir: std::path::PathBuf,
+    /// `dir/store`.
+    pub store: std::path::PathBuf,
+    /// The tiny encoder.
+    pub encoder: std::path::PathBuf,
+}
+
+pub(crate) fn shared() -> &'static Shared {
+    static SHARED: std::sync::OnceLock<Shared> = std::sync::OnceLock::new();
+    SHARED.get_or_init(|| {
+        let encoder = common::encoder_dir("tiny");
+        // One test process at a time uses it: what an earlier one left goes.
+        let _ = std::fs::remove_dir_all(common::target_tmp().join("e2e-shared"));
+        let dir = common::target_tmp()
+            .join("e2e-shared")
+            .join(std::process::id().to_string());
+        std::fs::create_dir_all(&dir).unwrap();
+        let store = small_store(&dir, &encoder);
+        Shared {
+            dir,
+            store,
+            encoder,
+        }
+    })
+}
+
+/// A checkpoint of `method` trained on the shared store for one epoch (seed 4), once.
+pub(crate) fn shared_checkpoint(method: &str) -> std::path::PathBuf {
+    static TRAINING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one_at_a_time = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
+    let sh = shared();
+    let out = sh.dir.join(method);
+    if !out.join("config.json").is_file() {
         ok(vita(&[
             "train",
             "--method",
-            m,
+            method,
             "--store",
-            s(&store),
+            s(&sh.store),
             "--dataset",
             "synth_train",
             "--out",
-            s(&ckpt(m)),
+            s(&out),
             "--epochs",
             "1",
             "--seed",
             "4",
         ]));
+    }
+    out
+}
+
+#[test]
+fn every_method_scores_through_vita_score_and_bad_input_is_named() {
+    let (encoder, store) = (shared().encoder.clone(), shared().store.clone());
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = |m: &str| shared_checkpoint(m);
+    for m in ["clip-ft", "clip-gru"] {
         assert_eq!(json(&ckpt(m).join("config.json"))["method"], m);
     }
     let opened = Store::open(&store).unwrap();
@@ -360,8 +400,8 @@ fn every_method_scores_through_vita_score_and_bad_input_is_named() {
         "not the encoder the stores were made with",
     );
     // A checkpoint refuses features of another encoder than its training stores'.
-    let frames = dir
-        .path()
+    let frames = shared()
+        .dir
         .join("world/synth_test_id/raw/traj_group0/traj0/images0");
     let score_other = |enc: &Path| {
         vita(&[
@@ -432,21 +472,9 @@ fn every_method_scores_through_vita_score_and_bad_input_is_named() {
 
 #[test]
 fn eval_and_score_options_and_their_errors() {
-    let encoder = common::encoder_dir("tiny");
+    let (encoder, store) = (shared().encoder.clone(), shared().store.clone());
     let dir = tempfile::tempdir().unwrap();
-    let store = small_store(dir.path(), &encoder);
-    let vita_ckpt = dir.path().join("vita");
-    ok(vita(&[
-        "train",
-        "--store",
-        s(&store),
-        "--dataset",
-        "synth_train",
-        "--out",
-        s(&vita_ckpt),
-        "--epochs",
-        "1",
-    ]));
+    let vita_ckpt = shared_checkpoint("vita");
     let opened = Store::open(&store).unwrap();
     let entry = opened
         .entries()
@@ -559,7 +587,7 @@ fn eval_and_score_options_and_their_errors() {
     );
     // The same run resumed from another working folder (relative store path) is done.
     let rel = ok(Command::new(common::vita_exe())
-        .current_dir(dir.path())
+        .current_dir(&shared().dir)
         .args([
             "train",
             "--store",
@@ -569,7 +597,7 @@ fn eval_and_score_options_and_their_errors() {
             "--out",
             "vita",
         ])
-        .args(["--epochs", "1", "--resume"])
+        .args(["--epochs", "1", "--seed", "4", "--resume"])
         .output()
         .unwrap());
     assert!(String::from_utf8_lossy(&rel.stderr).contains("all 1 epochs are done"));
@@ -580,7 +608,7 @@ fn eval_and_score_options_and_their_errors() {
         "--encoder",
         s(&encoder),
         "--bridge",
-        s(&dir.path().join("world/scripted_synth_pnp")),
+        s(&shared().dir.join("world/scripted_synth_pnp")),
         "--out",
         s(&scripted_only),
         "--scripted",

@@ -133,29 +133,14 @@ fn run_linked(exe: &Path, args: &[&str]) -> String {
 fn a_downstream_crate_scores_every_method_as_vita_score_does_and_the_examples_run() {
     let body = MAIN.lines().skip(1).take_while(|l| *l != "}").count();
     assert!(body <= 10, "main has {body} lines");
-    let encoder = common::encoder_dir("tiny");
-    let dir = tempfile::tempdir().unwrap();
-    let store = crate::eval::small_store(dir.path(), &encoder);
+    let shared = crate::eval::shared();
+    let (encoder, store) = (&shared.encoder, &shared.store);
     let mut specs = Vec::new();
     for m in ["vita", "clip-ft", "clip-gru"] {
-        let out = dir.path().join(m);
-        ok(vita(&[
-            "train",
-            "--method",
-            m,
-            "--store",
-            s(&store),
-            "--dataset",
-            "synth_train",
-            "--out",
-            s(&out),
-            "--epochs",
-            "1",
-        ]));
-        specs.push(s(&out).to_string());
+        specs.push(s(&crate::eval::shared_checkpoint(m)).to_string());
     }
     specs.extend(["vlm-cl".to_string(), "vlm-rm".to_string()]);
-    let opened = vita::Store::open(&store).unwrap();
+    let opened = vita::Store::open(store).unwrap();
     let id = opened
         .entries()
         .iter()
@@ -167,7 +152,7 @@ fn a_downstream_crate_scores_every_method_as_vita_score_does_and_the_examples_ru
     let crate_dir = common::target_tmp().join("downstream");
     downstream_crate(&crate_dir);
     let exe = build_downstream(&crate_dir);
-    let mut args = vec![s(&store), id.as_str(), s(&encoder)];
+    let mut args = vec![s(store), id.as_str(), s(encoder)];
     args.extend(specs.iter().map(String::as_str));
     let printed = run_linked(&exe, &args);
     let lines: Vec<&str> = printed.lines().collect();
@@ -182,12 +167,17 @@ fn a_downstream_crate_scores_every_method_as_vita_score_does_and_the_examples_ru
             .collect();
         let method: Vec<&str> = match spec.as_str() {
             "vlm-cl" => vec!["--method", "vlm-cl"],
-            "vlm-rm" => vec!["--method", "vlm-rm", "--encoder", s(&encoder)],
+            "vlm-rm" => vec!["--method", "vlm-rm", "--encoder", s(encoder)],
             dir => vec!["--checkpoint", dir],
         };
-        assert_eq!(values, cli_values(&store, &id, &method), "{spec}");
+        assert_eq!(values, cli_values(store, &id, &method), "{spec}");
     }
-    the_examples_run(dir.path(), &store, &encoder, &dir.path().join("vita"));
+    the_examples_run(
+        &shared.dir,
+        store,
+        encoder,
+        &crate::eval::shared_checkpoint("vita"),
+    );
 }
 
 /// The examples on a stored trajectory and on its frames: `vita score`'s values.
