@@ -257,11 +257,16 @@ pub(crate) fn shared() -> &'static Shared {
     static SHARED: std::sync::OnceLock<Shared> = std::sync::OnceLock::new();
     SHARED.get_or_init(|| {
         let encoder = common::encoder_dir("tiny");
-        // One test process at a time uses it: what an earlier one left goes.
-        let _ = std::fs::remove_dir_all(common::target_tmp().join("e2e-shared"));
-        let dir = common::target_tmp()
-            .join("e2e-shared")
-            .join(std::process::id().to_string());
+        // Each test process has its own; what processes that have ended left goes.
+        let root = common::target_tmp().join("e2e-shared");
+        for entry in std::fs::read_dir(&root).into_iter().flatten().flatten() {
+            let pid = entry.file_name().to_string_lossy().into_owned();
+            if !Path::new("/proc").join(&pid).exists() {
+                let _ = std::fs::remove_dir_all(entry.path());
+            }
+        }
+        let dir = root.join(std::process::id().to_string());
+        let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let store = small_store(&dir, &encoder);
         Shared {

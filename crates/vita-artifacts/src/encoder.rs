@@ -11,42 +11,46 @@ use crate::error::{io, Result};
 pub const ENCODER_SCHEMA_VERSION: u32 = 1;
 
 /// The description of an exported encoder (`encoder.json`).
+///
+/// Fields are declared in alphabetical order, the order `serde_json` gives a JSON object's
+/// keys, so that the copy a store keeps reads as it did when it was a JSON value.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EncoderConfig {
-    /// Version of this file's layout ([`ENCODER_SCHEMA_VERSION`]).
-    pub schema_version: u32,
-    /// open_clip model name, e.g. `ViT-B-32-quickgelu`, or `vita-tiny`.
-    pub model: String,
-    /// Embedding width `D` of both towers.
-    pub embed_dim: usize,
-    /// Side of the square model input, e.g. 224.
-    pub image_size: usize,
-    /// Per-channel mean of the normalization (RGB), as written (the encoder uses it as f32).
-    pub mean: [f64; 3],
-    /// Per-channel standard deviation of the normalization (RGB), as written.
-    pub std: [f64; 3],
-    /// Resize filter; only `bicubic` is supported.
-    pub interpolation: String,
-    /// Resize mode; only `shortest` (shortest side to `image_size`, then center crop).
-    pub resize_mode: String,
     /// Token context length, 77 for CLIP.
     pub context_length: usize,
+    /// Embedding width `D` of both towers.
+    pub embed_dim: usize,
+    /// File names inside the folder.
+    pub files: EncoderFiles,
+    /// Side of the square model input, e.g. 224.
+    pub image_size: usize,
+    /// Resize filter; only `bicubic` is supported.
+    pub interpolation: String,
+    /// Per-channel mean of the normalization (RGB), as written (the encoder uses it as f32).
+    pub mean: [f64; 3],
+    /// open_clip model name, e.g. `ViT-B-32-quickgelu`, or `vita-tiny`.
+    pub model: String,
+    /// Resize mode; only `shortest` (shortest side to `image_size`, then center crop).
+    pub resize_mode: String,
+    /// Version of this file's layout ([`ENCODER_SCHEMA_VERSION`]).
+    pub schema_version: u32,
+    /// Per-channel standard deviation of the normalization (RGB), as written.
+    pub std: [f64; 3],
+    /// Device the TorchScript graphs were traced on (`cpu` or `cuda`).
+    pub traced_device: String,
+    /// Versions of open_clip and torch that exported it.
+    pub versions: ExportVersions,
     /// Vocabulary size of the text tower.
     pub vocab_size: usize,
     /// Where the weights came from.
     pub weights: Weights,
-    /// Device the TorchScript graphs were traced on (`cpu` or `cuda`).
-    pub traced_device: String,
-    /// File names inside the folder.
-    pub files: EncoderFiles,
-    /// Versions of open_clip and torch that exported it.
-    pub versions: ExportVersions,
 }
 
 /// Where an encoder's weights came from.
 ///
-/// Fields are declared in the order `serde_json` sorts keys, so that a record written from
-/// this type reads the same as one copied from `encoder.json` as a JSON value.
+/// Written with `kind` first; the fields of each kind follow in alphabetical order (for
+/// `pretrained` and `random-init` that is also `serde_json`'s sorted order of the whole
+/// object; a `file` record puts `kind` before `file`).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Weights {

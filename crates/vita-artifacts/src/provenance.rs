@@ -10,7 +10,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainingData {
-    /// The `--dataset` names the run was restricted to (empty: every dataset).
+    /// The `--dataset` names the run was restricted to (empty: every dataset; checkpoints of
+    /// vita 0.1.0 before the option have none).
+    #[serde(default)]
     pub datasets: Vec<String>,
     /// sha256 of the store's `encoder.json` ([`crate::encoder_hash`]).
     pub encoder_hash: String,

@@ -4,8 +4,9 @@
 //! steps run in this process; each is recorded with the `vita` command that does the same,
 //! and each reuses what an earlier run left, so a second run only re-evaluates.
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
 use std::time::Instant;
 
 use tch::Device;
@@ -14,7 +15,6 @@ use vita_baselines::VlmRmConfig;
 use vita_metrics::BootstrapConfig;
 use vita_store::{FlushPolicy, SourceSpec};
 use vita_synth::SynthConfig;
-use vita_ttt::TrainConfig;
 
 use crate::encode::{encode_dataset, EncodePlan};
 use crate::error::{io, Error, Result};
@@ -153,11 +153,33 @@ impl Steps<'_, '_> {
         args: &[String],
         cwd: &Path,
     ) -> Result<()> {
-        self.run(what, shown, args, |_| {
-            let mut cmd = Command::new(program);
-            // Their stdout goes to stderr: stdout is the demo's result.
-            cmd.args(args).current_dir(cwd).stdout(std::io::stderr());
-            let status = cmd.status().map_err(io(program))?;
+        self.run(what, shown, args, |on_event| {
+            // Its output reaches the caller line by line: stderr as it comes, stdout (read
+            // beside it so that neither pipe fills) after.
+            let mut child = Command::new(program)
+                .args(args)
+                .current_dir(cwd)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .map_err(io(program))?;
+            let stdout = child.stdout.take().map(|out| {
+                std::thread::spawn(move || {
+                    BufReader::new(out)
+                        .lines()
+                        .map_while(|l| l.ok())
+                        .collect::<Vec<_>>()
+                })
+            });
+            if let Some(err) = child.stderr.take() {
+                for line in BufReader::new(err).lines().map_while(|l| l.ok()) {
+                    log(on_event, &line);
+                }
+            }
+            for line in stdout.and_then(|t| t.join().ok()).unwrap_or_default() {
+                log(on_event, &line);
+            }
+            let status = child.wait().map_err(io(program))?;
             match status.success() {
                 true => Ok(()),
                 false => Err(Error::invalid(
@@ -181,7 +203,7 @@ fn project_root() -> Result<PathBuf> {
     let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     match marker(&built) {
         true => Ok(built),
-        false => Err(Error::setting("encoder", "", "cannot find the vita checkout (scripts/export_openclip.py) to export the tiny encoder; run from the checkout or give an encoder folder")),
+        false => Err(Error::invalid("vita checkout", "cannot find scripts/export_openclip.py to export the tiny encoder; run from the checkout or give an encoder folder (--encoder DIR)")),
     }
 }
 
@@ -291,6 +313,7 @@ fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
 /// Runs the demo of `plan`, reporting each step (`Event::Step`), its progress and notes
 /// through `on_event`.
 pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<DemoReport> {
+    plan.sweep.validate()?;
     for (setting, v) in [
         ("train", plan.train),
         ("eval", plan.eval),
@@ -412,17 +435,8 @@ fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Re
             "init_seed": plan.seed,
         }),
     )?;
-    // What `--config train_config.json` reads.
-    let config = TrainingConfig {
-        train: TrainConfig {
-            lr: plan.lr,
-            epochs: plan.epochs,
-            seed: plan.seed,
-            ..TrainConfig::default()
-        },
-        init_seed: Some(plan.seed),
-        ..TrainingConfig::default()
-    };
+    // Read back as `vita train --config train_config.json` reads it.
+    let config: TrainingConfig = crate::read_json(&config_path)?;
     let checkpoints = plan.out.join("checkpoints");
     for (method, what) in [
         (MethodKind::Vita, "meta-train VITA on synth_train"),
@@ -507,14 +521,7 @@ fn evaluation(
     steps.run("evaluate every method", "vita", &args, |on_event| {
         let report = evaluate(&eval, on_event)?;
         let files = write_report(&report, &eval_dir)?;
-        let (tables, plots) = (files.tables.len(), files.plots.len());
-        log(
-            on_event,
-            &format!(
-                "{}: {tables} files of tables, {plots} plots (the markdown with CIs in tables.md)",
-                eval_dir.display()
-            ),
-        );
+        log(on_event, &files.summary(&eval_dir));
         Ok(report)
     })
 }
@@ -601,7 +608,9 @@ fn write_markdown(plan: &DemoPlan, report: &DemoReport) -> Result<()> {
     {
         md.push_str(&format!("- [`{p}`](eval/{p})\n"));
     }
-    md.push_str("\n![VOC per dataset](eval/plots/voc.png)\n");
+    if md.contains("(eval/plots/voc.png)") {
+        md.push_str("\n![VOC per dataset](eval/plots/voc.png)\n");
+    }
     Ok(write_atomic(&plan.out.join("report.md"), md.as_bytes())?)
 }
 

@@ -34,7 +34,9 @@ pub struct EncodePlan {
     pub device: Device,
     /// When shards are written.
     pub flush: FlushPolicy,
-    /// CPU threads of libtorch and of image decoding for this process (default: libtorch's).
+    /// CPU threads of libtorch and of image decoding (default: libtorch's and rayon's). Both
+    /// are process-wide: libtorch's setting stays after the call, and rayon's global pool
+    /// can be sized only before anything has used it (otherwise decoding keeps its size).
     pub threads: Option<usize>,
     /// Fail at the end if any trajectory was skipped.
     pub strict: bool,
@@ -68,6 +70,7 @@ struct Opened {
 
 /// Sets the threads, loads the encoder, lists the input and opens (or resumes) the store.
 fn open(plan: &EncodePlan) -> Result<Opened> {
+    crate::cuda::require(plan.device)?;
     if let Some(n) = plan.threads {
         tch::set_num_threads(n as i32);
         // Fails only if a pool exists already, which nothing here has made.

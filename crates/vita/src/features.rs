@@ -65,6 +65,7 @@ impl FeatureSource {
 
     /// Loads (or encodes) the features on `device`.
     pub fn load(&self, device: Device) -> Result<LoadedFeatures> {
+        crate::cuda::require(device)?;
         let encoder_hash = self.encoder_hash()?;
         let (features, input) = match self {
             FeatureSource::File(path) => (read_features(path)?, path.display().to_string()),
@@ -115,8 +116,9 @@ impl FeatureSource {
 /// kind; returned as f32).
 pub fn read_features(path: &Path) -> Result<TrajectoryFeatures> {
     let bad = |reason: String| Error::invalid(path.display(), reason);
-    let tensors =
-        Tensor::read_safetensors(path).map_err(|e| bad(format!("not a safetensors file ({e})")))?;
+    let tensors = Tensor::read_safetensors(path).map_err(|e| {
+        Error::from(e).context(format!("{}: not a safetensors file", path.display()))
+    })?;
     let get = |name: &str| {
         tensors
             .iter()
@@ -194,6 +196,8 @@ fn features(
 pub struct ScoredTrajectory {
     /// The method's name.
     pub method: &'static str,
+    /// The checkpoint folder (`None` for a training-free method).
+    pub checkpoint: Option<String>,
     /// What the features came from.
     pub input: String,
     /// The mode the values were computed in.
@@ -208,24 +212,17 @@ pub struct ScoredTrajectory {
     pub voc: f64,
 }
 
-/// Loads the features of `source`, checks that they come from the method's encoder (and,
-/// for VLM-RM, that `encoder` is theirs), scores them and takes their VOC. Non-finite
+/// Loads the features of `source`, checks that they come from the method's encoder (see
+/// [`Method::check_encoder`]), scores them and takes their VOC. Non-finite
 /// embeddings and values that diverge are errors that say what to do.
 pub fn score_trajectory(
     method: &Method,
     source: &FeatureSource,
     options: &ScoreOptions,
-    encoder: Option<&Path>,
     device: Device,
 ) -> Result<ScoredTrajectory> {
     if let Some(hash) = source.encoder_hash()? {
         method.check_encoder(&hash)?;
-        if let (crate::MethodKind::VlmRm, Some(enc)) = (method.kind(), encoder) {
-            let h = vita_artifacts::encoder_dir_hash(enc)?;
-            if h != hash {
-                return Err(Error::setting("encoder", enc.display(), format!("not the encoder the features were made with (encoder_hash {h}, theirs {hash})")));
-            }
-        }
     }
     let LoadedFeatures {
         features, input, ..
@@ -262,6 +259,7 @@ pub fn score_trajectory(
     };
     Ok(ScoredTrajectory {
         method: method.kind().name(),
+        checkpoint: method.checkpoint().map(|p| p.display().to_string()),
         input,
         mode,
         inner,

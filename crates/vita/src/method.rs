@@ -1,6 +1,6 @@
 //! Every method behind one scoring path: VITA checkpoints, the learned baselines' checkpoints
 //! (CLIP-FT, CLIP-GRU) and the training-free baselines (VLM-CL, VLM-RM). `vita score`,
-//! `vita eval` and library users all go through [`Method::score_with`].
+//! `vita eval` and library users all end in [`Method::score_embeddings`].
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -123,6 +123,8 @@ pub struct ScoreOptions {
 #[derive(Debug)]
 pub struct Method {
     model: Model,
+    /// The checkpoint folder it was loaded from.
+    checkpoint: Option<PathBuf>,
 }
 
 #[derive(Debug)]
@@ -140,6 +142,8 @@ enum Model {
         config: VlmRmConfig,
         /// The embedding of `config.baseline_prompt`.
         baseline: Vec<f32>,
+        /// The `encoder.json` hash of the encoder that embedded it.
+        encoder_hash: String,
     },
 }
 
@@ -160,6 +164,7 @@ impl Method {
 
     /// Loads the checkpoint in `dir`, whichever method wrote it.
     pub fn from_checkpoint(dir: &Path, device: Device) -> Result<Method> {
+        crate::cuda::require(device)?;
         let method = vita_ttt::read_method(dir)?;
         let model = match method.parse::<MethodKind>() {
             Ok(MethodKind::Vita) => {
@@ -183,7 +188,10 @@ impl Method {
                 ))
             }
         };
-        Ok(Method { model })
+        Ok(Method {
+            model,
+            checkpoint: Some(dir.to_path_buf()),
+        })
     }
 
     /// The training-free method `kind`; VLM-RM embeds its baseline prompt with
@@ -199,10 +207,12 @@ impl Method {
                 if !(alpha.is_finite() && (0.0..=1.0).contains(&alpha)) {
                     return Err(Error::setting("vlm_rm_alpha", alpha, "must be in [0, 1]"));
                 }
+                crate::cuda::require(options.device)?;
                 let encoder = vita_encoder::Encoder::load(dir, options.device)?;
                 Model::VlmRm {
                     baseline: encoder.encode_text(&options.vlm_rm.baseline_prompt)?,
                     config: options.vlm_rm.clone(),
+                    encoder_hash: vita_artifacts::encoder_dir_hash(dir)?,
                 }
             }
             other => {
@@ -213,7 +223,15 @@ impl Method {
                 ))
             }
         };
-        Ok(Method { model })
+        Ok(Method {
+            model,
+            checkpoint: None,
+        })
+    }
+
+    /// The checkpoint folder the method was loaded from (`None` for the training-free ones).
+    pub fn checkpoint(&self) -> Option<&Path> {
+        self.checkpoint.as_deref()
     }
 
     /// Which method this is.
@@ -270,20 +288,36 @@ impl Method {
         value.unwrap_or(serde_json::Value::Null)
     }
 
-    /// A checkpoint trained on features of another encoder than `encoder_hash` (an
-    /// `encoder.json`'s sha256, as stores record it) is an error: its numbers would mean
-    /// nothing.
+    /// Features of another encoder than the method's (`encoder_hash`: an `encoder.json`'s
+    /// sha256, as stores record it) are an error: a checkpoint trained on other features, or
+    /// VLM-RM's baseline prompt embedded by another encoder, would give meaningless numbers.
+    /// VLM-CL fits any features.
     pub fn check_encoder(&self, encoder_hash: &str) -> Result<()> {
-        for data in self.trained_on().unwrap_or_default() {
-            if data.encoder_hash != encoder_hash {
-                return Err(Error::EncoderMismatch {
-                    store: data.store.clone(),
-                    trained: data.encoder_hash.clone(),
-                    given: encoder_hash.to_string(),
-                });
-            }
+        let mismatch = |store: &str, trained: &str| Error::EncoderMismatch {
+            store: store.to_string(),
+            trained: trained.to_string(),
+            given: encoder_hash.to_string(),
+        };
+        let error = match &self.model {
+            Model::VlmRm {
+                encoder_hash: h, ..
+            } if h != encoder_hash => Some(Error::setting(
+                "encoder",
+                "",
+                format!("not the encoder the features were made with (encoder_hash {h}, theirs {encoder_hash}); vlm-rm embeds its baseline prompt with the features' encoder"),
+            )),
+            _ => self
+                .trained_on()
+                .unwrap_or_default()
+                .iter()
+                .find(|d| d.encoder_hash != encoder_hash)
+                .map(|d| mismatch(&d.store, &d.encoder_hash)),
+        };
+        match (error, &self.checkpoint) {
+            (None, _) => Ok(()),
+            (Some(e), Some(dir)) => Err(e.context(dir.display().to_string())),
+            (Some(e), None) => Err(e),
         }
-        Ok(())
     }
 
     /// The mode and test-time settings `options` resolve to: the checkpoint's unless
@@ -334,6 +368,17 @@ impl Method {
         features: &TrajectoryFeatures,
         options: &ScoreOptions,
     ) -> Result<Vec<f64>> {
+        let (frames, dim) = (features.frames, features.dim);
+        if features.text_embeds.len() != dim || features.image_embeds.len() != frames * dim {
+            return Err(Error::invalid(
+                "features",
+                format!(
+                    "{} image values and {} text values do not make {frames} frames of width {dim}",
+                    features.image_embeds.len(),
+                    features.text_embeds.len()
+                ),
+            ));
+        }
         let (mode, inner) = self.resolve(options)?;
         self.score_embeddings(
             &features.image_embeds,
@@ -375,9 +420,9 @@ impl Method {
             Model::Vita { head, .. } => head.score_features(image, text, mode, inner)?,
             Model::Learned { model, .. } => model.score_features(image, text)?,
             Model::VlmCl => vita_baselines::vlm_cl(image, text),
-            Model::VlmRm { config, baseline } => {
-                vita_baselines::vlm_rm(image, text, baseline, config.alpha)
-            }
+            Model::VlmRm {
+                config, baseline, ..
+            } => vita_baselines::vlm_rm(image, text, baseline, config.alpha),
         })
     }
 

@@ -212,6 +212,7 @@ fn load_data(plan: &TrainPlan) -> Result<Data> {
 /// `train_log.jsonl`), and reports progress, validation VOC and a summary through
 /// `on_event`.
 pub fn run_training(plan: &TrainPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<TrainSummary> {
+    crate::cuda::require(plan.device)?;
     let mut run = plan.config.clone();
     let data = load_data(plan)?;
     run.head.embed_dim = data.dim;
@@ -221,7 +222,10 @@ pub fn run_training(plan: &TrainPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Re
             vita_ttt::Error::InvalidConfig { field, .. } => *field,
             _ => "?",
         };
-        Error::invalid("config", format!("{e} (config field train.{field})"))
+        Error::invalid(
+            "training settings",
+            format!("{e} (field train.{field} of --config, or the flag that sets it)"),
+        )
     })?;
     run.inner.validate()?;
     let out = &plan.out;
@@ -501,11 +505,9 @@ fn step_line(r: &StepReport) -> serde_json::Value {
 /// names the fields of config.json that differ.
 fn mismatch<T: Serialize>(out: &Path, found: &T, want: &T) -> Result<()> {
     let json = |v: &T| {
-        serde_json::to_value(v).map_err(|e| {
-            Error::invalid(
-                out.display(),
-                format!("config.json does not serialize: {e}"),
-            )
+        serde_json::to_value(v).map_err(|source| Error::Json {
+            path: out.join("config.json"),
+            source,
         })
     };
     let (mut f, w) = (json(found)?, json(want)?);

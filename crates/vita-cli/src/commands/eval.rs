@@ -107,12 +107,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut printer = Printer::default();
     let report = vita::evaluate(&plan, &mut |e| printer.show(e))?;
     let files = vita::write_report(&report, &args.out)?;
-    eprintln!(
-        "{}: {} files of tables, {} plots (the markdown with CIs in tables.md)",
-        args.out.display(),
-        files.tables.len(),
-        files.plots.len()
-    );
+    eprintln!("{}", files.summary(&args.out));
     let (header, rows) = report.voc_summary();
     let header: Vec<&str> = header.iter().map(String::as_str).collect();
     print_stdout(&table(&header, &rows))

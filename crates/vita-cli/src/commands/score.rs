@@ -91,7 +91,6 @@ pub enum ScoreFormat {
 #[derive(Debug, Serialize)]
 struct Report {
     vita_version: &'static str,
-    checkpoint: Option<String>,
     #[serde(flatten)]
     scored: ScoredTrajectory,
 }
@@ -141,13 +140,7 @@ pub fn run(args: Args) -> Result<()> {
         inner_lr: args.inner_lr,
         inner_steps: args.inner_steps,
     };
-    let scored = vita::score_trajectory(
-        &method,
-        &source(&args)?,
-        &settings,
-        args.encoder.as_deref(),
-        args.device,
-    )?;
+    let scored = vita::score_trajectory(&method, &source(&args)?, &settings, args.device)?;
     if let Some(png) = &args.plot {
         let how = match scored.inner {
             Some(_) => format!("{} mode", scored.mode),
@@ -160,10 +153,8 @@ pub fn run(args: Args) -> Result<()> {
         };
         vita::plot::value_curves(png, &title, &[curve])?;
     }
-    let checkpoint = args.checkpoint.as_ref().map(|p| p.display().to_string());
     let report = Report {
         vita_version: env!("CARGO_PKG_VERSION"),
-        checkpoint,
         scored,
     };
     let values = &report.scored.values;

@@ -194,7 +194,13 @@ pub(super) fn load_methods(plan: &EvalPlan, hash: &str) -> Result<Vec<Column>> {
             Error::Setting {
                 setting: "method", ..
             } => e,
-            e => e.in_setting("method", &spec.spec),
+            e => {
+                let shown = match &spec.label {
+                    Some(label) => format!("{label}={}", spec.spec),
+                    None => spec.spec.clone(),
+                };
+                e.in_setting("method", shown)
+            }
         })?;
         let base = spec
             .label

@@ -1,7 +1,7 @@
 //! The paper's evaluation protocol (sec. 4.3–4.5, appendix F–G) on feature stores: the VOC
 //! table (datasets × methods, bootstrap CI over trajectories), BinVOC of scripted against
 //! expert data, the TTT-variant ablation and the inner lr × steps sweep. [`evaluate`] scores
-//! everything through [`Method::score_embeddings`], the path of `vita score`, and returns
+//! everything through [`Method::score_embeddings`], where `vita score` ends too, and returns
 //! the tables as data ([`EvalReport`]); [`write_report`] writes them as markdown, CSV and
 //! JSON (and, with the `plot` feature, PNG plots).
 
@@ -122,37 +122,22 @@ fn cell(scored: &Scored, boot: &BootstrapConfig, what: &str) -> Result<Cell> {
 /// Checks the settings that do not need the stores: the bootstrap and the sweep's grid
 /// (every point, before any scoring).
 fn check_plan(plan: &EvalPlan) -> Result<()> {
-    plan.bootstrap.validate().map_err(|e| {
-        Error::setting(
-            "bootstrap_reps",
-            plan.bootstrap.reps,
-            format!("(or --confidence {}): {e}", plan.bootstrap.confidence),
-        )
-    })?;
-    let Some(sweep) = &plan.sweep else {
-        return Ok(());
-    };
-    if sweep.inner_lrs.is_empty() || sweep.inner_steps.is_empty() {
-        return Err(Error::setting(
-            "sweep",
-            "",
-            "needs at least one --sweep-lr and one --sweep-steps",
-        ));
-    }
-    for &lr in &sweep.inner_lrs {
-        for &steps in &sweep.inner_steps {
-            InnerConfig {
-                lr,
-                steps,
-                ..InnerConfig::default()
+    crate::cuda::require(plan.device)?;
+    let boot = &plan.bootstrap;
+    boot.validate().map_err(|e| {
+        let (setting, value) = match &e {
+            vita_metrics::Error::InvalidConfig {
+                field: "confidence",
+                ..
+            } => ("confidence", boot.confidence.to_string()),
+            vita_metrics::Error::InvalidConfig { field: "seed", .. } => {
+                ("seed", boot.seed.to_string())
             }
-            .validate()
-            .map_err(|e| {
-                Error::setting("sweep_lr", lr, format!("with --sweep-steps {steps}: {e}"))
-            })?;
-        }
-    }
-    Ok(())
+            _ => ("bootstrap_reps", boot.reps.to_string()),
+        };
+        Error::setting(setting, value, e.to_string())
+    })?;
+    plan.sweep.as_ref().map_or(Ok(()), Sweep::validate)
 }
 
 /// The expert dataset of the plan for BinVOC, checked against the stores' expert datasets.

@@ -6,6 +6,9 @@ use std::path::{Path, PathBuf};
 use tch::Device;
 use vita_baselines::VlmRmConfig;
 use vita_metrics::BootstrapConfig;
+use vita_ttt::InnerConfig;
+
+use crate::error::{Error, Result};
 
 /// A store to evaluate on; with a `name`, all its trajectories form that dataset.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,7 +44,7 @@ fn split_label(text: &str) -> (Option<&str>, &str) {
 }
 
 impl StoreSpec {
-    /// Parses `[NAME=]DIR`.
+    /// Parses `[NAME=]DIR`; text that names an existing path is a folder whatever its `=`.
     pub fn parse(text: &str) -> StoreSpec {
         let (name, dir) = split_label(text);
         StoreSpec {
@@ -52,7 +55,8 @@ impl StoreSpec {
 }
 
 impl MethodSpec {
-    /// Parses `[LABEL=]DIR|NAME`.
+    /// Parses `[LABEL=]DIR|NAME`; text that names an existing path is a folder whatever its
+    /// `=`.
     pub fn parse(text: &str) -> MethodSpec {
         let (label, spec) = split_label(text);
         MethodSpec {
@@ -69,6 +73,34 @@ pub struct Sweep {
     pub inner_lrs: Vec<f64>,
     /// Inner steps.
     pub inner_steps: Vec<usize>,
+}
+
+impl Sweep {
+    /// Checks every point of the grid (a VITA checkpoint's inner settings must be valid at
+    /// each), before any scoring.
+    pub fn validate(&self) -> Result<()> {
+        if self.inner_lrs.is_empty() || self.inner_steps.is_empty() {
+            return Err(Error::setting(
+                "sweep",
+                "",
+                "needs at least one --sweep-lr and one --sweep-steps",
+            ));
+        }
+        for &lr in &self.inner_lrs {
+            for &steps in &self.inner_steps {
+                InnerConfig {
+                    lr,
+                    steps,
+                    ..InnerConfig::default()
+                }
+                .validate()
+                .map_err(|e| {
+                    Error::setting("sweep_lr", lr, format!("with --sweep-steps {steps}: {e}"))
+                })?;
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for Sweep {

@@ -12,6 +12,10 @@ use crate::error::{Error, Result};
 
 static FONT: Once = Once::new();
 
+/// The family the bundled font is registered under (a name of its own, so that a program
+/// drawing its own plots keeps its "sans-serif").
+const FONT_FAMILY: &str = "vita-dejavu-sans";
+
 /// Pixel size of legend labels. At 14 px DejaVu Sans rendered "clip-ft" so that it read as
 /// "dlip-ft"; at 18 px the c and l stand apart.
 const LEGEND_FONT: u32 = 18;
@@ -20,7 +24,7 @@ fn register_font() {
     FONT.call_once(|| {
         let bytes: &'static [u8] = include_bytes!("../../assets/DejaVuSans.ttf");
         // Fails only for a font file that does not parse, which the bundled one does.
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, bytes);
+        let _ = plotters::style::register_font(FONT_FAMILY, FontStyle::Normal, bytes);
     });
 }
 
@@ -31,7 +35,7 @@ fn stamp(root: &Area, width: u32, height: u32) -> DrawResult {
     root.draw(&Text::new(
         text,
         (x, y),
-        ("sans-serif", 11).into_font().color(&BLACK.mix(0.6)),
+        (FONT_FAMILY, 11).into_font().color(&BLACK.mix(0.6)),
     ))?;
     Ok(())
 }
@@ -109,7 +113,7 @@ fn side_legend(root: &Area, width: u32, labels: &[&str], swatch: Swatch) -> Draw
                 color.filled(),
             ))?,
         }
-        let font = ("sans-serif", LEGEND_FONT).into_font().color(&BLACK);
+        let font = (FONT_FAMILY, LEGEND_FONT).into_font().color(&BLACK);
         root.draw(&Text::new(label.to_string(), (x + 30, y - 9), font))?;
     }
     Ok(())
@@ -133,7 +137,7 @@ pub fn value_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
     let width = 1000;
     write_png(path, (width, 500), |root| {
         let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 22))
+            .caption(title, (FONT_FAMILY, 22))
             .margin(15)
             .margin_right(LEGEND_WIDTH)
             .x_label_area_size(40)
@@ -143,7 +147,7 @@ pub fn value_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
             .configure_mesh()
             .x_desc("frame")
             .y_desc("value")
-            .label_style(("sans-serif", 14))
+            .label_style((FONT_FAMILY, 14))
             .draw()?;
         for (i, c) in curves.iter().enumerate() {
             let color = Palette99::pick(i).to_rgba();
@@ -178,7 +182,7 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
     let width = (220 * groups.len().max(1) as u32 + LEGEND_WIDTH).clamp(1000, 2600);
     write_png(path, (width, 560), |root| {
         let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 22))
+            .caption(title, (FONT_FAMILY, 22))
             .margin(15)
             .margin_right(LEGEND_WIDTH)
             .x_label_area_size(30)
@@ -189,7 +193,7 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
             .disable_x_mesh()
             .x_labels(0)
             .y_desc("VOC")
-            .label_style(("sans-serif", 14))
+            .label_style((FONT_FAMILY, 14))
             .draw()?;
         chart.draw_series(std::iter::once(PathElement::new(
             vec![(0.0, 0.0), (n, 0.0)],
@@ -213,7 +217,7 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
             root.draw(&Text::new(
                 name.clone(),
                 (x, y + 8),
-                ("sans-serif", 14).into_font(),
+                (FONT_FAMILY, 14).into_font(),
             ))?;
         }
         let labels: Vec<&str> = series.iter().map(|s| s.label.as_str()).collect();
@@ -225,6 +229,8 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
 /// every dataset (every method on one axes, each one's VOC in its legend) and the VOC per
 /// dataset × method as grouped bars with the intervals. Returns the files, relative to `out`.
 pub fn write_plots(report: &EvalReport, out: &Path) -> Result<Vec<String>> {
+    let dir = out.join("plots");
+    std::fs::create_dir_all(&dir).map_err(|source| Error::Io { path: dir, source })?;
     let mut plots = Vec::new();
     for (di, ds) in report.datasets.iter().enumerate() {
         for (k, (id, task)) in ds.plotted.iter().enumerate() {

@@ -22,6 +22,19 @@ pub struct ReportFiles {
     pub markdown: String,
 }
 
+impl ReportFiles {
+    /// One line saying what was written into `out` (the count of table files includes
+    /// `tables.md`).
+    pub fn summary(&self, out: &Path) -> String {
+        format!(
+            "{}: {} files of tables, {} plots (the markdown with CIs in tables.md)",
+            out.display(),
+            self.tables.len() + 1,
+            self.plots.len()
+        )
+    }
+}
+
 /// One table in its three forms.
 struct Table {
     stem: &'static str,
@@ -69,7 +82,8 @@ fn header(cells: &[&str]) -> Vec<String> {
 
 /// Writes every table, plot and `eval.json` of `report` into `out` (created if needed).
 pub fn write_report(report: &EvalReport, out: &Path) -> Result<ReportFiles> {
-    std::fs::create_dir_all(out.join("plots")).map_err(io(out))?;
+    report.check_shapes()?;
+    std::fs::create_dir_all(out).map_err(io(out))?;
     let version = env!("CARGO_PKG_VERSION");
     let boot = &report.bootstrap;
     let header_json = json!({
@@ -129,8 +143,10 @@ fn plots(_: &EvalReport, _: &Path) -> Result<Vec<String>> {
 }
 
 fn pretty(doc: &Value) -> Result<Vec<u8>> {
-    let mut bytes = serde_json::to_vec_pretty(doc)
-        .map_err(|e| Error::invalid("eval.json", format!("does not serialize: {e}")))?;
+    let mut bytes = serde_json::to_vec_pretty(doc).map_err(|source| Error::Json {
+        path: "eval.json".into(),
+        source,
+    })?;
     bytes.push(b'\n');
     Ok(bytes)
 }

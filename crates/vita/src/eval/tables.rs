@@ -154,12 +154,51 @@ impl EvalReport {
     /// The index of the BinVOC reference, when there is one and a scripted dataset.
     pub fn reference(&self) -> Option<usize> {
         let name = self.expert_dataset.as_ref()?;
-        self.datasets.iter().any(|d| !d.expert).then(|| {
-            self.datasets
-                .iter()
-                .position(|d| &d.name == name)
-                .unwrap_or(0)
-        })
+        let scripted = self.datasets.iter().any(|d| !d.expert);
+        scripted.then(|| self.datasets.iter().position(|d| &d.name == name))?
+    }
+
+    /// Checks that the tables' shapes fit the methods, datasets and rows (a report built by
+    /// hand may not): what the writers index.
+    pub fn check_shapes(&self) -> Result<()> {
+        let (methods, datasets, rows) = (self.methods.len(), self.datasets.len(), self.rows.len());
+        let bad = |what: &str| {
+            Err(crate::Error::invalid(
+                "evaluation report",
+                format!(
+                    "{what} do not fit its {methods} methods, {datasets} datasets and {rows} rows"
+                ),
+            ))
+        };
+        if self.rows.iter().any(|&r| r >= datasets) {
+            return bad("the rows");
+        }
+        if self.voc.len() != methods || self.voc.iter().any(|m| m.len() != datasets) {
+            return bad("the VOC cells");
+        }
+        let plotted = |m: &Vec<Vec<Vec<f64>>>| {
+            m.len() == datasets
+                && m.iter()
+                    .zip(&self.datasets)
+                    .all(|(k, d)| k.len() == d.plotted.len())
+        };
+        if self.curves.len() != methods || !self.curves.iter().all(plotted) {
+            return bad("the curves");
+        }
+        if self.ablations.iter().any(|a| {
+            a.cells.len() != ABLATION_MODES.len() || a.cells.iter().any(|c| c.len() != rows)
+        }) {
+            return bad("the ablation cells");
+        }
+        if self
+            .sweeps
+            .iter()
+            .flat_map(|(_, p)| p)
+            .any(|p| p.cells.len() != rows)
+        {
+            return bad("the sweep cells");
+        }
+        Ok(())
     }
 
     /// The scripted datasets' indices.
