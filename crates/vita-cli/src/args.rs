@@ -49,6 +49,31 @@ pub fn device(text: &str) -> Result<vita::Device, String> {
     }
 }
 
+/// The grid of the inner lr × steps sweep (the paper's Table 4).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SweepArgs {
+    /// Inner learning rates of the sweep.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "5.0,1.0,0.1,0.05,0.01,0.001"
+    )]
+    pub sweep_lr: Vec<f64>,
+    /// Inner steps of the sweep.
+    #[arg(long, value_delimiter = ',', default_value = "1,5,10")]
+    pub sweep_steps: Vec<usize>,
+}
+
+impl SweepArgs {
+    /// As the library's sweep.
+    pub fn sweep(&self) -> vita::Sweep {
+        vita::Sweep {
+            inner_lrs: self.sweep_lr.clone(),
+            inner_steps: self.sweep_steps.clone(),
+        }
+    }
+}
+
 /// The flags that set VLM-RM (α configurable; the prompt should describe the scene).
 #[derive(Debug, Clone, clap::Args)]
 pub struct VlmRmArgs {

@@ -5,8 +5,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use vita::{DemoPlan, Sweep};
+use vita::DemoPlan;
 
+use crate::args::SweepArgs;
 use crate::output::{print_stdout, table};
 use crate::progress::Printer;
 
@@ -38,16 +39,8 @@ pub struct Args {
     /// Bootstrap resamples of the confidence intervals.
     #[arg(long, default_value_t = 10_000)]
     bootstrap_reps: usize,
-    /// Inner learning rates of the sweep.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "5.0,1.0,0.1,0.05,0.01,0.001"
-    )]
-    sweep_lr: Vec<f64>,
-    /// Inner steps of the sweep.
-    #[arg(long, value_delimiter = ',', default_value = "1,5,10")]
-    sweep_steps: Vec<usize>,
+    #[command(flatten)]
+    sweep: SweepArgs,
 }
 
 /// Runs `vita demo`.
@@ -61,10 +54,7 @@ pub fn run(args: Args) -> Result<()> {
         lr: args.lr,
         seed: args.seed,
         bootstrap_reps: args.bootstrap_reps,
-        sweep: Sweep {
-            inner_lrs: args.sweep_lr,
-            inner_steps: args.sweep_steps,
-        },
+        sweep: args.sweep.sweep(),
     };
     let mut printer = Printer::default();
     let report = vita::run_demo(&plan, &mut |e| printer.show(e))?;

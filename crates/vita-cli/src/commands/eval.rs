@@ -5,9 +5,9 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use vita::{BootstrapConfig, EvalPlan, MethodSpec, StoreSpec, Sweep};
+use vita::{BootstrapConfig, EvalPlan, MethodSpec, StoreSpec};
 
-use crate::args::{self, VlmRmArgs};
+use crate::args::{self, SweepArgs, VlmRmArgs};
 use crate::output::{print_stdout, table};
 use crate::progress::Printer;
 
@@ -42,16 +42,8 @@ pub struct Args {
     /// Also sweep VITA's test-time inner lr × steps (the paper's Table 4).
     #[arg(long)]
     sweep: bool,
-    /// Inner learning rates of --sweep.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "5.0,1.0,0.1,0.05,0.01,0.001"
-    )]
-    sweep_lr: Vec<f64>,
-    /// Inner steps of --sweep.
-    #[arg(long, value_delimiter = ',', default_value = "1,5,10")]
-    sweep_steps: Vec<usize>,
+    #[command(flatten)]
+    grid: SweepArgs,
     #[command(flatten)]
     vlm_rm: VlmRmArgs,
     /// Skip the TTT-variant ablation of VITA checkpoints.
@@ -88,10 +80,7 @@ pub fn run(args: Args) -> Result<()> {
         expert: args.expert,
         encoder: args.encoder,
         vlm_rm: args.vlm_rm.config(),
-        sweep: args.sweep.then_some(Sweep {
-            inner_lrs: args.sweep_lr,
-            inner_steps: args.sweep_steps,
-        }),
+        sweep: args.sweep.then(|| args.grid.sweep()),
         ablation: !args.no_ablation,
         plot_trajectories: args.plot_trajectories,
         bootstrap: BootstrapConfig {
