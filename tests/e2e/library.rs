@@ -37,6 +37,12 @@ const VITA_CRATES: [(&str, u8); 9] = [
 /// dependency versions) and profiles (the same builds, shared in the target folder).
 fn downstream_crate(dir: &Path) {
     let root = common::root();
+    // The dependency goes through a link at a fixed place that names this checkout: cargo
+    // identifies a path dependency by its path, so a fresh clone with the same sources
+    // reuses the downstream build instead of compiling the vita crates again.
+    let checkout = common::target_tmp().join("checkout");
+    let _ = std::fs::remove_file(&checkout);
+    std::os::unix::fs::symlink(&root, &checkout).unwrap();
     let manifest = format!(
         r#"[package]
 name = "downstream"
@@ -58,7 +64,7 @@ opt-level = 2
 debug = false
 {}
 "#,
-        root.join("crates/vita").display(),
+        checkout.join("crates/vita").display(),
         VITA_CRATES
             .iter()
             .map(|(name, level)| format!("\n[profile.dev.package.{name}]\nopt-level = {level}\n"))
