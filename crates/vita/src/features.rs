@@ -66,18 +66,22 @@ impl FeatureSource {
     /// Loads (or encodes) the features on `device`.
     pub fn load(&self, device: Device) -> Result<LoadedFeatures> {
         crate::cuda::require(device)?;
-        let encoder_hash = self.encoder_hash()?;
-        let (features, input) = match self {
-            FeatureSource::File(path) => (read_features(path)?, path.display().to_string()),
+        let (features, input, encoder_hash) = match self {
+            FeatureSource::File(path) => (read_features(path)?, path.display().to_string(), None),
             FeatureSource::Store { dir, id } => {
                 let store = Store::open(dir)?;
+                let hash = store.meta().encoder_hash.clone();
                 let entry = store.entry(id).ok_or_else(|| {
                     Error::invalid(
                         dir.display(),
                         format!("no trajectory '{id}' in manifest.jsonl"),
                     )
                 })?;
-                (store.features(entry)?, format!("{}#{id}", dir.display()))
+                (
+                    store.features(entry)?,
+                    format!("{}#{id}", dir.display()),
+                    Some(hash),
+                )
             }
             FeatureSource::Encode {
                 input,
@@ -87,6 +91,7 @@ impl FeatureSource {
                 stride,
                 max_frames,
             } => {
+                let hash = vita_artifacts::encoder_dir_hash(encoder)?;
                 let encoder = Encoder::load(encoder, device)?;
                 let features = if *video {
                     encode_video(&encoder, input, task, *stride, *max_frames)?
@@ -101,7 +106,7 @@ impl FeatureSource {
                         task,
                     )?
                 };
-                (features, input.display().to_string())
+                (features, input.display().to_string(), Some(hash))
             }
         };
         Ok(LoadedFeatures {
