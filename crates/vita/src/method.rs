@@ -320,18 +320,24 @@ impl Method {
         }
     }
 
+    /// A mode other than `vita` is an error for methods without test-time adaptation.
+    fn check_mode(&self, mode: Mode) -> Result<()> {
+        match (&self.model, mode) {
+            (Model::Vita { .. }, _) | (_, Mode::Vita) => Ok(()),
+            _ => Err(Error::setting(
+                "mode",
+                mode,
+                format!("applies only to VITA checkpoints, not {}", self.kind()),
+            )),
+        }
+    }
+
     /// The mode and test-time settings `options` resolve to: the checkpoint's unless
     /// overridden. Overrides are errors for methods without test-time adaptation.
     pub fn resolve(&self, options: &ScoreOptions) -> Result<(Mode, Option<InnerConfig>)> {
         let mode = options.mode.unwrap_or(Mode::Vita);
+        self.check_mode(mode)?;
         let Some(mut inner) = self.default_inner() else {
-            if mode != Mode::Vita {
-                return Err(Error::setting(
-                    "mode",
-                    mode,
-                    format!("applies only to VITA checkpoints, not {}", self.kind()),
-                ));
-            }
             if options.inner_lr.is_some() || options.inner_steps.is_some() {
                 let (setting, value) = match (options.inner_lr, options.inner_steps) {
                     (Some(lr), _) => ("inner_lr", lr.to_string()),
@@ -409,13 +415,7 @@ impl Method {
         if image.is_empty() || d == 0 || image.len() % d != 0 {
             return Err(Error::invalid("features", "the trajectory has no frames"));
         }
-        if !matches!(self.model, Model::Vita { .. }) && mode != Mode::Vita {
-            return Err(Error::setting(
-                "mode",
-                mode,
-                format!("applies only to VITA checkpoints, not {}", self.kind()),
-            ));
-        }
+        self.check_mode(mode)?;
         Ok(match &self.model {
             Model::Vita { head, .. } => head.score_features(image, text, mode, inner)?,
             Model::Learned { model, .. } => model.score_features(image, text)?,
