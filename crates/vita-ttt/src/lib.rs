@@ -48,4 +48,7 @@ pub use meta::MetaLoss;
 pub use model::{FastWeights, LinearInit, ValueHead};
 pub use optim::AdamW;
 pub use sequence::{batch_values, Sequence};
-pub use train::{scheduled_lr, train, Objective, StepReport, TrainConfig, WindowBatch};
+pub use train::{
+    scheduled_lr, train, train_with, warmup_steps, Batching, Objective, StepReport, TrainConfig,
+    WindowBatch,
+};

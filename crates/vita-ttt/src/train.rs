@@ -76,6 +76,10 @@ pub struct TrainConfig {
     pub sampler: SamplerConfig,
     /// Seed of the shuffles and the random sampler (the head's init has its own).
     pub seed: u64,
+    /// Frames per optimizer step when a model trains on shuffled frames ([`Batching::Frames`],
+    /// CLIP-FT): 2048, the frames of one default VITA batch (32 trajectories × k = 8 windows
+    /// × w_tr = 8).
+    pub frame_batch: usize,
 }
 
 impl Default for TrainConfig {
@@ -91,6 +95,7 @@ impl Default for TrainConfig {
             inner_steps: 1,
             sampler: SamplerConfig::default(),
             seed: 0,
+            frame_batch: 2048,
         }
     }
 }
@@ -118,6 +123,9 @@ impl TrainConfig {
         }
         if self.inner_steps == 0 {
             return bad("inner_steps", "must be at least 1");
+        }
+        if self.frame_batch == 0 {
+            return bad("frame_batch", "must be at least 1");
         }
         self.sampler
             .validate()
@@ -149,26 +157,93 @@ pub struct StepReport {
     pub windows: usize,
 }
 
-/// Learning rate at `step` (1-based) of `total`: linear warm-up over the first
-/// `warmup_frac`, then cosine decay to 0.
-pub fn scheduled_lr(base: f64, step: usize, total: usize, warmup_frac: f64) -> f64 {
-    let warmup = (warmup_frac * total as f64).round() as usize;
-    if step <= warmup && warmup > 0 {
-        return base * step as f64 / warmup as f64;
-    }
-    let progress = (step - warmup) as f64 / (total - warmup).max(1) as f64;
-    base * 0.5 * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos())
+/// Warm-up steps of a run of `total` optimizer steps: `ceil(total · warmup_frac)` of the same
+/// f64 product, as the Hugging Face `Trainer` derives them from a warm-up ratio (33 × 0.1 gives
+/// 4, 30 × 0.1 gives 3). A run of one step with warm-up runs it at lr 0, as there.
+pub fn warmup_steps(total: usize, warmup_frac: f64) -> usize {
+    (total as f64 * warmup_frac).ceil() as usize
 }
 
-/// Trains `head` (the VITA head, meta-training; or any [`Objective`]) on `train` for the
-/// epochs `start_epoch..config.epochs`, calling `on_step` after every optimizer step and
-/// `on_epoch` after every epoch (which may save a checkpoint with the optimizer's state).
-/// Deterministic for `config.seed` on the CPU.
+/// Learning rate of optimizer step `step` (0-based) of `total`: the 0-based form of
+/// transformers' `get_cosine_schedule_with_warmup` (one cosine half-cycle, `num_cycles` 0.5)
+/// with [`warmup_steps`] of linear warm-up. Step `k` runs at `base · λ(k)`, where
+/// `λ(k) = k / max(1, w)` for `k < w`, else `max(0, ½(1 + cos(π · (k − w) / max(1, total − w))))`;
+/// so the first step of a run with warm-up runs at 0 and the last at a small positive rate, as
+/// a `LambdaLR` stepped after every optimizer step gives.
+pub fn scheduled_lr(base: f64, step: usize, total: usize, warmup_frac: f64) -> f64 {
+    let warmup = warmup_steps(total, warmup_frac);
+    let factor = if step < warmup {
+        step as f64 / warmup.max(1) as f64
+    } else {
+        let progress = (step - warmup) as f64 / total.saturating_sub(warmup).max(1) as f64;
+        (0.5 * (1.0 + (std::f64::consts::PI * 0.5 * 2.0 * progress).cos())).max(0.0)
+    };
+    base * factor
+}
+
+/// How the outer loop cuts the training data into mini-batches (default: windows).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Batching {
+    /// The sampler's windows of `batch_trajectories` trajectories per step (VITA, CLIP-GRU):
+    /// `ceil(N / batch_trajectories)` steps per epoch.
+    #[default]
+    Windows,
+    /// Standard supervised regression on single frames (CLIP-FT): every frame of every
+    /// trajectory, shuffled, [`TrainConfig::frame_batch`] per step, for `step_factor` times
+    /// the steps the windows would take (`step_factor · ceil(N / batch_trajectories)` per
+    /// epoch). A pass over the frames ends wherever it ends; the next pass is a new shuffle.
+    Frames {
+        /// Optimizer steps relative to [`Batching::Windows`] (CLIP-FT: 10).
+        step_factor: usize,
+    },
+}
+
+impl Batching {
+    /// Optimizer steps per epoch on `trajectories` training trajectories.
+    pub fn steps_per_epoch(&self, trajectories: usize, config: &TrainConfig) -> usize {
+        let windows = trajectories.div_ceil(config.batch_trajectories.max(1));
+        match self {
+            Batching::Windows => windows,
+            Batching::Frames { step_factor } => windows * step_factor,
+        }
+    }
+}
+
+/// Trains `head` (the VITA head, meta-training; or any [`Objective`]) on the sampler's
+/// windows of `train` for the epochs `start_epoch..config.epochs`, calling `on_step` after
+/// every optimizer step and `on_epoch` after every epoch (which may save a checkpoint with
+/// the optimizer's state). Deterministic for `config.seed` on the CPU.
 pub fn train<M: Objective>(
     head: &M,
     optimizer: &mut AdamW,
     train: &[Sequence],
     config: &TrainConfig,
+    start_epoch: usize,
+    on_step: impl FnMut(&StepReport),
+    on_epoch: impl FnMut(usize, &M, &AdamW) -> Result<()>,
+) -> Result<()> {
+    train_with(
+        head,
+        optimizer,
+        train,
+        config,
+        Batching::Windows,
+        start_epoch,
+        on_step,
+        on_epoch,
+    )
+}
+
+/// [`train`] with the data cut by `batching`. Every step's batch depends only on the seed
+/// and the step's index, so a run resumed after epoch e equals an uninterrupted one.
+#[allow(clippy::too_many_arguments)]
+pub fn train_with<M: Objective>(
+    head: &M,
+    optimizer: &mut AdamW,
+    train: &[Sequence],
+    config: &TrainConfig,
+    batching: Batching,
     start_epoch: usize,
     mut on_step: impl FnMut(&StepReport),
     mut on_epoch: impl FnMut(usize, &M, &AdamW) -> Result<()>,
@@ -181,19 +256,45 @@ pub fn train<M: Objective>(
             reason: "no training trajectories".into(),
         });
     }
+    if let Batching::Frames { step_factor: 0 } = batching {
+        return Err(Error::InvalidConfig {
+            field: "step_factor",
+            reason: "must be at least 1".into(),
+        });
+    }
     let two_d = 2 * head.embed_dim();
-    let per_epoch = train.len().div_ceil(config.batch_trajectories);
+    let per_epoch = batching.steps_per_epoch(train.len(), config);
     let total_steps = per_epoch * config.epochs;
+    let mut frames = FrameStream::new(train, seed);
+    if matches!(batching, Batching::Frames { .. }) && frames.frames.is_empty() {
+        return Err(Error::InvalidConfig {
+            field: "train",
+            reason: "the training trajectories hold no frames".into(),
+        });
+    }
     for epoch in start_epoch..config.epochs {
         let mut order: Vec<usize> = (0..train.len()).collect();
         order.shuffle(&mut ChaCha8Rng::seed_from_u64(
             seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
         ));
-        for (b, chunk) in order.chunks(config.batch_trajectories).enumerate() {
+        for b in 0..per_epoch {
             let step = epoch * per_epoch + b + 1;
-            let batch = window_batch(train, chunk, config, two_d, seed, epoch, head.device_kind())?;
+            let batch = match batching {
+                Batching::Windows => {
+                    let n = config.batch_trajectories;
+                    let chunk = &order[b * n..((b + 1) * n).min(order.len())];
+                    window_batch(train, chunk, config, two_d, seed, epoch, head.device_kind())?
+                }
+                Batching::Frames { .. } => frames.batch(
+                    train,
+                    step - 1,
+                    config.frame_batch,
+                    two_d,
+                    head.device_kind(),
+                ),
+            };
             let out = head.window_loss(&batch, config)?;
-            let lr = scheduled_lr(config.lr, step, total_steps, config.warmup_frac);
+            let lr = scheduled_lr(config.lr, step - 1, total_steps, config.warmup_frac);
             optimizer.step(head.var_store(), &out.loss, lr)?;
             on_step(&StepReport {
                 epoch,
@@ -209,6 +310,77 @@ pub fn train<M: Objective>(
         on_epoch(epoch, head, optimizer)?;
     }
     Ok(())
+}
+
+/// Every frame of the training trajectories in an endless sequence of shuffled passes: pass
+/// `p` is a permutation seeded by the run's seed and `p`, and step `g` (0-based) takes the
+/// positions `g·B .. (g+1)·B` of the concatenated passes.
+struct FrameStream {
+    /// `(trajectory, frame)` of every frame, in trajectory order.
+    frames: Vec<(usize, usize)>,
+    seed: u64,
+    pass: Option<(usize, Vec<usize>)>,
+}
+
+impl FrameStream {
+    fn new(train: &[Sequence], seed: u64) -> FrameStream {
+        let frames = train
+            .iter()
+            .enumerate()
+            .flat_map(|(i, s)| (0..s.frames).map(move |t| (i, t)))
+            .collect();
+        FrameStream {
+            frames,
+            seed,
+            pass: None,
+        }
+    }
+
+    /// The frame at position `k` of the stream.
+    fn at(&mut self, k: usize) -> (usize, usize) {
+        let n = self.frames.len();
+        let p = k / n;
+        if self.pass.as_ref().map(|(q, _)| *q) != Some(p) {
+            let mut order: Vec<usize> = (0..n).collect();
+            order.shuffle(&mut ChaCha8Rng::seed_from_u64(
+                self.seed ^ 0xF4A3_E5B1_0000_0000 ^ (p as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            ));
+            self.pass = Some((p, order));
+        }
+        let order = &self.pass.as_ref().expect("set above").1;
+        self.frames[order[k % n]]
+    }
+
+    /// Step `g`'s batch: `[B, 1, 2D]` frames with their progress labels.
+    fn batch(
+        &mut self,
+        train: &[Sequence],
+        g: usize,
+        size: usize,
+        two_d: usize,
+        (device, kind): (Device, Kind),
+    ) -> WindowBatch {
+        let (mut z, mut labels) = (Vec::with_capacity(size * two_d), Vec::with_capacity(size));
+        for k in g * size..(g + 1) * size {
+            let (i, t) = self.at(k);
+            let s = &train[i];
+            z.extend_from_slice(&s.joint[t * two_d..(t + 1) * two_d]);
+            labels.push((t + 1) as f32 / s.frames as f32);
+        }
+        let to = |v: &[f32], shape: &[i64]| {
+            Tensor::from_slice(v)
+                .view(shape)
+                .to_device(device)
+                .to_kind(kind)
+        };
+        let n = size as i64;
+        WindowBatch {
+            z: to(&z, &[n, 1, two_d as i64]),
+            mask: to(&vec![1f32; size], &[n, 1]),
+            labels: to(&labels, &[n, 1]),
+            windows: size,
+        }
+    }
 }
 
 /// A mini-batch of training windows.

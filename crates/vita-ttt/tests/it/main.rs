@@ -1,4 +1,5 @@
 //! The integration tests of `vita-ttt`, one binary.
 
 mod head;
+mod optim;
 mod training;
