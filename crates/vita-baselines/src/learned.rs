@@ -1,9 +1,10 @@
-//! The learned baselines (docs/METHOD.md "Baselines"; paper appendix D.3), trained on the same windows,
-//! sampler, optimizer and schedule as VITA through [`vita_ttt::train`]:
+//! The learned baselines (docs/METHOD.md "Baselines"; paper appendix D.3), trained with VITA's
+//! optimizer and schedule through [`vita_ttt::train_with`]:
 //!
 //! - CLIP-FT: frozen `z_t` → Linear(2D, 8·d) → GELU → Linear(8·d, h) → GELU → Linear(h, 1)
-//!   → sigmoid, per frame (no memory, no adaptation), MSE on `y_t`, trained for
-//!   [`LearnedMethod::step_factor`] = 10 times VITA's optimizer steps.
+//!   → sigmoid, per frame (no memory, no adaptation), "standard supervised regression": MSE on
+//!   `y_t` over shuffled batches of every training frame, for [`LearnedMethod::step_factor`]
+//!   = 10 times VITA's optimizer steps ([`LearnedMethod::batching`]).
 //! - CLIP-GRU: Linear(2D, d) → a one-layer GRU (hidden 64) over time → VITA's regression
 //!   head (Linear(64, h) → GELU → Linear(h, 1) → sigmoid), MSE on `y_t` over the windows;
 //!   scored over the whole trajectory from a zero hidden state.
@@ -17,7 +18,8 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 use vita_artifacts::TrainingData;
 use vita_ttt::{
-    batch_values, AdamW, Error, MetaLoss, Objective, Result, Sequence, TrainConfig, WindowBatch,
+    batch_values, AdamW, Batching, Error, MetaLoss, Objective, Result, Sequence, TrainConfig,
+    WindowBatch,
 };
 
 /// Which learned baseline.
@@ -50,6 +52,18 @@ impl LearnedMethod {
         match self {
             LearnedMethod::ClipFt => 10,
             LearnedMethod::ClipGru => 1,
+        }
+    }
+
+    /// How the method trains: CLIP-FT by standard supervised regression on shuffled frames
+    /// ([`Batching::Frames`], [`LearnedMethod::step_factor`] × VITA's steps), CLIP-GRU on
+    /// the sampler's windows, as VITA.
+    pub fn batching(self) -> Batching {
+        match self {
+            LearnedMethod::ClipFt => Batching::Frames {
+                step_factor: self.step_factor(),
+            },
+            LearnedMethod::ClipGru => Batching::Windows,
         }
     }
 }
@@ -369,8 +383,13 @@ pub struct LearnedMeta {
     pub method: LearnedMethod,
     /// The architecture.
     pub model: LearnedConfig,
-    /// The training settings actually run (epochs already multiplied by the step factor).
+    /// The training settings.
     pub train: TrainConfig,
+    /// How the data was batched: CLIP-FT on shuffled frames for 10× VITA's steps, CLIP-GRU
+    /// on the windows (checkpoints before vita 0.2 trained both on windows, CLIP-FT with its
+    /// epochs multiplied by 10).
+    #[serde(default)]
+    pub batching: Batching,
     /// Seed of the initialization.
     pub init_seed: u64,
     /// Epochs completed.

@@ -9,7 +9,7 @@ use vita_baselines::learned::{
 };
 use vita_metrics::voc_spearman;
 use vita_sampling::SamplerConfig;
-use vita_ttt::{train, AdamW, Sequence, TrainConfig};
+use vita_ttt::{train_with, AdamW, Sequence, TrainConfig};
 
 const D: usize = 8;
 
@@ -178,6 +178,7 @@ fn config(seed: u64, epochs: usize) -> TrainConfig {
             windows_per_trajectory: 4,
             ..Default::default()
         },
+        frame_batch: 128,
         ..Default::default()
     }
 }
@@ -201,11 +202,12 @@ fn fit(method: LearnedMethod, seed: u64, epochs: usize) -> (LearnedModel, AdamW,
     let m = LearnedModel::new(method, small(), Device::Cpu, Kind::Float, 7).unwrap();
     let mut opt = AdamW::new(1e-4);
     let mut losses = Vec::new();
-    train(
+    train_with(
         &m,
         &mut opt,
         &data,
         &config(seed, epochs),
+        method.batching(),
         0,
         |r| {
             assert_eq!(r.self_loss, 0.0);
@@ -218,15 +220,20 @@ fn fit(method: LearnedMethod, seed: u64, epochs: usize) -> (LearnedModel, AdamW,
 }
 
 #[test]
-fn both_learn_progress_from_the_windows() {
+fn both_learn_progress_clip_ft_from_frames_clip_gru_from_the_windows() {
     let val: Vec<Sequence> = (1000..1016).map(|i| trajectory(i, 15)).collect();
     for method in [LearnedMethod::ClipFt, LearnedMethod::ClipGru] {
         let before = mean_voc(
             &LearnedModel::new(method, small(), Device::Cpu, Kind::Float, 7).unwrap(),
             &val,
         );
-        // CLIP-FT gets its budget (docs/METHOD.md): 10x the steps.
-        let (m, _, losses) = fit(method, 1, 30 * method.step_factor());
+        // CLIP-FT gets its budget (docs/METHOD.md): 10x the steps, in frame batches.
+        let (m, _, losses) = fit(method, 1, 30);
+        assert_eq!(
+            losses.len(),
+            30 * 6 * method.step_factor(),
+            "48 trajectories / 8 per batch"
+        );
         let after = mean_voc(&m, &val);
         assert!(losses.iter().all(|l| l.is_finite()));
         let mean = |l: &[f64]| l.iter().sum::<f64>() / l.len() as f64;
@@ -253,6 +260,7 @@ fn a_seed_reproduces_the_run_and_checkpoints_round_trip() {
         method: LearnedMethod::ClipGru,
         model: small(),
         train: config(3, 2),
+        batching: LearnedMethod::ClipGru.batching(),
         init_seed: 7,
         epochs_done: 2,
         data: Vec::new(),
