@@ -9,7 +9,13 @@
 //! seeds), `synth_env_shift` (new backgrounds and layouts), `synth_new_tasks` (sweeping,
 //! stacking, closing a drawer), `synth_embodiment` (another arm and viewpoint),
 //! `synth_both_shifts` (both), and `scripted_synth_pnp` (a randomized controller in the
-//! training world, for BinVOC; its folder name marks it scripted for the reader).
+//! training world, for BinVOC; its folder name marks it scripted for the reader), and
+//! `synth_val` (the training distribution, other seeds: the validation split that the
+//! epochs' validation VOC, the inner-lr sweep and the tuning of the TTT variants read).
+//!
+//! Beside the raw layout, `manifest.jsonl` lists every trajectory with its dataset, split
+//! (`train`, `val`, `test`) and expert flag, for `vita encode --manifest`, so the store
+//! records the splits and `vita train --split train` cannot take test trajectories.
 //!
 //! ```
 //! use vita_synth::{generate, SynthConfig};
@@ -17,7 +23,7 @@
 //! let out = tempfile::tempdir()?;
 //! let config = SynthConfig { train_trajectories: 1, eval_trajectories: 1, width: 64, ..SynthConfig::default() };
 //! let summary = generate(&out.path().join("world"), &config, |_, _| {})?;
-//! assert_eq!(summary.trajectories, 7); // one per split
+//! assert_eq!(summary.trajectories, 8); // one per dataset
 //! let traj = out.path().join("world/synth_train/raw/traj_group0/traj0");
 //! assert!(traj.join("lang.txt").is_file() && traj.join("images0/im_0.jpg").is_file());
 //! # Ok::<(), Box<dyn std::error::Error>>(())
@@ -110,17 +116,18 @@ struct Split {
     scenes: &'static [usize],
     arm: usize,
     behaviour: Behaviour,
-    train: bool,
+    /// `train`, `val` or `test` (the manifest's `split`).
+    split: &'static str,
 }
 
-const SPLITS: [Split; 7] = [
+const SPLITS: [Split; 8] = [
     Split {
         dataset: "synth_train",
         kinds: &[TaskKind::PickPlace],
         scenes: &[0, 1, 2, 3],
         arm: 0,
         behaviour: Behaviour::Expert,
-        train: true,
+        split: "train",
     },
     Split {
         dataset: "synth_test_id",
@@ -128,7 +135,7 @@ const SPLITS: [Split; 7] = [
         scenes: &[0, 1, 2, 3],
         arm: 0,
         behaviour: Behaviour::Expert,
-        train: false,
+        split: "test",
     },
     Split {
         dataset: "synth_env_shift",
@@ -136,7 +143,7 @@ const SPLITS: [Split; 7] = [
         scenes: &[4, 5],
         arm: 0,
         behaviour: Behaviour::Expert,
-        train: false,
+        split: "test",
     },
     Split {
         dataset: "synth_new_tasks",
@@ -144,7 +151,7 @@ const SPLITS: [Split; 7] = [
         scenes: &[0, 1, 2, 3],
         arm: 0,
         behaviour: Behaviour::Expert,
-        train: false,
+        split: "test",
     },
     Split {
         dataset: "synth_embodiment",
@@ -152,7 +159,7 @@ const SPLITS: [Split; 7] = [
         scenes: &[0, 1, 2, 3],
         arm: 1,
         behaviour: Behaviour::Expert,
-        train: false,
+        split: "test",
     },
     Split {
         dataset: "synth_both_shifts",
@@ -160,7 +167,7 @@ const SPLITS: [Split; 7] = [
         scenes: &[4, 5],
         arm: 1,
         behaviour: Behaviour::Expert,
-        train: false,
+        split: "test",
     },
     Split {
         dataset: "scripted_synth_pnp",
@@ -168,13 +175,27 @@ const SPLITS: [Split; 7] = [
         scenes: &[0, 1, 2, 3],
         arm: 0,
         behaviour: Behaviour::Scripted,
-        train: false,
+        split: "test",
+    },
+    // Last, so that adding it left the other splits' seeds as they were.
+    Split {
+        dataset: "synth_val",
+        kinds: &[TaskKind::PickPlace],
+        scenes: &[0, 1, 2, 3],
+        arm: 0,
+        behaviour: Behaviour::Expert,
+        split: "val",
     },
 ];
 
 /// The dataset folder names, in order.
 pub fn datasets() -> Vec<&'static str> {
     SPLITS.iter().map(|s| s.dataset).collect()
+}
+
+/// Each dataset's split (`train`, `val` or `test`), in the order of [`datasets`].
+pub fn splits() -> Vec<(&'static str, &'static str)> {
+    SPLITS.iter().map(|s| (s.dataset, s.split)).collect()
 }
 
 /// What [`generate`] wrote.
@@ -262,7 +283,7 @@ fn write_world(
     let total: usize = SPLITS
         .iter()
         .map(|s| {
-            if s.train {
+            if s.split == "train" {
                 config.train_trajectories
             } else {
                 config.eval_trajectories
@@ -270,8 +291,9 @@ fn write_world(
         })
         .sum();
     let (mut done, mut frames) = (0, 0);
+    let mut manifest = String::new();
     for (k, split) in SPLITS.iter().enumerate() {
-        let n = if split.train {
+        let n = if split.split == "train" {
             config.train_trajectories
         } else {
             config.eval_trajectories
@@ -300,6 +322,15 @@ fn write_world(
             let images = dir.join("images0");
             std::fs::create_dir_all(&images).map_err(io(&images))?;
             std::fs::write(dir.join("lang.txt"), format!("{}\n", ep.task)).map_err(io(&dir))?;
+            let line = serde_json::json!({
+                "id": format!("{}/traj{i}", split.dataset),
+                "task": ep.task,
+                "frames": format!("{}/raw/traj_group0/traj{i}/images0", split.dataset),
+                "dataset": split.dataset,
+                "split": split.split,
+                "expert": split.behaviour == Behaviour::Expert,
+            });
+            manifest.push_str(&format!("{line}\n"));
             for (t, rgb) in ep.frames.iter().enumerate() {
                 let path = images.join(format!("im_{t}.jpg"));
                 let bytes = encode_jpeg(rgb, w, h).map_err(io(&path))?;
@@ -310,6 +341,8 @@ fn write_world(
             on_trajectory(done, total);
         }
     }
+    let path = root.join("manifest.jsonl");
+    std::fs::write(&path, manifest).map_err(io(&path))?;
     Ok(Summary {
         trajectories: done,
         frames,

@@ -38,7 +38,7 @@ fn writes_the_bridge_layout_deterministically() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     let summary = generate(&a, &small(4), |_, _| ()).unwrap();
-    assert_eq!(summary.trajectories, 6 + 3 * 6);
+    assert_eq!(summary.trajectories, 6 + 3 * 7);
     generate(&b, &small(4), |_, _| ()).unwrap();
     let (fa, fb) = (files(&a), files(&b));
     assert_eq!(fa, fb, "same seed, same bytes");
@@ -51,6 +51,28 @@ fn writes_the_bridge_layout_deterministically() {
         let first = image::open(traj.join("images0/im_0.jpg")).unwrap();
         assert_eq!((first.width(), first.height()), (128, 96));
     }
+    // The manifest lists every trajectory once, with its split: train, val or test.
+    let manifest = std::fs::read_to_string(a.join("manifest.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = manifest
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 6 + 3 * 7);
+    for line in &lines {
+        let d = line["dataset"].as_str().unwrap();
+        let want = match d {
+            "synth_train" => "train",
+            "synth_val" => "val",
+            _ => "test",
+        };
+        assert_eq!(line["split"], want, "{d}");
+        assert_eq!(line["expert"], !d.starts_with("scripted"), "{d}");
+        let folder = a.join(line["frames"].as_str().unwrap());
+        assert!(folder.join("im_0.jpg").is_file(), "{}", folder.display());
+        assert!(line["id"].as_str().unwrap().starts_with(d));
+    }
+    let counts = |split: &str| lines.iter().filter(|l| l["split"] == split).count();
+    assert_eq!((counts("train"), counts("val"), counts("test")), (6, 3, 18));
     let other = dir.path().join("c");
     generate(&other, &small(5), |_, _| ()).unwrap();
     assert_ne!(files(&other), fa, "another seed, another world");
