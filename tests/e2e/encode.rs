@@ -615,12 +615,42 @@ fn the_synthetic_world_goes_through_the_bridge_reader() {
     ]));
     let opened = Store::open(&store).unwrap();
     let report = opened.check().unwrap();
-    assert_eq!(report.trajectories, 4 + 6 * 2);
+    assert_eq!(report.trajectories, 4 + 7 * 2);
     let mut want = vita_synth_datasets();
     want.sort();
     assert_eq!(report.datasets, want);
     for e in opened.entries() {
         assert_eq!(e.expert, !e.dataset.starts_with("scripted"), "{}", e.id);
+    }
+    // The world's manifest gives the same frames with their splits.
+    let split_store = dir.path().join("split-store");
+    ok(vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--manifest",
+        s(&world.join("manifest.jsonl")),
+        "--out",
+        s(&split_store),
+        "--strict",
+    ]));
+    let split = Store::open(&split_store).unwrap();
+    assert_eq!(split.entries().len(), 4 + 7 * 2);
+    for e in split.entries() {
+        let want = match e.dataset.as_str() {
+            "synth_train" => "train",
+            "synth_val" => "val",
+            _ => "test",
+        };
+        assert_eq!(e.split.as_deref(), Some(want), "{}", e.id);
+        let (dataset, traj) = e.id.split_once('/').unwrap();
+        let bridge = opened
+            .entry(&format!("{dataset}/raw/traj_group0/{traj}"))
+            .unwrap_or_else(|| panic!("{}", e.id));
+        assert_eq!(e.expert, bridge.expert);
+        let (a, b) = (split.features(e).unwrap(), opened.features(bridge).unwrap());
+        assert_eq!(a.image_embeds, b.image_embeds, "{}", e.id);
+        assert_eq!(a.text_embeds, b.text_embeds, "{}", e.id);
     }
 }
 
@@ -633,6 +663,7 @@ fn vita_synth_datasets() -> Vec<String> {
         "synth_embodiment",
         "synth_both_shifts",
         "scripted_synth_pnp",
+        "synth_val",
     ]
     .map(String::from)
     .to_vec()

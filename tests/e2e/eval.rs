@@ -80,9 +80,11 @@ fn the_demo_protocol_end_to_end() {
     for heading in [
         "## VOC",
         "## BinVOC",
-        "## TTT variants",
+        "## TTT variants at each checkpoint's own",
+        "## TTT variants, each at its best",
         "## Test-time inner lr",
         "## What ran",
+        "`vita demo --full` adds it",
     ] {
         assert!(report.contains(heading), "{heading}");
     }
@@ -92,17 +94,36 @@ fn the_demo_protocol_end_to_end() {
         let cfg = json(&out.join("checkpoints").join(m).join("config.json"));
         assert_eq!(cfg["method"], m);
         assert_eq!(cfg["vita_version"], env!("CARGO_PKG_VERSION"));
-        let epochs = cfg["epochs_done"].as_u64().unwrap();
-        assert_eq!(
-            epochs,
-            if m == "clip-ft" { 20 } else { 2 },
-            "{m}: CLIP-FT gets 10x"
-        );
+        assert_eq!(cfg["epochs_done"], 2, "{m}");
+        // Trained on the train split only (the store also holds val and test).
+        assert_eq!(cfg["data"][0]["split"], "train", "{m}");
+        assert_eq!(cfg["data"][0]["trajectories"], 12, "{m}");
     }
+    // CLIP-FT: supervised regression on frame batches, 10x VITA's steps.
+    let steps = |m: &str| {
+        let log = std::fs::read_to_string(out.join("checkpoints").join(m).join("train_log.jsonl"))
+            .unwrap();
+        log.lines().filter(|l| l.contains("\"step\"")).count()
+    };
+    assert_eq!(
+        steps("vita"),
+        2,
+        "12 trajectories / 32 per batch x 2 epochs"
+    );
+    assert_eq!(steps("clip-ft"), 20);
+    let ft = json(&out.join("checkpoints/clip-ft/config.json"));
+    assert_eq!(ft["batching"]["kind"], "frames");
+    assert_eq!(ft["batching"]["step_factor"], 10);
+    // The TTT-EX window recorded is the training window.
+    let vita_cfg = json(&out.join("checkpoints/vita/config.json"));
+    assert_eq!(
+        vita_cfg["inner"]["window"],
+        vita_cfg["train"]["sampler"]["window_len"]
+    );
 
     // Every table in three formats; the VOC table holds every dataset × method.
     let eval = out.join("eval");
-    for stem in ["voc", "binvoc", "ablation", "sweep"] {
+    for stem in ["voc", "binvoc", "ablation", "ablation_tuned", "sweep"] {
         assert!(eval.join(format!("{stem}.md")).is_file(), "{stem}.md");
         let doc = json(&eval.join(format!("{stem}.json")));
         assert_eq!(doc["vita_version"], env!("CARGO_PKG_VERSION"));
@@ -142,22 +163,7 @@ fn the_demo_protocol_end_to_end() {
         EXPERT.len()
     );
 
-    let bin = json(&eval.join("binvoc.json"));
-    assert_eq!(
-        bin["results"]["per_dataset"].as_array().unwrap().len(),
-        METHODS.len()
-    );
-    for m in METHODS {
-        let avg = bin["results"]["avg_bin_voc"][m].as_f64().unwrap();
-        assert!(avg == 0.0 || avg == 1.0, "{m}: one scripted dataset");
-    }
-    let ablation = json(&eval.join("ablation.json"));
-    assert_eq!(
-        ablation["results"].as_array().unwrap().len(),
-        5 * EXPERT.len()
-    );
-    let sweep = json(&eval.join("sweep.json"));
-    assert_eq!(sweep["results"].as_array().unwrap().len(), 4);
+    check_demo_tables(&eval, results, &encoder);
 
     // The plots are PNGs: value curves of every dataset and the bar chart.
     let plots = json(&eval.join("eval.json"))["plots"].clone();
@@ -179,10 +185,7 @@ fn the_demo_protocol_end_to_end() {
     let err = String::from_utf8_lossy(&second.stderr);
     assert!(err.contains("already holds this world"), "{err}");
     assert!(err.contains("0 added now"), "{err}");
-    assert!(
-        err.contains("all 2 epochs are done") && err.contains("all 20 epochs are done"),
-        "{err}"
-    );
+    assert!(err.contains("all 2 epochs are done"), "{err}");
     assert_eq!(std::fs::read(eval.join("voc.json")).unwrap(), voc_before);
     assert_eq!(String::from_utf8_lossy(&second.stdout), table);
 
@@ -198,6 +201,395 @@ fn the_demo_protocol_end_to_end() {
         1
     );
     assert_eq!(json(&out.join("demo.json"))["epochs"], 1);
+    splits_are_kept_apart(&out, &encoder);
+    the_sampler_experiment(&out);
+}
+
+/// On the demo's store (train, val and test splits): runs that would mix splits are refused,
+/// validation data never doubles as training or test data, and a store cut at
+/// `--max-frames` cannot train.
+fn splits_are_kept_apart(demo: &Path, encoder: &Path) {
+    let store = demo.join("store");
+    let dir = tempfile::tempdir().unwrap();
+    let train = |extra: &[&str]| {
+        let mut a = vec!["train", "--store", s(&store), "--epochs", "1"];
+        a.extend_from_slice(extra);
+        vita(&a)
+    };
+    let out = dir.path().join("v");
+    let err = fails(
+        train(&["--out", s(&out)]),
+        "--split: the trajectories to train on mix splits",
+    );
+    assert!(
+        err.contains("test: 20") && err.contains("train: 12") && err.contains("val: 4"),
+        "{err}"
+    );
+    fails(
+        train(&["--out", s(&out), "--split", "train", "--val-split", "train"]),
+        "selects the training trajectories themselves",
+    );
+    fails(
+        train(&["--out", s(&out), "--split", "moon"]),
+        "--split moon",
+    );
+    fails(
+        train(&["--out", s(&out), "--split", "train", "--val-split", "moon"]),
+        "--val-split",
+    );
+    let ckpt = demo.join("checkpoints/vita");
+    let eval_out = dir.path().join("e");
+    let eval = |extra: &[&str]| {
+        let mut a = vec![
+            "eval",
+            "--store",
+            s(&store),
+            "--method",
+            s(&ckpt),
+            "--bootstrap-reps",
+            "20",
+            "--plot-trajectories",
+            "0",
+            "--out",
+            s(&eval_out),
+        ];
+        a.extend_from_slice(extra);
+        vita(&a)
+    };
+    fails(
+        eval(&[]),
+        "--split: the trajectories to evaluate mix splits",
+    );
+    fails(
+        eval(&[
+            "--split",
+            "test",
+            "--dataset",
+            "synth_test_id",
+            "--val-dataset",
+            "synth_test_id",
+        ]),
+        "is also a --dataset",
+    );
+    fails(
+        eval(&["--split", "test", "--val-split", "moon"]),
+        "--val-split moon",
+    );
+    // The validation data stay out of the tables; without any there is no tuned table.
+    ok(eval(&[
+        "--split",
+        "test",
+        "--val-split",
+        "val",
+        "--no-ablation",
+        "--sweep",
+        "--sweep-lr",
+        "0.1",
+        "--sweep-steps",
+        "1",
+    ]));
+    let voc = json(&dir.path().join("e/voc.json"));
+    let names: Vec<&str> = voc["datasets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["name"].as_str().unwrap())
+        .collect();
+    assert!(
+        !names.contains(&"synth_val") && !names.contains(&"synth_train"),
+        "{names:?}"
+    );
+    assert_eq!(
+        voc["data"]["validation"]["datasets"][0]["name"],
+        "synth_val"
+    );
+    assert!(!dir.path().join("e/ablation_tuned.json").exists());
+    let out = ok(eval(&[
+        "--split",
+        "test",
+        "--sweep",
+        "--sweep-lr",
+        "0.1",
+        "--sweep-steps",
+        "1",
+    ]));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no validation data"));
+    assert!(!dir.path().join("e/ablation_tuned.json").exists());
+    let sweep = json(&dir.path().join("e/sweep.json"));
+    assert_eq!(sweep["table_data"], "test");
+    let md = std::fs::read_to_string(dir.path().join("e/sweep.md")).unwrap();
+    assert!(md.contains("no tuning result"), "{md}");
+
+    // --max-frames: the store says so, and training on it is refused.
+    let cut = dir.path().join("cut");
+    let enc = ok(vita(&[
+        "encode",
+        "--encoder",
+        s(encoder),
+        "--manifest",
+        s(&demo.join("world/manifest.jsonl")),
+        "--max-frames",
+        "12",
+        "--out",
+        s(&cut),
+    ]));
+    assert!(String::from_utf8_lossy(&enc.stderr).contains("vita train` refuses"));
+    let err = fails(
+        vita(&[
+            "train",
+            "--store",
+            s(&cut),
+            "--split",
+            "train",
+            "--out",
+            s(&dir.path().join("c")),
+        ]),
+        "--max-frames 12",
+    );
+    assert!(err.contains("12 of the trajectories"), "{err}");
+}
+
+/// `vita experiment samplers` on the demo's store: five checkpoints with the paper's
+/// samplers, and a Disc@VOC table that is BinVOC of their VOC table.
+fn the_sampler_experiment(demo: &Path) {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("samplers");
+    let store = demo.join("store");
+    let experiment = || {
+        ok(vita(&[
+            "experiment",
+            "samplers",
+            "--store",
+            s(&store),
+            "--split",
+            "train",
+            "--test-split",
+            "test",
+            "--expert-dataset",
+            "synth_test_id",
+            "--epochs",
+            "1",
+            "--bootstrap-reps",
+            "20",
+            "--out",
+            s(&out),
+        ]))
+    };
+    let run = experiment();
+    let table = String::from_utf8_lossy(&run.stdout).to_string();
+    assert!(
+        table.contains("Avg. Disc@VOC") && table.contains("scripted_synth_pnp"),
+        "{table}"
+    );
+    let want = [
+        ("ft-8", "full", 8, 8),
+        ("rand-8-8", "random", 8, 8),
+        ("diss-8-4", "dissimilarity", 8, 4),
+        ("diss-4-8", "dissimilarity", 4, 8),
+        ("diss-8-8", "dissimilarity", 8, 8),
+    ];
+    for (name, kind, w, k) in want {
+        let cfg = json(&out.join("checkpoints").join(name).join("config.json"));
+        let sampler = &cfg["train"]["sampler"];
+        assert_eq!(sampler["kind"], kind, "{name}");
+        assert_eq!(sampler["window_len"], w, "{name}");
+        assert_eq!(sampler["windows_per_trajectory"], k, "{name}");
+        assert_eq!(cfg["inner"]["window"], w, "{name}: TTT-EX over its w_tr");
+        assert_eq!(cfg["data"][0]["split"], "train");
+    }
+    // Disc@VOC from the expert cell of the VOC table and the scripted VOC behind BinVOC.
+    let voc = json(&out.join("eval/voc.json"));
+    let bin = json(&out.join("eval/binvoc.json"));
+    let disc = json(&out.join("eval/disc_voc.json"));
+    let expert = |m: &str| {
+        voc["results"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["dataset"] == "synth_test_id" && r["method"] == m)
+            .unwrap()["voc"]["voc"]
+            .as_f64()
+            .unwrap()
+    };
+    let per = disc["results"]["per_dataset"].as_array().unwrap();
+    assert_eq!(per.len(), 5);
+    for r in per {
+        let m = r["sampler"].as_str().unwrap();
+        let b = bin["results"]["per_dataset"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|b| b["method"] == m)
+            .unwrap();
+        let sc = b["voc_scripted"]["voc"].as_f64().unwrap();
+        let want = if expert(m) > sc { 1.0 } else { 0.0 };
+        assert_eq!(r["disc_voc"].as_f64().unwrap(), want, "{m}");
+        assert_eq!(
+            disc["results"]["avg_disc_voc"][m].as_f64().unwrap(),
+            want,
+            "{m}"
+        );
+    }
+    // A rerun resumes every run (nothing left to train) and gives the same table.
+    let again = experiment();
+    assert_eq!(String::from_utf8_lossy(&again.stdout), table);
+}
+
+/// The demo's BinVOC, ablation, tuned ablation and sweep against its VOC table: each must be
+/// what its formula makes of the other tables' numbers.
+fn check_demo_tables(eval: &Path, voc: &[serde_json::Value], encoder: &Path) {
+    let cell = |d: &str, m: &str| {
+        voc.iter()
+            .find(|r| r["dataset"] == d && r["method"] == m)
+            .unwrap()["voc"]["voc"]
+            .as_f64()
+            .unwrap()
+    };
+    // BinVOC: 1[VOC(synth_test_id) > VOC(scripted_synth_pnp)], the expert VOC from the VOC
+    // table and the scripted one from a separate evaluation of that dataset alone.
+    let scripted = eval.parent().unwrap().join("scripted-only");
+    let mut args = vec![
+        "eval",
+        "--split",
+        "test",
+        "--dataset",
+        "scripted_synth_pnp",
+        "--no-ablation",
+    ];
+    let store = eval.parent().unwrap().join("store");
+    let ckpts: Vec<String> = ["vita", "clip-ft", "clip-gru"]
+        .iter()
+        .map(|m| {
+            format!(
+                "{m}={}",
+                eval.parent().unwrap().join("checkpoints").join(m).display()
+            )
+        })
+        .collect();
+    for c in &ckpts {
+        args.extend(["--method", c.as_str()]);
+    }
+    args.extend([
+        "--method",
+        "vlm-cl",
+        "--method",
+        "vlm-rm",
+        "--encoder",
+        s(encoder),
+    ]);
+    args.extend([
+        "--store",
+        s(&store),
+        "--bootstrap-reps",
+        "20",
+        "--plot-trajectories",
+        "0",
+    ]);
+    args.extend(["--out", s(&scripted)]);
+    ok(vita(&args));
+    let alone = json(&scripted.join("voc.json"));
+    let scripted_voc = |m: &str| {
+        alone["results"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["dataset"] == "scripted_synth_pnp" && r["method"] == m)
+            .unwrap()["voc"]["voc"]
+            .as_f64()
+            .unwrap()
+    };
+    let bin = json(&eval.join("binvoc.json"));
+    let per = bin["results"]["per_dataset"].as_array().unwrap();
+    assert_eq!(per.len(), METHODS.len());
+    for m in METHODS {
+        let row = per.iter().find(|r| r["method"] == m).unwrap();
+        let (e, sc) = (cell("synth_test_id", m), scripted_voc(m));
+        assert_eq!(row["voc_expert"]["voc"].as_f64().unwrap(), e, "{m}");
+        assert_eq!(row["voc_scripted"]["voc"].as_f64().unwrap(), sc, "{m}");
+        let want = if e > sc { 1.0 } else { 0.0 };
+        assert_eq!(row["bin_voc"].as_f64().unwrap(), want, "{m}");
+        assert_eq!(
+            bin["results"]["avg_bin_voc"][m].as_f64().unwrap(),
+            want,
+            "{m}"
+        );
+    }
+    // The ablation at the checkpoint's settings: vita mode is the VOC table's column; the
+    // modes that update differ from the frozen head and from each other.
+    let ablation = json(&eval.join("ablation.json"));
+    let rows = ablation["results"].as_array().unwrap();
+    assert_eq!(rows.len(), 5 * EXPERT.len());
+    let mode_voc = |rows: &[serde_json::Value], mode: &str, d: &str| {
+        rows.iter()
+            .find(|r| r["mode"] == mode && r["dataset"] == d)
+            .unwrap()["voc"]["per_trajectory"]
+            .clone()
+    };
+    for d in EXPERT {
+        let vita_cell = rows
+            .iter()
+            .find(|r| r["mode"] == "vita" && r["dataset"] == d)
+            .unwrap();
+        assert_eq!(
+            vita_cell["voc"]["voc"].as_f64().unwrap(),
+            cell(d, "vita"),
+            "{d}"
+        );
+        assert_eq!(vita_cell["inner"]["window"], 8);
+        let modes: Vec<_> = ["vita", "reset", "window", "trajectory", "frozen"]
+            .iter()
+            .map(|m| mode_voc(rows, m, d))
+            .collect();
+        for i in 0..4 {
+            assert_ne!(
+                modes[i], modes[4],
+                "{d}: mode {i} scores as the frozen head"
+            );
+        }
+        assert_ne!(modes[0], modes[1], "{d}: vita and reset");
+    }
+    // Tuned on the validation split: every mode's setting is its grid's best, and the
+    // sweep table is vita mode's grid on the same data.
+    let tuned = json(&eval.join("ablation_tuned.json"));
+    assert_eq!(tuned["data"]["validation"]["selection"]["split"], "val");
+    assert_eq!(tuned["data"]["test"]["split"], "test");
+    let modes = tuned["results"].as_array().unwrap();
+    assert_eq!(modes.len(), 5);
+    for m in modes {
+        let grid = m["validation_grid"].as_array().unwrap();
+        if m["mode"] == "frozen" {
+            assert!(grid.is_empty());
+            continue;
+        }
+        assert_eq!(grid.len(), 4, "the demo's 2 x 2 grid");
+        let best = grid
+            .iter()
+            .map(|p| p["val_voc"].as_f64().unwrap())
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert_eq!(m["val_voc"].as_f64().unwrap(), best, "{}", m["mode"]);
+        let chosen = grid
+            .iter()
+            .find(|p| p["inner_lr"] == m["inner"]["lr"] && p["inner_steps"] == m["inner"]["steps"])
+            .unwrap();
+        assert_eq!(chosen["val_voc"].as_f64().unwrap(), best);
+        assert_eq!(m["per_dataset"].as_object().unwrap().len(), EXPERT.len());
+    }
+    let sweep = json(&eval.join("sweep.json"));
+    assert_eq!(sweep["table_data"], "validation");
+    let points = sweep["results"].as_array().unwrap();
+    assert_eq!(points.len(), 4);
+    let vita_grid = modes.iter().find(|m| m["mode"] == "vita").unwrap()["validation_grid"].clone();
+    for (p, g) in points.iter().zip(vita_grid.as_array().unwrap()) {
+        assert_eq!(p["mean_voc"], g["val_voc"]);
+        assert_eq!(
+            p["per_dataset"]
+                .as_object()
+                .unwrap()
+                .keys()
+                .collect::<Vec<_>>(),
+            ["synth_val"]
+        );
+    }
 }
 
 /// `vita eval --store STORE --out OUT --bootstrap-reps REPS EXTRA...`.
@@ -556,8 +948,34 @@ fn eval_and_score_options_and_their_errors() {
         "--vlm-rm-alpha",
     );
 
-    // Diverging inner settings and zero steps are named; so is what differs on --resume.
+    // TTT-EX's window defaults to the checkpoint's training window (8), and says so.
     let ck = s(&vita_ckpt);
+    let window = |extra: &[&str]| {
+        let mut a = vec!["--checkpoint", ck, "--mode", "window"];
+        a.extend_from_slice(extra);
+        values(with(&a))
+    };
+    assert_eq!(window(&[]), window(&["--window", "8"]));
+    assert_ne!(window(&[]), window(&["--window", "2"]));
+    let text = ok(vita(&[
+        "score",
+        "--store",
+        s(&store),
+        "--id",
+        &entry.id,
+        "--checkpoint",
+        ck,
+        "--mode",
+        "window",
+    ]));
+    let text = String::from_utf8_lossy(&text.stdout).to_string();
+    assert!(
+        text.contains("window 8 frames: the checkpoint's training window"),
+        "{text}"
+    );
+    fails(with(&["--method", "vlm-cl", "--window", "4"]), "--window 4");
+
+    // Diverging inner settings and zero steps are named; so is what differs on --resume.
     fails(
         with(&[
             "--checkpoint",
@@ -725,7 +1143,7 @@ fn eval_and_score_options_and_their_errors() {
         "{printed}"
     );
     let voc = json(&whole.join("voc.json"));
-    assert_eq!(voc["results"][0]["voc"]["trajectories"], 8 + 6 * 3);
+    assert_eq!(voc["results"][0]["voc"]["trajectories"], 8 + 7 * 3);
     assert_eq!(
         voc["datasets"][0]["expert"], true,
         "scripted only when all are"

@@ -236,11 +236,12 @@ pub fn ok(out: Output) -> Output {
 }
 
 /// Asserts a failure with exit code 1 whose message holds `what` and is no panic.
-pub fn fails(out: Output, what: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
+pub fn fails(out: Output, what: &str) -> String {
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains(what), "expected '{what}' in: {err}");
     assert!(!err.contains("panicked"), "{err}");
+    err
 }
 
 /// A path as `&str`.

@@ -18,6 +18,9 @@ pub struct TrainingData {
     pub encoder_hash: String,
     /// The encoder's model name.
     pub encoder_model: String,
+    /// The split the run took (`None`: the store's trajectories carry one split, or none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub split: Option<String>,
     /// The store folder (absolute).
     pub store: String,
     /// Trajectories taken from it.

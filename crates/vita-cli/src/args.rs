@@ -1,8 +1,10 @@
 //! The clap adapters of the libraries' types: their `FromStr` behind value parsers that list
 //! the possible values in `--help`, and flag groups several commands share.
 
+use std::path::PathBuf;
+
 use clap::builder::{PossibleValuesParser, TypedValueParser};
-use vita::{MethodKind, Mode, SamplerKind, VlmRmConfig};
+use vita::{MethodKind, Mode, SamplerKind, TrainingConfig, VlmRmConfig};
 
 /// A value parser for `T` from its names (shown in `--help` and in usage errors).
 fn names<T>(all: impl IntoIterator<Item = &'static str>) -> impl TypedValueParser<Value = T>
@@ -49,17 +51,18 @@ pub fn device(text: &str) -> Result<vita::Device, String> {
     }
 }
 
-/// The grid of the inner lr × steps sweep (the paper's Table 4).
+/// The grid of the inner lr × steps sweep (the paper's Table 4), which also tunes the TTT
+/// variants on validation data.
 #[derive(Debug, Clone, clap::Args)]
 pub struct SweepArgs {
-    /// Inner learning rates of the sweep.
+    /// Inner learning rates of the sweep and of the TTT variants' tuning.
     #[arg(
         long,
         value_delimiter = ',',
         default_value = "5.0,1.0,0.1,0.05,0.01,0.001"
     )]
     pub sweep_lr: Vec<f64>,
-    /// Inner steps of the sweep.
+    /// Inner steps of the sweep and of the TTT variants' tuning.
     #[arg(long, value_delimiter = ',', default_value = "1,5,10")]
     pub sweep_steps: Vec<usize>,
 }
@@ -71,6 +74,33 @@ impl SweepArgs {
             inner_lrs: self.sweep_lr.clone(),
             inner_steps: self.sweep_steps.clone(),
         }
+    }
+}
+
+/// The flags of a training run's settings: the config file and the overrides every
+/// training command has.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainingArgs {
+    /// JSON config: {"head": {...}, "train": {...}, "inner": {...}, "baseline": {...}} (any
+    /// part may be left out; "baseline" holds CLIP-FT/CLIP-GRU widths).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Epochs (overrides the config; CLIP-FT runs 10x VITA's steps in each).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Seed of the initialization, shuffles and sampler (overrides the config).
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+impl TrainingArgs {
+    /// The config file (or the defaults) with the overrides, and `sampler`'s.
+    pub fn resolve(&self, sampler: Option<SamplerKind>) -> anyhow::Result<TrainingConfig> {
+        let config: TrainingConfig = match &self.config {
+            Some(path) => vita::read_json(path)?,
+            None => TrainingConfig::default(),
+        };
+        Ok(config.with_overrides(self.epochs, self.seed, sampler))
     }
 }
 

@@ -36,6 +36,9 @@ enum Command {
     Score(Box<commands::score::Args>),
     /// The paper's evaluation: VOC table, BinVOC, TTT ablation, sweep and plots.
     Eval(Box<commands::eval::Args>),
+    /// Experiments of several training runs: `samplers` (the paper's sampler ablation).
+    #[command(subcommand)]
+    Experiment(ExperimentCommand),
     /// Write the procedural benchmark world (BridgeData V2 layout) for the offline demo.
     Synth(commands::synth::Args),
     /// Check or merge feature stores.
@@ -51,6 +54,12 @@ enum StoreCommand {
     Check(commands::store_check::Args),
     /// Join stores made with `vita encode --shard I/N` into one.
     Merge(commands::store_merge::Args),
+}
+
+#[derive(Debug, Subcommand)]
+enum ExperimentCommand {
+    /// Meta-train VITA with the five samplers of the paper's Table 5 and write Disc@VOC.
+    Samplers(Box<commands::experiment_samplers::Args>),
 }
 
 #[derive(Debug, Subcommand)]
@@ -80,6 +89,9 @@ fn main() -> ExitCode {
         Command::Score(args) => commands::score::run(*args),
         Command::Demo(args) => commands::demo::run(*args),
         Command::Eval(args) => commands::eval::run(*args),
+        Command::Experiment(ExperimentCommand::Samplers(args)) => {
+            commands::experiment_samplers::run(*args)
+        }
         Command::Store(StoreCommand::Check(args)) => commands::store_check::run(args),
         Command::Store(StoreCommand::Merge(args)) => commands::store_merge::run(args),
         Command::Info(args) => commands::info::run(args),

@@ -20,7 +20,9 @@ use crate::encode::{encode_dataset, EncodePlan};
 use crate::error::{io, Error, Result};
 use crate::eval::{evaluate, write_report, EvalPlan, EvalReport, MethodSpec, StoreSpec, Sweep};
 use crate::event::{log, Event, OnEvent};
+use crate::experiment::{run_sampler_experiment, SamplerExperiment, SamplerReport};
 use crate::method::MethodKind;
+use crate::selection::Selection;
 use crate::training::{run_training, TrainPlan, TrainingConfig};
 
 /// The demo's settings (the flags of `vita demo`).
@@ -32,9 +34,9 @@ pub struct DemoPlan {
     pub encoder: Option<PathBuf>,
     /// Training trajectories of the synthetic world.
     pub train: usize,
-    /// Trajectories of each held-out split.
+    /// Trajectories of each held-out dataset (the validation and test datasets).
     pub eval: usize,
-    /// Training epochs of VITA and CLIP-GRU (CLIP-FT runs 10× the steps).
+    /// Training epochs (CLIP-FT runs 10× VITA's steps in each).
     pub epochs: usize,
     /// Outer learning rate of the training runs.
     pub lr: f64,
@@ -42,8 +44,10 @@ pub struct DemoPlan {
     pub seed: u64,
     /// Bootstrap resamples of the intervals.
     pub bootstrap_reps: usize,
-    /// The sweep's grid.
+    /// The sweep's grid (also the grid the TTT variants are tuned on).
     pub sweep: Sweep,
+    /// Also the sampler ablation (five more VITA runs, the Disc@VOC table).
+    pub full: bool,
 }
 
 impl Default for DemoPlan {
@@ -58,6 +62,7 @@ impl Default for DemoPlan {
             seed: 0,
             bootstrap_reps: 10_000,
             sweep: Sweep::default(),
+            full: false,
         }
     }
 }
@@ -80,6 +85,8 @@ pub struct DemoReport {
     pub steps: Vec<DemoStep>,
     /// The evaluation.
     pub eval: EvalReport,
+    /// The sampler ablation (with `full`).
+    pub samplers: Option<SamplerReport>,
     /// The report's first line: what the numbers can and cannot mean.
     pub disclaimer: String,
     /// Seconds of the whole run.
@@ -271,7 +278,7 @@ fn start_over_if_changed(
     on_event: OnEvent<'_>,
 ) -> Result<()> {
     let record = out.join("demo.json");
-    let ours = ["world", "store", "checkpoints", "eval"];
+    let ours = ["world", "store", "checkpoints", "eval", "samplers"];
     let present: Vec<PathBuf> = ours
         .iter()
         .map(|sub| out.join(sub))
@@ -346,9 +353,14 @@ pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     let store = world_and_store(plan, &encoder, &mut steps)?;
     let checkpoints = train_methods(plan, &store, &mut steps)?;
     let eval = evaluation(plan, &encoder, &store, &checkpoints, &mut steps)?;
+    let samplers = match plan.full {
+        true => Some(sampler_ablation(plan, &store, &mut steps)?),
+        false => None,
+    };
     let report = DemoReport {
         steps: steps.done,
         eval,
+        samplers,
         disclaimer,
         seconds: 0.0,
     };
@@ -390,8 +402,8 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
         encoder: encoder.to_path_buf(),
         out: store.clone(),
         source: SourceSpec {
-            kind: "bridge".into(),
-            path: s(&world),
+            kind: "manifest".into(),
+            path: s(&world.join("manifest.jsonl")),
             camera: "images0".into(),
             stride: 1,
             max_frames: None,
@@ -410,14 +422,14 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
         "encode",
         "--encoder",
         &s(encoder),
-        "--bridge",
-        &s(&world),
+        "--manifest",
+        &s(&world.join("manifest.jsonl")),
         "--out",
         &s(&store),
         "--strict",
     ]);
     steps.run(
-        "encode every split into one feature store",
+        "encode every split (train, val, test) into one feature store",
         "vita",
         &args,
         |on_event| encode_dataset(&encode, on_event),
@@ -425,7 +437,8 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
     Ok(store)
 }
 
-/// Step 4: VITA, CLIP-FT and CLIP-GRU on `synth_train`, each resumed where it stopped.
+/// Step 4: VITA, CLIP-FT and CLIP-GRU on the train split (`synth_train`), validated on the
+/// val split after every epoch, each resumed where it stopped.
 fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
     let config_path = plan.out.join("train_config.json");
     write_json(
@@ -439,17 +452,18 @@ fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Re
     let config: TrainingConfig = crate::read_json(&config_path)?;
     let checkpoints = plan.out.join("checkpoints");
     for (method, what) in [
-        (MethodKind::Vita, "meta-train VITA on synth_train"),
-        (MethodKind::ClipFt, "train CLIP-FT (10x the steps)"),
+        (MethodKind::Vita, "meta-train VITA on the train split"),
+        (MethodKind::ClipFt, "train CLIP-FT (frames, 10x the steps)"),
         (MethodKind::ClipGru, "train CLIP-GRU"),
     ] {
         let train = TrainPlan {
             method,
             stores: vec![store.to_path_buf()],
-            datasets: vec!["synth_train".into()],
+            data: Selection::split("train"),
             out: checkpoints.join(method.name()),
             config: config.clone(),
             val_store: None,
+            val: Selection::split("val"),
             resume: true,
             device: Device::Cpu,
         };
@@ -459,8 +473,10 @@ fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Re
             method.name(),
             "--store",
             &s(store),
-            "--dataset",
-            "synth_train",
+            "--split",
+            "train",
+            "--val-split",
+            "val",
             "--config",
             &s(&config_path),
             "--out",
@@ -474,7 +490,8 @@ fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Re
     Ok(checkpoints)
 }
 
-/// Step 5: every method on the held-out splits, with BinVOC, the ablation and the sweep.
+/// Step 5: every method on the test split, with BinVOC, the ablation and the sweep, the
+/// sweep and the tuning of the TTT variants on the val split.
 fn evaluation(
     plan: &DemoPlan,
     encoder: &Path,
@@ -488,12 +505,6 @@ fn evaluation(
         .map(|m| s(&checkpoints.join(m.name())))
         .collect();
     specs.extend(["vlm-cl".to_string(), "vlm-rm".to_string()]);
-    // The held-out splits, in vita-synth's order (the paper's table's).
-    let datasets: Vec<String> = vita_synth::datasets()
-        .into_iter()
-        .filter(|d| *d != "synth_train")
-        .map(String::from)
-        .collect();
     let mut eval = EvalPlan::new(
         specs
             .iter()
@@ -507,7 +518,10 @@ fn evaluation(
             dir: store.to_path_buf(),
         }],
     );
-    eval.datasets = datasets.clone();
+    // The test split's datasets come in vita-synth's order (the paper's table's).
+    eval.split = Some("test".into());
+    eval.validation = Selection::split("val");
+    eval.tuning_grid = plan.sweep.clone();
     eval.encoder = Some(encoder.to_path_buf());
     eval.expert_dataset = Some("synth_test_id".into());
     eval.sweep = Some(plan.sweep.clone());
@@ -526,6 +540,59 @@ fn evaluation(
     })
 }
 
+/// Step 6 (with `full`): the sampler ablation on the same splits and training settings.
+fn sampler_ablation(
+    plan: &DemoPlan,
+    store: &Path,
+    steps: &mut Steps<'_, '_>,
+) -> Result<SamplerReport> {
+    let config_path = plan.out.join("train_config.json");
+    let config: TrainingConfig = crate::read_json(&config_path)?;
+    let out = plan.out.join("samplers");
+    let experiment = SamplerExperiment {
+        stores: vec![store.to_path_buf()],
+        train: Selection::split("train"),
+        test_split: Some("test".into()),
+        expert_dataset: "synth_test_id".into(),
+        out: out.clone(),
+        config,
+        bootstrap: BootstrapConfig {
+            reps: plan.bootstrap_reps,
+            seed: plan.seed,
+            ..BootstrapConfig::default()
+        },
+        device: Device::Cpu,
+    };
+    let reps = plan.bootstrap_reps.to_string();
+    let seed = plan.seed.to_string();
+    let args = strings(&[
+        "experiment",
+        "samplers",
+        "--store",
+        &s(store),
+        "--split",
+        "train",
+        "--test-split",
+        "test",
+        "--expert-dataset",
+        "synth_test_id",
+        "--config",
+        &s(&config_path),
+        "--bootstrap-reps",
+        &reps,
+        "--seed",
+        &seed,
+        "--out",
+        &s(&out),
+    ]);
+    steps.run(
+        "the sampler ablation (5 VITA runs)",
+        "vita",
+        &args,
+        |on_event| run_sampler_experiment(&experiment, on_event),
+    )
+}
+
 /// The `vita eval` command line of the demo's evaluation.
 fn eval_command(eval: &EvalPlan, out: &Path) -> Vec<String> {
     let mut args = vec!["eval".to_string()];
@@ -539,10 +606,15 @@ fn eval_command(eval: &EvalPlan, out: &Path) -> Vec<String> {
         "--store".into(),
         s(&eval.stores[0].dir),
     ]);
-    for d in &eval.datasets {
-        args.extend(["--dataset".into(), d.clone()]);
-    }
-    args.extend(strings(&["--expert-dataset", "synth_test_id", "--sweep"]));
+    args.extend(strings(&[
+        "--split",
+        "test",
+        "--val-split",
+        "val",
+        "--expert-dataset",
+        "synth_test_id",
+        "--sweep",
+    ]));
     if let Some(sweep) = &eval.sweep {
         let lrs: Vec<String> = sweep.inner_lrs.iter().map(|x| format!("{x:?}")).collect();
         let steps: Vec<String> = sweep.inner_steps.iter().map(|x| x.to_string()).collect();
@@ -568,14 +640,14 @@ fn eval_command(eval: &EvalPlan, out: &Path) -> Vec<String> {
     args
 }
 
-/// Step 6: `report.md`, the steps with their commands, every table and the plots.
+/// Last: `report.md`, the steps with their commands, every table and the plots.
 fn write_markdown(plan: &DemoPlan, report: &DemoReport) -> Result<()> {
     let eval_dir = plan.out.join("eval");
     let tables_path = eval_dir.join("tables.md");
     let tables = std::fs::read_to_string(&tables_path).map_err(io(&tables_path))?;
     let mut md = format!("{}\n\n# VITA demo\n\n", report.disclaimer);
     md.push_str(&format!(
-        "vita {}, seed {}, {}. Training: lr {} for {} epochs (VITA, CLIP-GRU; CLIP-FT 10x the steps), batch 32 trajectories x 8 windows, the paper's other settings; the paper trains at lr 1e-4 for 5 epochs on far more data. Resolved configs: `eval/eval.json`, `checkpoints/*/config.json`.\n\n",
+        "vita {}, seed {}, {}. Training on the train split: lr {} for {} epochs (VITA, CLIP-GRU: batch 32 trajectories x 8 windows; CLIP-FT: 10x the steps on batches of 2048 frames), the paper's other settings; the paper trains at lr 1e-4 for 5 epochs on far more data. Resolved configs: `eval/eval.json`, `checkpoints/*/config.json`.\n\n",
         env!("CARGO_PKG_VERSION"),
         plan.seed,
         date_utc(),
@@ -593,6 +665,13 @@ fn write_markdown(plan: &DemoPlan, report: &DemoReport) -> Result<()> {
     }
     md.push('\n');
     md.push_str(&tables);
+    match &report.samplers {
+        Some(samplers) => {
+            md.push('\n');
+            md.push_str(&samplers.markdown);
+        }
+        None => md.push_str("\nThe sampler ablation (Disc@VOC of five training samplers, the paper's Table 5) is left out to keep the demo short: `vita demo --full` adds it.\n"),
+    }
     md.push_str("\n## Plots\n\n");
     let plots_path = eval_dir.join("eval.json");
     let text = std::fs::read_to_string(&plots_path).map_err(io(&plots_path))?;

@@ -121,6 +121,9 @@ pub fn encode_dataset(
         mut writer,
         listed,
     } = open(plan)?;
+    if let Some(max) = plan.source.max_frames {
+        log(on_event, &format!("note: --max-frames {max} cuts longer trajectories: fine for scoring, but progress labels t/T of a cut trajectory are wrong, so `vita train` refuses trajectories of {max} frames from this store"));
+    }
     let mine = listed
         .into_iter()
         .enumerate()

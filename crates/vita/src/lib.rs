@@ -11,10 +11,13 @@
 //!   file, a folder of frames or a video, checked against the method's encoder and scored.
 //! - [`encode_dataset`] ([`EncodePlan`]): BridgeData V2 or a JSONL manifest into a feature
 //!   store, resumable and crash-safe.
-//! - [`run_training`] ([`TrainPlan`]): meta-training (or a learned baseline), checkpoints
-//!   every epoch, validation VOC, bit-identical resume.
+//! - [`run_training`] ([`TrainPlan`]): meta-training (or a learned baseline) on one split
+//!   ([`Selection`]), checkpoints every epoch, validation VOC, bit-identical resume.
 //! - [`evaluate`] ([`EvalPlan`] → [`EvalReport`], the tables as data) and [`write_report`]
-//!   (markdown, CSV, JSON; PNG plots with the default `plot` feature).
+//!   (markdown, CSV, JSON; PNG plots with the default `plot` feature): the tables on the
+//!   test split, the sweep and the tuning of the TTT variants on validation data.
+//! - [`run_sampler_experiment`] ([`SamplerExperiment`]): the sampler ablation, five training
+//!   runs and their Disc@VOC table.
 //! - [`run_demo`] ([`DemoPlan`]): the whole protocol offline on a synthetic world.
 //!
 //! Long work reports through an `on_event` callback ([`Event`]; [`quiet`] ignores it); the
@@ -53,9 +56,11 @@ mod encode;
 mod error;
 mod eval;
 mod event;
+mod experiment;
 mod features;
 mod method;
 mod scores;
+mod selection;
 mod training;
 
 pub use cuda::load_cuda;
@@ -65,11 +70,15 @@ pub use error::{Error, Result};
 #[cfg(feature = "plot")]
 pub use eval::plot;
 pub use eval::{
-    evaluate, write_report, Ablation, BinVocRow, Cell, DatasetRecord, EvalPlan, EvalReport,
-    MethodRecord, MethodSpec, ReportFiles, StoreRecord, StoreSpec, Sweep, SweepPoint,
-    ABLATION_MODES,
+    evaluate, write_report, Ablation, BinVocRow, Cell, DataRole, DatasetRecord, EvalPlan,
+    EvalReport, MethodRecord, MethodSpec, ReportFiles, StoreRecord, StoreSpec, Sweep, SweepPoint,
+    SweepTable, TunedAblation, TunedMode, ValidationData, ABLATION_MODES,
 };
 pub use event::{quiet, Event};
+pub use experiment::{
+    run_sampler_experiment, variant_config, SamplerExperiment, SamplerReport, SamplerVariant,
+    SAMPLER_VARIANTS,
+};
 pub use features::{
     encode_frames, encode_video, read_features, score_trajectory, FeatureSource, LoadedFeatures,
     ScoredTrajectory,
@@ -78,6 +87,7 @@ pub use method::{Method, MethodKind, MethodOptions, ScoreOptions};
 pub use scores::{
     iqm_of_scores, read_json, voc_of_values, DatasetRow, MethodIqm, TrajectoryRow, DEFAULT_GROUP,
 };
+pub use selection::{check_one_split, Selection, SplitCounts};
 pub use training::{
     load_sequences, run_training, validation_voc, TrainPlan, TrainSummary, TrainingConfig,
 };

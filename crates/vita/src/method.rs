@@ -117,6 +117,9 @@ pub struct ScoreOptions {
     pub inner_lr: Option<f64>,
     /// Inner steps per frame `t_ep`.
     pub inner_steps: Option<usize>,
+    /// TTT-EX's window in frames (`window` mode; default: the checkpoint's, which is its
+    /// training window `w_tr`).
+    pub window: Option<usize>,
 }
 
 /// A method ready to score.
@@ -260,7 +263,7 @@ impl Method {
     /// The test-time settings of a VITA checkpoint (`None` for the other methods).
     pub fn default_inner(&self) -> Option<InnerConfig> {
         match &self.model {
-            Model::Vita { meta, .. } => Some(meta.inner),
+            Model::Vita { meta, .. } => Some(checkpoint_inner(meta)),
             _ => None,
         }
     }
@@ -338,10 +341,15 @@ impl Method {
         let mode = options.mode.unwrap_or(Mode::Vita);
         self.check_mode(mode)?;
         let Some(mut inner) = self.default_inner() else {
-            if options.inner_lr.is_some() || options.inner_steps.is_some() {
-                let (setting, value) = match (options.inner_lr, options.inner_steps) {
-                    (Some(lr), _) => ("inner_lr", lr.to_string()),
-                    (_, steps) => ("inner_steps", steps.unwrap_or_default().to_string()),
+            if options.inner_lr.is_some()
+                || options.inner_steps.is_some()
+                || options.window.is_some()
+            {
+                let (setting, value) = match (options.inner_lr, options.inner_steps, options.window)
+                {
+                    (Some(lr), _, _) => ("inner_lr", lr.to_string()),
+                    (_, Some(steps), _) => ("inner_steps", steps.to_string()),
+                    (_, _, w) => ("window", w.unwrap_or_default().to_string()),
                 };
                 return Err(Error::setting(
                     setting,
@@ -356,6 +364,7 @@ impl Method {
         };
         inner.lr = options.inner_lr.unwrap_or(inner.lr);
         inner.steps = options.inner_steps.unwrap_or(inner.steps);
+        inner.window = options.window.unwrap_or(inner.window);
         Ok((mode, Some(inner)))
     }
 
@@ -433,4 +442,15 @@ impl Method {
             _ => None,
         }
     }
+}
+
+/// A VITA checkpoint's test-time defaults. vita 0.1 recorded TTT-EX's window as 8 whatever
+/// the training window was; for its checkpoints the window is the training window `w_tr`
+/// (from vita 0.2 on, training records exactly that unless the config set another).
+fn checkpoint_inner(meta: &CheckpointMeta) -> InnerConfig {
+    let mut inner = meta.inner;
+    if meta.vita_version.starts_with("0.1.") {
+        inner.window = meta.train.sampler.window_len;
+    }
+    inner
 }

@@ -15,17 +15,24 @@ use vita_baselines::learned::{
 use vita_sampling::SamplerKind;
 use vita_store::Store;
 use vita_ttt::{
-    load_checkpoint, load_optimizer, read_checkpoint_meta, save_checkpoint, AdamW, CheckpointMeta,
-    HeadConfig, InnerConfig, Mode, Objective, Sequence, StepReport, TrainConfig, ValueHead,
+    load_checkpoint, load_optimizer, read_checkpoint_meta, save_checkpoint, AdamW, Batching,
+    CheckpointMeta, HeadConfig, InnerConfig, Mode, Objective, Sequence, StepReport, TrainConfig,
+    ValueHead,
 };
 
 use crate::error::{io, Error, Result};
 use crate::event::{log, Event, OnEvent};
 use crate::method::MethodKind;
+use crate::selection::{check_one_split, Selection, SplitCounts};
 
 /// The `--config` file of `vita train`: any part may be left out.
+///
+/// `inner.window`, the window of TTT-EX (`window` mode), defaults to the training window
+/// `train.sampler.window_len` (the paper: "matching the window size used during
+/// meta-training"); a file that sets it keeps its value. A [`TrainingConfig`] built in Rust
+/// sets both itself (the defaults agree: 8).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(from = "TrainingConfigFile")]
 pub struct TrainingConfig {
     /// VITA's widths (`embed_dim` is set from the stores).
     pub head: HeadConfig,
@@ -37,6 +44,42 @@ pub struct TrainingConfig {
     pub baseline: LearnedConfig,
     /// Seed of the initialization (default: `train.seed`).
     pub init_seed: Option<u64>,
+}
+
+/// [`TrainingConfig`] as written in a file, where `inner.window` may be left out.
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+struct TrainingConfigFile {
+    head: HeadConfig,
+    train: TrainConfig,
+    inner: InnerFile,
+    baseline: LearnedConfig,
+    init_seed: Option<u64>,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+struct InnerFile {
+    lr: Option<f64>,
+    steps: Option<usize>,
+    window: Option<usize>,
+}
+
+impl From<TrainingConfigFile> for TrainingConfig {
+    fn from(f: TrainingConfigFile) -> TrainingConfig {
+        let d = InnerConfig::default();
+        TrainingConfig {
+            inner: InnerConfig {
+                lr: f.inner.lr.unwrap_or(d.lr),
+                steps: f.inner.steps.unwrap_or(d.steps),
+                window: f.inner.window.unwrap_or(f.train.sampler.window_len),
+            },
+            head: f.head,
+            train: f.train,
+            baseline: f.baseline,
+            init_seed: f.init_seed,
+        }
+    }
 }
 
 impl TrainingConfig {
@@ -69,14 +112,19 @@ pub struct TrainPlan {
     pub method: MethodKind,
     /// The stores whose expert trajectories are the training data.
     pub stores: Vec<PathBuf>,
-    /// Only these datasets of the stores (empty: all).
-    pub datasets: Vec<String>,
+    /// Which of their trajectories: the training split and/or datasets. Stores whose
+    /// trajectories carry more than one split need the split named.
+    pub data: Selection,
     /// The checkpoint folder.
     pub out: PathBuf,
     /// The resolved settings.
     pub config: TrainingConfig,
-    /// A store whose expert trajectories give the validation VOC after every epoch.
+    /// A store whose expert trajectories give the validation VOC after every epoch (with
+    /// `val`, only those it selects).
     pub val_store: Option<PathBuf>,
+    /// The validation trajectories: of `val_store`, or without one of the training stores
+    /// (then it must name a split or datasets). Empty and no `val_store`: no validation.
+    pub val: Selection,
     /// Continue the run in `out` from its last completed epoch.
     pub resume: bool,
     /// Where to train.
@@ -86,26 +134,32 @@ pub struct TrainPlan {
 /// What a training run did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainSummary {
-    /// Epochs of the run (for CLIP-FT, after the step factor).
+    /// Epochs of the run.
     pub epochs: usize,
+    /// Optimizer steps per epoch (CLIP-FT: 10× VITA's).
+    pub steps_per_epoch: usize,
     /// The epoch the run started from (0 unless resumed).
     pub start_epoch: usize,
     /// Training trajectories.
     pub trajectories: usize,
-    /// Validation VOC after each epoch trained now (with a validation store).
+    /// Validation VOC after each epoch trained now (with validation data).
     pub val_voc: Vec<f64>,
 }
 
-/// Expert trajectories of `stores` (only `datasets`, when given) as joint sequences, their
-/// embedding width and the record of where they came from.
+/// Expert trajectories of `stores` that `selection` takes, as joint sequences, their
+/// embedding width and the record of where they came from. `setting` names the flag of the
+/// split (`split`, `val_split`) in errors; trajectories of several splits with none named are
+/// an error, and so are trajectories a store cut at its `--max-frames` (their labels would be
+/// wrong: the cut frame would get progress 1).
 pub fn load_sequences(
     stores: &[PathBuf],
-    experts_only: bool,
-    datasets: &[String],
+    selection: &Selection,
+    setting: &'static str,
 ) -> Result<(Vec<Sequence>, usize, Vec<TrainingData>)> {
     let mut sequences = Vec::new();
     let mut dim = None;
     let mut record = Vec::new();
+    let mut splits = SplitCounts::default();
     for dir in stores {
         let store = Store::open(dir)?;
         let d = store.meta().embed_dim;
@@ -116,25 +170,46 @@ pub fn load_sequences(
                 format!("embeddings are {d} wide, the other stores' {first}"),
             ));
         }
+        let limit = store.meta().source.max_frames;
+        let taken: Vec<&vita_store::ManifestEntry> = store
+            .entries()
+            .iter()
+            .filter(|e| e.expert && selection.matches_entry(e))
+            .collect();
+        if let Some(max) = limit {
+            let cut = taken.iter().filter(|e| e.frames >= max).count();
+            if cut > 0 {
+                return Err(Error::invalid(dir.display(), format!(
+                    "encoded with --max-frames {max}, and {cut} of the trajectories to train on have {max} frames: they may have been cut short, and progress labels t/T would give the cut frame 1; encode the training data without --max-frames (or with a larger one)"
+                )));
+            }
+        }
         let mut n = 0;
         for (entry, f) in store.load_all()? {
-            if (experts_only && !entry.expert)
-                || (!datasets.is_empty() && !datasets.contains(&entry.dataset))
-            {
+            if !(entry.expert && selection.matches_entry(&entry)) {
                 continue;
             }
+            splits.add(entry.split.as_deref());
             sequences.push(Sequence::from_embeddings(&f.image_embeds, &f.text_embeds));
             n += 1;
         }
         // The absolute path, so that a resumed run matches from any working folder.
         let shown = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
         record.push(TrainingData {
-            datasets: datasets.to_vec(),
+            datasets: selection.datasets.clone(),
             encoder_hash: store.meta().encoder_hash.clone(),
             encoder_model: store.meta().encoder.model.clone(),
+            split: selection.split.clone(),
             store: shown.display().to_string(),
             trajectories: n,
         });
+    }
+    if selection.split.is_none() {
+        let purpose = match setting {
+            "split" => "to train on",
+            _ => "to validate on",
+        };
+        check_one_split(&splits, setting, purpose)?;
     }
     Ok((sequences, dim.unwrap_or(0), record))
 }
@@ -161,41 +236,69 @@ struct Data {
 }
 
 fn load_data(plan: &TrainPlan) -> Result<Data> {
-    let (sequences, dim, record) = load_sequences(&plan.stores, true, &plan.datasets)?;
+    let (sequences, dim, record) = load_sequences(&plan.stores, &plan.data, "split")?;
     if sequences.is_empty() {
-        return Err(match plan.datasets.is_empty() {
-            true => Error::invalid("stores", "they hold no expert trajectories to train on"),
-            false => Error::setting(
+        return Err(match (&plan.data.split, plan.data.datasets.is_empty()) {
+            (None, true) => {
+                Error::invalid("stores", "they hold no expert trajectories to train on")
+            }
+            (Some(split), _) => Error::setting(
+                "split",
+                split,
+                "the stores hold no expert trajectories of this split (of the --dataset names)",
+            ),
+            (None, false) => Error::setting(
                 "dataset",
-                plan.datasets.join(", "),
+                plan.data.datasets.join(", "),
                 "the stores hold no expert trajectories of it",
             ),
         });
     }
-    let Some(dir) = &plan.val_store else {
-        return Ok(Data {
-            sequences,
-            dim,
-            record,
-            val: None,
-        });
+    let (dirs, setting, shown) = match &plan.val_store {
+        Some(dir) => (
+            std::slice::from_ref(dir),
+            "val_store",
+            dir.display().to_string(),
+        ),
+        None if plan.val.is_empty() => {
+            return Ok(Data {
+                sequences,
+                dim,
+                record,
+                val: None,
+            })
+        }
+        None => match &plan.val.split {
+            Some(split) => (&plan.stores[..], "val_split", split.clone()),
+            None => (
+                &plan.stores[..],
+                "val_dataset",
+                plan.val.datasets.join(", "),
+            ),
+        },
     };
-    let shown = dir.display();
-    let (val, val_dim, val_record) = load_sequences(std::slice::from_ref(dir), true, &[])?;
+    if plan.val_store.is_none() && plan.val == plan.data {
+        return Err(Error::setting(
+            setting,
+            shown,
+            "selects the training trajectories themselves; validate on another split or datasets",
+        ));
+    }
+    let (val, val_dim, val_record) = load_sequences(dirs, &plan.val, "val_split")?;
     if val.is_empty() {
         return Err(Error::setting(
-            "val_store",
+            setting,
             shown,
             "no expert trajectories to validate on",
         ));
     }
     if val_dim != dim {
-        return Err(Error::setting("val_store", shown, format!("embeddings are {val_dim} wide, the training stores' {dim}; validate on features of the same encoder")));
+        return Err(Error::setting(setting, shown, format!("embeddings are {val_dim} wide, the training stores' {dim}; validate on features of the same encoder")));
     }
     let (v, t) = (&val_record[0].encoder_hash, &record[0].encoder_hash);
     if v != t {
         return Err(Error::setting(
-            "val_store",
+            setting,
             shown,
             format!("made with another encoder than the training stores (encoder_hash {v} vs {t})"),
         ));
@@ -300,6 +403,7 @@ fn train_vita(
         out,
         sequences: &data.sequences,
         config: &run.train,
+        batching: Batching::Windows,
         start: first,
         val: data.val.as_deref(),
     };
@@ -312,8 +416,8 @@ fn train_vita(
     )
 }
 
-/// Trains CLIP-FT or CLIP-GRU on the same windows (CLIP-FT for its step factor × the
-/// epochs).
+/// Trains CLIP-FT (supervised regression on shuffled frames, 10× VITA's steps) or CLIP-GRU
+/// (on the sampler's windows, as VITA).
 fn train_learned(
     plan: &TrainPlan,
     method: LearnedMethod,
@@ -323,13 +427,14 @@ fn train_learned(
     on_event: OnEvent<'_>,
 ) -> Result<TrainSummary> {
     let (out, device) = (&plan.out, plan.device);
-    let mut train = run.train;
-    train.epochs *= method.step_factor();
+    let train = run.train;
+    let batching = method.batching();
     let meta = |epochs_done| LearnedMeta {
         vita_version: env!("CARGO_PKG_VERSION").to_string(),
         method,
         model: run.baseline,
         train,
+        batching,
         init_seed: start.init_seed,
         epochs_done,
         data: data.record.clone(),
@@ -350,6 +455,7 @@ fn train_learned(
         out,
         sequences: &data.sequences,
         config: &train,
+        batching,
         start: first,
         val: data.val.as_deref(),
     };
@@ -367,6 +473,7 @@ struct Fit<'a> {
     out: &'a Path,
     sequences: &'a [Sequence],
     config: &'a TrainConfig,
+    batching: Batching,
     start: usize,
     val: Option<&'a [Sequence]>,
 }
@@ -386,7 +493,7 @@ impl Fit<'_> {
             return Ok(summary);
         }
         let (log_path, mut steps_log, mut epochs_log) = self.open_log()?;
-        let per_epoch = self.sequences.len().div_ceil(config.batch_trajectories);
+        let per_epoch = self.batching.steps_per_epoch(self.sequences.len(), config);
         on_event(Event::Begin {
             total: (per_epoch * (config.epochs - start)) as u64,
             unit: "steps",
@@ -423,11 +530,12 @@ impl Fit<'_> {
             let _ = writeln!(epochs_log, "{line}");
             save(epoch, m, opt)
         };
-        vita_ttt::train(
+        vita_ttt::train_with(
             model,
             &mut optimizer,
             self.sequences,
             config,
+            self.batching,
             start,
             on_step,
             on_epoch,
@@ -456,6 +564,9 @@ impl Fit<'_> {
     fn summary(&self) -> TrainSummary {
         TrainSummary {
             epochs: self.config.epochs,
+            steps_per_epoch: self
+                .batching
+                .steps_per_epoch(self.sequences.len(), self.config),
             start_epoch: self.start,
             trajectories: self.sequences.len(),
             val_voc: Vec::new(),

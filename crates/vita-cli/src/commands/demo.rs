@@ -24,10 +24,10 @@ pub struct Args {
     /// Training trajectories of the synthetic world.
     #[arg(long, default_value_t = 200)]
     train: usize,
-    /// Trajectories of each held-out split.
+    /// Trajectories of each held-out dataset (validation and test).
     #[arg(long, default_value_t = 40)]
     eval: usize,
-    /// Training epochs of VITA and CLIP-GRU (CLIP-FT runs 10x the steps).
+    /// Training epochs (CLIP-FT runs 10x VITA's steps in each).
     #[arg(long, default_value_t = 40)]
     epochs: usize,
     /// Outer learning rate of the demo's training.
@@ -41,6 +41,9 @@ pub struct Args {
     bootstrap_reps: usize,
     #[command(flatten)]
     sweep: SweepArgs,
+    /// Also run the sampler ablation (five more VITA runs; the Disc@VOC table).
+    #[arg(long)]
+    full: bool,
 }
 
 /// Runs `vita demo`.
@@ -55,6 +58,7 @@ pub fn run(args: Args) -> Result<()> {
         seed: args.seed,
         bootstrap_reps: args.bootstrap_reps,
         sweep: args.sweep.sweep(),
+        full: args.full,
     };
     let mut printer = Printer::default();
     let report = vita::run_demo(&plan, &mut |e| printer.show(e))?;

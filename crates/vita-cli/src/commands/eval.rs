@@ -1,11 +1,11 @@
 //! `vita eval`: the paper's evaluation protocol (sec. 4.3–4.5, appendix F–G) on feature
-//! stores: the VOC table, BinVOC, the TTT-variant ablation, the inner lr × steps sweep and
-//! the plots (`vita::evaluate`, then `vita::write_report`).
+//! stores: the VOC table, BinVOC, the TTT-variant ablation (at the checkpoint's settings, and
+//! tuned on validation data), the inner lr × steps sweep and the plots (`vita::evaluate`, then `vita::write_report`).
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use vita::{BootstrapConfig, EvalPlan, MethodSpec, StoreSpec};
+use vita::{BootstrapConfig, EvalPlan, MethodSpec, Selection, StoreSpec};
 
 use crate::args::{self, SweepArgs, VlmRmArgs};
 use crate::output::{print_stdout, table};
@@ -25,6 +25,17 @@ pub struct Args {
     /// Evaluate only these datasets (repeatable; default: every dataset in the stores).
     #[arg(long = "dataset", value_name = "NAME")]
     datasets: Vec<String>,
+    /// The tables' data: only trajectories of this split (the test split); needed when the
+    /// stores' trajectories carry several (a store with train, val and test: --split test).
+    #[arg(long, value_name = "NAME")]
+    split: Option<String>,
+    /// Validation data: trajectories of this split, kept out of the tables. The sweep runs
+    /// on it and every TTT variant is tuned on it (the paper's Table 6).
+    #[arg(long, value_name = "NAME")]
+    val_split: Option<String>,
+    /// Validation data: these datasets (repeatable), kept out of the tables.
+    #[arg(long = "val-dataset", value_name = "NAME")]
+    val_datasets: Vec<String>,
     /// The expert dataset that scripted datasets are compared with for BinVOC (the paper's
     /// in-distribution test set).
     #[arg(long, value_name = "NAME")]
@@ -39,7 +50,8 @@ pub struct Args {
     /// The encoder the stores were made with: vlm-rm embeds its baseline prompt with it.
     #[arg(long, value_name = "DIR")]
     encoder: Option<PathBuf>,
-    /// Also sweep VITA's test-time inner lr × steps (the paper's Table 4).
+    /// Also sweep VITA's test-time inner lr × steps (the paper's Table 4; on the validation
+    /// data when there is some). The same grid tunes the TTT variants.
     #[arg(long)]
     sweep: bool,
     #[command(flatten)]
@@ -75,6 +87,11 @@ pub fn run(args: Args) -> Result<()> {
     let stores = args.stores.iter().map(|s| StoreSpec::parse(s)).collect();
     let plan = EvalPlan {
         datasets: args.datasets,
+        split: args.split,
+        validation: Selection {
+            split: args.val_split,
+            datasets: args.val_datasets,
+        },
         expert_dataset: args.expert_dataset,
         scripted: args.scripted,
         expert: args.expert,
@@ -82,6 +99,7 @@ pub fn run(args: Args) -> Result<()> {
         vlm_rm: args.vlm_rm.config(),
         sweep: args.sweep.then(|| args.grid.sweep()),
         ablation: !args.no_ablation,
+        tuning_grid: args.grid.sweep(),
         plot_trajectories: args.plot_trajectories,
         bootstrap: BootstrapConfig {
             reps: args.bootstrap_reps,

@@ -3,6 +3,7 @@
 pub mod demo;
 pub mod encode;
 pub mod eval;
+pub mod experiment_samplers;
 pub mod info;
 pub mod metrics_iqm;
 pub mod metrics_voc;

@@ -64,6 +64,10 @@ pub struct Args {
     /// Inner steps per frame t_ep (default: the checkpoint's).
     #[arg(long)]
     inner_steps: Option<usize>,
+    /// Frames of window mode's update (default: the checkpoint's training window w_tr, as the
+    /// paper's TTT-EX).
+    #[arg(long)]
+    window: Option<usize>,
     #[command(flatten)]
     vlm_rm: VlmRmArgs,
     /// Output format.
@@ -139,6 +143,7 @@ pub fn run(args: Args) -> Result<()> {
         mode: Some(args.mode),
         inner_lr: args.inner_lr,
         inner_steps: args.inner_steps,
+        window: args.window,
     };
     let scored = vita::score_trajectory(&method, &source(&args)?, &settings, args.device)?;
     if let Some(png) = &args.plot {
@@ -174,8 +179,25 @@ pub fn run(args: Args) -> Result<()> {
                 .enumerate()
                 .map(|(t, v)| format!("{t:>5}  {}\n", fixed4(*v)))
                 .collect();
+            let how = match (&report.scored.inner, report.scored.mode) {
+                (Some(i), Mode::Window) => format!(
+                    " ({} mode, η {} × {}, window {} frames{})",
+                    report.scored.mode,
+                    i.lr,
+                    i.steps,
+                    i.window,
+                    if args.window.is_none() {
+                        ": the checkpoint's training window"
+                    } else {
+                        ""
+                    }
+                ),
+                (Some(_), Mode::Frozen) => " (frozen mode: no update)".to_string(),
+                (Some(i), mode) => format!(" ({mode} mode, η {} × {})", i.lr, i.steps),
+                (None, _) => String::new(),
+            };
             print_stdout(&format!(
-                "frame  value\n{lines}VOC {}\n",
+                "frame  value\n{lines}VOC {}{how}\n",
                 fixed4(report.scored.voc)
             ))
         }

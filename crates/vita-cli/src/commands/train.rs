@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use vita::{MethodKind, SamplerKind, TrainPlan, TrainingConfig};
+use vita::{MethodKind, SamplerKind, Selection, TrainPlan};
 
 use crate::args;
 use crate::progress::Printer;
@@ -18,29 +18,31 @@ pub struct Args {
     /// Train only on these datasets of the stores (repeatable; default: all).
     #[arg(long = "dataset", value_name = "NAME")]
     datasets: Vec<String>,
-    /// What to train: vita, or a learned baseline on the same windows, clip-ft (10x the
-    /// optimizer steps, as in the paper) or clip-gru.
+    /// Train only on this split of the stores (a manifest entry's "split"); needed when the
+    /// stores' trajectories carry more than one.
+    #[arg(long, value_name = "NAME")]
+    split: Option<String>,
+    /// What to train: vita; clip-ft (supervised regression on shuffled frames, 10x VITA's
+    /// optimizer steps, as in the paper); or clip-gru (on VITA's windows).
     #[arg(long, default_value = "vita", value_parser = args::method(false))]
     method: MethodKind,
     /// Checkpoint folder to write.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// JSON config: {"head": {...}, "train": {...}, "inner": {...}, "baseline": {...}} (any
-    /// part may be left out; "baseline" holds CLIP-FT/CLIP-GRU widths).
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    /// Epochs (overrides the config; for CLIP-FT, VITA-equivalent epochs, run 10x).
-    #[arg(long)]
-    epochs: Option<usize>,
-    /// Seed of the initialization, shuffles and sampler (overrides the config).
-    #[arg(long)]
-    seed: Option<u64>,
+    #[command(flatten)]
+    training: args::TrainingArgs,
     /// Window sampler (overrides the config): dissimilarity (the paper's), random or full.
     #[arg(long, value_parser = args::sampler())]
     sampler: Option<SamplerKind>,
     /// A store whose expert trajectories give the validation VOC after every epoch.
     #[arg(long, value_name = "DIR")]
     val_store: Option<PathBuf>,
+    /// Validate on this split (of --val-store, or else of the training stores).
+    #[arg(long, value_name = "NAME")]
+    val_split: Option<String>,
+    /// Validate on these datasets (of --val-store, or else of the training stores; repeatable).
+    #[arg(long = "val-dataset", value_name = "NAME")]
+    val_datasets: Vec<String>,
     /// Continue the run in --out from its last completed epoch.
     #[arg(long)]
     resume: bool,
@@ -51,17 +53,20 @@ pub struct Args {
 
 /// Runs `vita train`.
 pub fn run(args: Args) -> Result<()> {
-    let config: TrainingConfig = match &args.config {
-        Some(path) => vita::read_json(path)?,
-        None => TrainingConfig::default(),
-    };
     let plan = TrainPlan {
         method: args.method,
         stores: args.stores,
-        datasets: args.datasets,
+        data: Selection {
+            split: args.split,
+            datasets: args.datasets,
+        },
         out: args.out,
-        config: config.with_overrides(args.epochs, args.seed, args.sampler),
+        config: args.training.resolve(args.sampler)?,
         val_store: args.val_store,
+        val: Selection {
+            split: args.val_split,
+            datasets: args.val_datasets,
+        },
         resume: args.resume,
         device: args.device,
     };

@@ -71,16 +71,33 @@ proptest! {
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(48))]
 
+    /// What a percentile interval guarantees (it need not contain the point estimate):
+    /// it is ordered, lies within the data's range (every resample's IQM does), the estimate
+    /// is the pooled data's IQM, the same resamples give nested intervals as the coverage
+    /// grows, and it moves with the data: shifted by c it shifts by c, scaled by k > 0 it
+    /// scales by k (the resample indices depend on the seed and the strata's sizes only).
     #[test]
-    fn interval_contains_the_iqm_of_the_data(s in strata(), seed in any::<u64>()) {
-        let config = BootstrapConfig { reps: 2_000, seed, ..Default::default() };
-        let ci = iqm_interval(&s, &config).unwrap();
+    fn interval_is_a_percentile_interval_of_the_resampled_iqms(s in strata(), seed in any::<u64>()) {
+        let at = |confidence: f64, data: &[Vec<f64>]| {
+            let config = BootstrapConfig { reps: 2_000, seed, confidence };
+            iqm_interval(data, &config).unwrap()
+        };
+        let ci = at(0.95, &s);
         let pooled: Vec<f64> = s.iter().flatten().copied().collect();
         prop_assert_eq!(ci.estimate, iqm(&pooled).unwrap());
-        // The resamples' IQMs are summed in another order than the estimate's: a point
-        // interval (one run per task) may sit an ulp or two away from it.
-        let slack = 1e-12 * ci.estimate.abs().max(1.0);
-        prop_assert!(ci.lower <= ci.estimate + slack && ci.estimate <= ci.upper + slack, "{:?}", ci);
+        let lo = pooled.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = pooled.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let slack = 1e-12 * hi.abs().max(lo.abs()).max(1.0);
+        prop_assert!(lo - slack <= ci.lower && ci.lower <= ci.upper && ci.upper <= hi + slack, "{:?}", ci);
+        let (narrow, wide) = (at(0.5, &s), at(0.99, &s));
+        prop_assert!(wide.lower <= ci.lower && ci.lower <= narrow.lower, "{:?} {:?} {:?}", wide, ci, narrow);
+        prop_assert!(narrow.upper <= ci.upper && ci.upper <= wide.upper, "{:?} {:?} {:?}", narrow, ci, wide);
+        let shifted: Vec<Vec<f64>> = s.iter().map(|r| r.iter().map(|x| x + 3.0).collect()).collect();
+        let moved = at(0.95, &shifted);
+        prop_assert!((moved.lower - (ci.lower + 3.0)).abs() < 1e-9 && (moved.upper - (ci.upper + 3.0)).abs() < 1e-9);
+        let scaled: Vec<Vec<f64>> = s.iter().map(|r| r.iter().map(|x| x * 2.0).collect()).collect();
+        let grown = at(0.95, &scaled);
+        prop_assert!((grown.lower - 2.0 * ci.lower).abs() < 1e-9 && (grown.upper - 2.0 * ci.upper).abs() < 1e-9);
     }
 
     #[test]

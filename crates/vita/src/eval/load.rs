@@ -8,6 +8,7 @@ use super::EvalPlan;
 use crate::error::{Error, Result};
 use crate::event::{log, OnEvent};
 use crate::method::{Method, MethodOptions};
+use crate::selection::{check_one_split, SplitCounts};
 
 /// One trajectory to score.
 pub(super) struct Trajectory {
@@ -43,14 +44,37 @@ impl Dataset {
 
 /// The datasets of the stores, the stores' encoder hash and their records.
 pub(super) struct Loaded {
+    /// The tables' data.
     pub(super) datasets: Vec<Dataset>,
+    /// The validation data (empty without a validation selection).
+    pub(super) validation: Vec<Dataset>,
     pub(super) hash: String,
     pub(super) stores: Vec<StoreRecord>,
 }
 
-/// The trajectories of the stores, grouped by dataset in order of first appearance.
+/// Adds a trajectory to its dataset (made on first sight, in order of appearance).
+fn push(datasets: &mut Vec<Dataset>, name: String, expert: bool, t: Trajectory) {
+    match datasets.iter_mut().find(|d| d.name == name) {
+        Some(d) => {
+            // Scripted only when every trajectory is non-expert.
+            d.expert |= expert;
+            d.trajectories.push(t);
+        }
+        None => datasets.push(Dataset {
+            name,
+            expert,
+            trajectories: vec![t],
+        }),
+    }
+}
+
+/// The trajectories of the stores, grouped by dataset in order of first appearance: the
+/// validation selection's apart, the rest (of `plan.split` and `plan.datasets`) for the
+/// tables.
 pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Loaded> {
     let mut datasets: Vec<Dataset> = Vec::new();
+    let mut validation: Vec<Dataset> = Vec::new();
+    let (mut test_splits, mut val_splits) = (SplitCounts::default(), SplitCounts::default());
     let mut hash: Option<String> = None;
     let mut records = Vec::new();
     for spec in &plan.stores {
@@ -69,34 +93,32 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             if let Some(name) = &spec.name {
                 entry.dataset = name.clone();
             }
-            if !plan.datasets.is_empty() && !plan.datasets.contains(&entry.dataset) {
-                continue;
-            }
-            n += 1;
+            let split = entry.split.as_deref();
             let t = Trajectory {
-                id: entry.id,
-                task: entry.task,
+                id: entry.id.clone(),
+                task: entry.task.clone(),
                 image: f.image_embeds,
                 text: f.text_embeds,
             };
-            match datasets.iter_mut().find(|d| d.name == entry.dataset) {
-                Some(d) => {
-                    // Scripted only when every trajectory is non-expert.
-                    d.expert |= entry.expert;
-                    d.trajectories.push(t);
-                }
-                None => datasets.push(Dataset {
-                    name: entry.dataset,
-                    expert: entry.expert,
-                    trajectories: vec![t],
-                }),
+            if !plan.validation.is_empty() && plan.validation.matches(&entry.dataset, split) {
+                val_splits.add(split);
+                push(&mut validation, entry.dataset, entry.expert, t);
+                continue;
             }
+            let of_split = plan.split.as_deref().is_none_or(|s| split == Some(s));
+            if !of_split || (!plan.datasets.is_empty() && !plan.datasets.contains(&entry.dataset)) {
+                continue;
+            }
+            n += 1;
+            test_splits.add(split);
+            push(&mut datasets, entry.dataset, entry.expert, t);
         }
         if n == 0 {
-            let of = if plan.datasets.is_empty() {
-                ""
-            } else {
-                " of the --dataset names"
+            let of = match (&plan.split, plan.datasets.is_empty()) {
+                (None, true) => String::new(),
+                (Some(s), true) => format!(" of split {s}"),
+                (None, false) => " of the --dataset names".to_string(),
+                (Some(s), false) => format!(" of split {s} and the --dataset names"),
             };
             log(
                 on_event,
@@ -112,9 +134,40 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             trajectories: n,
         });
     }
+    if plan.split.is_none() {
+        check_one_split(&test_splits, "split", "to evaluate")?;
+    }
+    if !plan.validation.is_empty() {
+        if validation.is_empty() {
+            let (setting, value) = match &plan.validation.split {
+                Some(s) => ("val_split", s.clone()),
+                None => ("val_dataset", plan.validation.datasets.join(", ")),
+            };
+            return Err(Error::setting(
+                setting,
+                value,
+                "selects no trajectories of the stores",
+            ));
+        }
+        if plan.validation.split.is_none() {
+            check_one_split(&val_splits, "val_split", "to tune on")?;
+        }
+        if let Some(d) = plan
+            .datasets
+            .iter()
+            .find(|d| plan.validation.datasets.contains(d))
+        {
+            return Err(Error::setting(
+                "val_dataset",
+                d,
+                "is also a --dataset of the tables: tune and report on different data",
+            ));
+        }
+    }
     select_datasets(plan, &mut datasets)?;
     let short = datasets
         .iter()
+        .chain(&validation)
         .flat_map(|d| &d.trajectories)
         .filter(|t| t.image.len() < 2 * t.text.len().max(1))
         .count();
@@ -123,6 +176,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
     }
     Ok(Loaded {
         datasets,
+        validation,
         hash: hash.unwrap_or_default(),
         stores: records,
     })
@@ -141,7 +195,14 @@ fn select_datasets(plan: &EvalPlan, datasets: &mut [Dataset]) -> Result<()> {
         }
     }
     if datasets.is_empty() {
-        return Err(Error::invalid("stores", "they hold no trajectories"));
+        return Err(match &plan.split {
+            Some(split) => Error::setting(
+                "split",
+                split,
+                "the stores hold no trajectories of this split to evaluate",
+            ),
+            None => Error::invalid("stores", "they hold no trajectories to evaluate"),
+        });
     }
     if !plan.datasets.is_empty() {
         // The order the user listed them in.

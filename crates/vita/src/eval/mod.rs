@@ -19,13 +19,14 @@ use load::{load_datasets, load_methods, Column, Dataset, Loaded};
 pub use plan::{EvalPlan, MethodSpec, StoreSpec, Sweep};
 pub use report::{write_report, ReportFiles};
 pub use tables::{
-    Ablation, BinVocRow, Cell, DatasetRecord, EvalReport, MethodRecord, StoreRecord, SweepPoint,
-    ABLATION_MODES,
+    Ablation, BinVocRow, Cell, DataRole, DatasetRecord, EvalReport, MethodRecord, StoreRecord,
+    SweepPoint, SweepTable, TunedAblation, TunedMode, ValidationData, ABLATION_MODES,
 };
 
 use crate::error::{Error, Result};
 use crate::event::{log, Event, OnEvent};
 use crate::method::{Method, MethodKind};
+use crate::selection::Selection;
 
 /// The VOCs of one dataset's trajectories under one method and setting.
 struct Scored {
@@ -137,6 +138,10 @@ fn check_plan(plan: &EvalPlan) -> Result<()> {
         };
         Error::setting(setting, value, e.to_string())
     })?;
+    // The tuning's grid is used with validation data and the ablation.
+    if plan.ablation && !plan.validation.is_empty() {
+        plan.tuning_grid.validate()?;
+    }
     plan.sweep.as_ref().map_or(Ok(()), Sweep::validate)
 }
 
@@ -172,12 +177,21 @@ fn expert_reference(
     Ok(plan.expert_dataset.clone())
 }
 
+/// The rows of a set of datasets: the expert ones, or all when none is expert.
+fn expert_rows(datasets: &[Dataset]) -> Vec<usize> {
+    let none_expert = datasets.iter().all(|d| !d.expert);
+    (0..datasets.len())
+        .filter(|&i| datasets[i].expert || none_expert)
+        .collect()
+}
+
 /// Runs the evaluation of `plan`, reporting notes and progress (trajectories scored)
 /// through `on_event`.
 pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<EvalReport> {
     check_plan(plan)?;
     let Loaded {
         datasets,
+        validation,
         hash,
         stores,
     } = load_datasets(plan, on_event)?;
@@ -191,36 +205,62 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     let expert_dataset = expert_reference(plan, &datasets, on_event)?;
     // The rows of the VOC table, the ablation and the sweep: the expert datasets, or every
     // dataset when none is expert.
-    let none_expert = datasets.iter().all(|d| !d.expert);
-    let rows: Vec<usize> = (0..datasets.len())
-        .filter(|&i| datasets[i].expert || none_expert)
-        .collect();
+    let rows = expert_rows(&datasets);
+    let val_rows = expert_rows(&validation);
     let vita: Vec<usize> = (0..columns.len())
         .filter(|&i| columns[i].method.kind() == MethodKind::Vita)
         .collect();
     if plan.sweep.is_some() && vita.is_empty() {
         log(on_event, "note: --sweep sweeps VITA checkpoints' inner lr x steps; no --method is one, so there is no sweep table");
     }
+    if !vita.is_empty() && validation.is_empty() && (plan.ablation || plan.sweep.is_some()) {
+        log(on_event, "note: no validation data (--val-split or --val-dataset): the TTT variants are reported at each checkpoint's own inner lr only, and the sweep runs on the test data");
+    }
     let run = Run {
         plan,
         datasets: &datasets,
         rows: &rows,
+        validation: &validation,
+        val_rows: &val_rows,
     };
     on_event(Event::Begin {
         total: run.total(columns.len(), vita.len()),
         unit: "trajectories",
     });
     let (voc, curves) = run.main(&columns, on_event)?;
-    let mut ablations = Vec::new();
-    for &mi in vita.iter().filter(|_| plan.ablation) {
-        ablations.push(run.ablation(&columns[mi], &voc[mi], on_event)?);
-    }
-    let mut sweeps = Vec::new();
-    for (&mi, sweep) in vita
-        .iter()
-        .filter_map(|mi| Some((mi, plan.sweep.as_ref()?)))
-    {
-        sweeps.push(run.sweep(&columns[mi], sweep, on_event)?);
+    let (mut ablations, mut tuned, mut sweeps) = (Vec::new(), Vec::new(), Vec::new());
+    for &mi in &vita {
+        let c = &columns[mi];
+        let fixed = match plan.ablation {
+            true => Some(run.ablation(c, &voc[mi], on_event)?),
+            false => None,
+        };
+        let mut vita_grid = None;
+        if let (Some(fixed), false) = (&fixed, validation.is_empty()) {
+            let t = run.tuned(c, fixed, on_event)?;
+            vita_grid = Some(t.modes[0].grid.clone());
+            tuned.push(t);
+        }
+        if let Some(sweep) = &plan.sweep {
+            // When the tuning's grid is the sweep's, its vita points are the sweep table.
+            let (data, points) = match (vita_grid, validation.is_empty()) {
+                (Some(grid), _) if *sweep == plan.tuning_grid => (DataRole::Validation, grid),
+                (_, false) => (
+                    DataRole::Validation,
+                    run.grid_points(c, Mode::Vita, sweep, Data::Validation, on_event)?,
+                ),
+                (_, true) => (
+                    DataRole::Test,
+                    run.grid_points(c, Mode::Vita, sweep, Data::Test, on_event)?,
+                ),
+            };
+            sweeps.push(SweepTable {
+                label: c.label.clone(),
+                data,
+                points,
+            });
+        }
+        ablations.extend(fixed);
     }
     on_event(Event::End);
     let methods = columns
@@ -232,22 +272,41 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
             config: c.method.describe(),
         })
         .collect();
-    let datasets = datasets
-        .iter()
-        .map(|d| d.record(plan.plot_trajectories))
-        .collect();
+    let records = |ds: &[Dataset]| -> Vec<DatasetRecord> {
+        ds.iter()
+            .map(|d| d.record(plan.plot_trajectories))
+            .collect()
+    };
+    let validation_record = (!validation.is_empty()).then(|| ValidationData {
+        selection: plan.validation.clone(),
+        datasets: validation.iter().map(|d| d.record(0)).collect(),
+        rows: val_rows.clone(),
+    });
     Ok(EvalReport {
         bootstrap: plan.bootstrap,
         stores,
         methods,
-        datasets,
+        datasets: records(&datasets),
+        test: Selection {
+            split: plan.split.clone(),
+            datasets: plan.datasets.clone(),
+        },
+        validation: validation_record,
         expert_dataset,
         rows,
         voc,
         ablations,
+        tuned,
         sweeps,
         curves,
     })
+}
+
+/// Which of the loaded data a pass scores.
+#[derive(Clone, Copy)]
+enum Data {
+    Test,
+    Validation,
 }
 
 /// The scoring passes of one evaluation.
@@ -255,28 +314,76 @@ struct Run<'a> {
     plan: &'a EvalPlan,
     datasets: &'a [Dataset],
     rows: &'a [usize],
+    validation: &'a [Dataset],
+    val_rows: &'a [usize],
 }
 
 impl Run<'_> {
-    /// Trajectories to score for `methods` columns, `vita` of them VITA checkpoints.
+    /// The grid the TTT variants are tuned on.
+    fn grid(&self) -> Sweep {
+        self.plan.tuning_grid.clone()
+    }
+
+    /// The datasets and rows of `data`.
+    fn of(&self, data: Data) -> (&[Dataset], &[usize]) {
+        match data {
+            Data::Test => (self.datasets, self.rows),
+            Data::Validation => (self.validation, self.val_rows),
+        }
+    }
+
+    /// Trajectories to score for `methods` columns, `vita` of them VITA checkpoints (an
+    /// upper bound: a tuned mode whose best setting is the checkpoint's reuses its cells).
     fn total(&self, methods: usize, vita: usize) -> u64 {
-        let rows: usize = self
-            .rows
-            .iter()
-            .map(|&i| self.datasets[i].trajectories.len())
-            .sum();
-        let all: usize = self.datasets.iter().map(|d| d.trajectories.len()).sum();
-        let ablation = if self.plan.ablation {
-            ABLATION_MODES.len() - 1
-        } else {
-            0
+        let count = |data| {
+            let (ds, rows) = self.of(data);
+            rows.iter()
+                .map(|&i| ds[i].trajectories.len())
+                .sum::<usize>()
         };
-        let grid = self
-            .plan
-            .sweep
-            .as_ref()
-            .map_or(0, |s| s.inner_lrs.len() * s.inner_steps.len());
-        (methods * all + vita * (ablation + grid) * rows) as u64
+        let (test, val) = (count(Data::Test), count(Data::Validation));
+        let all: usize = self.datasets.iter().map(|d| d.trajectories.len()).sum();
+        let points = |s: &Sweep| s.inner_lrs.len() * s.inner_steps.len();
+        let mut per_vita = 0;
+        if self.plan.ablation {
+            per_vita += (ABLATION_MODES.len() - 1) * test;
+            if val > 0 {
+                // Every mode but frozen over the grid, then at its best on the test rows.
+                per_vita += (ABLATION_MODES.len() - 1) * (points(&self.grid()) * val + test);
+            }
+        }
+        if let Some(sweep) = &self.plan.sweep {
+            let tuned_has_it = self.plan.ablation && val > 0 && *sweep == self.plan.tuning_grid;
+            if !tuned_has_it {
+                per_vita += points(sweep) * if val > 0 { val } else { test };
+            }
+        }
+        (methods * all + vita * per_vita) as u64
+    }
+
+    /// Scores `mode` at `inner` on the rows of `data`.
+    fn cells(
+        &self,
+        c: &Column,
+        mode: Mode,
+        inner: &InnerConfig,
+        data: Data,
+        on_event: OnEvent<'_>,
+    ) -> Result<Vec<Cell>> {
+        let (datasets, rows) = self.of(data);
+        let label = format!("{} {mode} lr {} x {}", c.label, inner.lr, inner.steps);
+        let how = Scoring {
+            mode,
+            inner,
+            keep: 0,
+            label: &label,
+        };
+        rows.iter()
+            .map(|&di| {
+                let scored = score_dataset(&c.method, &datasets[di], &how, on_event)?;
+                cell(&scored, &self.plan.bootstrap, &datasets[di].name)
+            })
+            .collect()
     }
 
     /// Every method on every dataset: the cells and the kept curves, `[method][dataset]`.
@@ -307,71 +414,113 @@ impl Run<'_> {
         Ok((cells, curves))
     }
 
-    /// The TTT variants of one VITA checkpoint on the rows (`vita` mode reuses `main`).
+    /// The TTT variants of one VITA checkpoint on the rows at its own settings (`vita` mode
+    /// reuses `main`).
     fn ablation(&self, c: &Column, main: &[Cell], on_event: OnEvent<'_>) -> Result<Ablation> {
         let inner = c.method.default_inner().unwrap_or_default();
         let mut cells = Vec::new();
         for mode in ABLATION_MODES {
-            let mut per = Vec::new();
-            for &di in self.rows {
-                per.push(match mode {
-                    Mode::Vita => main[di].clone(),
-                    _ => {
-                        let label = format!("{} {mode}", c.label);
-                        let how = Scoring {
-                            mode,
-                            inner: &inner,
-                            keep: 0,
-                            label: &label,
-                        };
-                        let scored = score_dataset(&c.method, &self.datasets[di], &how, on_event)?;
-                        cell(&scored, &self.plan.bootstrap, &self.datasets[di].name)?
-                    }
-                });
-            }
-            cells.push(per);
+            cells.push(match mode {
+                Mode::Vita => self.rows.iter().map(|&di| main[di].clone()).collect(),
+                _ => self.cells(c, mode, &inner, Data::Test, on_event)?,
+            });
         }
         Ok(Ablation {
             label: c.label.clone(),
+            inner,
             cells,
         })
     }
 
-    /// The inner lr × steps sweep of one VITA checkpoint on the rows.
-    fn sweep(
+    /// Every TTT variant of one VITA checkpoint swept over the grid on the validation rows,
+    /// then scored on the test rows at its best setting (`fixed` holds the cells at the
+    /// checkpoint's own setting, reused where that setting wins).
+    fn tuned(&self, c: &Column, fixed: &Ablation, on_event: OnEvent<'_>) -> Result<TunedAblation> {
+        let base = fixed.inner;
+        let grid = self.grid();
+        let mut modes = Vec::new();
+        for (k, mode) in ABLATION_MODES.into_iter().enumerate() {
+            if mode == Mode::Frozen {
+                let val = self.cells(c, mode, &base, Data::Validation, on_event)?;
+                modes.push(TunedMode {
+                    mode,
+                    inner: base,
+                    val_voc: mean_voc(&val),
+                    grid: Vec::new(),
+                    cells: fixed.cells[k].clone(),
+                });
+                continue;
+            }
+            let points = self.grid_points(c, mode, &grid, Data::Validation, on_event)?;
+            let best = best_point(&points, &base);
+            let inner = InnerConfig {
+                lr: points[best].inner_lr,
+                steps: points[best].inner_steps,
+                ..base
+            };
+            let cells = match inner == base {
+                true => fixed.cells[k].clone(),
+                false => self.cells(c, mode, &inner, Data::Test, on_event)?,
+            };
+            modes.push(TunedMode {
+                mode,
+                inner,
+                val_voc: points[best].mean_voc(),
+                grid: points,
+                cells,
+            });
+        }
+        Ok(TunedAblation {
+            label: c.label.clone(),
+            modes,
+        })
+    }
+
+    /// The inner lr × steps grid of one VITA checkpoint in `mode` on the rows of `data`.
+    fn grid_points(
         &self,
         c: &Column,
+        mode: Mode,
         sweep: &Sweep,
+        data: Data,
         on_event: OnEvent<'_>,
-    ) -> Result<(String, Vec<SweepPoint>)> {
+    ) -> Result<Vec<SweepPoint>> {
         let base = c.method.default_inner().unwrap_or_default();
         let mut points = Vec::new();
         for &lr in &sweep.inner_lrs {
             for &steps in &sweep.inner_steps {
                 let inner = InnerConfig { lr, steps, ..base };
-                let label = format!("{} lr {lr} x {steps}", c.label);
-                let how = Scoring {
-                    mode: Mode::Vita,
-                    inner: &inner,
-                    keep: 0,
-                    label: &label,
-                };
-                let mut cells = Vec::new();
-                for &di in self.rows {
-                    let scored = score_dataset(&c.method, &self.datasets[di], &how, on_event)?;
-                    cells.push(cell(
-                        &scored,
-                        &self.plan.bootstrap,
-                        &self.datasets[di].name,
-                    )?);
-                }
                 points.push(SweepPoint {
                     inner_lr: lr,
                     inner_steps: steps,
-                    cells,
+                    cells: self.cells(c, mode, &inner, data, on_event)?,
                 });
             }
         }
-        Ok((c.label.clone(), points))
+        Ok(points)
     }
+}
+
+/// The mean VOC of some cells.
+fn mean_voc(cells: &[Cell]) -> f64 {
+    cells.iter().map(|c| c.voc).sum::<f64>() / cells.len().max(1) as f64
+}
+
+/// The index of the best point: the highest mean VOC; ties go to the checkpoint's own
+/// setting, then to fewer steps, then to the earlier point.
+fn best_point(points: &[SweepPoint], base: &InnerConfig) -> usize {
+    let key = |p: &SweepPoint| {
+        let own = p.inner_lr == base.lr && p.inner_steps == base.steps;
+        (p.mean_voc(), own, std::cmp::Reverse(p.inner_steps))
+    };
+    let mut best = 0;
+    for (i, p) in points.iter().enumerate().skip(1) {
+        let (v, own, steps) = key(p);
+        let (bv, bown, bsteps) = key(&points[best]);
+        let better = v > bv || (v == bv && (own, steps) > (bown, bsteps));
+        if better {
+            best = i;
+        }
+    }
+    best
 }

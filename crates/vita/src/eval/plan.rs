@@ -9,6 +9,7 @@ use vita_metrics::BootstrapConfig;
 use vita_ttt::InnerConfig;
 
 use crate::error::{Error, Result};
+use crate::selection::Selection;
 
 /// A store to evaluate on; with a `name`, all its trajectories form that dataset.
 #[derive(Debug, Clone, PartialEq)]
@@ -121,6 +122,14 @@ pub struct EvalPlan {
     pub stores: Vec<StoreSpec>,
     /// Only these datasets, in this order (empty: all, in order of first appearance).
     pub datasets: Vec<String>,
+    /// The tables' data: only trajectories of this split (the test split). Needed when the
+    /// trajectories left for the tables carry more than one split.
+    pub split: Option<String>,
+    /// The validation data: a split and/or datasets of the stores, never in the tables. The
+    /// sweep runs on it, and each TTT variant is tuned on it (its best inner lr × steps of
+    /// the sweep's grid) and then reported on the tables' data. Empty: no tuned table, and
+    /// the sweep runs on the tables' data (and says so).
+    pub validation: Selection,
     /// The expert dataset scripted datasets are compared with (BinVOC).
     pub expert_dataset: Option<String>,
     /// Datasets to treat as scripted (default: those whose trajectories are all non-expert).
@@ -135,6 +144,9 @@ pub struct EvalPlan {
     pub sweep: Option<Sweep>,
     /// The TTT-variant ablation of VITA checkpoints.
     pub ablation: bool,
+    /// The grid every TTT variant is tuned on (with validation data and the ablation): by
+    /// default the paper's, the sweep's.
+    pub tuning_grid: Sweep,
     /// Trajectories per dataset whose values are kept for the value-curve plots.
     pub plot_trajectories: usize,
     /// The bootstrap of the intervals (its seed is the evaluation's).
@@ -151,6 +163,8 @@ impl EvalPlan {
             methods,
             stores,
             datasets: Vec::new(),
+            split: None,
+            validation: Selection::default(),
             expert_dataset: None,
             scripted: Vec::new(),
             expert: Vec::new(),
@@ -158,6 +172,7 @@ impl EvalPlan {
             vlm_rm: VlmRmConfig::default(),
             sweep: None,
             ablation: true,
+            tuning_grid: Sweep::default(),
             plot_trajectories: 3,
             bootstrap: BootstrapConfig::default(),
             device: Device::Cpu,

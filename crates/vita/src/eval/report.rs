@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 
 use serde_json::{json, Value};
 
-use super::{Cell, EvalReport, ABLATION_MODES};
+use vita_ttt::{InnerConfig, Mode};
+
+use super::{Cell, DataRole, EvalReport, SweepTable, ABLATION_MODES};
 use crate::error::{io, Error, Result};
 
 /// What [`write_report`] wrote.
@@ -45,6 +47,8 @@ struct Table {
     csv: Vec<Vec<String>>,
     /// The JSON document's `results`.
     json: Value,
+    /// Which data its numbers come from (the document's `table_data`).
+    data: &'static str,
 }
 
 fn fixed4(x: f64) -> String {
@@ -94,6 +98,7 @@ pub fn write_report(report: &EvalReport, out: &Path) -> Result<ReportFiles> {
         "methods": report.methods,
         "datasets": report.datasets,
         "expert_dataset": report.expert_dataset,
+        "data": {"test": report.test, "validation": report.validation},
     });
     let footer = format!(
         "vita {version}; bootstrap {} resamples, {:.0} % percentile CI over trajectories, seed {}; resolved config in eval.json",
@@ -110,6 +115,7 @@ pub fn write_report(report: &EvalReport, out: &Path) -> Result<ReportFiles> {
         Some(voc_table(report)),
         bin_voc_table(report)?,
         ablation_table(report),
+        tuned_table(report),
         sweep_table(report),
     ];
     for (i, table) in tables.into_iter().flatten().enumerate() {
@@ -195,6 +201,7 @@ impl Writer<'_> {
         self.write(&format!("{}.csv", table.stem), text.as_bytes())?;
         let mut doc = header_json.clone();
         doc["table"] = json!(table.stem);
+        doc["table_data"] = json!(table.data);
         doc["results"] = table.json.clone();
         self.write(&format!("{}.json", table.stem), &pretty(&doc)?)?;
         Ok(md)
@@ -254,6 +261,7 @@ fn voc_table(r: &EvalReport) -> Table {
         md_rows,
         csv,
         json: Value::Array(json),
+        data: "test",
     }
 }
 
@@ -319,10 +327,48 @@ fn bin_voc_table(r: &EvalReport) -> Result<Option<Table>> {
         md_rows,
         csv,
         json: json!({"per_dataset": json, "avg_bin_voc": by_label}),
+        data: "test",
     }))
 }
 
-/// The TTT variants (Table 6) of every VITA checkpoint on the row datasets.
+/// `η 0.1 × 1` (and the window for TTT-EX).
+fn setting(mode: Mode, inner: &InnerConfig) -> String {
+    match mode {
+        Mode::Frozen => "no update".into(),
+        Mode::Window => format!("η {} × {}, window {}", inner.lr, inner.steps, inner.window),
+        _ => format!("η {} × {}", inner.lr, inner.steps),
+    }
+}
+
+/// The CSV cells of a TTT variant's row: checkpoint, mode, inner lr, steps and window,
+/// `extra` (the validation VOC of a tuned row), the dataset and its VOC with the interval.
+fn variant_csv(
+    label: &str,
+    mode: Mode,
+    inner: &InnerConfig,
+    extra: Option<f64>,
+    dataset: &str,
+    c: &Cell,
+) -> Vec<String> {
+    let mut row = vec![
+        label.to_string(),
+        mode.to_string(),
+        inner.lr.to_string(),
+        inner.steps.to_string(),
+        inner.window.to_string(),
+    ];
+    row.extend(extra.map(|x| x.to_string()));
+    row.extend([
+        dataset.to_string(),
+        c.voc.to_string(),
+        c.ci_lower.to_string(),
+        c.ci_upper.to_string(),
+    ]);
+    row
+}
+
+/// The TTT variants of every VITA checkpoint on the row datasets at the checkpoint's own
+/// settings.
 fn ablation_table(r: &EvalReport) -> Option<Table> {
     if r.ablations.is_empty() {
         return None;
@@ -331,6 +377,9 @@ fn ablation_table(r: &EvalReport) -> Option<Table> {
     let mut csv = vec![header(&[
         "checkpoint",
         "mode",
+        "inner_lr",
+        "inner_steps",
+        "window",
         "dataset",
         "voc",
         "ci_lower",
@@ -338,42 +387,114 @@ fn ablation_table(r: &EvalReport) -> Option<Table> {
     ])];
     let mut json = Vec::new();
     for a in &r.ablations {
+        let i = &a.inner;
         for (k, mode) in ABLATION_MODES.iter().enumerate() {
-            let mut row = vec![format!("{}: {mode}", a.label)];
+            let mut row = vec![format!("{}: {mode}", a.label), setting(*mode, i)];
             for (j, &di) in r.rows.iter().enumerate() {
                 let (c, name) = (&a.cells[k][j], &r.datasets[di].name);
                 row.push(md_cell(c));
-                csv.push(vec![
-                    a.label.clone(),
-                    mode.to_string(),
-                    name.clone(),
-                    c.voc.to_string(),
-                    c.ci_lower.to_string(),
-                    c.ci_upper.to_string(),
-                ]);
-                json.push(json!({"checkpoint": a.label, "mode": mode.to_string(), "dataset": name, "voc": c}));
+                csv.push(variant_csv(&a.label, *mode, i, None, name, c));
+                json.push(json!({"checkpoint": a.label, "mode": mode.to_string(), "inner": i, "dataset": name, "voc": c}));
             }
             md_rows.push(row);
         }
     }
-    let mut md_header = vec!["checkpoint: mode".to_string()];
+    let mut md_header = header(&["checkpoint: mode", "setting"]);
     md_header.extend(r.rows.iter().map(|&i| r.datasets[i].name.clone()));
     Some(Table {
         stem: "ablation",
-        title: "TTT variants (vita = sequential, reset = TTT-RS, window = TTT-EX, trajectory = TTT-TR, frozen = no update)".into(),
+        title: "TTT variants at each checkpoint's own inner lr × steps (vita = sequential, reset = TTT-RS, window = TTT-EX over the training window w_tr, trajectory = TTT-TR, frozen = no update)".into(),
         md_header,
         md_rows,
         csv,
         json: Value::Array(json),
+        data: "test",
+    })
+}
+
+/// The TTT variants of every VITA checkpoint, each at its best inner lr × steps on the
+/// validation data, on the row datasets (the paper's Table 6).
+fn tuned_table(r: &EvalReport) -> Option<Table> {
+    let v = r.validation.as_ref()?;
+    if r.tuned.is_empty() {
+        return None;
+    }
+    let mut md_rows = Vec::new();
+    let mut csv = vec![header(&[
+        "checkpoint",
+        "mode",
+        "inner_lr",
+        "inner_steps",
+        "window",
+        "val_voc",
+        "dataset",
+        "voc",
+        "ci_lower",
+        "ci_upper",
+    ])];
+    let mut json = Vec::new();
+    for t in &r.tuned {
+        for m in &t.modes {
+            let i = &m.inner;
+            let mut row = vec![
+                format!("{}: {}", t.label, m.mode),
+                setting(m.mode, i),
+                fixed4(m.val_voc),
+            ];
+            for (c, &di) in m.cells.iter().zip(&r.rows) {
+                let name = &r.datasets[di].name;
+                row.push(md_cell(c));
+                csv.push(variant_csv(&t.label, m.mode, i, Some(m.val_voc), name, c));
+            }
+            let per: BTreeMap<&String, &Cell> = r
+                .rows
+                .iter()
+                .map(|&di| &r.datasets[di].name)
+                .zip(&m.cells)
+                .collect();
+            let grid: Vec<Value> = m
+                .grid
+                .iter()
+                .map(|p| json!({"inner_lr": p.inner_lr, "inner_steps": p.inner_steps, "val_voc": p.mean_voc()}))
+                .collect();
+            json.push(json!({
+                "checkpoint": t.label, "mode": m.mode.to_string(), "inner": i,
+                "val_voc": m.val_voc, "per_dataset": per, "validation_grid": grid,
+            }));
+            md_rows.push(row);
+        }
+    }
+    let mut md_header = header(&["checkpoint: mode", "best setting", "val VOC"]);
+    md_header.extend(r.rows.iter().map(|&i| r.datasets[i].name.clone()));
+    Some(Table {
+        stem: "ablation_tuned",
+        title: format!(
+            "TTT variants, each at its best inner lr × steps on the validation data ({}; mean VOC over {}), on the test data",
+            v.selection,
+            v.rows.iter().map(|&i| v.datasets[i].name.as_str()).collect::<Vec<_>>().join(", ")
+        ),
+        md_header,
+        md_rows,
+        csv,
+        json: Value::Array(json),
+        data: "test (settings chosen on validation)",
     })
 }
 
 /// The inner lr × steps sweep (Table 4) of every VITA checkpoint.
 fn sweep_table(r: &EvalReport) -> Option<Table> {
-    if r.sweeps.is_empty() {
-        return None;
-    }
-    let names: Vec<&String> = r.rows.iter().map(|&i| &r.datasets[i].name).collect();
+    let first = r.sweeps.first()?;
+    // All sweeps of one evaluation run on the same data.
+    let (names, data): (Vec<&String>, _) = match (first.data, &r.validation) {
+        (DataRole::Validation, Some(v)) => (
+            v.rows.iter().map(|&i| &v.datasets[i].name).collect(),
+            format!("on the validation data ({})", v.selection),
+        ),
+        _ => (
+            r.rows.iter().map(|&i| &r.datasets[i].name).collect(),
+            "on the test data: no validation data was given, so this is no tuning result".into(),
+        ),
+    };
     let mut md_rows = Vec::new();
     let mut csv = vec![header(&[
         "checkpoint",
@@ -384,7 +505,7 @@ fn sweep_table(r: &EvalReport) -> Option<Table> {
         "diverged",
     ])];
     let mut json = Vec::new();
-    for (label, points) in &r.sweeps {
+    for SweepTable { label, points, .. } in &r.sweeps {
         for p in points {
             let (lr, steps, mean) = (
                 p.inner_lr.to_string(),
@@ -428,10 +549,16 @@ fn sweep_table(r: &EvalReport) -> Option<Table> {
     md_header.extend(names.iter().map(|n| n.to_string()));
     Some(Table {
         stem: "sweep",
-        title: "Test-time inner lr × steps (vita mode, mean VOC over the expert datasets)".into(),
+        title: format!(
+            "Test-time inner lr × steps (vita mode, mean VOC over the expert datasets) {data}"
+        ),
         md_header,
         md_rows,
         csv,
         json: Value::Array(json),
+        data: match first.data {
+            DataRole::Validation => "validation",
+            DataRole::Test => "test",
+        },
     })
 }

@@ -5,10 +5,11 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use vita_artifacts::Weights;
 use vita_metrics::BootstrapConfig;
-use vita_ttt::Mode;
+use vita_ttt::{InnerConfig, Mode};
 
 use crate::error::Result;
 use crate::method::MethodKind;
+use crate::selection::Selection;
 
 /// The VOC of one dataset under one method (or mode, or sweep point).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -78,14 +79,77 @@ pub struct DatasetRecord {
     pub plotted: Vec<(String, String)>,
 }
 
-/// One VITA checkpoint's TTT variants: `cells[mode][row]`, modes as [`ABLATION_MODES`],
-/// rows as [`EvalReport::rows`].
+/// One VITA checkpoint's TTT variants at its own test-time settings: `cells[mode][row]`,
+/// modes as [`ABLATION_MODES`], rows as [`EvalReport::rows`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Ablation {
     /// The checkpoint's label.
     pub label: String,
+    /// The settings every mode ran with: the checkpoint's η, t_ep and TTT-EX window (the
+    /// training window `w_tr` unless its config set another).
+    pub inner: InnerConfig,
     /// VOC per mode and row.
     pub cells: Vec<Vec<Cell>>,
+}
+
+/// One TTT variant at its best inner lr × steps on the validation data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TunedMode {
+    /// The mode.
+    pub mode: Mode,
+    /// The setting chosen: the highest mean validation VOC of the grid (ties: the
+    /// checkpoint's own setting, then fewer steps, then the grid's order). `frozen` has no
+    /// setting to tune and keeps the checkpoint's.
+    pub inner: InnerConfig,
+    /// The mean validation VOC at that setting.
+    pub val_voc: f64,
+    /// The grid on the validation rows (empty for `frozen`).
+    pub grid: Vec<SweepPoint>,
+    /// VOC on the tables' rows ([`EvalReport::rows`]) at that setting.
+    pub cells: Vec<Cell>,
+}
+
+/// One VITA checkpoint's TTT variants, each tuned on the validation data (the paper's
+/// Table 6: "the same test-time sweeps for all variants"), modes as [`ABLATION_MODES`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct TunedAblation {
+    /// The checkpoint's label.
+    pub label: String,
+    /// One entry per mode.
+    pub modes: Vec<TunedMode>,
+}
+
+/// Which data a table's numbers come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DataRole {
+    /// The tables' data ([`EvalReport::datasets`], [`EvalReport::rows`]).
+    Test,
+    /// The validation data ([`EvalReport::validation`]).
+    Validation,
+}
+
+/// The validation data of an evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ValidationData {
+    /// What selected it.
+    pub selection: Selection,
+    /// Its datasets.
+    pub datasets: Vec<DatasetRecord>,
+    /// The datasets (indices) the sweep and the tuning average over: the expert ones, or
+    /// all when none is expert.
+    pub rows: Vec<usize>,
+}
+
+/// One VITA checkpoint's sweep of inner lr × steps in `vita` mode (the paper's Table 4).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepTable {
+    /// The checkpoint's label.
+    pub label: String,
+    /// The data it ran on: validation when there is some, else the tables' data.
+    pub data: DataRole,
+    /// The points, cells per row of that data.
+    pub points: Vec<SweepPoint>,
 }
 
 /// One point of the sweep: cells per row.
@@ -124,8 +188,12 @@ pub struct EvalReport {
     pub stores: Vec<StoreRecord>,
     /// The methods, in column order.
     pub methods: Vec<MethodRecord>,
-    /// The datasets, in row order.
+    /// The tables' datasets, in row order.
     pub datasets: Vec<DatasetRecord>,
+    /// What selected the tables' data (the test split and `--dataset` names).
+    pub test: Selection,
+    /// The validation data of the sweep and the tuning, if any.
+    pub validation: Option<ValidationData>,
     /// The expert dataset BinVOC compares with.
     pub expert_dataset: Option<String>,
     /// The datasets (indices) of the VOC table's, the ablation's and the sweep's rows: the
@@ -133,10 +201,14 @@ pub struct EvalReport {
     pub rows: Vec<usize>,
     /// `voc[method][dataset]`, for every dataset.
     pub voc: Vec<Vec<Cell>>,
-    /// The TTT variants of each VITA checkpoint (empty without the ablation).
+    /// The TTT variants of each VITA checkpoint at its own settings (empty without the
+    /// ablation).
     pub ablations: Vec<Ablation>,
-    /// The sweep of each VITA checkpoint: label and points (empty without a sweep).
-    pub sweeps: Vec<(String, Vec<SweepPoint>)>,
+    /// The TTT variants of each VITA checkpoint tuned on the validation data (empty without
+    /// the ablation or validation data).
+    pub tuned: Vec<TunedAblation>,
+    /// The sweep of each VITA checkpoint (empty without a sweep).
+    pub sweeps: Vec<SweepTable>,
     /// `curves[method][dataset][k]`: the values of the first plotted trajectories.
     pub curves: Vec<Vec<Vec<Vec<f64>>>>,
 }
@@ -190,13 +262,29 @@ impl EvalReport {
         }) {
             return bad("the ablation cells");
         }
-        if self
-            .sweeps
-            .iter()
-            .flat_map(|(_, p)| p)
-            .any(|p| p.cells.len() != rows)
-        {
+        let val_rows = self.validation.as_ref().map_or(0, |v| v.rows.len());
+        if let Some(v) = &self.validation {
+            if v.rows.iter().any(|&r| r >= v.datasets.len()) {
+                return bad("the validation rows");
+            }
+        }
+        let width = |data: DataRole| match data {
+            DataRole::Test => rows,
+            DataRole::Validation => val_rows,
+        };
+        if self.sweeps.iter().any(|s| {
+            (s.data == DataRole::Validation && self.validation.is_none())
+                || s.points.iter().any(|p| p.cells.len() != width(s.data))
+        }) {
             return bad("the sweep cells");
+        }
+        if self.tuned.iter().any(|t| {
+            t.modes.len() != ABLATION_MODES.len()
+                || t.modes.iter().any(|m| {
+                    m.cells.len() != rows || m.grid.iter().any(|p| p.cells.len() != val_rows)
+                })
+        }) {
+            return bad("the tuned ablation cells");
         }
         Ok(())
     }
