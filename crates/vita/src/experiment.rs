@@ -160,7 +160,19 @@ pub fn run_sampler_experiment(
     eval.plot_trajectories = 0;
     eval.bootstrap = plan.bootstrap;
     eval.device = plan.device;
-    let report = evaluate(&eval, on_event)?;
+    // The tables' split is this plan's `test_split` (its `split` is the training split).
+    let report = evaluate(&eval, on_event).map_err(|e| match e {
+        Error::Setting {
+            setting: "split",
+            value,
+            reason,
+        } => Error::Setting {
+            setting: "test_split",
+            value,
+            reason,
+        },
+        e => e,
+    })?;
     if report.reference().is_none() {
         return Err(Error::setting(
             "expert_dataset",

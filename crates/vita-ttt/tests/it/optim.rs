@@ -60,7 +60,9 @@ fn the_schedule_is_transformers_cosine_with_warmup_step_by_step() {
 #[test]
 fn adamw_follows_torch_optim_adamw_for_ten_steps() {
     let doc = fixture("adamw.json");
-    let vs = nn::VarStore::new(Device::Cpu);
+    // f64 throughout: new variables take the store's kind.
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    vs.set_kind(Kind::Double);
     let tensor = |v: &Value, shape: &[i64]| {
         Tensor::from_slice(&floats(v))
             .view(shape)
@@ -69,8 +71,6 @@ fn adamw_follows_torch_optim_adamw_for_ten_steps() {
     let root = vs.root();
     let _ = root.var_copy("w", &tensor(&doc["w0"], &[3, 4]));
     let _ = root.var_copy("b", &tensor(&doc["b0"], &[4]));
-    let mut vs = vs;
-    vs.double();
     let vars = vs.variables();
     let (w, b) = (&vars["w"], &vars["b"]);
     assert_eq!(w.kind(), Kind::Double);
