@@ -348,8 +348,9 @@ impl Run<'_> {
         if self.plan.ablation {
             per_vita += (ABLATION_MODES.len() - 1) * test;
             if val > 0 {
-                // Every mode but frozen over the grid, then at its best on the test rows.
-                per_vita += (ABLATION_MODES.len() - 1) * (points(&self.grid()) * val + test);
+                // Every mode but frozen over the grid, then at its best on the test rows;
+                // frozen once on the validation rows.
+                per_vita += (ABLATION_MODES.len() - 1) * (points(&self.grid()) * val + test) + val;
             }
         }
         if let Some(sweep) = &self.plan.sweep {
