@@ -227,7 +227,7 @@ fn splits_are_kept_apart(demo: &Path, encoder: &Path) {
     );
     fails(
         train(&["--out", s(&out), "--split", "train", "--val-split", "train"]),
-        "selects the training trajectories themselves",
+        "--val-split train: selects 12 of the training trajectories too",
     );
     fails(
         train(&["--out", s(&out), "--split", "moon"]),
@@ -433,6 +433,75 @@ fn the_sampler_experiment(demo: &Path) {
     // A rerun resumes every run (nothing left to train) and gives the same table.
     let again = experiment();
     assert_eq!(String::from_utf8_lossy(&again.stdout), table);
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert_eq!(err.matches("all 1 epochs are done").count(), 5, "{err}");
+
+    // A checkpoint trained with w_tr = 4 scores TTT-EX over 4 frames unless told otherwise.
+    let opened = Store::open(&store).unwrap();
+    let id = &opened
+        .entries()
+        .iter()
+        .find(|e| e.dataset == "synth_test_id")
+        .unwrap()
+        .id;
+    let ckpt = out.join("checkpoints/diss-4-8");
+    let window = |extra: &[&str]| {
+        let mut a = vec![
+            "score",
+            "--store",
+            s(&store),
+            "--id",
+            id,
+            "--checkpoint",
+            s(&ckpt),
+        ];
+        a.extend_from_slice(&["--mode", "window", "--format", "csv"]);
+        a.extend_from_slice(extra);
+        String::from_utf8_lossy(&ok(vita(&a)).stdout).to_string()
+    };
+    assert_eq!(window(&[]), window(&["--window", "4"]));
+    assert_ne!(window(&[]), window(&["--window", "8"]));
+    let text = ok(vita(&[
+        "score",
+        "--store",
+        s(&store),
+        "--id",
+        id,
+        "--checkpoint",
+        s(&ckpt),
+        "--mode",
+        "window",
+    ]));
+    let text = String::from_utf8_lossy(&text.stdout).to_string();
+    assert!(
+        text.contains("window 4 frames: the checkpoint's training window"),
+        "{text}"
+    );
+
+    // Data that cannot make the table is refused before any training.
+    let other = dir.path().join("other");
+    let refused = |extra: &[&str], what: &str| {
+        let mut a = vec![
+            "experiment",
+            "samplers",
+            "--store",
+            s(&store),
+            "--split",
+            "train",
+        ];
+        a.extend_from_slice(&["--expert-dataset", "synth_test_id", "--out", s(&other)]);
+        a.extend_from_slice(extra);
+        fails(vita(&a), what);
+        assert!(
+            !other.join("checkpoints").exists(),
+            "{what}: trained before refusing"
+        );
+    };
+    refused(&[], "--test-split: the trajectories to evaluate mix splits");
+    refused(
+        &["--test-split", "train"],
+        "holds no expert trajectories of it",
+    );
 }
 
 /// The demo's BinVOC, ablation, tuned ablation and sweep against its VOC table: each must be
@@ -573,6 +642,41 @@ fn check_demo_tables(eval: &Path, voc: &[serde_json::Value], encoder: &Path) {
             .unwrap();
         assert_eq!(chosen["val_voc"].as_f64().unwrap(), best);
         assert_eq!(m["per_dataset"].as_object().unwrap().len(), EXPERT.len());
+        // The test cells were scored at the chosen setting: `vita score` there agrees.
+        let per = m["per_dataset"]["synth_test_id"]["per_trajectory"]
+            .as_object()
+            .unwrap();
+        let (lr, steps) = (
+            m["inner"]["lr"].to_string(),
+            m["inner"]["steps"].to_string(),
+        );
+        let ckpt = eval.parent().unwrap().join("checkpoints/vita");
+        for (id, want) in per {
+            let out = ok(vita(&[
+                "score",
+                "--store",
+                s(&store),
+                "--id",
+                id,
+                "--checkpoint",
+                s(&ckpt),
+                "--mode",
+                m["mode"].as_str().unwrap(),
+                "--inner-lr",
+                &lr,
+                "--inner-steps",
+                &steps,
+                "--format",
+                "json",
+            ]));
+            let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            let (got, want) = (got["voc"].as_f64().unwrap(), want.as_f64().unwrap());
+            assert!(
+                (got - want).abs() < 1e-12,
+                "{} {id}: {got} vs {want}",
+                m["mode"]
+            );
+        }
     }
     let sweep = json(&eval.join("sweep.json"));
     assert_eq!(sweep["table_data"], "validation");

@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::eval::{evaluate, write_report, EvalPlan, EvalReport, MethodSpec, StoreSpec};
 use crate::event::{log, Event};
 use crate::method::MethodKind;
-use crate::selection::Selection;
+use crate::selection::{check_one_split, Selection, SplitCounts};
 use crate::training::{run_training, TrainPlan, TrainingConfig};
 
 /// One sampler of the ablation: its label (the paper's), kind, `w_tr` and `k`.
@@ -122,6 +122,7 @@ pub fn run_sampler_experiment(
     plan: &SamplerExperiment,
     on_event: &mut dyn FnMut(Event<'_>),
 ) -> Result<SamplerReport> {
+    check_data(plan)?;
     let checkpoints = plan.out.join("checkpoints");
     for v in &SAMPLER_VARIANTS {
         log(on_event, &format!("sampler {}: training", v.label));
@@ -188,6 +189,54 @@ pub fn run_sampler_experiment(
         eval: report,
         markdown,
     })
+}
+
+/// Before any training: the test data holds expert trajectories of the reference dataset,
+/// none of which is a training trajectory, and non-expert (scripted) trajectories.
+fn check_data(plan: &SamplerExperiment) -> Result<()> {
+    let test = Selection {
+        split: plan.test_split.clone(),
+        datasets: Vec::new(),
+    };
+    let (mut reference, mut scripted, mut trained) = (0, 0, 0);
+    let mut splits = SplitCounts::default();
+    for dir in &plan.stores {
+        let store = vita_store::Store::open(dir)?;
+        for e in store.entries().iter().filter(|e| test.matches_entry(e)) {
+            splits.add(e.split.as_deref());
+            if e.expert && e.dataset == plan.expert_dataset {
+                reference += 1;
+                trained += usize::from(plan.train.matches_entry(e));
+            }
+            scripted += usize::from(!e.expert);
+        }
+    }
+    if plan.test_split.is_none() {
+        check_one_split(&splits, "test_split", "to evaluate")?;
+    }
+    let name = &plan.expert_dataset;
+    if reference == 0 {
+        return Err(Error::setting(
+            "expert_dataset",
+            name,
+            "the test data (--test-split) holds no expert trajectories of it",
+        ));
+    }
+    if scripted == 0 {
+        return Err(Error::setting(
+            "expert_dataset",
+            name,
+            "the test data (--test-split) holds no scripted trajectories to compare it with",
+        ));
+    }
+    if trained > 0 {
+        return Err(Error::setting(
+            "test_split",
+            plan.test_split.as_deref().unwrap_or(""),
+            format!("{trained} of the {reference} trajectories of {name} to compare with are training trajectories too; keep them apart with --split and --test-split"),
+        ));
+    }
+    Ok(())
 }
 
 /// Writes the Disc@VOC table (a check mark where `VOC(expert) > VOC(scripted)`) into `dir`

@@ -444,12 +444,13 @@ impl Method {
     }
 }
 
-/// A VITA checkpoint's test-time defaults. vita 0.1 recorded TTT-EX's window as 8 whatever
-/// the training window was; for its checkpoints the window is the training window `w_tr`
-/// (from vita 0.2 on, training records exactly that unless the config set another).
+/// A VITA checkpoint's test-time defaults. vita 0.1 recorded TTT-EX's window as 8 (its
+/// default) whatever the training window was; for its checkpoints that 8 means the training
+/// window `w_tr` (from vita 0.2 on, training records exactly that unless the config set
+/// another).
 fn checkpoint_inner(meta: &CheckpointMeta) -> InnerConfig {
     let mut inner = meta.inner;
-    if meta.vita_version.starts_with("0.1.") {
+    if meta.vita_version.starts_with("0.1.") && inner.window == InnerConfig::default().window {
         inner.window = meta.train.sampler.window_len;
     }
     inner

@@ -149,8 +149,8 @@ pub struct TrainSummary {
 /// Expert trajectories of `stores` that `selection` takes, as joint sequences, their
 /// embedding width and the record of where they came from. `setting` names the flag of the
 /// split (`split`, `val_split`) in errors; trajectories of several splits with none named are
-/// an error, and so are trajectories a store cut at its `--max-frames` (their labels would be
-/// wrong: the cut frame would get progress 1).
+/// an error, and so are training trajectories (`setting` = `split`) a store cut at its
+/// `--max-frames` (their labels would be wrong: the cut frame would get progress 1).
 pub fn load_sequences(
     stores: &[PathBuf],
     selection: &Selection,
@@ -170,7 +170,12 @@ pub fn load_sequences(
                 format!("embeddings are {d} wide, the other stores' {first}"),
             ));
         }
-        let limit = store.meta().source.max_frames;
+        // Cut trajectories have wrong labels; validation VOC uses none.
+        let limit = store
+            .meta()
+            .source
+            .max_frames
+            .filter(|_| setting == "split");
         let taken: Vec<&vita_store::ManifestEntry> = store
             .entries()
             .iter()
@@ -214,6 +219,20 @@ pub fn load_sequences(
     Ok((sequences, dim.unwrap_or(0), record))
 }
 
+/// How many expert trajectories of `stores` both selections take.
+fn overlap(stores: &[PathBuf], a: &Selection, b: &Selection) -> Result<usize> {
+    let mut n = 0;
+    for dir in stores {
+        let store = Store::open(dir)?;
+        n += store
+            .entries()
+            .iter()
+            .filter(|e| e.expert && a.matches_entry(e) && b.matches_entry(e))
+            .count();
+    }
+    Ok(n)
+}
+
 /// Mean VOC of `score` (one trajectory's values) over `val`.
 pub fn validation_voc(
     val: &[Sequence],
@@ -254,13 +273,16 @@ fn load_data(plan: &TrainPlan) -> Result<Data> {
             ),
         });
     }
-    let (dirs, setting, shown) = match &plan.val_store {
-        Some(dir) => (
-            std::slice::from_ref(dir),
-            "val_store",
-            dir.display().to_string(),
-        ),
-        None if plan.val.is_empty() => {
+    // The flag errors about the validation data name: the filter when there is one.
+    let (setting, shown) = match (
+        &plan.val.split,
+        plan.val.datasets.is_empty(),
+        &plan.val_store,
+    ) {
+        (Some(split), _, _) => ("val_split", split.clone()),
+        (None, false, _) => ("val_dataset", plan.val.datasets.join(", ")),
+        (None, true, Some(dir)) => ("val_store", dir.display().to_string()),
+        (None, true, None) => {
             return Ok(Data {
                 sequences,
                 dim,
@@ -268,21 +290,20 @@ fn load_data(plan: &TrainPlan) -> Result<Data> {
                 val: None,
             })
         }
-        None => match &plan.val.split {
-            Some(split) => (&plan.stores[..], "val_split", split.clone()),
-            None => (
-                &plan.stores[..],
-                "val_dataset",
-                plan.val.datasets.join(", "),
-            ),
-        },
     };
-    if plan.val_store.is_none() && plan.val == plan.data {
-        return Err(Error::setting(
-            setting,
-            shown,
-            "selects the training trajectories themselves; validate on another split or datasets",
-        ));
+    let dirs = match &plan.val_store {
+        Some(dir) => std::slice::from_ref(dir),
+        None => &plan.stores[..],
+    };
+    if plan.val_store.is_none() {
+        let both = overlap(&plan.stores, &plan.data, &plan.val)?;
+        if both > 0 {
+            return Err(Error::setting(
+                setting,
+                shown,
+                format!("selects {both} of the training trajectories too; validate on another split or other datasets"),
+            ));
+        }
     }
     let (val, val_dim, val_record) = load_sequences(dirs, &plan.val, "val_split")?;
     if val.is_empty() {

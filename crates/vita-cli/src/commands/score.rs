@@ -179,27 +179,33 @@ pub fn run(args: Args) -> Result<()> {
                 .enumerate()
                 .map(|(t, v)| format!("{t:>5}  {}\n", fixed4(*v)))
                 .collect();
-            let how = match (&report.scored.inner, report.scored.mode) {
-                (Some(i), Mode::Window) => format!(
-                    " ({} mode, η {} × {}, window {} frames{})",
-                    report.scored.mode,
-                    i.lr,
-                    i.steps,
-                    i.window,
-                    if args.window.is_none() {
-                        ": the checkpoint's training window"
-                    } else {
-                        ""
-                    }
-                ),
-                (Some(_), Mode::Frozen) => " (frozen mode: no update)".to_string(),
-                (Some(i), mode) => format!(" ({mode} mode, η {} × {})", i.lr, i.steps),
-                (None, _) => String::new(),
-            };
+            let trained = method.describe()["train"]["sampler"]["window_len"].as_u64();
+            let how = settings_note(&report.scored, args.window.is_some(), trained);
             print_stdout(&format!(
                 "frame  value\n{lines}VOC {}{how}\n",
                 fixed4(report.scored.voc)
             ))
         }
+    }
+}
+
+/// ` (mode, η × t_ep[, window])` after the VOC of `vita score`'s text; for `window` mode, whether
+/// the window is the checkpoint's training window `trained` (`w_tr`) or its default.
+fn settings_note(scored: &ScoredTrajectory, window_given: bool, trained: Option<u64>) -> String {
+    match (&scored.inner, scored.mode) {
+        (Some(i), Mode::Window) => {
+            let whose = match (window_given, trained == Some(i.window as u64)) {
+                (true, _) => "",
+                (false, true) => ": the checkpoint's training window",
+                (false, false) => ": the checkpoint's default",
+            };
+            format!(
+                " ({} mode, η {} × {}, window {} frames{whose})",
+                scored.mode, i.lr, i.steps, i.window
+            )
+        }
+        (Some(_), Mode::Frozen) => " (frozen mode: no update)".to_string(),
+        (Some(i), mode) => format!(" ({mode} mode, η {} × {})", i.lr, i.steps),
+        (None, _) => String::new(),
     }
 }

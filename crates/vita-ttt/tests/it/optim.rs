@@ -290,3 +290,39 @@ fn frame_batches_cover_every_frame_once_per_pass_with_whole_trajectory_labels() 
     assert_ne!(passes[0], passes[1], "each pass is a new shuffle");
     assert_ne!(passes[0], all, "shuffled, not in order");
 }
+
+#[test]
+fn frame_batches_after_a_resume_are_those_of_an_uninterrupted_run() {
+    let d = 4;
+    let data = vec![tagged(1, 5, d), tagged(2, 7, d), tagged(3, 3, d)];
+    let config = TrainConfig {
+        epochs: 3,
+        batch_trajectories: 2,
+        frame_batch: 4,
+        ..TrainConfig::default()
+    };
+    let batching = Batching::Frames { step_factor: 2 };
+    let run = |start: usize| {
+        let model = Recorder::new(d);
+        let mut opt = AdamW::new(0.0);
+        let mut lrs = Vec::new();
+        train_with(
+            &model,
+            &mut opt,
+            &data,
+            &config,
+            batching,
+            start,
+            |r| lrs.push(r.lr),
+            |_, _, _| Ok(()),
+        )
+        .unwrap();
+        (model.batches.into_inner(), lrs)
+    };
+    let (whole, whole_lrs) = run(0);
+    let (resumed, resumed_lrs) = run(1);
+    // 4 steps per epoch: the resumed run is the last 8 steps of the whole one.
+    assert_eq!(whole.len(), 12);
+    assert_eq!(resumed, whole[4..].to_vec());
+    assert_eq!(resumed_lrs, whole_lrs[4..].to_vec());
+}

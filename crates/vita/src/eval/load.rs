@@ -88,7 +88,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             }
         }
         hash = Some(h.clone());
-        let mut n = 0;
+        let (mut n, mut n_val) = (0, 0);
         for (mut entry, f) in store.load_all()? {
             if let Some(name) = &spec.name {
                 entry.dataset = name.clone();
@@ -102,6 +102,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             };
             if !plan.validation.is_empty() && plan.validation.matches(&entry.dataset, split) {
                 val_splits.add(split);
+                n_val += 1;
                 push(&mut validation, entry.dataset, entry.expert, t);
                 continue;
             }
@@ -113,7 +114,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             test_splits.add(split);
             push(&mut datasets, entry.dataset, entry.expert, t);
         }
-        if n == 0 {
+        if n + n_val == 0 {
             let of = match (&plan.split, plan.datasets.is_empty()) {
                 (None, true) => String::new(),
                 (Some(s), true) => format!(" of split {s}"),
