@@ -1284,3 +1284,135 @@ fn eval_and_score_options_and_their_errors() {
         "scripted_synth_pnp"
     );
 }
+
+#[test]
+fn probes_and_the_clock_against_hand_computed_values() {
+    let store = shared().store.clone();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("probes");
+    ok(eval_in(
+        &store,
+        &out,
+        "20",
+        &[
+            "--method",
+            "clock",
+            "--method",
+            "vlm-cl",
+            "--probes",
+            "--dataset",
+            "synth_test_id",
+            "--plot-trajectories",
+            "0",
+        ],
+    ));
+    let doc = json(&out.join("probes.json"));
+    let rows = doc["results"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    let row = |m: &str| rows.iter().find(|r| r["method"] == m).unwrap().clone();
+    // The trajectories of the dataset, and "another task's instruction" by hand: the next one
+    // (cyclically) whose task differs.
+    let opened = Store::open(&store).unwrap();
+    let entries: Vec<_> = opened
+        .entries()
+        .iter()
+        .filter(|e| e.dataset == "synth_test_id")
+        .cloned()
+        .collect();
+    let feats: Vec<_> = entries
+        .iter()
+        .map(|e| opened.features(e).unwrap())
+        .collect();
+    let n = entries.len();
+    let other = |i: usize| {
+        (1..n)
+            .map(|k| (i + k) % n)
+            .find(|&j| entries[j].task != entries[i].task)
+    };
+    // The clock: VOC 1 whatever the frames or the instruction; its mean value is the mean of
+    // t/T over the frames that have another task to swap in.
+    let clock = row("clock");
+    for probe in ["reversed", "shuffled", "other_task"] {
+        assert_eq!(
+            clock["probes"][probe]["voc"].as_f64().unwrap(),
+            1.0,
+            "{probe}"
+        );
+    }
+    let (mut sum, mut count) = (0.0, 0);
+    for (i, f) in feats.iter().enumerate() {
+        if other(i).is_some() {
+            sum += (1..=f.frames)
+                .map(|t| t as f64 / f.frames as f64)
+                .sum::<f64>();
+            count += f.frames;
+        }
+    }
+    let v = clock["probes"]["value_own_task"].as_f64().unwrap();
+    assert!((v - sum / count as f64).abs() < 1e-12, "{v}");
+    // VLM-CL: reversing time negates each trajectory's VOC; another task's instruction gives
+    // the cosines with that text.
+    let cl = row("vlm-cl");
+    let forward = cl["forward"]["per_trajectory"].as_object().unwrap();
+    let reversed = cl["probes"]["reversed"]["per_trajectory"]
+        .as_object()
+        .unwrap();
+    for (id, f) in forward {
+        assert!(
+            (reversed[id].as_f64().unwrap() + f.as_f64().unwrap()).abs() < 1e-12,
+            "{id}"
+        );
+    }
+    let swapped = cl["probes"]["other_task"]["per_trajectory"]
+        .as_object()
+        .unwrap();
+    let (mut vsum, mut vcount) = (0.0, 0);
+    for (i, f) in feats.iter().enumerate() {
+        let Some(j) = other(i) else { continue };
+        let text = &feats[j].text_embeds;
+        let values: Vec<f64> = f
+            .image_embeds
+            .chunks(f.dim)
+            .map(|row| {
+                let dot: f64 = row
+                    .iter()
+                    .zip(text)
+                    .map(|(a, b)| f64::from(*a) * f64::from(*b))
+                    .sum();
+                let na: f64 = row
+                    .iter()
+                    .map(|a| f64::from(*a).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                let nb: f64 = text
+                    .iter()
+                    .map(|b| f64::from(*b).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                dot / (na * nb)
+            })
+            .collect();
+        vsum += values.iter().sum::<f64>();
+        vcount += values.len();
+        let voc = vita::crates::metrics::voc(&entries[i].id, &values)
+            .unwrap()
+            .spearman;
+        let got = swapped[&entries[i].id].as_f64().unwrap();
+        assert!(
+            (got - voc).abs() < 1e-9,
+            "{}: {got} vs {voc}",
+            entries[i].id
+        );
+    }
+    let v = cl["probes"]["value_other_task"].as_f64().unwrap();
+    assert!(
+        (v - vsum / vcount as f64).abs() < 1e-6,
+        "{v} vs {}",
+        vsum / vcount as f64
+    );
+    let md = std::fs::read_to_string(out.join("probes.md")).unwrap();
+    assert!(
+        md.contains("| clock | 1.0000 | 1.0000 | 1.0000 | 1.0000 |"),
+        "{md}"
+    );
+}

@@ -17,10 +17,20 @@ static EXPORT: Mutex<()> = Mutex::new(());
 
 /// The workspace root.
 pub fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .canonicalize()
-        .unwrap()
+    // At run time first: cargo sets it for the test process, and a build of this crate
+    // reused from another checkout with the same target folder (cargo's hashes of workspace
+    // members do not depend on where the checkout is) would otherwise point there.
+    // The running test's package may be any member: the root is the folder above it that
+    // holds Cargo.lock.
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")));
+    let manifest = manifest.canonicalize().unwrap();
+    manifest
+        .ancestors()
+        .find(|d| d.join("Cargo.lock").is_file())
+        .unwrap_or(&manifest)
+        .to_path_buf()
 }
 
 /// cargo's target folder of the running test (`<target>/<profile>/deps/<test>` is the test

@@ -71,8 +71,8 @@ pub use error::{Error, Result};
 pub use eval::plot;
 pub use eval::{
     evaluate, write_report, Ablation, BinVocRow, Cell, DataRole, DatasetRecord, EvalPlan,
-    EvalReport, MethodRecord, MethodSpec, ReportFiles, StoreRecord, StoreSpec, Sweep, SweepPoint,
-    SweepTable, TunedAblation, TunedMode, ValidationData, ABLATION_MODES,
+    EvalReport, MethodRecord, MethodSpec, ProbeCells, Probes, ReportFiles, StoreRecord, StoreSpec,
+    Sweep, SweepPoint, SweepTable, TunedAblation, TunedMode, ValidationData, ABLATION_MODES,
 };
 pub use event::{quiet, Event};
 pub use experiment::{

@@ -29,19 +29,23 @@ pub enum MethodKind {
     VlmCl,
     /// VLM-RM (Rocamonde et al. 2024), training-free.
     VlmRm,
+    /// `V_t = t / T`: elapsed time and nothing else, a reference for what counting frames
+    /// scores on every table (not a method of the paper).
+    Clock,
 }
 
 impl MethodKind {
     /// Every method, in the order of the paper's tables.
-    pub const ALL: [MethodKind; 5] = [
+    pub const ALL: [MethodKind; 6] = [
         MethodKind::Vita,
         MethodKind::ClipFt,
         MethodKind::ClipGru,
         MethodKind::VlmCl,
         MethodKind::VlmRm,
+        MethodKind::Clock,
     ];
 
-    /// `vita`, `clip-ft`, `clip-gru`, `vlm-cl` or `vlm-rm`.
+    /// `vita`, `clip-ft`, `clip-gru`, `vlm-cl`, `vlm-rm` or `clock`.
     pub fn name(self) -> &'static str {
         match self {
             MethodKind::Vita => "vita",
@@ -49,12 +53,16 @@ impl MethodKind {
             MethodKind::ClipGru => "clip-gru",
             MethodKind::VlmCl => "vlm-cl",
             MethodKind::VlmRm => "vlm-rm",
+            MethodKind::Clock => "clock",
         }
     }
 
-    /// Whether the method has nothing to train (VLM-CL, VLM-RM).
+    /// Whether the method has nothing to train (VLM-CL, VLM-RM, the clock).
     pub fn is_training_free(self) -> bool {
-        matches!(self, MethodKind::VlmCl | MethodKind::VlmRm)
+        matches!(
+            self,
+            MethodKind::VlmCl | MethodKind::VlmRm | MethodKind::Clock
+        )
     }
 
     /// The learned baseline this is, if it is one.
@@ -81,7 +89,7 @@ impl FromStr for MethodKind {
             .into_iter()
             .find(|m| m.name() == s)
             .ok_or_else(|| {
-                format!("unknown method '{s}' (vita, clip-ft, clip-gru, vlm-cl, vlm-rm)")
+                format!("unknown method '{s}' (vita, clip-ft, clip-gru, vlm-cl, vlm-rm, clock)")
             })
     }
 }
@@ -141,6 +149,7 @@ enum Model {
         meta: Box<LearnedMeta>,
     },
     VlmCl,
+    Clock,
     VlmRm {
         config: VlmRmConfig,
         /// The embedding of `config.baseline_prompt`.
@@ -160,7 +169,7 @@ impl Method {
             _ => Err(Error::setting(
                 "method",
                 spec,
-                "not a checkpoint folder (made by `vita train --out DIR`) nor one of vlm-cl, vlm-rm",
+                "not a checkpoint folder (made by `vita train --out DIR`) nor one of vlm-cl, vlm-rm, clock",
             )),
         }
     }
@@ -202,6 +211,7 @@ impl Method {
     pub fn training_free(kind: MethodKind, options: &MethodOptions) -> Result<Method> {
         let model = match kind {
             MethodKind::VlmCl => Model::VlmCl,
+            MethodKind::Clock => Model::Clock,
             MethodKind::VlmRm => {
                 let Some(dir) = &options.encoder else {
                     return Err(Error::setting("encoder", "", "vlm-rm needs the text embedding of its baseline prompt: give the encoder the features were made with"));
@@ -246,6 +256,7 @@ impl Method {
                 LearnedMethod::ClipGru => MethodKind::ClipGru,
             },
             Model::VlmCl => MethodKind::VlmCl,
+            Model::Clock => MethodKind::Clock,
             Model::VlmRm { .. } => MethodKind::VlmRm,
         }
     }
@@ -255,7 +266,7 @@ impl Method {
         match &self.model {
             Model::Vita { head, .. } => Some(head.config().embed_dim),
             Model::Learned { model, .. } => Some(model.config().embed_dim),
-            Model::VlmCl => None,
+            Model::VlmCl | Model::Clock => None,
             Model::VlmRm { baseline, .. } => Some(baseline.len()),
         }
     }
@@ -284,6 +295,7 @@ impl Method {
             Model::Vita { meta, .. } => serde_json::to_value(meta),
             Model::Learned { meta, .. } => serde_json::to_value(meta),
             Model::VlmCl => Ok(serde_json::json!({"method": "vlm-cl"})),
+            Model::Clock => Ok(serde_json::json!({"method": "clock"})),
             Model::VlmRm { config, .. } => {
                 Ok(serde_json::json!({"method": "vlm-rm", "config": config}))
             }
@@ -429,6 +441,10 @@ impl Method {
             Model::Vita { head, .. } => head.score_features(image, text, mode, inner)?,
             Model::Learned { model, .. } => model.score_features(image, text)?,
             Model::VlmCl => vita_baselines::vlm_cl(image, text),
+            Model::Clock => {
+                let frames = image.len() / d;
+                (1..=frames).map(|t| t as f64 / frames as f64).collect()
+            }
             Model::VlmRm {
                 config, baseline, ..
             } => vita_baselines::vlm_rm(image, text, baseline, config.alpha),

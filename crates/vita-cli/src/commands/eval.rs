@@ -61,6 +61,10 @@ pub struct Args {
     /// Skip the TTT-variant ablation of VITA checkpoints.
     #[arg(long)]
     no_ablation: bool,
+    /// Also the shortcut probes of every method: the expert datasets reversed, shuffled and
+    /// with another task's instruction (probes.md).
+    #[arg(long)]
+    probes: bool,
     /// Trajectories per dataset whose value curves are plotted.
     #[arg(long, default_value_t = 3)]
     plot_trajectories: usize,
@@ -99,6 +103,7 @@ pub fn run(args: Args) -> Result<()> {
         vlm_rm: args.vlm_rm.config(),
         sweep: args.sweep.then(|| args.grid.sweep()),
         ablation: !args.no_ablation,
+        probes: args.probes,
         tuning_grid: args.grid.sweep(),
         plot_trajectories: args.plot_trajectories,
         bootstrap: BootstrapConfig {

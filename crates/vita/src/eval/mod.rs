@@ -9,6 +9,7 @@ mod load;
 mod plan;
 #[cfg(feature = "plot")]
 pub mod plot;
+mod probes;
 mod report;
 mod tables;
 
@@ -17,6 +18,7 @@ use vita_ttt::{InnerConfig, Mode};
 
 use load::{load_datasets, load_methods, Column, Dataset, Loaded};
 pub use plan::{EvalPlan, MethodSpec, StoreSpec, Sweep};
+pub use probes::{ProbeCells, Probes};
 pub use report::{write_report, ReportFiles};
 pub use tables::{
     Ablation, BinVocRow, Cell, DataRole, DatasetRecord, EvalReport, MethodRecord, StoreRecord,
@@ -33,6 +35,15 @@ struct Scored {
     vocs: Vec<(String, TrajectoryVoc)>,
     diverged: usize,
     kept: Vec<Vec<f64>>,
+    /// Sum and count of the finite values of every frame.
+    values: (f64, usize),
+}
+
+impl Scored {
+    /// The mean of the finite values over every frame (0 without any).
+    fn mean_value(&self) -> f64 {
+        self.values.0 / self.values.1.max(1) as f64
+    }
 }
 
 /// What scoring one dataset needs besides the method.
@@ -56,11 +67,16 @@ fn score_dataset(
         vocs: Vec::with_capacity(ds.trajectories.len()),
         diverged: 0,
         kept: Vec::new(),
+        values: (0.0, 0),
     };
     for (i, t) in ds.trajectories.iter().enumerate() {
         let values = method
             .score_embeddings(&t.image, &t.text, how.mode, how.inner)
             .map_err(|e| e.context(format!("{} on {} trajectory {}", how.label, ds.name, t.id)))?;
+        for v in values.iter().filter(|v| v.is_finite()) {
+            scored.values.0 += v;
+            scored.values.1 += 1;
+        }
         if values.len() >= 2 {
             let v = if values.iter().all(|v| v.is_finite()) {
                 vita_metrics::voc(&t.id, &values)?
@@ -228,6 +244,10 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         unit: "trajectories",
     });
     let (voc, curves) = run.main(&columns, on_event)?;
+    let mut probes = Vec::new();
+    for c in columns.iter().filter(|_| plan.probes) {
+        probes.push(run.probes(c, on_event)?);
+    }
     let (mut ablations, mut tuned, mut sweeps) = (Vec::new(), Vec::new(), Vec::new());
     for &mi in &vita {
         let c = &columns[mi];
@@ -298,6 +318,7 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         ablations,
         tuned,
         sweeps,
+        probes,
         curves,
     })
 }
@@ -359,7 +380,41 @@ impl Run<'_> {
                 per_vita += points(sweep) * if val > 0 { val } else { test };
             }
         }
-        (methods * all + vita * per_vita) as u64
+        // The probes score the rows four times: reversed, shuffled, another task's
+        // instruction and their own (upper bound: the last two only where there is one).
+        let probes = if self.plan.probes {
+            4 * methods * test
+        } else {
+            0
+        };
+        (methods * all + vita * per_vita + probes) as u64
+    }
+
+    /// The shortcut probes of one method on the rows.
+    fn probes(&self, c: &Column, on_event: OnEvent<'_>) -> Result<Probes> {
+        let inner = c.method.default_inner().unwrap_or_default();
+        let label = format!("{} probes", c.label);
+        let how = Scoring {
+            mode: Mode::Vita,
+            inner: &inner,
+            keep: 0,
+            label: &label,
+        };
+        let mut rows = Vec::new();
+        for &di in self.rows {
+            rows.push(probes::probe_dataset(
+                &c.method,
+                &self.datasets[di],
+                &how,
+                &self.plan.bootstrap,
+                self.plan.bootstrap.seed,
+                on_event,
+            )?);
+        }
+        Ok(Probes {
+            label: c.label.clone(),
+            rows,
+        })
     }
 
     /// Scores `mode` at `inner` on the rows of `data`.

@@ -144,6 +144,9 @@ pub struct EvalPlan {
     pub sweep: Option<Sweep>,
     /// The TTT-variant ablation of VITA checkpoints.
     pub ablation: bool,
+    /// The shortcut probes of every method: the rows reversed, shuffled and with another
+    /// task's instruction ([`Probes`](super::Probes)).
+    pub probes: bool,
     /// The grid every TTT variant is tuned on (with validation data and the ablation): by
     /// default the paper's, the sweep's.
     pub tuning_grid: Sweep,
@@ -172,6 +175,7 @@ impl EvalPlan {
             vlm_rm: VlmRmConfig::default(),
             sweep: None,
             ablation: true,
+            probes: false,
             tuning_grid: Sweep::default(),
             plot_trajectories: 3,
             bootstrap: BootstrapConfig::default(),

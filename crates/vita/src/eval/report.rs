@@ -117,6 +117,7 @@ pub fn write_report(report: &EvalReport, out: &Path) -> Result<ReportFiles> {
         ablation_table(report),
         tuned_table(report),
         sweep_table(report),
+        probes_table(report),
     ];
     for (i, table) in tables.into_iter().flatten().enumerate() {
         if i > 0 {
@@ -478,6 +479,81 @@ fn tuned_table(r: &EvalReport) -> Option<Table> {
         csv,
         json: Value::Array(json),
         data: "test (settings chosen on validation)",
+    })
+}
+
+/// The shortcut probes of every method: VOC forward, reversed, shuffled and with another
+/// task's instruction, and the mean value with the own and the other instruction, each the
+/// mean over the row datasets (per dataset in the CSV and JSON).
+fn probes_table(r: &EvalReport) -> Option<Table> {
+    if r.probes.is_empty() {
+        return None;
+    }
+    let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len().max(1) as f64;
+    let opt = |x: Option<f64>| x.map_or("-".to_string(), fixed4);
+    let mut md_rows = Vec::new();
+    let mut csv = vec![header(&[
+        "method",
+        "dataset",
+        "forward",
+        "reversed",
+        "shuffled",
+        "other_task",
+        "value_own_task",
+        "value_other_task",
+    ])];
+    let mut json = Vec::new();
+    for (mi, p) in r.probes.iter().enumerate() {
+        let forward: Vec<f64> = r.rows.iter().map(|&di| r.voc[mi][di].voc).collect();
+        let of = |f: &dyn Fn(&super::ProbeCells) -> Option<f64>| -> Option<f64> {
+            let xs: Option<Vec<f64>> = p.rows.iter().map(f).collect();
+            xs.map(|xs| mean(&xs))
+        };
+        md_rows.push(vec![
+            p.label.clone(),
+            fixed4(mean(&forward)),
+            opt(of(&|c| Some(c.reversed.voc))),
+            opt(of(&|c| Some(c.shuffled.voc))),
+            opt(of(&|c| c.other_task.as_ref().map(|x| x.voc))),
+            format!(
+                "{} → {}",
+                opt(of(&|c| c.value_other_task.map(|_| c.value_own_task))),
+                opt(of(&|c| c.value_other_task))
+            ),
+        ]);
+        for ((c, &di), f) in p.rows.iter().zip(&r.rows).zip(&forward) {
+            let name = &r.datasets[di].name;
+            let o = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
+            csv.push(vec![
+                p.label.clone(),
+                name.clone(),
+                f.to_string(),
+                c.reversed.voc.to_string(),
+                c.shuffled.voc.to_string(),
+                o(c.other_task.as_ref().map(|x| x.voc)),
+                c.value_own_task.to_string(),
+                o(c.value_other_task),
+            ]);
+            json.push(
+                json!({"method": p.label, "dataset": name, "forward": r.voc[mi][di], "probes": c}),
+            );
+        }
+    }
+    Some(Table {
+        stem: "probes",
+        title: "Shortcut probes (mean VOC over the expert datasets): a value that reads progress from the frames flips when time is reversed and falls to ~0 shuffled; one that listens to the instruction falls with another task's".into(),
+        md_header: header(&[
+            "method",
+            "forward",
+            "reversed",
+            "shuffled",
+            "other task's instruction",
+            "mean value: own → other instruction",
+        ]),
+        md_rows,
+        csv,
+        json: Value::Array(json),
+        data: "test",
     })
 }
 

@@ -209,6 +209,8 @@ pub struct EvalReport {
     pub tuned: Vec<TunedAblation>,
     /// The sweep of each VITA checkpoint (empty without a sweep).
     pub sweeps: Vec<SweepTable>,
+    /// The shortcut probes of every method, in column order (empty without them).
+    pub probes: Vec<super::Probes>,
     /// `curves[method][dataset][k]`: the values of the first plotted trajectories.
     pub curves: Vec<Vec<Vec<Vec<f64>>>>,
 }
@@ -285,6 +287,11 @@ impl EvalReport {
                 })
         }) {
             return bad("the tuned ablation cells");
+        }
+        if !(self.probes.is_empty() || self.probes.len() == methods)
+            || self.probes.iter().any(|p| p.rows.len() != rows)
+        {
+            return bad("the probes");
         }
         Ok(())
     }
