@@ -111,6 +111,28 @@ fn the_demo_protocol_end_to_end() {
         "12 trajectories / 32 per batch x 2 epochs"
     );
     assert_eq!(steps("clip-ft"), 20);
+    // Validation on the val split after each epoch, forward and reversed; CLIP-FT scores
+    // frames alone, so reversing time exactly negates its VOC.
+    for m in ["vita", "clip-ft", "clip-gru"] {
+        let log = std::fs::read_to_string(out.join("checkpoints").join(m).join("train_log.jsonl"))
+            .unwrap();
+        let epochs: Vec<serde_json::Value> = log
+            .lines()
+            .filter(|l| l.contains("epoch_done"))
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(epochs.len(), 2, "{m}");
+        for e in &epochs {
+            let (f, r) = (
+                e["val_voc"].as_f64().unwrap(),
+                e["val_voc_reversed"].as_f64().unwrap(),
+            );
+            if m == "clip-ft" {
+                assert!((f + r).abs() < 1e-12, "{m}: {f} vs {r}");
+            }
+        }
+    }
+    assert!(String::from_utf8_lossy(&first.stderr).contains("the same videos reversed"));
     let ft = json(&out.join("checkpoints/clip-ft/config.json"));
     assert_eq!(ft["batching"]["kind"], "frames");
     assert_eq!(ft["batching"]["step_factor"], 10);

@@ -144,6 +144,9 @@ pub struct TrainSummary {
     pub trajectories: usize,
     /// Validation VOC after each epoch trained now (with validation data).
     pub val_voc: Vec<f64>,
+    /// The same with every validation trajectory played backwards: about `-val_voc` for a
+    /// value read from the frames, about `val_voc` for one that follows elapsed time.
+    pub val_voc_reversed: Vec<f64>,
 }
 
 /// Expert trajectories of `stores` that `selection` takes, as joint sequences, their
@@ -532,21 +535,29 @@ impl Fit<'_> {
                 message: &message,
             });
         };
+        let reversed_val: Vec<Sequence> =
+            self.val.unwrap_or_default().iter().map(reversed).collect();
         let on_epoch = |epoch: usize, m: &M, opt: &AdamW| {
             let mut line = serde_json::json!({"epoch_done": epoch + 1});
             if let Some(val) = self.val {
-                let voc = validation_voc(val, |s| score(m, s)).map_err(|e| {
-                    vita_ttt::Error::InvalidConfig {
-                        field: "val_store",
-                        reason: crate::error_chain(&e),
-                    }
-                })?;
-                log(
-                    *on_event.borrow_mut(),
-                    &format!("epoch {}: validation VOC {voc:.4}", epoch + 1),
+                let as_config = |e: Error| vita_ttt::Error::InvalidConfig {
+                    field: "val_store",
+                    reason: crate::error_chain(&e),
+                };
+                let voc = validation_voc(val, |s| score(m, s)).map_err(as_config)?;
+                let back = validation_voc(&reversed_val, |s| score(m, s)).map_err(as_config)?;
+                let mut message = format!(
+                    "epoch {}: validation VOC {voc:.4} (the same videos reversed: {back:.4})",
+                    epoch + 1
                 );
+                if counts_time(voc, back) {
+                    message.push_str("; note: reversed videos score about as high as forward ones, so the value follows elapsed time, not the frames (train longer or at a higher lr)");
+                }
+                log(*on_event.borrow_mut(), &message);
                 line["val_voc"] = serde_json::json!(voc);
+                line["val_voc_reversed"] = serde_json::json!(back);
                 summary.val_voc.push(voc);
+                summary.val_voc_reversed.push(back);
             }
             let _ = writeln!(epochs_log, "{line}");
             save(epoch, m, opt)
@@ -591,6 +602,7 @@ impl Fit<'_> {
             start_epoch: self.start,
             trajectories: self.sequences.len(),
             val_voc: Vec::new(),
+            val_voc_reversed: Vec::new(),
         }
     }
 
@@ -625,6 +637,26 @@ impl Fit<'_> {
         let (steps, epochs) = (open()?, open()?);
         Ok((path, steps, epochs))
     }
+}
+
+/// `s` played backwards.
+fn reversed(s: &Sequence) -> Sequence {
+    let w = s.width();
+    let mut joint = Vec::with_capacity(s.joint.len());
+    for t in (0..s.frames).rev() {
+        joint.extend_from_slice(&s.joint[t * w..(t + 1) * w]);
+    }
+    Sequence {
+        joint,
+        frames: s.frames,
+    }
+}
+
+/// Whether validation VOCs forward and reversed say the value follows elapsed time: the
+/// same sign, the reversed one at least half as large (a value read from the frames flips
+/// its sign when time runs backwards; a drift up or down does not).
+fn counts_time(forward: f64, reversed: f64) -> bool {
+    forward * reversed > 0.0 && reversed.abs() >= 0.5 * forward.abs()
 }
 
 /// One step's line of `train_log.jsonl`.
