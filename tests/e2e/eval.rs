@@ -14,6 +14,25 @@ fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
+/// The result of `dataset` × `method` in a `voc.json`'s `results` (panics naming both if absent).
+fn voc_result<'a>(
+    results: &'a [serde_json::Value],
+    dataset: &str,
+    method: &str,
+) -> &'a serde_json::Value {
+    results
+        .iter()
+        .find(|r| r["dataset"] == dataset && r["method"] == method)
+        .unwrap_or_else(|| panic!("{dataset} x {method}"))
+}
+
+/// The mean VOC of `dataset` × `method` in a `voc.json`'s `results`.
+fn voc_of(results: &[serde_json::Value], dataset: &str, method: &str) -> f64 {
+    voc_result(results, dataset, method)["voc"]["voc"]
+        .as_f64()
+        .unwrap()
+}
+
 /// CSV rows without the leading `#` provenance line, split on commas (no quoted cells here).
 fn csv_rows(path: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(path).unwrap();
@@ -157,10 +176,7 @@ fn the_demo_protocol_end_to_end() {
     assert_eq!(results.len(), EXPERT.len() * METHODS.len());
     for d in EXPERT {
         for m in METHODS {
-            let r = results
-                .iter()
-                .find(|r| r["dataset"] == d && r["method"] == m)
-                .unwrap_or_else(|| panic!("{d} x {m}"));
+            let r = voc_result(results, d, m);
             let c = &r["voc"];
             let (v, lo, hi) = (
                 c["voc"].as_f64().unwrap(),
@@ -423,16 +439,7 @@ fn the_sampler_experiment(demo: &Path) {
     let voc = json(&out.join("eval/voc.json"));
     let bin = json(&out.join("eval/binvoc.json"));
     let disc = json(&out.join("eval/disc_voc.json"));
-    let expert = |m: &str| {
-        voc["results"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|r| r["dataset"] == "synth_test_id" && r["method"] == m)
-            .unwrap()["voc"]["voc"]
-            .as_f64()
-            .unwrap()
-    };
+    let expert = |m: &str| voc_of(voc["results"].as_array().unwrap(), "synth_test_id", m);
     let per = disc["results"]["per_dataset"].as_array().unwrap();
     assert_eq!(per.len(), 5);
     for r in per {
@@ -529,13 +536,7 @@ fn the_sampler_experiment(demo: &Path) {
 /// The demo's BinVOC, ablation, tuned ablation and sweep against its VOC table: each must be
 /// what its formula makes of the other tables' numbers.
 fn check_demo_tables(eval: &Path, voc: &[serde_json::Value], encoder: &Path) {
-    let cell = |d: &str, m: &str| {
-        voc.iter()
-            .find(|r| r["dataset"] == d && r["method"] == m)
-            .unwrap()["voc"]["voc"]
-            .as_f64()
-            .unwrap()
-    };
+    let cell = |d: &str, m: &str| voc_of(voc, d, m);
     // BinVOC: 1[VOC(synth_test_id) > VOC(scripted_synth_pnp)], the expert VOC from the VOC
     // table and the scripted one from a separate evaluation of that dataset alone.
     let scripted = eval.parent().unwrap().join("scripted-only");
@@ -580,14 +581,11 @@ fn check_demo_tables(eval: &Path, voc: &[serde_json::Value], encoder: &Path) {
     ok(vita(&args));
     let alone = json(&scripted.join("voc.json"));
     let scripted_voc = |m: &str| {
-        alone["results"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|r| r["dataset"] == "scripted_synth_pnp" && r["method"] == m)
-            .unwrap()["voc"]["voc"]
-            .as_f64()
-            .unwrap()
+        voc_of(
+            alone["results"].as_array().unwrap(),
+            "scripted_synth_pnp",
+            m,
+        )
     };
     let bin = json(&eval.join("binvoc.json"));
     let per = bin["results"]["per_dataset"].as_array().unwrap();
