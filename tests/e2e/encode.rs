@@ -615,7 +615,7 @@ fn the_synthetic_world_goes_through_the_bridge_reader() {
     ]));
     let opened = Store::open(&store).unwrap();
     let report = opened.check().unwrap();
-    assert_eq!(report.trajectories, 4 + 7 * 2);
+    assert_eq!(report.trajectories, 4 + 8 * 2);
     let mut want = vita_synth_datasets();
     want.sort();
     assert_eq!(report.datasets, want);
@@ -635,7 +635,7 @@ fn the_synthetic_world_goes_through_the_bridge_reader() {
         "--strict",
     ]));
     let split = Store::open(&split_store).unwrap();
-    assert_eq!(split.entries().len(), 4 + 7 * 2);
+    assert_eq!(split.entries().len(), 4 + 8 * 2);
     for e in split.entries() {
         let want = match e.dataset.as_str() {
             "synth_train" => "train",
@@ -664,6 +664,7 @@ fn vita_synth_datasets() -> Vec<String> {
         "synth_both_shifts",
         "scripted_synth_pnp",
         "synth_val",
+        "synth_revisit",
     ]
     .map(String::from)
     .to_vec()

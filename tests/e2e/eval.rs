@@ -47,12 +47,13 @@ fn csv_rows(path: &Path) -> Vec<Vec<String>> {
         .collect()
 }
 
-const EXPERT: [&str; 5] = [
+const EXPERT: [&str; 6] = [
     "synth_test_id",
     "synth_env_shift",
     "synth_new_tasks",
     "synth_embodiment",
     "synth_both_shifts",
+    "synth_revisit",
 ];
 const METHODS: [&str; 5] = ["vita", "clip-ft", "clip-gru", "vlm-cl", "vlm-rm"];
 
@@ -1267,7 +1268,7 @@ fn eval_and_score_options_and_their_errors() {
         "{printed}"
     );
     let voc = json(&whole.join("voc.json"));
-    assert_eq!(voc["results"][0]["voc"]["trajectories"], 8 + 7 * 3);
+    assert_eq!(voc["results"][0]["voc"]["trajectories"], 8 + 8 * 3);
     assert_eq!(
         voc["datasets"][0]["expert"], true,
         "scripted only when all are"

@@ -4,14 +4,25 @@
 //! (`<dataset>/raw/traj_group0/traj<i>/images0/im_<t>.jpg` + `lang.txt`) so that it goes
 //! through the same reader as real data. Deterministic for a seed.
 //!
-//! The splits mirror the paper's evaluation (sec. 4.3, Table 1): `synth_train`
-//! (pick-and-place, one arm, four scenes), `synth_test_id` (the same distribution, other
-//! seeds), `synth_env_shift` (new backgrounds and layouts), `synth_new_tasks` (sweeping,
-//! stacking, closing a drawer), `synth_embodiment` (another arm and viewpoint),
-//! `synth_both_shifts` (both), and `scripted_synth_pnp` (a randomized controller in the
-//! training world, for BinVOC; its folder name marks it scripted for the reader), and
-//! `synth_val` (the training distribution, other seeds: the validation split that the
-//! epochs' validation VOC, the inner-lr sweep and the tuning of the TTT variants read).
+//! The splits mirror the paper's evaluation (sec. 4.3, Table 1): `synth_train` (putting an
+//! object in or on a container and taking one out, one arm, four scenes), `synth_test_id`
+//! (the same distribution, other seeds), `synth_env_shift` (new backgrounds and layouts),
+//! `synth_new_tasks` (sweeping, stacking, opening and closing a drawer),
+//! `synth_embodiment` (another arm and viewpoint), `synth_both_shifts` (both),
+//! `scripted_synth_pnp` (a non-expert controller in the training world, for BinVOC: missed
+//! grasps and retries, drops, long pauses, the wrong object, moving away and back, stopping
+//! short; its folder name marks it scripted for the reader), `synth_val` (the training
+//! distribution, other seeds: the validation split that the epochs' validation VOC, the
+//! inner-lr sweep and the tuning of the TTT variants read) and `synth_revisit` (tasks whose
+//! first and last frames look alike: open the drawer and close it again, pick a block up and
+//! put it back, put an object in and take it out again; only the history tells how far
+//! along they are). Expert progress is t/T, as in the paper.
+//!
+//! [`generate_corpus`] writes the other half of the world: single frames of random states
+//! with captions generated from each state (objects, colours, where each object is, the
+//! gripper, the drawer, the arm and table) and the instructions of the tasks each frame
+//! shows done or not done, for contrastive pretraining of an in-house CLIP
+//! (`scripts/pretrain_clip.py`). It shares no frame with any trajectory.
 //!
 //! Beside the raw layout, `manifest.jsonl` lists every trajectory with its dataset, split
 //! (`train`, `val`, `test`) and expert flag, for `vita encode --manifest`, so the store
@@ -23,14 +34,17 @@
 //! let out = tempfile::tempdir()?;
 //! let config = SynthConfig { train_trajectories: 1, eval_trajectories: 1, width: 64, ..SynthConfig::default() };
 //! let summary = generate(&out.path().join("world"), &config, |_, _| {})?;
-//! assert_eq!(summary.trajectories, 8); // one per dataset
+//! assert_eq!(summary.trajectories, 9); // one per dataset
 //! let traj = out.path().join("world/synth_train/raw/traj_group0/traj0");
 //! assert!(traj.join("lang.txt").is_file() && traj.join("images0/im_0.jpg").is_file());
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 mod canvas;
+mod corpus;
 mod world;
+
+pub use corpus::{generate_corpus, CorpusConfig, CorpusSummary};
 
 use std::path::{Path, PathBuf};
 
@@ -38,7 +52,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use world::{episode, Behaviour, TaskKind, ARMS, SCENES};
+use world::{episode, Behaviour, TaskKind};
 
 /// What can go wrong writing the world.
 #[derive(Debug, thiserror::Error)]
@@ -53,11 +67,14 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
-    /// The output folder holds a world made with other settings.
-    #[error("{}: holds a synthetic world made with other settings (see its synth.json); use another --out", path.display())]
+    /// The output folder holds something else: a world or corpus made with other settings
+    /// or by another version of the world's rules, or files that are not ours.
+    #[error("{}: holds a synthetic world or corpus made with other settings or another vita version (see its {marker}), or other files; use another --out", path.display())]
     Mismatch {
         /// The folder.
         path: PathBuf,
+        /// The record file that says what a folder holds (`synth.json`, `corpus.json`).
+        marker: String,
     },
     /// A crash-safe write failed.
     #[error(transparent)]
@@ -87,7 +104,9 @@ pub struct SynthConfig {
     pub eval_trajectories: usize,
     /// Fewest frames per trajectory.
     pub min_frames: usize,
-    /// Most frames per trajectory.
+    /// Most frames per trajectory of a plan of four motions (the pick-and-place expert's);
+    /// longer plans (the revisit tasks, the scripted controller's detours and pauses) take
+    /// proportionally more frames, up to twice this.
     pub max_frames: usize,
     /// Frame width in pixels (the height is 3/4 of it).
     pub width: usize,
@@ -120,10 +139,10 @@ struct Split {
     split: &'static str,
 }
 
-const SPLITS: [Split; 8] = [
+const SPLITS: [Split; 9] = [
     Split {
         dataset: "synth_train",
-        kinds: &[TaskKind::PickPlace],
+        kinds: &[TaskKind::PickPlace, TaskKind::TakeOut],
         scenes: &[0, 1, 2, 3],
         arm: 0,
         behaviour: Behaviour::Expert,
@@ -131,7 +150,7 @@ const SPLITS: [Split; 8] = [
     },
     Split {
         dataset: "synth_test_id",
-        kinds: &[TaskKind::PickPlace],
+        kinds: &[TaskKind::PickPlace, TaskKind::TakeOut],
         scenes: &[0, 1, 2, 3],
         arm: 0,
         behaviour: Behaviour::Expert,
@@ -139,7 +158,7 @@ const SPLITS: [Split; 8] = [
     },
     Split {
         dataset: "synth_env_shift",
-        kinds: &[TaskKind::PickPlace],
+        kinds: &[TaskKind::PickPlace, TaskKind::TakeOut],
         scenes: &[4, 5],
         arm: 0,
         behaviour: Behaviour::Expert,
@@ -147,7 +166,12 @@ const SPLITS: [Split; 8] = [
     },
     Split {
         dataset: "synth_new_tasks",
-        kinds: &[TaskKind::Sweep, TaskKind::Stack, TaskKind::Drawer],
+        kinds: &[
+            TaskKind::Sweep,
+            TaskKind::Stack,
+            TaskKind::DrawerClose,
+            TaskKind::DrawerOpen,
+        ],
         scenes: &[0, 1, 2, 3],
         arm: 0,
         behaviour: Behaviour::Expert,
@@ -155,7 +179,7 @@ const SPLITS: [Split; 8] = [
     },
     Split {
         dataset: "synth_embodiment",
-        kinds: &[TaskKind::PickPlace],
+        kinds: &[TaskKind::PickPlace, TaskKind::TakeOut],
         scenes: &[0, 1, 2, 3],
         arm: 1,
         behaviour: Behaviour::Expert,
@@ -163,7 +187,7 @@ const SPLITS: [Split; 8] = [
     },
     Split {
         dataset: "synth_both_shifts",
-        kinds: &[TaskKind::PickPlace, TaskKind::Stack],
+        kinds: &[TaskKind::PickPlace, TaskKind::TakeOut, TaskKind::Stack],
         scenes: &[4, 5],
         arm: 1,
         behaviour: Behaviour::Expert,
@@ -180,13 +204,43 @@ const SPLITS: [Split; 8] = [
     // Last, so that adding it left the other splits' seeds as they were.
     Split {
         dataset: "synth_val",
-        kinds: &[TaskKind::PickPlace],
+        kinds: &[TaskKind::PickPlace, TaskKind::TakeOut],
         scenes: &[0, 1, 2, 3],
         arm: 0,
         behaviour: Behaviour::Expert,
         split: "val",
     },
+    Split {
+        dataset: "synth_revisit",
+        kinds: &[
+            TaskKind::DrawerOpenClose,
+            TaskKind::LiftBack,
+            TaskKind::InOut,
+        ],
+        scenes: &[0, 1, 2, 3],
+        arm: 0,
+        behaviour: Behaviour::Expert,
+        split: "test",
+    },
 ];
+
+/// The version of the world's rules (tasks, controllers, rendering, captions): a world or
+/// corpus written by another version is not reused.
+pub const WORLD_VERSION: u32 = 2;
+
+/// The number of trajectories [`generate`] writes for `config`.
+pub fn total_trajectories(config: &SynthConfig) -> usize {
+    SPLITS
+        .iter()
+        .map(|s| {
+            if s.split == "train" {
+                config.train_trajectories
+            } else {
+                config.eval_trajectories
+            }
+        })
+        .sum()
+}
 
 /// The dataset folder names, in order.
 pub fn datasets() -> Vec<&'static str> {
@@ -235,37 +289,54 @@ pub fn generate(
             reason: "from 32 to 4096 pixels".into(),
         });
     }
-    let record = serde_json::json!({"vita_version": env!("CARGO_PKG_VERSION"), "config": config, "datasets": datasets()});
-    let marker = out.join("synth.json");
-    if marker.is_file() {
-        let text = std::fs::read_to_string(&marker).map_err(io(&marker))?;
+    let record = serde_json::json!({"vita_version": env!("CARGO_PKG_VERSION"), "world_version": WORLD_VERSION, "config": config, "datasets": datasets()});
+    let written = write_once(out, "synth.json", &record, |tmp| {
+        write_world(tmp, config, &mut on_trajectory)
+    })?;
+    Ok(written.unwrap_or(Summary {
+        trajectories: 0,
+        frames: 0,
+    }))
+}
+
+/// Builds `out` with `build` in a temporary folder beside it, writes `record` as its
+/// `marker` file and renames it into place; `None` when `out` already holds `record`'s
+/// output, an error when it holds anything else.
+fn write_once<T>(
+    out: &Path,
+    marker: &str,
+    record: &serde_json::Value,
+    build: impl FnOnce(&Path) -> Result<T>,
+) -> Result<Option<T>> {
+    let marker_path = out.join(marker);
+    if marker_path.is_file() {
+        let text = std::fs::read_to_string(&marker_path).map_err(io(&marker_path))?;
         let found: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-        if found == record {
-            return Ok(Summary {
-                trajectories: 0,
-                frames: 0,
-            });
+        if &found == record {
+            return Ok(None);
         }
         return Err(Error::Mismatch {
             path: out.to_path_buf(),
+            marker: marker.to_string(),
         });
     }
     if out.exists() {
         return Err(Error::Mismatch {
             path: out.to_path_buf(),
+            marker: marker.to_string(),
         });
     }
     vita_artifacts::build_dir_atomic(out, |tmp| {
-        let summary = write_world(tmp, config, &mut on_trajectory)?;
-        let text = serde_json::to_string_pretty(&record).expect("serializes") + "\n";
-        std::fs::write(tmp.join("synth.json"), text).map_err(io(tmp))?;
-        Ok(summary)
+        let built = build(tmp)?;
+        let text = serde_json::to_string_pretty(record).expect("serializes") + "\n";
+        std::fs::write(tmp.join(marker), text).map_err(io(tmp))?;
+        Ok(Some(built))
     })
 }
 
 /// An RGB frame as a quality-90 baseline JPEG with 4:2:0 chroma (the `jpeg-encoder` crate,
 /// AVX2 where the CPU has it, chosen at run time).
-fn encode_jpeg(rgb: &[u8], w: usize, h: usize) -> std::io::Result<Vec<u8>> {
+pub(crate) fn encode_jpeg(rgb: &[u8], w: usize, h: usize) -> std::io::Result<Vec<u8>> {
     let mut out = Vec::with_capacity(8 * 1024);
     let mut enc = jpeg_encoder::Encoder::new(&mut out, 90);
     enc.set_sampling_factor(jpeg_encoder::SamplingFactor::F_2_2);
@@ -280,16 +351,7 @@ fn write_world(
     on_trajectory: &mut impl FnMut(usize, usize),
 ) -> Result<Summary> {
     let (w, h) = (config.width, config.width * 3 / 4);
-    let total: usize = SPLITS
-        .iter()
-        .map(|s| {
-            if s.split == "train" {
-                config.train_trajectories
-            } else {
-                config.eval_trajectories
-            }
-        })
-        .sum();
+    let total = total_trajectories(config);
     let (mut done, mut frames) = (0, 0);
     let mut manifest = String::new();
     for (k, split) in SPLITS.iter().enumerate() {
@@ -303,15 +365,16 @@ fn write_world(
                 config.seed ^ ((k as u64) << 40) ^ (i as u64).wrapping_mul(0x9E37_79B9),
             );
             let kind = split.kinds[rng.random_range(0..split.kinds.len())];
-            let scene = &SCENES[split.scenes[rng.random_range(0..split.scenes.len())]];
+            let scene = split.scenes[rng.random_range(0..split.scenes.len())];
             let len = rng.random_range(config.min_frames..=config.max_frames);
             let ep = episode(
                 &mut rng,
                 scene,
-                &ARMS[split.arm],
+                split.arm,
                 kind,
                 split.behaviour,
                 len,
+                2 * config.max_frames,
                 (w, h),
                 config.noise,
             );

@@ -102,7 +102,7 @@ pub use vita_sampling::{SamplerConfig, SamplerKind};
 pub use vita_store::{
     merge_stores, FlushPolicy, ManifestEntry, ShardSpec, SourceSpec, Store, TrajectoryFeatures,
 };
-pub use vita_synth::SynthConfig;
+pub use vita_synth::{CorpusConfig, SynthConfig};
 pub use vita_ttt::{CheckpointMeta, HeadConfig, InnerConfig, Mode, TrainConfig, ValueHead};
 
 /// The workspace's crates, for what the list above leaves out.
@@ -124,7 +124,7 @@ pub fn synthesize(
     config: &SynthConfig,
     on_event: &mut dyn FnMut(Event<'_>),
 ) -> Result<vita_synth::Summary> {
-    let total = (config.train_trajectories + 6 * config.eval_trajectories) as u64;
+    let total = vita_synth::total_trajectories(config) as u64;
     on_event(Event::Begin {
         total,
         unit: "trajectories",
@@ -144,6 +144,38 @@ pub fn synthesize(
             summary.trajectories,
             summary.frames,
             summary.trajectories as f64 / secs.max(1e-9)
+        )
+    };
+    on_event(Event::Log(&line));
+    Ok(summary)
+}
+
+/// Writes the pretraining corpus into `out` (or finds it there already), reporting progress
+/// (frames) and a summary through `on_event`.
+pub fn synthesize_corpus(
+    out: &std::path::Path,
+    config: &CorpusConfig,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<vita_synth::CorpusSummary> {
+    on_event(Event::Begin {
+        total: config.pairs as u64,
+        unit: "frames",
+    });
+    let started = std::time::Instant::now();
+    let summary = vita_synth::generate_corpus(out, config, |_, _| {
+        on_event(Event::Advance { n: 1, message: "" })
+    })?;
+    on_event(Event::End);
+    let line = if summary.pairs == 0 {
+        format!("{}: already holds this corpus", out.display())
+    } else {
+        format!(
+            "{}: {} frames, {} captions in {:.1} s (seed {})",
+            out.display(),
+            summary.pairs,
+            summary.captions,
+            started.elapsed().as_secs_f64(),
+            config.seed
         )
     };
     on_event(Event::Log(&line));

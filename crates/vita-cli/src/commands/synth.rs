@@ -1,9 +1,10 @@
-//! `vita synth`: writes the procedural benchmark world in the BridgeData V2 raw layout.
+//! `vita synth`: writes the procedural benchmark world in the BridgeData V2 raw layout, or
+//! (`--corpus N`) the captioned frames that pretrain the in-house CLIP.
 
 use std::path::PathBuf;
 
 use anyhow::Result;
-use vita::SynthConfig;
+use vita::{CorpusConfig, SynthConfig};
 
 use crate::progress::Printer;
 
@@ -13,9 +14,13 @@ pub struct Args {
     /// Folder to write (a rerun with the same settings reuses it).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// Seed of the world.
-    #[arg(long, default_value_t = SynthConfig::default().seed)]
-    seed: u64,
+    /// Seed of the world [default: 0], or of the corpus [default: 1].
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Write a pretraining corpus of N captioned frames of random world states instead of
+    /// the trajectories (for scripts/pretrain_clip.py).
+    #[arg(long, value_name = "N")]
+    corpus: Option<usize>,
     /// Trajectories of the training split.
     #[arg(long, default_value_t = SynthConfig::default().train_trajectories)]
     train: usize,
@@ -29,14 +34,24 @@ pub struct Args {
 
 /// Runs `vita synth`.
 pub fn run(args: Args) -> Result<()> {
+    let mut printer = Printer::default();
+    if let Some(pairs) = args.corpus {
+        let config = CorpusConfig {
+            seed: args.seed.unwrap_or(CorpusConfig::default().seed),
+            pairs,
+            width: args.width,
+            ..CorpusConfig::default()
+        };
+        vita::synthesize_corpus(&args.out, &config, &mut |e| printer.show(e))?;
+        return Ok(());
+    }
     let config = SynthConfig {
-        seed: args.seed,
+        seed: args.seed.unwrap_or(SynthConfig::default().seed),
         train_trajectories: args.train,
         eval_trajectories: args.eval,
         width: args.width,
         ..SynthConfig::default()
     };
-    let mut printer = Printer::default();
     vita::synthesize(&args.out, &config, &mut |e| printer.show(e))?;
     Ok(())
 }
