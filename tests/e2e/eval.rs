@@ -1308,11 +1308,11 @@ fn eval_and_score_options_and_their_errors() {
 
 #[test]
 fn probes_and_the_clock_against_hand_computed_values() {
-    let store = shared().store.clone();
+    let Shared { store, encoder, .. } = shared();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("probes");
     ok(eval_in(
-        &store,
+        store,
         &out,
         "20",
         &[
@@ -1323,6 +1323,8 @@ fn probes_and_the_clock_against_hand_computed_values() {
             "--probes",
             "--dataset",
             "synth_test_id",
+            "--encoder",
+            s(encoder),
             "--plot-trajectories",
             "0",
         ],
@@ -1331,9 +1333,9 @@ fn probes_and_the_clock_against_hand_computed_values() {
     let rows = doc["results"].as_array().unwrap();
     assert_eq!(rows.len(), 2);
     let row = |m: &str| rows.iter().find(|r| r["method"] == m).unwrap().clone();
-    // The trajectories of the dataset, and "another task's instruction" by hand: the next one
-    // (cyclically) whose task differs.
-    let opened = Store::open(&store).unwrap();
+    // The trajectories of the dataset, "another task's instruction" by hand (the next one,
+    // cyclically, whose task differs) and the opposite one, embedded here.
+    let opened = Store::open(store).unwrap();
     let entries: Vec<_> = opened
         .entries()
         .iter()
@@ -1349,16 +1351,34 @@ fn probes_and_the_clock_against_hand_computed_values() {
         (1..n)
             .map(|k| (i + k) % n)
             .find(|&j| entries[j].task != entries[i].task)
+            .map(|j| feats[j].text_embeds.clone())
     };
+    let model = vita::crates::encoder::Encoder::load(encoder, tch::Device::Cpu).unwrap();
+    let opposites: Vec<Option<Vec<f32>>> = entries
+        .iter()
+        .map(|e| {
+            let text = vita::opposite_instruction(&e.task)?;
+            Some(model.encode_text(&text).unwrap())
+        })
+        .collect();
+    assert!(
+        opposites.iter().all(Option::is_some),
+        "every put-in and take-out task has its opposite"
+    );
     // The clock: VOC 1 whatever the frames or the instruction; its mean value is the mean of
     // t/T over the frames that have another task to swap in.
     let clock = row("clock");
-    for probe in ["reversed", "shuffled", "other_task"] {
+    for probe in ["reversed", "shuffled"] {
         assert_eq!(
             clock["probes"][probe]["voc"].as_f64().unwrap(),
             1.0,
             "{probe}"
         );
+    }
+    for probe in ["other_task", "opposite_task"] {
+        let swap = &clock["probes"][probe];
+        assert_eq!(swap["voc"]["voc"].as_f64().unwrap(), 1.0, "{probe}");
+        assert_eq!(swap["own_voc"].as_f64().unwrap(), 1.0, "{probe}");
     }
     let (mut sum, mut count) = (0.0, 0);
     for (i, f) in feats.iter().enumerate() {
@@ -1369,10 +1389,10 @@ fn probes_and_the_clock_against_hand_computed_values() {
             count += f.frames;
         }
     }
-    let v = clock["probes"]["value_own_task"].as_f64().unwrap();
+    let v = clock["probes"]["other_task"]["own_value"].as_f64().unwrap();
     assert!((v - sum / count as f64).abs() < 1e-12, "{v}");
-    // VLM-CL: reversing time negates each trajectory's VOC; another task's instruction gives
-    // the cosines with that text.
+    // VLM-CL: reversing time negates each trajectory's VOC; a swapped instruction gives the
+    // cosines with that text.
     let cl = row("vlm-cl");
     let forward = cl["forward"]["per_trajectory"].as_object().unwrap();
     let reversed = cl["probes"]["reversed"]["per_trajectory"]
@@ -1384,56 +1404,61 @@ fn probes_and_the_clock_against_hand_computed_values() {
             "{id}"
         );
     }
-    let swapped = cl["probes"]["other_task"]["per_trajectory"]
-        .as_object()
-        .unwrap();
-    let (mut vsum, mut vcount) = (0.0, 0);
-    for (i, f) in feats.iter().enumerate() {
-        let Some(j) = other(i) else { continue };
-        let text = &feats[j].text_embeds;
-        let values: Vec<f64> = f
-            .image_embeds
-            .chunks(f.dim)
+    let cosines = |image: &[f32], dim: usize, text: &[f32]| -> Vec<f64> {
+        let norm = |v: &[f32]| v.iter().map(|a| f64::from(*a).powi(2)).sum::<f64>().sqrt();
+        image
+            .chunks(dim)
             .map(|row| {
                 let dot: f64 = row
                     .iter()
                     .zip(text)
                     .map(|(a, b)| f64::from(*a) * f64::from(*b))
                     .sum();
-                let na: f64 = row
-                    .iter()
-                    .map(|a| f64::from(*a).powi(2))
-                    .sum::<f64>()
-                    .sqrt();
-                let nb: f64 = text
-                    .iter()
-                    .map(|b| f64::from(*b).powi(2))
-                    .sum::<f64>()
-                    .sqrt();
-                dot / (na * nb)
+                dot / (norm(row) * norm(text))
             })
-            .collect();
-        vsum += values.iter().sum::<f64>();
-        vcount += values.len();
-        let voc = vita::crates::metrics::voc(&entries[i].id, &values)
-            .unwrap()
-            .spearman;
-        let got = swapped[&entries[i].id].as_f64().unwrap();
+            .collect()
+    };
+    for (probe, swapped_text) in [
+        ("other_task", &(0..n).map(other).collect::<Vec<_>>()),
+        ("opposite_task", &opposites),
+    ] {
+        let swap = &cl["probes"][probe];
+        let per = swap["voc"]["per_trajectory"].as_object().unwrap();
+        let (mut vsum, mut vcount, mut own_sum) = (0.0, 0, 0.0);
+        for (i, f) in feats.iter().enumerate() {
+            let Some(text) = &swapped_text[i] else {
+                continue;
+            };
+            let values = cosines(&f.image_embeds, f.dim, text);
+            vsum += values.iter().sum::<f64>();
+            vcount += values.len();
+            let voc = vita::crates::metrics::voc(&entries[i].id, &values)
+                .unwrap()
+                .spearman;
+            let got = per[&entries[i].id].as_f64().unwrap();
+            assert!(
+                (got - voc).abs() < 1e-9,
+                "{probe} {}: {got} vs {voc}",
+                entries[i].id
+            );
+            own_sum += forward[&entries[i].id].as_f64().unwrap();
+        }
+        let v = swap["value"].as_f64().unwrap();
         assert!(
-            (got - voc).abs() < 1e-9,
-            "{}: {got} vs {voc}",
-            entries[i].id
+            (v - vsum / vcount as f64).abs() < 1e-6,
+            "{probe}: {v} vs {}",
+            vsum / vcount as f64
+        );
+        assert_eq!(per.len(), swapped_text.iter().flatten().count());
+        let own = swap["own_voc"].as_f64().unwrap();
+        assert!(
+            (own - own_sum / per.len() as f64).abs() < 1e-9,
+            "{probe}: {own}"
         );
     }
-    let v = cl["probes"]["value_other_task"].as_f64().unwrap();
-    assert!(
-        (v - vsum / vcount as f64).abs() < 1e-6,
-        "{v} vs {}",
-        vsum / vcount as f64
-    );
     let md = std::fs::read_to_string(out.join("probes.md")).unwrap();
     assert!(
-        md.contains("| clock | 1.0000 | 1.0000 | 1.0000 | 1.0000 |"),
+        md.contains("| clock | 1.0000 | 1.0000 | 1.0000 | 1.0000 (1.0000) | 1.0000 (1.0000) |"),
         "{md}"
     );
 }

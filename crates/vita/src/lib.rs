@@ -70,9 +70,10 @@ pub use error::{Error, Result};
 #[cfg(feature = "plot")]
 pub use eval::plot;
 pub use eval::{
-    evaluate, write_report, Ablation, BinVocRow, Cell, DataRole, DatasetRecord, EvalPlan,
-    EvalReport, MethodRecord, MethodSpec, ProbeCells, Probes, ReportFiles, StoreRecord, StoreSpec,
-    Sweep, SweepPoint, SweepTable, TunedAblation, TunedMode, ValidationData, ABLATION_MODES,
+    evaluate, opposite_instruction, write_report, Ablation, BinVocRow, Cell, DataRole,
+    DatasetRecord, EvalPlan, EvalReport, InstructionSwap, MethodRecord, MethodSpec, ProbeCells,
+    Probes, ReportFiles, StoreRecord, StoreSpec, Sweep, SweepPoint, SweepTable, TunedAblation,
+    TunedMode, ValidationData, ABLATION_MODES,
 };
 pub use event::{quiet, Event};
 pub use experiment::{

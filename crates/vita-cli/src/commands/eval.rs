@@ -61,8 +61,9 @@ pub struct Args {
     /// Skip the TTT-variant ablation of VITA checkpoints.
     #[arg(long)]
     no_ablation: bool,
-    /// Also the shortcut probes of every method: the expert datasets reversed, shuffled and
-    /// with another task's instruction (probes.md).
+    /// Also the shortcut probes of every method: the expert datasets reversed, shuffled, with
+    /// another task's instruction and with the opposite one (open <-> close, put in <-> take
+    /// out; embedded with --encoder where the stores lack it) (probes.md).
     #[arg(long)]
     probes: bool,
     /// Trajectories per dataset whose value curves are plotted.

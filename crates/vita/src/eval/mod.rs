@@ -13,12 +13,14 @@ mod probes;
 mod report;
 mod tables;
 
+use std::collections::HashMap;
+
 use vita_metrics::{stratified_bootstrap, BootstrapConfig, TrajectoryVoc};
 use vita_ttt::{InnerConfig, Mode};
 
 use load::{load_datasets, load_methods, Column, Dataset, Loaded};
 pub use plan::{EvalPlan, MethodSpec, StoreSpec, Sweep};
-pub use probes::{ProbeCells, Probes};
+pub use probes::{opposite_instruction, InstructionSwap, ProbeCells, Probes};
 pub use report::{write_report, ReportFiles};
 pub use tables::{
     Ablation, BinVocRow, Cell, DataRole, DatasetRecord, EvalReport, MethodRecord, StoreRecord,
@@ -245,8 +247,11 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     });
     let (voc, curves) = run.main(&columns, on_event)?;
     let mut probes = Vec::new();
-    for c in columns.iter().filter(|_| plan.probes) {
-        probes.push(run.probes(c, on_event)?);
+    if plan.probes {
+        let opposites = opposite_table(plan, &datasets, &validation, &rows, on_event)?;
+        for c in &columns {
+            probes.push(run.probes(c, &opposites, on_event)?);
+        }
     }
     let (mut ablations, mut tuned, mut sweeps) = (Vec::new(), Vec::new(), Vec::new());
     for &mi in &vita {
@@ -323,6 +328,53 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     })
 }
 
+/// The embeddings of the opposite instructions of the row datasets' tasks: the stores' own
+/// embedding where the opposite is a task of theirs, else from the plan's encoder; without
+/// one, the tasks whose opposite is not in the stores are left out (with a note).
+fn opposite_table(
+    plan: &EvalPlan,
+    datasets: &[Dataset],
+    validation: &[Dataset],
+    rows: &[usize],
+    on_event: OnEvent<'_>,
+) -> Result<HashMap<String, Vec<f32>>> {
+    let known: HashMap<String, Vec<f32>> = datasets
+        .iter()
+        .chain(validation)
+        .flat_map(|d| &d.trajectories)
+        .map(|t| (t.task.clone(), t.text.clone()))
+        .collect();
+    let tasks: Vec<&str> = rows
+        .iter()
+        .flat_map(|&di| &datasets[di].trajectories)
+        .map(|t| t.task.as_str())
+        .collect();
+    let mut encoder: Option<vita_encoder::Encoder> = None;
+    let mut embed = |text: &str| -> Result<Vec<f32>> {
+        let dir = plan.encoder.as_ref().expect("only called with an encoder");
+        if encoder.is_none() {
+            crate::cuda::require(plan.device)?;
+            encoder = Some(vita_encoder::Encoder::load(dir, plan.device)?);
+        }
+        Ok(encoder.as_ref().expect("loaded").encode_text(text)?)
+    };
+    let embed: Option<&mut dyn FnMut(&str) -> Result<Vec<f32>>> = match &plan.encoder {
+        Some(_) => Some(&mut embed),
+        None => None,
+    };
+    let table = probes::opposite_embeddings(tasks.iter().copied(), &known, embed)?;
+    let wanted: std::collections::HashSet<&str> = tasks
+        .iter()
+        .copied()
+        .filter(|t| probes::opposite_instruction(t).is_some())
+        .collect();
+    let missing = wanted.iter().filter(|t| !table.contains_key(**t)).count();
+    if missing > 0 {
+        log(on_event, &format!("note: the opposite-instruction probe leaves out {missing} task(s) whose opposite is not a task of the stores; give --encoder (the stores' encoder) to embed them"));
+    }
+    Ok(table)
+}
+
 /// Which of the loaded data a pass scores.
 #[derive(Clone, Copy)]
 enum Data {
@@ -380,10 +432,11 @@ impl Run<'_> {
                 per_vita += points(sweep) * if val > 0 { val } else { test };
             }
         }
-        // The probes score the rows four times: reversed, shuffled, another task's
-        // instruction and their own (upper bound: the last two only where there is one).
+        // The probes score the rows up to six times: reversed, shuffled, another task's
+        // instruction and the opposite one, and their own beside each (upper bound: the
+        // swaps only where there is another or an opposite instruction).
         let probes = if self.plan.probes {
-            4 * methods * test
+            6 * methods * test
         } else {
             0
         };
@@ -391,7 +444,12 @@ impl Run<'_> {
     }
 
     /// The shortcut probes of one method on the rows.
-    fn probes(&self, c: &Column, on_event: OnEvent<'_>) -> Result<Probes> {
+    fn probes(
+        &self,
+        c: &Column,
+        opposites: &HashMap<String, Vec<f32>>,
+        on_event: OnEvent<'_>,
+    ) -> Result<Probes> {
         let inner = c.method.default_inner().unwrap_or_default();
         let label = format!("{} probes", c.label);
         let how = Scoring {
@@ -408,6 +466,7 @@ impl Run<'_> {
                 &how,
                 &self.plan.bootstrap,
                 self.plan.bootstrap.seed,
+                opposites,
                 on_event,
             )?);
         }

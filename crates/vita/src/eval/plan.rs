@@ -144,8 +144,9 @@ pub struct EvalPlan {
     pub sweep: Option<Sweep>,
     /// The TTT-variant ablation of VITA checkpoints.
     pub ablation: bool,
-    /// The shortcut probes of every method: the rows reversed, shuffled and with another
-    /// task's instruction ([`Probes`](super::Probes)).
+    /// The shortcut probes of every method: the rows reversed, shuffled, with another task's
+    /// instruction and with the opposite one ([`Probes`](super::Probes); the opposite's
+    /// embedding comes from the stores or from `encoder`).
     pub probes: bool,
     /// The grid every TTT variant is tuned on (with validation data and the ablation): by
     /// default the paper's, the sweep's.

@@ -482,15 +482,15 @@ fn tuned_table(r: &EvalReport) -> Option<Table> {
     })
 }
 
-/// The shortcut probes of every method: VOC forward, reversed, shuffled and with another
-/// task's instruction, and the mean value with the own and the other instruction, each the
-/// mean over the row datasets (per dataset in the CSV and JSON).
+/// The shortcut probes of every method: VOC forward, reversed, shuffled, with another
+/// task's instruction and with the opposite instruction (each beside the same trajectories'
+/// VOC with their own), and the mean value with the own and the swapped instruction; each
+/// the mean over the row datasets that have the probe (per dataset in the CSV and JSON).
 fn probes_table(r: &EvalReport) -> Option<Table> {
     if r.probes.is_empty() {
         return None;
     }
     let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len().max(1) as f64;
-    let opt = |x: Option<f64>| x.map_or("-".to_string(), fixed4);
     let mut md_rows = Vec::new();
     let mut csv = vec![header(&[
         "method",
@@ -499,41 +499,74 @@ fn probes_table(r: &EvalReport) -> Option<Table> {
         "reversed",
         "shuffled",
         "other_task",
+        "other_task_own",
         "value_own_task",
         "value_other_task",
+        "opposite_task",
+        "opposite_task_own",
+        "value_own_opposite",
+        "value_opposite_task",
     ])];
     let mut json = Vec::new();
+    type Swap = Option<super::InstructionSwap>;
     for (mi, p) in r.probes.iter().enumerate() {
         let forward: Vec<f64> = r.rows.iter().map(|&di| r.voc[mi][di].voc).collect();
-        let of = |f: &dyn Fn(&super::ProbeCells) -> Option<f64>| -> Option<f64> {
-            let xs: Option<Vec<f64>> = p.rows.iter().map(f).collect();
-            xs.map(|xs| mean(&xs))
+        let all = |f: &dyn Fn(&super::ProbeCells) -> f64| -> f64 {
+            mean(&p.rows.iter().map(f).collect::<Vec<_>>())
         };
+        // The means over the rows that have the swap: (VOC, own VOC, value, own value).
+        let swap = |pick: &dyn Fn(&super::ProbeCells) -> &Swap| -> Option<[f64; 4]> {
+            let xs: Vec<[f64; 4]> = p
+                .rows
+                .iter()
+                .filter_map(|c| pick(c).as_ref())
+                .map(|s| [s.voc.voc, s.own_voc, s.value, s.own_value])
+                .collect();
+            (!xs.is_empty()).then(|| {
+                std::array::from_fn(|k| mean(&xs.iter().map(|x| x[k]).collect::<Vec<_>>()))
+            })
+        };
+        let swap_cells = |m: Option<[f64; 4]>| match m {
+            Some([voc, own, value, own_value]) => [
+                format!("{} ({})", fixed4(voc), fixed4(own)),
+                format!("{} → {}", fixed4(own_value), fixed4(value)),
+            ],
+            None => ["-".to_string(), "-".to_string()],
+        };
+        let [other_voc, other_value] = swap_cells(swap(&|c| &c.other_task));
+        let [opp_voc, opp_value] = swap_cells(swap(&|c| &c.opposite_task));
         md_rows.push(vec![
             p.label.clone(),
             fixed4(mean(&forward)),
-            opt(of(&|c| Some(c.reversed.voc))),
-            opt(of(&|c| Some(c.shuffled.voc))),
-            opt(of(&|c| c.other_task.as_ref().map(|x| x.voc))),
-            format!(
-                "{} → {}",
-                opt(of(&|c| c.value_other_task.map(|_| c.value_own_task))),
-                opt(of(&|c| c.value_other_task))
-            ),
+            fixed4(all(&|c| c.reversed.voc)),
+            fixed4(all(&|c| c.shuffled.voc)),
+            other_voc,
+            opp_voc,
+            other_value,
+            opp_value,
         ]);
         for ((c, &di), f) in p.rows.iter().zip(&r.rows).zip(&forward) {
             let name = &r.datasets[di].name;
             let o = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
-            csv.push(vec![
+            let fields = |s: &Swap| {
+                let s = s.as_ref();
+                [
+                    o(s.map(|s| s.voc.voc)),
+                    o(s.map(|s| s.own_voc)),
+                    o(s.map(|s| s.own_value)),
+                    o(s.map(|s| s.value)),
+                ]
+            };
+            let mut line = vec![
                 p.label.clone(),
                 name.clone(),
                 f.to_string(),
                 c.reversed.voc.to_string(),
                 c.shuffled.voc.to_string(),
-                o(c.other_task.as_ref().map(|x| x.voc)),
-                c.value_own_task.to_string(),
-                o(c.value_other_task),
-            ]);
+            ];
+            line.extend(fields(&c.other_task));
+            line.extend(fields(&c.opposite_task));
+            csv.push(line);
             json.push(
                 json!({"method": p.label, "dataset": name, "forward": r.voc[mi][di], "probes": c}),
             );
@@ -541,14 +574,16 @@ fn probes_table(r: &EvalReport) -> Option<Table> {
     }
     Some(Table {
         stem: "probes",
-        title: "Shortcut probes (mean VOC over the expert datasets): a value that reads progress from the frames flips when time is reversed and falls to ~0 shuffled; one that listens to the instruction falls with another task's".into(),
+        title: "Shortcut probes (mean VOC over the expert datasets; a swap over those where it applies, with the same trajectories' VOC under their own instruction in brackets): a value that reads progress from the frames flips when time is reversed and falls to ~0 shuffled; one that listens to the instruction falls with another task's, and turns negative with the opposite one (open <-> close, put in <-> take out)".into(),
         md_header: header(&[
             "method",
             "forward",
             "reversed",
             "shuffled",
             "other task's instruction",
-            "mean value: own → other instruction",
+            "opposite instruction",
+            "mean value: own → other",
+            "mean value: own → opposite",
         ]),
         md_rows,
         csv,
