@@ -49,6 +49,6 @@ pub use model::{FastWeights, LinearInit, ValueHead};
 pub use optim::AdamW;
 pub use sequence::{batch_values, Sequence};
 pub use train::{
-    scheduled_lr, train, train_with, warmup_steps, Batching, Objective, StepReport, TrainConfig,
-    WindowBatch,
+    scheduled_lr, train, train_with, warmup_steps, Batching, Objective, OrderAugment, StepReport,
+    TrainConfig, WindowBatch,
 };

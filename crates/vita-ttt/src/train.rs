@@ -2,7 +2,7 @@
 //! sampler, batches of trajectories, AdamW with a cosine schedule and linear warm-up.
 
 use rand::seq::SliceRandom;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
@@ -52,6 +52,64 @@ impl Objective for ValueHead {
     }
 }
 
+/// An option beside the paper's method (which plays every window forward): meta-training
+/// windows played out of order, each frame labelled with its true progress `t / T`, so the
+/// fast weights' drift over a window no longer comes with rising labels and cannot stand in
+/// for reading progress from the frames (the "video rewinding" of ReWiND, the frame shuffling
+/// GVL uses against the same monotonic bias).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OrderAugment {
+    /// Every window forward in time (the paper's).
+    #[default]
+    None,
+    /// A fraction of the windows backwards.
+    Reverse,
+    /// A fraction of the windows in a random order.
+    Shuffle,
+    /// A fraction of the windows, half backwards and half shuffled.
+    Mixed,
+}
+
+impl OrderAugment {
+    /// Every kind.
+    pub const ALL: [OrderAugment; 4] = [
+        OrderAugment::None,
+        OrderAugment::Reverse,
+        OrderAugment::Shuffle,
+        OrderAugment::Mixed,
+    ];
+
+    /// `none`, `reverse`, `shuffle` or `mixed`.
+    pub fn name(self) -> &'static str {
+        match self {
+            OrderAugment::None => "none",
+            OrderAugment::Reverse => "reverse",
+            OrderAugment::Shuffle => "shuffle",
+            OrderAugment::Mixed => "mixed",
+        }
+    }
+}
+
+impl std::fmt::Display for OrderAugment {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for OrderAugment {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        OrderAugment::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                format!("unknown order augmentation '{s}' (none, reverse, shuffle, mixed)")
+            })
+    }
+}
+
 /// Meta-training settings; the defaults are the paper's (appendix D).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -80,6 +138,10 @@ pub struct TrainConfig {
     /// CLIP-FT): 2048, the frames of one default VITA batch (32 trajectories × k = 8 windows
     /// × w_tr = 8).
     pub frame_batch: usize,
+    /// Windows played out of order ([`OrderAugment`]; `none`, the paper's, by default).
+    pub order_augment: OrderAugment,
+    /// The fraction of the windows [`Self::order_augment`] changes (0.5).
+    pub order_augment_frac: f64,
 }
 
 impl Default for TrainConfig {
@@ -96,6 +158,8 @@ impl Default for TrainConfig {
             sampler: SamplerConfig::default(),
             seed: 0,
             frame_batch: 2048,
+            order_augment: OrderAugment::None,
+            order_augment_frac: 0.5,
         }
     }
 }
@@ -126,6 +190,9 @@ impl TrainConfig {
         }
         if self.frame_batch == 0 {
             return bad("frame_batch", "must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&self.order_augment_frac) {
+            return bad("order_augment_frac", "must be in [0, 1]");
         }
         self.sampler
             .validate()
@@ -396,6 +463,26 @@ pub struct WindowBatch {
     pub windows: usize,
 }
 
+/// The order a window of `len` frames is played in: forward, or with
+/// [`TrainConfig::order_augment`] backwards or shuffled for a fraction of the windows.
+fn window_order(config: &TrainConfig, len: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..len).collect();
+    if config.order_augment == OrderAugment::None || !rng.random_bool(config.order_augment_frac) {
+        return order;
+    }
+    let reverse = match config.order_augment {
+        OrderAugment::Reverse => true,
+        OrderAugment::Shuffle => false,
+        _ => rng.random_bool(0.5),
+    };
+    if reverse {
+        order.reverse();
+    } else {
+        order.shuffle(rng);
+    }
+    order
+}
+
 /// The windows of a batch of trajectories as `[N, w_tr, 2D]` with masks and progress labels
 /// `y_t = t / T` of each frame's position in its whole trajectory.
 fn window_batch(
@@ -413,10 +500,12 @@ fn window_batch(
     for &i in chunk {
         let s = &train[i];
         let sampler_seed = seed ^ ((epoch as u64) << 32) ^ i as u64;
+        let mut rng = ChaCha8Rng::seed_from_u64(sampler_seed ^ 0x0DE5_0A06_2E17);
         for win in select_windows(&config.sampler, &s.joint, two_d, sampler_seed) {
+            let order = window_order(config, win.len, &mut rng);
             for j in 0..w {
                 if j < win.len {
-                    let t = win.start + j;
+                    let t = win.start + order[j];
                     z.extend_from_slice(&s.joint[t * two_d..(t + 1) * two_d]);
                     mask.push(1f32);
                     labels.push((t + 1) as f32 / s.frames as f32);
@@ -441,4 +530,75 @@ fn window_batch(
         labels: to(&labels, &[n, w as i64]),
         windows: n as usize,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One trajectory of 20 frames whose image embedding is the frame index.
+    fn counting() -> Vec<Sequence> {
+        let image: Vec<f32> = (0..20).map(|t| t as f32).collect();
+        vec![Sequence::from_embeddings(&image, &[1.0])]
+    }
+
+    fn windows(augment: OrderAugment, frac: f64) -> Vec<(Vec<f32>, Vec<f32>)> {
+        let config = TrainConfig {
+            order_augment: augment,
+            order_augment_frac: frac,
+            ..TrainConfig::default()
+        };
+        let b = window_batch(
+            &counting(),
+            &[0],
+            &config,
+            2,
+            7,
+            0,
+            (Device::Cpu, Kind::Float),
+        )
+        .unwrap();
+        let z = Vec::<f32>::try_from(b.z.select(2, 0).flatten(0, -1)).unwrap();
+        let y = Vec::<f32>::try_from(b.labels.flatten(0, -1)).unwrap();
+        let w = config.sampler.window_len;
+        z.chunks(w)
+            .zip(y.chunks(w))
+            .map(|(a, b)| (a.to_vec(), b.to_vec()))
+            .collect()
+    }
+
+    #[test]
+    fn augmented_windows_keep_each_frame_with_its_own_progress() {
+        for (augment, frac) in [
+            (OrderAugment::None, 1.0),
+            (OrderAugment::Reverse, 0.0),
+            (OrderAugment::Reverse, 1.0),
+            (OrderAugment::Shuffle, 1.0),
+            (OrderAugment::Mixed, 0.5),
+        ] {
+            let ws = windows(augment, frac);
+            assert_eq!(ws.len(), 8);
+            let (mut forward, mut backward) = (0, 0);
+            for (frames, labels) in &ws {
+                // Frame t (its embedding is t) carries the label (t + 1) / T wherever it plays.
+                for (f, y) in frames.iter().zip(labels) {
+                    assert_eq!(*y, (f + 1.0) / 20.0, "{augment}");
+                }
+                let mut sorted = frames.clone();
+                sorted.sort_by(f32::total_cmp);
+                assert!(
+                    sorted.windows(2).all(|p| p[1] == p[0] + 1.0),
+                    "one contiguous window"
+                );
+                forward += (sorted == *frames) as usize;
+                backward += sorted.iter().rev().eq(frames.iter()) as usize;
+            }
+            match (augment, frac) {
+                (OrderAugment::None, _) | (_, 0.0) => assert_eq!(forward, 8, "{augment}"),
+                (OrderAugment::Reverse, _) => assert_eq!(backward, 8),
+                (OrderAugment::Shuffle, _) => assert!(forward < 8 && backward < 8),
+                _ => assert!(forward < 8 && forward > 0, "about half changed: {forward}"),
+            }
+        }
+    }
 }

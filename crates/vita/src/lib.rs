@@ -104,7 +104,9 @@ pub use vita_store::{
     merge_stores, FlushPolicy, ManifestEntry, ShardSpec, SourceSpec, Store, TrajectoryFeatures,
 };
 pub use vita_synth::{CorpusConfig, SynthConfig};
-pub use vita_ttt::{CheckpointMeta, HeadConfig, InnerConfig, Mode, TrainConfig, ValueHead};
+pub use vita_ttt::{
+    CheckpointMeta, HeadConfig, InnerConfig, Mode, OrderAugment, TrainConfig, ValueHead,
+};
 
 /// The workspace's crates, for what the list above leaves out.
 pub mod crates {

@@ -34,6 +34,14 @@ pub struct Args {
     /// Window sampler (overrides the config): dissimilarity (the paper's), random or full.
     #[arg(long, value_parser = args::sampler())]
     sampler: Option<SamplerKind>,
+    /// Meta-train on some windows played out of order (an option beside the paper's method,
+    /// which plays all forward): reverse, shuffle or mixed, each frame labelled with its true
+    /// progress, so the fast weights' drift stops passing for progress (overrides the config).
+    #[arg(long, value_name = "KIND")]
+    order_augment: Option<vita::OrderAugment>,
+    /// The fraction of the windows --order-augment changes [default: 0.5].
+    #[arg(long, value_name = "F")]
+    order_augment_frac: Option<f64>,
     /// A store whose expert trajectories give the validation VOC after every epoch.
     #[arg(long, value_name = "DIR")]
     val_store: Option<PathBuf>,
@@ -53,6 +61,13 @@ pub struct Args {
 
 /// Runs `vita train`.
 pub fn run(args: Args) -> Result<()> {
+    let mut config = args.training.resolve(args.sampler)?;
+    if let Some(kind) = args.order_augment {
+        config.train.order_augment = kind;
+    }
+    if let Some(frac) = args.order_augment_frac {
+        config.train.order_augment_frac = frac;
+    }
     let plan = TrainPlan {
         method: args.method,
         stores: args.stores,
@@ -61,7 +76,7 @@ pub fn run(args: Args) -> Result<()> {
             datasets: args.datasets,
         },
         out: args.out,
-        config: args.training.resolve(args.sampler)?,
+        config,
         val_store: args.val_store,
         val: Selection {
             split: args.val_split,
