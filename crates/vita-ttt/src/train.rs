@@ -503,17 +503,17 @@ fn window_batch(
         let mut rng = ChaCha8Rng::seed_from_u64(sampler_seed ^ 0x0DE5_0A06_2E17);
         for win in select_windows(&config.sampler, &s.joint, two_d, sampler_seed) {
             let order = window_order(config, win.len, &mut rng);
-            for j in 0..w {
-                if j < win.len {
-                    let t = win.start + order[j];
-                    z.extend_from_slice(&s.joint[t * two_d..(t + 1) * two_d]);
-                    mask.push(1f32);
-                    labels.push((t + 1) as f32 / s.frames as f32);
-                } else {
-                    z.extend(std::iter::repeat_n(0f32, two_d));
-                    mask.push(0.0);
-                    labels.push(0.0);
-                }
+            for &k in &order {
+                let t = win.start + k;
+                z.extend_from_slice(&s.joint[t * two_d..(t + 1) * two_d]);
+                mask.push(1f32);
+                labels.push((t + 1) as f32 / s.frames as f32);
+            }
+            // Padding after a short window.
+            for _ in order.len()..w {
+                z.extend(std::iter::repeat_n(0f32, two_d));
+                mask.push(0.0);
+                labels.push(0.0);
             }
             n += 1;
         }
