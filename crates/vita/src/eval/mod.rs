@@ -358,7 +358,7 @@ fn opposite_table(
         }
         Ok(encoder.as_ref().expect("loaded").encode_text(text)?)
     };
-    let embed: Option<&mut dyn FnMut(&str) -> Result<Vec<f32>>> = match &plan.encoder {
+    let embed: Option<&mut probes::Embed<'_>> = match &plan.encoder {
         Some(_) => Some(&mut embed),
         None => None,
     };

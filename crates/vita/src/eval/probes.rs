@@ -123,13 +123,16 @@ pub fn opposite_instruction(task: &str) -> Option<String> {
     changed.then(|| words.join(" "))
 }
 
+/// Embeds a text with the stores' encoder.
+pub(super) type Embed<'a> = dyn FnMut(&str) -> Result<Vec<f32>> + 'a;
+
 /// The embeddings of the opposite instructions of `tasks`, keyed by the task: taken from
 /// `known` (task text → embedding, e.g. every trajectory of the stores) when the opposite is
 /// one of those texts, else made by `embed` (the stores' encoder), else left out.
 pub(super) fn opposite_embeddings<'a>(
     tasks: impl IntoIterator<Item = &'a str>,
     known: &HashMap<String, Vec<f32>>,
-    mut embed: Option<&mut dyn FnMut(&str) -> Result<Vec<f32>>>,
+    mut embed: Option<&mut Embed<'_>>,
 ) -> Result<HashMap<String, Vec<f32>>> {
     let mut out = HashMap::new();
     for task in tasks {
