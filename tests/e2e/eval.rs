@@ -1462,3 +1462,40 @@ fn probes_and_the_clock_against_hand_computed_values() {
         "{md}"
     );
 }
+
+/// The revisit tasks end where they began: in the encoder's space (the tiny random-init
+/// one), each trajectory's last frame is closer to its first than its middle frame is, while
+/// the pick-and-place trajectories of synth_test_id end somewhere else.
+#[test]
+fn revisit_trajectories_end_close_to_where_they_began_in_embedding_space() {
+    let opened = Store::open(&shared().store).unwrap();
+    let cos = |a: &[f32], b: &[f32]| {
+        let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+        let norm = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        dot / (norm(a) * norm(b))
+    };
+    let ends = |dataset: &str| -> Vec<(f32, f32)> {
+        opened
+            .entries()
+            .iter()
+            .filter(|e| e.dataset == dataset)
+            .map(|e| {
+                let f = opened.features(e).unwrap();
+                let frame = |t: usize| &f.image_embeds[t * f.dim..(t + 1) * f.dim];
+                let (first, mid, last) = (frame(0), frame(f.frames / 2), frame(f.frames - 1));
+                (cos(first, last), cos(first, mid))
+            })
+            .collect()
+    };
+    let revisit = ends("synth_revisit");
+    assert!(!revisit.is_empty());
+    for (first_last, first_mid) in &revisit {
+        assert!(first_last > first_mid, "{revisit:?}");
+    }
+    let mean = |v: &[(f32, f32)]| v.iter().map(|x| x.0).sum::<f32>() / v.len() as f32;
+    let pick_place = ends("synth_test_id");
+    assert!(
+        mean(&revisit) > mean(&pick_place),
+        "revisit {revisit:?} vs pick and place {pick_place:?}"
+    );
+}
