@@ -7,3 +7,4 @@ mod eval;
 mod layout;
 mod library;
 mod metrics;
+mod overlay;

@@ -76,6 +76,12 @@ pub struct Args {
     /// Also draw the value curve (values vs frame, VOC in the title) into this PNG.
     #[arg(long, value_name = "FILE.png")]
     plot: Option<PathBuf>,
+    /// Also render a video of the frames of --frames or --video with the value curve under them.
+    #[arg(long, value_name = "FILE.mp4", conflicts_with_all = ["features", "store"])]
+    overlay: Option<PathBuf>,
+    /// Frames per second of --overlay.
+    #[arg(long, default_value_t = 10.0, requires = "overlay")]
+    overlay_fps: f64,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu", value_parser = args::device)]
     device: vita::Device,
@@ -145,7 +151,8 @@ pub fn run(args: Args) -> Result<()> {
         inner_steps: args.inner_steps,
         window: args.window,
     };
-    let scored = vita::score_trajectory(&method, &source(&args)?, &settings, args.device)?;
+    let input = source(&args)?;
+    let scored = vita::score_trajectory(&method, &input, &settings, args.device)?;
     if let Some(png) = &args.plot {
         let how = match scored.inner {
             Some(_) => format!("{} mode", scored.mode),
@@ -157,6 +164,10 @@ pub fn run(args: Args) -> Result<()> {
             values: &scored.values,
         };
         vita::plot::value_curves(png, &title, &[curve])?;
+    }
+    if let Some(video) = &args.overlay {
+        vita::overlay::overlay_scored(video, &input, &scored, args.overlay_fps)?;
+        eprintln!("wrote {}", video.display());
     }
     let report = Report {
         vita_version: env!("CARGO_PKG_VERSION"),

@@ -1,11 +1,15 @@
-//! PNG plots (feature `plot`): value curves and the VOC bar chart, drawn with plotters on a
-//! bitmap and the bundled DejaVu Sans (assets/, its licence beside it), so no system font
-//! library is needed. Each is written through the crate's atomic writer.
+//! PNG plots (feature `plot`): value curves, filmstrips (frames over their value curves)
+//! and the VOC bar chart, drawn with plotters on a bitmap and the bundled DejaVu Sans
+//! (assets/, its licence beside it), so no system font library is needed. Each is written
+//! through the crate's atomic writer.
 
 use std::path::Path;
 use std::sync::Once;
 
+use image::{imageops, RgbImage};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::EvalReport;
 use crate::error::{Error, Result};
@@ -14,13 +18,14 @@ static FONT: Once = Once::new();
 
 /// The family the bundled font is registered under (a name of its own, so that a program
 /// drawing its own plots keeps its "sans-serif").
-const FONT_FAMILY: &str = "vita-dejavu-sans";
+pub(crate) const FONT_FAMILY: &str = "vita-dejavu-sans";
 
 /// Pixel size of legend labels. At 14 px DejaVu Sans rendered "clip-ft" so that it read as
 /// "dlip-ft"; at 18 px the c and l stand apart.
 const LEGEND_FONT: u32 = 18;
 
-fn register_font() {
+/// Registers the bundled font under [`FONT_FAMILY`] (once per process).
+pub(crate) fn register_font() {
     FONT.call_once(|| {
         let bytes: &'static [u8] = include_bytes!("../../assets/DejaVuSans.ttf");
         // Fails only for a font file that does not parse, which the bundled one does.
@@ -119,15 +124,50 @@ fn side_legend(root: &Area, width: u32, labels: &[&str], swatch: Swatch) -> Draw
     Ok(())
 }
 
+/// The value axis of `values`: [0, 1], widened to hold every finite value (VLM-CL and
+/// VLM-RM are not in (0, 1)).
+pub(crate) fn value_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
+    values
+        .into_iter()
+        .filter(|v| v.is_finite())
+        .fold((0f64, 1f64), |(lo, hi), v| (lo.min(v), hi.max(v)))
+}
+
+/// A chart of values against the frame index.
+type CurveChart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Draws the mesh (frame and value axes), a vertical guide line at each frame of `guides`
+/// (across `lo..hi`, the value axis) and one line per curve in its palette color.
+fn draw_curves(
+    chart: &mut CurveChart,
+    curves: &[Curve],
+    guides: &[usize],
+    (lo, hi): (f64, f64),
+) -> DrawResult {
+    chart
+        .configure_mesh()
+        .x_desc("frame")
+        .y_desc("value")
+        .label_style((FONT_FAMILY, 14))
+        .draw()?;
+    // Guides in a color of their own: the mesh's lines often fall on the same frames.
+    let guide = RGBColor(60, 100, 200).mix(0.4).stroke_width(2);
+    let line = |t: usize| PathElement::new(vec![(t as f64, lo), (t as f64, hi)], guide);
+    chart.draw_series(guides.iter().map(|&t| line(t)))?;
+    for (i, c) in curves.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        let points = c.values.iter().enumerate().map(|(t, &v)| (t as f64, v));
+        chart.draw_series(LineSeries::new(points, color.stroke_width(2)))?;
+    }
+    Ok(())
+}
+
 /// Draws value curves against the frame index into the PNG `path`, the legend beside them.
 /// The value axis spans [0, 1], widened to hold every value (VLM-CL and VLM-RM are not in
 /// (0, 1)).
 pub fn value_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
-    let (lo, hi) = curves
-        .iter()
-        .flat_map(|c| c.values.iter().copied())
-        .filter(|v| v.is_finite())
-        .fold((0f64, 1f64), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let (lo, hi) = value_range(curves.iter().flat_map(|c| c.values.iter().copied()));
     let frames = curves
         .iter()
         .map(|c| c.values.len())
@@ -143,20 +183,134 @@ pub fn value_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
             .x_label_area_size(40)
             .y_label_area_size(50)
             .build_cartesian_2d(0f64..(frames - 1) as f64, lo..hi)?;
-        chart
-            .configure_mesh()
-            .x_desc("frame")
-            .y_desc("value")
-            .label_style((FONT_FAMILY, 14))
-            .draw()?;
-        for (i, c) in curves.iter().enumerate() {
-            let color = Palette99::pick(i).to_rgba();
-            let points = c.values.iter().enumerate().map(|(t, &v)| (t as f64, v));
-            chart.draw_series(LineSeries::new(points, color.stroke_width(2)))?;
-        }
+        draw_curves(&mut chart, curves, &[], (lo, hi))?;
         let labels: Vec<&str> = curves.iter().map(|c| c.label).collect();
         side_legend(root, width, &labels, Swatch::Line)
     })
+}
+
+/// Most frames a [`filmstrip`] shows.
+pub const FILMSTRIP_FRAMES: usize = 8;
+
+/// Width of a [`filmstrip`] PNG, in pixels.
+pub const FILMSTRIP_WIDTH: u32 = 1200;
+
+/// Height of a [`filmstrip`] PNG, in pixels.
+pub const FILMSTRIP_HEIGHT: u32 = 640;
+
+/// Tallest thumbnail of a filmstrip, and the widest.
+const THUMB_HEIGHT: u32 = 120;
+const THUMB_WIDTH: u32 = 160;
+
+/// Height of the row of thumbnails and their labels.
+const STRIP_HEIGHT: u32 = THUMB_HEIGHT + 32;
+
+/// `most` frames of `0..len` (all of them if fewer), evenly spaced, the first and the last
+/// among them.
+pub(crate) fn spaced_frames(len: usize, most: usize) -> Vec<usize> {
+    let n = len.min(most.max(1));
+    match n {
+        0 => Vec::new(),
+        1 => vec![0],
+        _ => (0..n)
+            .map(|i| ((i * (len - 1)) as f64 / (n - 1) as f64).round() as usize)
+            .collect(),
+    }
+}
+
+/// A filmstrip of a trajectory into the PNG `path` ([`FILMSTRIP_WIDTH`] ×
+/// [`FILMSTRIP_HEIGHT`]): up to [`FILMSTRIP_FRAMES`] of `frames`, evenly spaced (the first and
+/// the last among them), in a row across the top, each labelled `t = k`; under them the value
+/// curves of every method as [`value_curves`] draws them (same palette, legend beside, value
+/// axis [0, 1] widened to hold every value) over the frame axis, each thumbnail centred above
+/// its frame on that axis, with a faint guide line at each of those frames.
+///
+/// `frames` are the trajectory's `T` frames (of any sizes); every curve has `T` values.
+pub fn filmstrip(path: &Path, title: &str, frames: &[RgbImage], curves: &[Curve]) -> Result<()> {
+    let bad = |reason: String| Error::invalid(path.display(), reason);
+    let len = frames.len();
+    if len == 0 {
+        return Err(bad("a filmstrip needs at least one frame".to_string()));
+    }
+    if let Some(c) = curves.iter().find(|c| c.values.len() != len) {
+        return Err(bad(format!(
+            "curve '{}' has {} values for {len} frames; give one value per frame",
+            c.label,
+            c.values.len()
+        )));
+    }
+    if let Some(t) = frames
+        .iter()
+        .position(|f| f.width() == 0 || f.height() == 0)
+    {
+        return Err(bad(format!("frame {t} has no pixels")));
+    }
+    let (lo, hi) = value_range(curves.iter().flat_map(|c| c.values.iter().copied()));
+    let shown = spaced_frames(len, FILMSTRIP_FRAMES);
+    let width = FILMSTRIP_WIDTH;
+    write_png(path, (width, FILMSTRIP_HEIGHT), |root| {
+        let body = root.titled(title, (FONT_FAMILY, 22))?;
+        let (strip, lower) = body.split_vertically(STRIP_HEIGHT);
+        // The left margin holds half of the first thumbnail, which sits over frame 0.
+        let mut chart = ChartBuilder::on(&lower)
+            .margin(15)
+            .margin_left(40)
+            .margin_right(LEGEND_WIDTH)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0f64..(len.max(2) - 1) as f64, lo..hi)?;
+        draw_curves(&mut chart, curves, &shown, (lo, hi))?;
+        // The strip spans the whole width, so its x is the chart's backend x.
+        let xs: Vec<i32> = shown
+            .iter()
+            .map(|&t| chart.backend_coord(&(t as f64, lo)).0)
+            .collect();
+        let gap = xs.windows(2).map(|w| w[1] - w[0]).min().unwrap_or(i32::MAX);
+        let most_wide = (gap.saturating_sub(8).max(16) as u32).min(THUMB_WIDTH);
+        for (&t, &x) in shown.iter().zip(&xs) {
+            thumbnail(&strip, &frames[t], t, x, most_wide, width)?;
+        }
+        let labels: Vec<&str> = curves.iter().map(|c| c.label).collect();
+        side_legend(&lower, width, &labels, Swatch::Line)
+    })
+}
+
+/// Draws `frame` scaled into `most_wide × THUMB_HEIGHT` (its aspect kept), centred on `x`
+/// (kept inside `width`), bottom-aligned in `strip`, framed, with `t = k` under it.
+fn thumbnail(
+    strip: &Area,
+    frame: &RgbImage,
+    t: usize,
+    x: i32,
+    most_wide: u32,
+    width: u32,
+) -> DrawResult {
+    let (w, h) = (frame.width() as f64, frame.height() as f64);
+    let scale = (most_wide as f64 / w).min(THUMB_HEIGHT as f64 / h);
+    let (tw, th) = (
+        ((w * scale).round() as u32).max(1),
+        ((h * scale).round() as u32).max(1),
+    );
+    let thumb = imageops::resize(frame, tw, th, imageops::FilterType::Triangle);
+    let x0 = (x - tw as i32 / 2).clamp(0, (width - tw) as i32);
+    let y0 = 4 + (THUMB_HEIGHT - th) as i32;
+    let bitmap = BitMapElement::with_owned_buffer((x0, y0), (tw, th), thumb.into_raw())
+        .ok_or("thumbnail buffer of the wrong size")?;
+    strip.draw(&bitmap)?;
+    strip.draw(&Rectangle::new(
+        [(x0 - 1, y0 - 1), (x0 + tw as i32, y0 + th as i32)],
+        BLACK.mix(0.5).stroke_width(1),
+    ))?;
+    let font = (FONT_FAMILY, 15)
+        .into_font()
+        .color(&BLACK)
+        .pos(Pos::new(HPos::Center, VPos::Top));
+    strip.draw(&Text::new(
+        format!("t = {t}"),
+        (x, y0 + th as i32 + 6),
+        font,
+    ))?;
+    Ok(())
 }
 
 /// One method's bars: per group, (value, interval lower, interval upper).
@@ -298,4 +452,106 @@ fn safe_name(text: &str) -> String {
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spaced_frames_keep_the_ends_and_never_repeat() {
+        assert_eq!(spaced_frames(0, 8), Vec::<usize>::new());
+        assert_eq!(spaced_frames(1, 8), [0]);
+        assert_eq!(spaced_frames(3, 8), [0, 1, 2]);
+        assert_eq!(spaced_frames(9, 8), [0, 1, 2, 3, 5, 6, 7, 8]);
+        assert_eq!(spaced_frames(50, 8), [0, 7, 14, 21, 28, 35, 42, 49]);
+        for len in 1..40 {
+            let shown = spaced_frames(len, FILMSTRIP_FRAMES);
+            assert_eq!(shown.len(), len.min(FILMSTRIP_FRAMES));
+            assert_eq!((shown[0], *shown.last().unwrap()), (0, len - 1));
+            assert!(shown.windows(2).all(|w| w[0] < w[1]), "{len}: {shown:?}");
+        }
+    }
+
+    /// A `w × h` frame of one color, brighter for a later `t`.
+    fn frame(w: u32, h: u32, t: usize) -> RgbImage {
+        RgbImage::from_pixel(w, h, image::Rgb([200, (20 * t) as u8, 40]))
+    }
+
+    #[test]
+    fn filmstrip_writes_frames_over_their_curves() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("strip.png");
+        let frames: Vec<RgbImage> = (0..12).map(|t| frame(64, 48, t)).collect();
+        let rising: Vec<f64> = (0..12).map(|t| t as f64 / 11.0).collect();
+        // A VLM-RM-like curve outside [0, 1] widens the axis instead of being cut off.
+        let wide: Vec<f64> = (0..12).map(|t| 1.4 - 0.2 * t as f64).collect();
+        let curves = [
+            Curve {
+                label: "vita",
+                values: &rising,
+            },
+            Curve {
+                label: "vlm-rm",
+                values: &wide,
+            },
+        ];
+        filmstrip(&path, "a trajectory", &frames, &curves).unwrap();
+        let png = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(
+            (png.width(), png.height()),
+            (FILMSTRIP_WIDTH, FILMSTRIP_HEIGHT)
+        );
+        // The thumbnails are in the strip: their color is there, and nowhere in the chart.
+        let near = |a: u8, b: u8| a.abs_diff(b) <= 1;
+        let is_frame = |p: &image::Rgb<u8>| near(p[0], 200) && near(p[2], 40);
+        let (strip, chart): (Vec<_>, Vec<_>) = png
+            .enumerate_pixels()
+            .filter(|(_, _, p)| is_frame(p))
+            .partition(|(_, y, _)| *y < 40 + STRIP_HEIGHT);
+        assert!(strip.len() > 8 * 40 * 30, "{} frame pixels", strip.len());
+        assert!(
+            chart.is_empty(),
+            "{} frame pixels in the chart",
+            chart.len()
+        );
+        // The first frame's thumbnail is the leftmost, the last frame's the rightmost.
+        let first = frames[0].get_pixel(0, 0);
+        let last = frames[11].get_pixel(0, 0);
+        let xs = |want: &image::Rgb<u8>| {
+            let xs: Vec<u32> = strip
+                .iter()
+                .filter(|(_, _, p)| near(p[1], want[1]))
+                .map(|(x, _, _)| *x)
+                .collect();
+            (*xs.iter().min().unwrap(), *xs.iter().max().unwrap())
+        };
+        let ((first_lo, _), (_, last_hi)) = (xs(first), xs(last));
+        assert!(first_lo < 120 && last_hi > FILMSTRIP_WIDTH - LEGEND_WIDTH - 100);
+        assert!(!std::fs::read_dir(dir.path()).unwrap().any(|e| e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .starts_with(".tmp")));
+    }
+
+    #[test]
+    fn filmstrip_refuses_curves_of_another_length() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("strip.png");
+        let frames: Vec<RgbImage> = (0..3).map(|t| frame(8, 8, t)).collect();
+        let values = [0.1, 0.2];
+        let curve = Curve {
+            label: "vita",
+            values: &values,
+        };
+        let err = filmstrip(&path, "t", &frames, &[curve]).unwrap_err();
+        assert!(err.to_string().contains("2 values for 3 frames"), "{err}");
+        let err = filmstrip(&path, "t", &[], &[]).unwrap_err();
+        assert!(err.to_string().contains("at least one frame"), "{err}");
+        assert!(!path.exists());
+        // One frame is a filmstrip too.
+        filmstrip(&path, "one", &frames[..1], &[]).unwrap();
+        assert!(path.is_file());
+    }
 }
