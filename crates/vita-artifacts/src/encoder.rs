@@ -51,7 +51,7 @@ pub struct EncoderConfig {
 /// Written with `kind` first; the fields of each kind follow in alphabetical order (for
 /// `pretrained` and `random-init` that is also `serde_json`'s sorted order of the whole
 /// object; a `file` record puts `kind` before `file`).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Weights {
     /// open_clip's pretrained weights of a tag, e.g. `openai`.
@@ -76,6 +76,29 @@ pub enum Weights {
         /// The seed.
         seed: u64,
     },
+    /// Pretrained in this project by `scripts/pretrain_clip.py` (contrastive, open_clip's
+    /// `ClipLoss`) on a `vita synth --corpus`: it knows the synthetic world only, and it is
+    /// never OpenAI's or any published model's weights.
+    PretrainedInHouse {
+        /// Images per optimizer step.
+        batch: u64,
+        /// What it was pretrained on (`vita synth corpus`).
+        corpus: String,
+        /// The corpus's seed.
+        corpus_seed: u64,
+        /// One line for people: "pretrained on the vita synth corpus, seed …, N pairs".
+        description: String,
+        /// Peak learning rate.
+        lr: f64,
+        /// Image-caption records of the corpus.
+        pairs: u64,
+        /// The script's model preset (`small`, `tiny`).
+        preset: String,
+        /// The training seed.
+        seed: u64,
+        /// Optimizer steps.
+        steps: u64,
+    },
 }
 
 impl Weights {
@@ -85,6 +108,9 @@ impl Weights {
             Weights::Pretrained { tag, .. } => format!("pretrained:{tag}"),
             Weights::File { file, .. } => format!("file:{file}"),
             Weights::RandomInit { seed, .. } => format!("random-init:seed={seed}"),
+            Weights::PretrainedInHouse {
+                corpus_seed, seed, ..
+            } => format!("pretrained-in-house:corpus_seed={corpus_seed},seed={seed}"),
         }
     }
 

@@ -1,8 +1,10 @@
-//! The whole protocol offline in one call: export the `tiny` encoder (random-init: weights
-//! cannot be fetched here) unless one is given, synthesize the benchmark world, encode it,
-//! train VITA and the learned baselines, evaluate every method and write `report.md`. The
-//! steps run in this process; each is recorded with the `vita` command that does the same,
-//! and each reuses what an earlier run left, so a second run only re-evaluates.
+//! The whole protocol offline in one call: pretrain the in-house CLIP on the synthetic
+//! world's caption corpus (weights cannot be fetched here; or export the random-init `tiny`
+//! encoder, or take one given), synthesize the benchmark world, encode it, train VITA and the
+//! learned baselines, evaluate every method with the shortcut probes and write `report.md`.
+//! The steps run in this process or as the project's scripts; each is recorded with the
+//! command that does the same, and each reuses what an earlier run left, so a second run
+//! only re-evaluates.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -30,8 +32,10 @@ use crate::training::{run_training, TrainPlan, TrainingConfig};
 pub struct DemoPlan {
     /// Folder for everything the demo makes.
     pub out: PathBuf,
-    /// An exported encoder to use instead of exporting the random-init `tiny` one.
+    /// An exported encoder to use instead of pretraining one.
     pub encoder: Option<PathBuf>,
+    /// Without `encoder`: how the demo makes its encoder.
+    pub make_encoder: DemoEncoder,
     /// Training trajectories of the synthetic world.
     pub train: usize,
     /// Trajectories of each held-out dataset (the validation and test datasets).
@@ -55,6 +59,7 @@ impl Default for DemoPlan {
         DemoPlan {
             out: PathBuf::from("runs/demo"),
             encoder: None,
+            make_encoder: DemoEncoder::default(),
             train: 200,
             eval: 40,
             epochs: 40,
@@ -63,6 +68,34 @@ impl Default for DemoPlan {
             bootstrap_reps: 10_000,
             sweep: Sweep::default(),
             full: false,
+        }
+    }
+}
+
+/// How the demo makes its encoder when none is given.
+#[derive(Debug, Clone, PartialEq)]
+pub enum DemoEncoder {
+    /// Pretrain a small CLIP on a `vita synth --corpus` (`scripts/pretrain_clip.py`).
+    Pretrain {
+        /// Frames of the training corpus (its seed is the demo's + 1; the held-out
+        /// retrieval corpus of 2000 frames has the demo's + 2).
+        pairs: usize,
+        /// The script's preset (`small`; `tiny` for tests).
+        preset: String,
+        /// Optimizer steps (the preset's when `None`).
+        steps: Option<usize>,
+    },
+    /// Export the random-init `tiny` encoder (a pipeline check: its features carry little of
+    /// the world's state).
+    RandomInitTiny,
+}
+
+impl Default for DemoEncoder {
+    fn default() -> Self {
+        DemoEncoder::Pretrain {
+            pairs: 20_000,
+            preset: "small".into(),
+            steps: None,
         }
     }
 }
@@ -210,32 +243,116 @@ fn project_root() -> Result<PathBuf> {
     let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     match marker(&built) {
         true => Ok(built),
-        false => Err(Error::invalid("vita checkout", "cannot find scripts/export_openclip.py to export the tiny encoder; run from the checkout or give an encoder folder (--encoder DIR)")),
+        false => Err(Error::invalid("vita checkout", "cannot find scripts/export_openclip.py to make the demo's encoder; run from the checkout or give an encoder folder (--encoder DIR)")),
     }
 }
 
-/// The encoder folder: the plan's, or the tiny one exported into `out/encoder-tiny`.
-fn encoder(plan: &DemoPlan, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
-    if let Some(dir) = &plan.encoder {
-        return Ok(dir.clone());
-    }
-    let dir = plan.out.join("encoder-tiny");
-    if dir.join("encoder.json").is_file() {
-        return Ok(dir);
-    }
-    let root = project_root()?;
+/// The Python of `scripts/bootstrap.sh`'s venv (installing what is missing first):
+/// `VITA_VENV` when set, else `.venv` in the checkout `root`.
+fn python(root: &Path, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
     steps.external(
         "bootstrap the Python side (torch, open_clip) if missing",
         Path::new("bash"),
         "bash",
         &strings(&["scripts/bootstrap.sh", "--export"]),
-        &root,
+        root,
     )?;
-    // bootstrap.sh's venv: VITA_VENV when set, else .venv in the checkout.
     let venv = std::env::var_os("VITA_VENV")
         .map(PathBuf::from)
         .unwrap_or_else(|| root.join(".venv"));
-    let abs = std::path::absolute(&dir).map_err(io(&dir))?;
+    Ok(venv.join("bin/python"))
+}
+
+/// The encoder folder: the plan's, the in-house CLIP pretrained into
+/// `out/encoder-synth-clip`, or the tiny one exported into `out/encoder-tiny`.
+fn encoder(plan: &DemoPlan, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
+    if let Some(dir) = &plan.encoder {
+        return Ok(dir.clone());
+    }
+    let name = match &plan.make_encoder {
+        DemoEncoder::Pretrain { .. } => "encoder-synth-clip",
+        DemoEncoder::RandomInitTiny => "encoder-tiny",
+    };
+    let dir = plan.out.join(name);
+    if dir.join("encoder.json").is_file() {
+        if made_by(&dir, plan) {
+            return Ok(dir);
+        }
+        log(
+            steps.on_event,
+            &format!(
+                "note: {} was made with other settings; making it again",
+                dir.display()
+            ),
+        );
+        for sub in [name, "corpus", "corpus-heldout"] {
+            let d = plan.out.join(sub);
+            if d.exists() {
+                std::fs::remove_dir_all(&d).map_err(io(&d))?;
+            }
+        }
+    }
+    let root = project_root()?;
+    let python = python(&root, steps)?;
+    let abs = |p: &Path| std::path::absolute(p).map_err(io(p));
+    if let DemoEncoder::Pretrain {
+        pairs,
+        preset,
+        steps: n_steps,
+    } = &plan.make_encoder
+    {
+        let corpora = [
+            ("corpus", *pairs, plan.seed + 1),
+            ("corpus-heldout", 2000, plan.seed + 2),
+        ];
+        for (sub, pairs, seed) in corpora {
+            let out = plan.out.join(sub);
+            let config = vita_synth::CorpusConfig {
+                seed,
+                pairs,
+                ..vita_synth::CorpusConfig::default()
+            };
+            let args = strings(&[
+                "synth",
+                "--corpus",
+                &pairs.to_string(),
+                "--seed",
+                &seed.to_string(),
+                "--out",
+                &s(&out),
+            ]);
+            steps.run(
+                "synthesize a caption corpus of the world's states",
+                "vita",
+                &args,
+                |on_event| crate::synthesize_corpus(&out, &config, on_event),
+            )?;
+        }
+        let mut args = strings(&[
+            "scripts/pretrain_clip.py",
+            "--corpus",
+            &s(&abs(&plan.out.join("corpus"))?),
+            "--heldout",
+            &s(&abs(&plan.out.join("corpus-heldout"))?),
+            "--preset",
+            preset,
+            "--seed",
+            &plan.seed.to_string(),
+            "--out",
+            &s(&abs(&dir)?),
+        ]);
+        if let Some(n) = n_steps {
+            args.extend(["--steps".to_string(), n.to_string()]);
+        }
+        steps.external(
+            "pretrain the in-house CLIP on the corpus",
+            &python,
+            ".venv/bin/python",
+            &args,
+            &root,
+        )?;
+        return Ok(dir);
+    }
     let args = strings(&[
         "scripts/export_openclip.py",
         "--preset",
@@ -243,16 +360,48 @@ fn encoder(plan: &DemoPlan, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
         "--seed",
         "0",
         "--out",
-        &s(&abs),
+        &s(&abs(&dir)?),
     ]);
     steps.external(
         "export the tiny encoder (random-init)",
-        &venv.join("bin/python"),
+        &python,
         ".venv/bin/python",
         &args,
         &root,
     )?;
     Ok(dir)
+}
+
+/// Whether the encoder in `dir` is what `plan` would make.
+fn made_by(dir: &Path, plan: &DemoPlan) -> bool {
+    let Ok(config) = vita_encoder::read_config(dir) else {
+        return false;
+    };
+    match (config.weights, &plan.make_encoder) {
+        (
+            Weights::PretrainedInHouse {
+                corpus_seed,
+                pairs,
+                preset,
+                seed,
+                steps,
+                ..
+            },
+            DemoEncoder::Pretrain {
+                pairs: want_pairs,
+                preset: want_preset,
+                steps: want_steps,
+            },
+        ) => {
+            corpus_seed == plan.seed + 1
+                && pairs == *want_pairs as u64
+                && seed == plan.seed
+                && preset == *want_preset
+                && want_steps.is_none_or(|n| n as u64 == steps)
+        }
+        (Weights::RandomInit { .. }, DemoEncoder::RandomInitTiny) => true,
+        _ => false,
+    }
 }
 
 /// The first line of the report: what the numbers can and cannot mean.
@@ -261,6 +410,9 @@ pub fn disclaimer(encoder: &EncoderConfig) -> String {
     match &encoder.weights {
         Weights::RandomInit { seed, .. } => format!(
             "> **Encoder `{model}` with random-init weights (seed {seed}): pretrained weights cannot be downloaded here, so these numbers test the pipeline on a synthetic world; they are not the paper's results.**"
+        ),
+        Weights::PretrainedInHouse { description, .. } => format!(
+            "> **Encoder `{model}` {description}: it has seen only this synthetic world, so these numbers test the method on a synthetic benchmark; they are not the paper's BridgeData V2 results.**"
         ),
         weights => format!(
             "> **Encoder `{model}` with weights {} on the synthetic world of `vita synth`: a protocol check, not the paper's BridgeData V2 results.**",
@@ -525,6 +677,7 @@ fn evaluation(
     eval.encoder = Some(encoder.to_path_buf());
     eval.expert_dataset = Some("synth_test_id".into());
     eval.sweep = Some(plan.sweep.clone());
+    eval.probes = true;
     eval.vlm_rm = VlmRmConfig::default();
     eval.bootstrap = BootstrapConfig {
         reps: plan.bootstrap_reps,
@@ -613,6 +766,7 @@ fn eval_command(eval: &EvalPlan, out: &Path) -> Vec<String> {
         "val",
         "--expert-dataset",
         "synth_test_id",
+        "--probes",
         "--sweep",
     ]));
     if let Some(sweep) = &eval.sweep {

@@ -59,12 +59,15 @@ mod event;
 mod experiment;
 mod features;
 mod method;
+/// Videos of a scored trajectory: its frames with the value curve under them (feature `plot`).
+#[cfg(feature = "plot")]
+pub mod overlay;
 mod scores;
 mod selection;
 mod training;
 
 pub use cuda::load_cuda;
-pub use demo::{date_utc, disclaimer, run_demo, DemoPlan, DemoReport, DemoStep};
+pub use demo::{date_utc, disclaimer, run_demo, DemoEncoder, DemoPlan, DemoReport, DemoStep};
 pub use encode::{encode_dataset, EncodePlan, EncodeSummary};
 pub use error::{Error, Result};
 #[cfg(feature = "plot")]

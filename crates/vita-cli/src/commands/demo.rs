@@ -1,11 +1,12 @@
-//! `vita demo`: the whole protocol offline in one command (`vita::run_demo`): the tiny
-//! random-init encoder (unless `--encoder`), the synthetic world, its features, VITA and
-//! the learned baselines, every method evaluated, `runs/demo/report.md`.
+//! `vita demo`: the whole protocol offline in one command (`vita::run_demo`): the in-house
+//! CLIP pretrained on the world's caption corpus (unless `--encoder` or
+//! `--random-init-encoder`), the synthetic world, its features, VITA and the learned
+//! baselines, every method evaluated with the shortcut probes, `runs/demo/report.md`.
 
 use std::path::PathBuf;
 
 use anyhow::Result;
-use vita::DemoPlan;
+use vita::{DemoEncoder, DemoPlan};
 
 use crate::args::SweepArgs;
 use crate::output::{print_stdout, table};
@@ -18,9 +19,22 @@ pub struct Args {
     #[arg(long, value_name = "DIR", default_value = "runs/demo")]
     out: PathBuf,
     /// Run the protocol with this exported encoder (e.g. real OpenCLIP weights) instead of
-    /// exporting the random-init `tiny` one.
+    /// pretraining the in-house CLIP on the world's caption corpus.
     #[arg(long, value_name = "DIR")]
     encoder: Option<PathBuf>,
+    /// Use the random-init `tiny` encoder instead of pretraining one (a pipeline check: its
+    /// features carry little of the world's state).
+    #[arg(long, conflicts_with = "encoder")]
+    random_init_encoder: bool,
+    /// Frames of the pretraining corpus.
+    #[arg(long, default_value_t = 20_000, value_name = "N")]
+    corpus_pairs: usize,
+    /// Model preset of scripts/pretrain_clip.py: small, or tiny (seconds; for tests).
+    #[arg(long, default_value = "small", value_name = "NAME")]
+    pretrain_preset: String,
+    /// Pretraining optimizer steps [default: the preset's].
+    #[arg(long, value_name = "N")]
+    pretrain_steps: Option<usize>,
     /// Training trajectories of the synthetic world.
     #[arg(long, default_value_t = 200)]
     train: usize,
@@ -51,6 +65,15 @@ pub fn run(args: Args) -> Result<()> {
     let plan = DemoPlan {
         out: args.out,
         encoder: args.encoder,
+        make_encoder: if args.random_init_encoder {
+            DemoEncoder::RandomInitTiny
+        } else {
+            DemoEncoder::Pretrain {
+                pairs: args.corpus_pairs,
+                preset: args.pretrain_preset,
+                steps: args.pretrain_steps,
+            }
+        },
         train: args.train,
         eval: args.eval,
         epochs: args.epochs,
