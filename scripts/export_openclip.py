@@ -127,13 +127,15 @@ def write_tokenizer(open_clip, folder):
     return len(simple.encoder)
 
 
-def main(argv):
-    a = parse_args(argv)
+def export(model, name, weights, out, device="cpu", extra_files=None):
+    """Traces `model` (an open_clip CLIP) on `device` and writes the encoder folder `out`
+    (replaced atomically). `weights` is the record encoder.json keeps; `extra_files` maps
+    further file names to text written into the folder before it replaces `out`.
+    Returns encoder.json's content."""
     import torch
     import open_clip
 
-    model, name, weights = build_model(a, open_clip, torch)
-    model = model.to(a.device).eval()
+    model = model.to(device).eval()
     pp = dict(model.visual.preprocess_cfg)
     size = model.visual.image_size
     size = size[0] if isinstance(size, (tuple, list)) else int(size)
@@ -158,14 +160,14 @@ def main(argv):
         def forward(self, tokens):
             return self.m.encode_text(tokens)
 
-    out = os.path.abspath(a.out)
+    out = os.path.abspath(out)
     parent = os.path.dirname(out)
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".export-", dir=parent)
     try:
         with torch.no_grad():
-            images = torch.rand(2, 3, size, size, device=a.device)
-            tokens = torch.zeros(2, context_length, dtype=torch.long, device=a.device)
+            images = torch.rand(2, 3, size, size, device=device)
+            tokens = torch.zeros(2, context_length, dtype=torch.long, device=device)
             tokens[:, 0], tokens[:, 1] = 49406, 49407
             image_tower = torch.jit.trace(ImageTower(model.visual), images, check_trace=False)
             text_tower = torch.jit.trace(TextTower(model), tokens, check_trace=False)
@@ -185,13 +187,16 @@ def main(argv):
             "context_length": context_length,
             "vocab_size": vocab_size,
             "weights": weights,
-            "traced_device": str(torch.device(a.device).type),
+            "traced_device": str(torch.device(device).type),
             "files": {"image": "image.pt", "text": "text.pt", "tokenizer": "tokenizer.json"},
             "versions": {"open_clip": open_clip.__version__, "torch": torch.__version__.split("+")[0]},
         }
         with open(os.path.join(tmp, "encoder.json"), "w") as f:
             json.dump(meta, f, indent=2)
             f.write("\n")
+        for file_name, text in (extra_files or {}).items():
+            with open(os.path.join(tmp, file_name), "w") as f:
+                f.write(text)
         os.chmod(tmp, 0o755)  # mkdtemp makes it private
         if os.path.exists(out):
             shutil.rmtree(out)
@@ -201,6 +206,16 @@ def main(argv):
         raise
     print(f"export_openclip: wrote {out} ({name}, D={embed_dim}, weights: {weights['kind']})",
           file=sys.stderr)
+    return meta
+
+
+def main(argv):
+    a = parse_args(argv)
+    import torch
+    import open_clip
+
+    model, name, weights = build_model(a, open_clip, torch)
+    export(model, name, weights, a.out, device=a.device)
 
 
 if __name__ == "__main__":

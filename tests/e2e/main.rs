@@ -8,3 +8,4 @@ mod layout;
 mod library;
 mod metrics;
 mod overlay;
+mod pretrain;

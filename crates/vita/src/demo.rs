@@ -509,6 +509,7 @@ pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         true => Some(sampler_ablation(plan, &store, &mut steps)?),
         false => None,
     };
+    let filmstrips = filmstrips(plan, &eval)?;
     let report = DemoReport {
         steps: steps.done,
         eval,
@@ -516,7 +517,7 @@ pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         disclaimer,
         seconds: 0.0,
     };
-    write_markdown(plan, &report)?;
+    write_markdown(plan, &report, &encoder, &filmstrips)?;
     Ok(DemoReport {
         seconds: total.elapsed().as_secs_f64(),
         ..report
@@ -794,8 +795,144 @@ fn eval_command(eval: &EvalPlan, out: &Path) -> Vec<String> {
     args
 }
 
-/// Last: `report.md`, the steps with their commands, every table and the plots.
-fn write_markdown(plan: &DemoPlan, report: &DemoReport) -> Result<()> {
+/// Filmstrips per dataset of the test tables: the frames of its first two plotted
+/// trajectories under the value curves of every method, as `filmstrips/<dataset>_<k>.png`
+/// (files relative to `out`; none without the `plot` feature).
+fn filmstrips(plan: &DemoPlan, eval: &EvalReport) -> Result<Vec<String>> {
+    #[cfg(feature = "plot")]
+    {
+        let manifest = plan.out.join("world/manifest.jsonl");
+        let text = std::fs::read_to_string(&manifest).map_err(io(&manifest))?;
+        let folders: std::collections::HashMap<String, String> = text
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter_map(|v| {
+                Some((
+                    v["id"].as_str()?.to_string(),
+                    v["frames"].as_str()?.to_string(),
+                ))
+            })
+            .collect();
+        let mut files = Vec::new();
+        for (di, ds) in eval.datasets.iter().enumerate() {
+            for (k, (id, task)) in ds.plotted.iter().enumerate().take(2) {
+                let Some(folder) = folders.get(id) else {
+                    continue;
+                };
+                let dir = plan.out.join("world").join(folder);
+                let frames = (0..)
+                    .map(|t| dir.join(format!("im_{t}.jpg")))
+                    .take_while(|p| p.is_file())
+                    .map(|p| {
+                        image::open(&p)
+                            .map(|i| i.to_rgb8())
+                            .map_err(|e| Error::invalid(p.display(), e.to_string()))
+                    })
+                    .collect::<Result<Vec<_>>>()?;
+                let labels: Vec<String> = eval
+                    .methods
+                    .iter()
+                    .enumerate()
+                    .map(|(mi, m)| {
+                        let v = eval.voc[mi][di]
+                            .per_trajectory
+                            .get(id)
+                            .copied()
+                            .unwrap_or(0.0);
+                        format!("{} (VOC {v:.2})", m.label)
+                    })
+                    .collect();
+                let curves: Vec<crate::plot::Curve> = labels
+                    .iter()
+                    .enumerate()
+                    .map(|(mi, label)| crate::plot::Curve {
+                        label,
+                        values: &eval.curves[mi][di][k],
+                    })
+                    .collect();
+                let name = format!("filmstrips/{}_{k}.png", ds.name);
+                let path = plan.out.join(&name);
+                if let Some(parent) = path.parent() {
+                    std::fs::create_dir_all(parent).map_err(io(parent))?;
+                }
+                crate::plot::filmstrip(
+                    &path,
+                    &format!("{}: \"{task}\"", ds.name),
+                    &frames,
+                    &curves,
+                )?;
+                files.push(name);
+            }
+        }
+        Ok(files)
+    }
+    #[cfg(not(feature = "plot"))]
+    {
+        let _ = (plan, eval);
+        Ok(Vec::new())
+    }
+}
+
+/// The encoder's section of the report: where it came from, and for the in-house CLIP its
+/// held-out retrieval before and after pretraining (from its `pretrain.json`).
+fn encoder_markdown(encoder: &Path) -> String {
+    let mut md = String::from(
+        "## The encoder
+
+",
+    );
+    let path = encoder.join("pretrain.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        md.push_str(&format!(
+            "`{}` (no pretraining report beside it).\n\n",
+            encoder.display()
+        ));
+        return md;
+    };
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+    let r = &doc["retrieval"];
+    let f = |v: &serde_json::Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.3}"));
+    md.push_str(&format!(
+        "`{}`: open_clip `{}` pretrained by `scripts/pretrain_clip.py` (open_clip's ClipLoss) for {} steps of {} pairs on a caption corpus of {} frames of random world states (seed {}), in {} s. Held-out retrieval on {} frames of another seed ({} distinct descriptions), before and after pretraining; chance in brackets. Done vs not done: how often a frame is closer to the instruction of a task it shows done than to one it shows not done (chance 0.5).\n\n",
+        encoder.display(),
+        doc["model"].as_str().unwrap_or("?"),
+        doc["steps"],
+        doc["batch"],
+        doc["corpus"]["pairs"],
+        doc["corpus"]["config"]["seed"],
+        f(&doc["elapsed_s"]["train"]),
+        r["trained"]["images"],
+        r["trained"]["texts"],
+    ));
+    md.push_str("| | image→text top-1 | top-5 | text→image top-1 | top-5 | done vs not done |\n|---|---:|---:|---:|---:|---:|\n");
+    for (name, x) in [
+        ("untrained", &r["untrained"]),
+        ("pretrained", &r["trained"]),
+    ] {
+        let cell = |dir: &str, k: &str| {
+            format!("{} ({})", f(&x[dir][k]), f(&x[dir][format!("chance_{k}")]))
+        };
+        md.push_str(&format!(
+            "| {name} | {} | {} | {} | {} | {} |\n",
+            cell("image_to_text", "top1"),
+            cell("image_to_text", "top5"),
+            cell("text_to_image", "top1"),
+            cell("text_to_image", "top5"),
+            f(&x["done_vs_not_done"]["accuracy"]),
+        ));
+    }
+    md.push('\n');
+    md
+}
+
+/// Last: `report.md`, the steps with their commands, the encoder, every table, the
+/// filmstrips and the plots.
+fn write_markdown(
+    plan: &DemoPlan,
+    report: &DemoReport,
+    encoder: &Path,
+    filmstrips: &[String],
+) -> Result<()> {
     let eval_dir = plan.out.join("eval");
     let tables_path = eval_dir.join("tables.md");
     let tables = std::fs::read_to_string(&tables_path).map_err(io(&tables_path))?;
@@ -818,6 +955,7 @@ fn write_markdown(plan: &DemoPlan, report: &DemoReport) -> Result<()> {
         ));
     }
     md.push('\n');
+    md.push_str(&encoder_markdown(encoder));
     md.push_str(&tables);
     match &report.samplers {
         Some(samplers) => {
@@ -825,6 +963,12 @@ fn write_markdown(plan: &DemoPlan, report: &DemoReport) -> Result<()> {
             md.push_str(&samplers.markdown);
         }
         None => md.push_str("\nThe sampler ablation (Disc@VOC of five training samplers, the paper's Table 5) is left out to keep the demo short: `vita demo --full` adds it.\n"),
+    }
+    if !filmstrips.is_empty() {
+        md.push_str("\n## Filmstrips\n\nFrames of the first trajectories of every test dataset over the value curves of every method.\n\n");
+        for f in filmstrips {
+            md.push_str(&format!("![{f}]({f})\n"));
+        }
     }
     md.push_str("\n## Plots\n\n");
     let plots_path = eval_dir.join("eval.json");

@@ -1,0 +1,385 @@
+#!/usr/bin/env python3
+"""Pretrains a small CLIP on a `vita synth --corpus` caption corpus and exports it as a VITA encoder.
+
+    # a corpus to train on and a held-out one of another seed, then ~4 minutes on 2 CPU cores:
+    vita synth --corpus --seed 7 --pairs 20000 --out corpora/train
+    vita synth --corpus --seed 8 --pairs 1000 --out corpora/heldout
+    .venv/bin/python scripts/pretrain_clip.py --corpus corpora/train --heldout corpora/heldout --out encoders/synth-small
+    # a few seconds, for tests:
+    .venv/bin/python scripts/pretrain_clip.py --preset tiny --steps 3 --batch 8 --corpus ... --heldout ... --out ...
+
+Needs `scripts/bootstrap.sh --export` (open_clip). The model is open_clip's own CLIP (a config
+registered with open_clip.add_model_config, created from --seed), trained with open_clip's
+ClipLoss, AdamW (weight decay as open_clip's training applies it) and a cosine schedule after a
+short warm-up; deterministic on CPU for a seed and a thread count. Images go through the
+model's own eval transform (what the Rust side does), decoded once before training. Each time
+an image is drawn, its text is one of its captions or done task instructions, uniformly among
+those no other pair of the batch has yet (ClipLoss takes every other text of a batch for a
+negative, so a second copy of "the gripper is open" would be a false one); --duplicate-texts
+draws uniformly among all of them instead.
+
+Writes, through scripts/export_openclip.py's `export`:
+  ENCODER_DIR/    image.pt, text.pt, tokenizer.json, encoder.json as export_openclip.py writes
+                  them; encoder.json's `weights` is {"kind": "pretrained-in-house", ...}
+  pretrain.json   the report (in ENCODER_DIR unless --report FILE): config, versions, the loss
+                  per logged step, and held-out retrieval of the untrained init and the trained
+                  model (image->text, text->image, done vs not-done instructions, with chance)
+"""
+import argparse
+import json
+import math
+import os
+import platform
+import random
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import export_openclip  # noqa: E402
+
+PRESETS = {
+    "small": {  # trains to retrieval far above chance in a few minutes on 2 CPU cores
+        "config": {"embed_dim": 128, "quick_gelu": True,
+                   "vision_cfg": {"image_size": 96, "patch_size": 16, "width": 128, "layers": 4,
+                                  "head_width": 32},
+                   "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 128,
+                                "heads": 4, "layers": 4}},
+        "steps": 200, "batch": 128, "lr": 1e-3,
+    },
+    "tiny": {  # a few steps in seconds (tests)
+        "config": {"embed_dim": 32, "quick_gelu": True,
+                   "vision_cfg": {"image_size": 32, "patch_size": 16, "width": 32, "layers": 1,
+                                  "head_width": 32},
+                   "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 32,
+                                "heads": 2, "layers": 1}},
+        "steps": 5, "batch": 16, "lr": 1e-3,
+    },
+}
+WEIGHT_DECAY = 0.1
+
+
+def log(msg):
+    print(f"pretrain_clip: {msg}", file=sys.stderr, flush=True)
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--corpus", required=True, help="corpus folder to train on (vita synth --corpus)")
+    p.add_argument("--heldout", required=True, help="corpus folder of another seed, for retrieval")
+    p.add_argument("--out", required=True, help="encoder folder to write (replaced atomically)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the init, the order and the texts (default 0)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="small", help="model size (default small)")
+    p.add_argument("--steps", type=int, help="optimizer steps (default: the preset's, small 200)")
+    p.add_argument("--batch", type=int, help="image-text pairs per step (default: the preset's, small 128)")
+    p.add_argument("--lr", type=float, help="peak learning rate (default: the preset's, 1e-3)")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--duplicate-texts", action="store_true",
+                   help="draw texts uniformly even when another pair of the batch has the same one")
+    p.add_argument("--device", default="cpu", help="device to train on (default cpu; export traces on cpu)")
+    p.add_argument("--report", help="report file (default: pretrain.json inside --out)")
+    a = p.parse_args(argv)
+    preset = PRESETS[a.preset]
+    a.steps = preset["steps"] if a.steps is None else a.steps
+    a.batch = preset["batch"] if a.batch is None else a.batch
+    a.lr = preset["lr"] if a.lr is None else a.lr
+    if a.steps < 1:
+        p.error(f"--steps {a.steps}: must be at least 1")
+    if a.batch < 2:
+        p.error(f"--batch {a.batch}: a contrastive batch needs at least 2 pairs")
+    if not (a.lr > 0 and math.isfinite(a.lr)):
+        p.error(f"--lr {a.lr}: must be a positive number")
+    if a.threads < 0:
+        p.error(f"--threads {a.threads}: must be 0 (torch's choice) or more")
+    a.corpus_data = read_corpus(p, "--corpus", a.corpus)
+    a.heldout_data = read_corpus(p, "--heldout", a.heldout)
+    if a.batch > len(a.corpus_data["records"]):
+        p.error(f"--batch {a.batch}: more than the {len(a.corpus_data['records'])} pairs of --corpus")
+    if len(a.heldout_data["records"]) < 2:
+        p.error(f"--heldout {a.heldout}: retrieval needs at least 2 images")
+    seeds = [d["meta"]["config"]["seed"] for d in (a.corpus_data, a.heldout_data)]
+    if os.path.realpath(a.corpus) == os.path.realpath(a.heldout) or seeds[0] == seeds[1]:
+        p.error(f"--heldout {a.heldout}: must be a corpus of another seed than --corpus (seed {seeds[0]})")
+    if a.report and os.path.isdir(a.report):
+        p.error(f"--report {a.report}: is a folder; give a file name")
+    return a
+
+
+def read_corpus(p, flag, folder):
+    """corpus.json and the records of captions.jsonl; `p.error` naming `flag` if unusable."""
+    meta_path = os.path.join(folder, "corpus.json")
+    if not os.path.isfile(meta_path):
+        p.error(f"{flag} {folder}: no corpus.json (make a corpus with `vita synth --corpus`)")
+    try:
+        with open(meta_path) as f:
+            meta = json.load(f)
+    except (OSError, ValueError) as e:
+        p.error(f"{flag} {folder}: corpus.json is not readable JSON ({e})")
+    if not isinstance(meta, dict) or meta.get("kind") != "vita-synth-corpus":
+        p.error(f"{flag} {folder}: corpus.json is not a vita-synth-corpus record")
+    seed = meta["config"].get("seed") if isinstance(meta.get("config"), dict) else None
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        p.error(f"{flag} {folder}: corpus.json has no config.seed (a non-negative integer)")
+    records = []
+    try:
+        with open(os.path.join(folder, "captions.jsonl")) as f:
+            for n, line in enumerate(f, 1):
+                if not line.strip():
+                    continue
+                r = json.loads(line)
+                if not (isinstance(r.get("image"), str) and r.get("captions")
+                        and all(isinstance(c, str) for c in r["captions"])):
+                    p.error(f"{flag} {folder}: captions.jsonl line {n} lacks an image or captions")
+                r["tasks"] = [t for t in r.get("tasks", []) if isinstance(t.get("text"), str)]
+                records.append(r)
+    except FileNotFoundError:
+        p.error(f"{flag} {folder}: no captions.jsonl")
+    except ValueError as e:
+        p.error(f"{flag} {folder}: captions.jsonl is not JSON lines ({e})")
+    if not records:
+        p.error(f"{flag} {folder}: captions.jsonl lists no images")
+    return {"folder": folder, "meta": meta, "records": records}
+
+
+def load_images(torch, corpus, transform, label):
+    """Every image of a corpus through the eval transform, once: float16 [N, 3, S, S]."""
+    from PIL import Image
+    records = corpus["records"]
+    out, every = None, max(1, len(records) // 10)
+    for i, r in enumerate(records):
+        path = os.path.join(corpus["folder"], r["image"])
+        try:
+            with Image.open(path) as im:
+                x = transform(im.convert("RGB"))
+        except OSError as e:
+            sys.exit(f"pretrain_clip: {label} image {path}: {e}")
+        if out is None:
+            out = torch.empty((len(records),) + tuple(x.shape), dtype=torch.float16)
+        out[i] = x
+        if (i + 1) % every == 0 or i + 1 == len(records):
+            log(f"{label}: preprocessed {i + 1}/{len(records)} images")
+    return out
+
+
+def encode_text_trimmed(torch, model, tokens):
+    """model.encode_text on tokens cut after the batch's last end-of-text token: the same numbers
+    (the text tower is causal and pools at end-of-text), about 3x less work than 77 positions."""
+    n = int(tokens.argmax(dim=-1).max()) + 1
+    x = model.token_embedding(tokens[:, :n]) + model.positional_embedding[:n]
+    x = model.ln_final(model.transformer(x, attn_mask=model.attn_mask[:n, :n]))
+    x = x[torch.arange(x.shape[0], device=x.device), tokens[:, :n].argmax(dim=-1)]
+    return x @ model.text_projection
+
+
+def retrieval(torch, model, images, records, tokenize, device):
+    """Held-out retrieval with full descriptions (each record's last caption) and the
+    done-vs-not-done check of task instructions; numbers with their chance levels."""
+    F = torch.nn.functional
+    model.eval()
+    with torch.no_grad():
+        img = torch.cat([F.normalize(model.encode_image(images[i:i + 256].float().to(device)), dim=-1)
+                         for i in range(0, len(images), 256)])
+        texts = sorted({r["captions"][-1] for r in records} | {t["text"] for r in records for t in r["tasks"]})
+        row = {t: i for i, t in enumerate(texts)}
+        txt = torch.cat([F.normalize(model.encode_text(tokenize(texts[i:i + 256]).to(device)), dim=-1)
+                         for i in range(0, len(texts), 256)])
+    sims = (img @ txt.T).cpu()
+    own = torch.tensor([row[r["captions"][-1]] for r in records])
+    cand = sorted(set(own.tolist()))
+    n, u = len(records), len(cand)
+    i2t_sims = sims[:, cand]
+    col = {c: j for j, c in enumerate(cand)}
+    pos = torch.tensor([col[c] for c in own.tolist()])
+    rank_i2t = (i2t_sims > i2t_sims[torch.arange(n), pos][:, None]).sum(1)  # 0 = own text first
+    per_text = {c: (own == c) for c in cand}
+    res = {"images": n, "texts": u, "image_to_text": {}, "text_to_image": {}}
+    for k in (1, 5):
+        kk = min(k, u)
+        res["image_to_text"][f"top{k}"] = float((rank_i2t < kk).float().mean())
+        res["image_to_text"][f"chance_top{k}"] = kk / u
+        hits, chance = 0, 0.0
+        for c in cand:
+            top = sims[:, c].topk(min(k, n)).indices
+            m = int(per_text[c].sum())
+            hits += bool(per_text[c][top].any())
+            chance += 1 - math.comb(n - m, min(k, n)) / math.comb(n, min(k, n))
+        res["text_to_image"][f"top{k}"] = hits / u
+        res["text_to_image"][f"chance_top{k}"] = chance / u  # exact, for a random ranking
+    wins = pairs = shown = 0
+    for i, r in enumerate(records):
+        done = [row[t["text"]] for t in r["tasks"] if t.get("done") is True]
+        undone = [row[t["text"]] for t in r["tasks"] if t.get("done") is False]
+        if done and undone:
+            shown += 1
+            for d in done:
+                for u_ in undone:
+                    pairs += 1
+                    wins += bool(sims[i, d] > sims[i, u_])
+    res["done_vs_not_done"] = {"accuracy": wins / pairs if pairs else None, "pairs": pairs,
+                               "images": shown, "chance": 0.5}
+    return res
+
+
+def summary(res):
+    a, b, c = res["image_to_text"], res["text_to_image"], res["done_vs_not_done"]
+    acc = "n/a" if c["accuracy"] is None else f"{c['accuracy']:.3f}"
+    return (f"image->text top1 {a['top1']:.3f} top5 {a['top5']:.3f} (chance {a['chance_top1']:.3f}/"
+            f"{a['chance_top5']:.3f}); text->image top1 {b['top1']:.3f} top5 {b['top5']:.3f} (chance "
+            f"{b['chance_top1']:.3f}/{b['chance_top5']:.3f}); done>not-done {acc} over {c['pairs']} pairs")
+
+
+def main(argv):
+    a = parse_args(argv)
+    start = time.time()
+    import numpy as np
+    import torch
+    import open_clip
+    import PIL
+
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    random.seed(a.seed)
+    np.random.seed(a.seed)
+    torch.manual_seed(a.seed)
+    name = f"vita-clip-{a.preset}"
+    config = PRESETS[a.preset]["config"]
+    with tempfile.TemporaryDirectory() as cfg_dir:
+        with open(os.path.join(cfg_dir, f"{name}.json"), "w") as f:
+            json.dump(config, f)
+        open_clip.add_model_config(cfg_dir)
+        torch.manual_seed(a.seed)
+        model = open_clip.create_model(name, pretrained=None).to(a.device)
+        tokenizer = open_clip.get_tokenizer(name)
+    pp = dict(model.visual.preprocess_cfg)  # what export writes into encoder.json
+    transform = open_clip.image_transform(model.visual.image_size, is_train=False, mean=pp["mean"],
+                                          std=pp["std"], resize_mode=pp.get("resize_mode", "shortest"),
+                                          interpolation=pp.get("interpolation", "bicubic"))
+
+    train, held = a.corpus_data["records"], a.heldout_data["records"]
+    images = load_images(torch, a.corpus_data, transform, "--corpus")
+    held_images = load_images(torch, a.heldout_data, transform, "--heldout")
+    # Every text once through the tokenizer; a pair's text is then a row of `tokens`.
+    choices = [list(r["captions"]) + [t["text"] for t in r["tasks"] if t.get("done") is True]
+               for r in train]
+    texts = sorted({t for c in choices for t in c})
+    row = {t: i for i, t in enumerate(texts)}
+    tokens = torch.cat([tokenizer(texts[i:i + 4096]) for i in range(0, len(texts), 4096)])
+    choices = [[row[t] for t in c] for c in choices]
+    t_pre = time.time() - start
+    log(f"{len(train)} pairs, {len(texts)} distinct texts, held out {len(held)} images "
+        f"({t_pre:.0f}s); model {name}, "
+        f"{sum(p.numel() for p in model.parameters()) / 1e6:.2f}M parameters")
+
+    t0 = time.time()
+    before = retrieval(torch, model, held_images, held, tokenizer, a.device)
+    t_eval = time.time() - t0
+    log(f"untrained: {summary(before)}")
+
+    # open_clip's training: no weight decay on gains, biases, logit_scale and 1-d embeddings.
+    exclude = lambda n, p: p.ndim < 2 or "bn" in n or "ln" in n or "bias" in n or "logit_scale" in n  # noqa: E731
+    named = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    opt = torch.optim.AdamW([{"params": [p for n, p in named if exclude(n, p)], "weight_decay": 0.0},
+                             {"params": [p for n, p in named if not exclude(n, p)], "weight_decay": WEIGHT_DECAY}],
+                            lr=a.lr, betas=(0.9, 0.98), eps=1e-6)
+    warmup = max(1, round(0.05 * a.steps))
+
+    def lr_at(step):  # open_clip's cosine_lr with a linear warm-up
+        if step < warmup:
+            return a.lr * (step + 1) / warmup
+        e, es = step - warmup, max(1, a.steps - warmup)
+        return 0.5 * (1 + math.cos(math.pi * e / es)) * a.lr
+
+    loss_fn = open_clip.loss.ClipLoss()
+    F = torch.nn.functional
+    order_rng, text_rng = np.random.default_rng(a.seed), random.Random(a.seed)
+    order, at = order_rng.permutation(len(train)), 0
+    probe = tokens[:8].to(a.device)
+    with torch.no_grad():
+        gap = (encode_text_trimmed(torch, model, probe) - model.encode_text(probe)).abs().max().item()
+    assert gap < 1e-4, f"trimmed text tower differs from encode_text by {gap}"
+    model.train()
+    losses, window, every = [], [], max(1, a.steps // 10)
+    t0 = time.time()
+    for step in range(a.steps):
+        if at + a.batch > len(order):  # a new epoch; the remainder of the last one is dropped
+            order, at = order_rng.permutation(len(train)), 0
+        idx = order[at:at + a.batch]
+        at += a.batch
+        rows, used = [], set()
+        for i in idx:
+            fresh = choices[i] if a.duplicate_texts else [t for t in choices[i] if t not in used] or choices[i]
+            rows.append(text_rng.choice(fresh))
+            used.add(rows[-1])
+        rows = torch.tensor(rows)
+        lr = lr_at(step)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        img = F.normalize(model.encode_image(images[torch.from_numpy(idx)].float().to(a.device)), dim=-1)
+        txt = F.normalize(encode_text_trimmed(torch, model, tokens[rows].to(a.device)), dim=-1)
+        loss = loss_fn(img, txt, model.logit_scale.exp())
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        with torch.no_grad():
+            model.logit_scale.clamp_(0, math.log(100))
+        window.append(loss.item())
+        if not math.isfinite(window[-1]):
+            sys.exit(f"pretrain_clip: the loss is {window[-1]} at step {step + 1}; try a lower --lr")
+        if (step + 1) % every == 0 or step + 1 == a.steps:
+            rec = {"step": step + 1, "loss": window[-1], "mean_loss": sum(window) / len(window),
+                   "lr": lr, "logit_scale": model.logit_scale.exp().item(), "elapsed_s": round(time.time() - t0, 2)}
+            losses.append(rec)
+            window = []
+            log(f"step {rec['step']}/{a.steps} loss {rec['loss']:.4f} (mean {rec['mean_loss']:.4f}) "
+                f"lr {lr:.2e} elapsed {rec['elapsed_s']:.0f}s")
+    t_train = time.time() - t0
+
+    t0 = time.time()
+    after = retrieval(torch, model, held_images, held, tokenizer, a.device)
+    t_eval += time.time() - t0
+    log(f"trained:   {summary(after)}")
+
+    corpus_cfg = a.corpus_data["meta"]["config"]
+    weights = {"kind": "pretrained-in-house", "corpus": "vita synth corpus",
+               "corpus_seed": corpus_cfg["seed"], "pairs": len(train), "seed": a.seed,
+               "steps": a.steps, "batch": a.batch, "lr": a.lr, "preset": a.preset,
+               "description": f"pretrained on the vita synth corpus, seed {corpus_cfg['seed']}, "
+                              f"{len(train)} pairs (not OpenAI weights)"}
+    report = {
+        "kind": "vita-pretrain-clip",
+        "vita_version": a.corpus_data["meta"].get("vita_version"),
+        "model": name, "preset": a.preset, "model_config": config,
+        "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr, "warmup_steps": warmup,
+        "weight_decay": WEIGHT_DECAY, "schedule": "linear warm-up, then cosine to 0",
+        "texts_per_batch": "uniform among all" if a.duplicate_texts else "uniform among those not yet in the batch",
+        "threads": torch.get_num_threads(), "device": str(a.device),
+        "corpus": {"path": os.path.abspath(a.corpus), "config": corpus_cfg, "pairs": len(train),
+                   "texts": len(texts), "vita_version": a.corpus_data["meta"].get("vita_version")},
+        "heldout": {"path": os.path.abspath(a.heldout), "config": a.heldout_data["meta"]["config"],
+                    "pairs": len(held), "vita_version": a.heldout_data["meta"].get("vita_version")},
+        "versions": {"open_clip": open_clip.__version__, "torch": torch.__version__.split("+")[0],
+                     "numpy": np.__version__, "pillow": PIL.__version__, "python": platform.python_version()},
+        "losses": losses,
+        "retrieval": {"untrained": before, "trained": after},
+        "elapsed_s": {"preprocess": round(t_pre, 2), "train": round(t_train, 2),
+                      "retrieval": round(t_eval, 2), "total_before_export": round(time.time() - start, 2)},
+        "weights": weights,
+    }
+    text = json.dumps(report, indent=2) + "\n"
+    export_openclip.export(model.cpu(), name, weights, a.out, device="cpu",
+                           extra_files=None if a.report else {"pretrain.json": text})
+    if a.report:
+        path = os.path.abspath(a.report)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".pretrain-", dir=os.path.dirname(path))
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    log(f"wrote {os.path.abspath(a.out)}; report {os.path.abspath(a.report or os.path.join(a.out, 'pretrain.json'))} "
+        f"({time.time() - start:.0f}s in all)")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
