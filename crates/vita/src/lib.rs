@@ -59,7 +59,6 @@ mod event;
 mod experiment;
 mod features;
 mod method;
-/// Videos of a scored trajectory: its frames with the value curve under them (feature `plot`).
 #[cfg(feature = "plot")]
 pub mod overlay;
 mod scores;

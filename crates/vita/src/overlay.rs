@@ -1,3 +1,6 @@
+//! Videos of a scored trajectory: its frames with the value curve under them (feature
+//! `plot`).
+//!
 //! [`load_frames`] gives the frames a [`FeatureSource`] scores (same files or video frames,
 //! order, stride and limit, as RGB at their own size); [`overlay_video`] turns them and their
 //! values into a video: each frame scaled up to at least [`MIN_WIDTH`] pixels wide, and

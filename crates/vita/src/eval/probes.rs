@@ -44,8 +44,8 @@ pub struct ProbeCells {
     /// another task (`None` when the dataset has one task).
     pub other_task: Option<InstructionSwap>,
     /// Each trajectory whose instruction has an opposite ([`opposite_instruction`]) with that
-    /// opposite (`None` when none has one, or its embedding is not at hand: see
-    /// [`opposite_embeddings`]).
+    /// opposite (`None` when none has one, or its embedding is not at hand: neither the
+    /// text of a trajectory of the stores nor embedded with the plan's encoder).
     pub opposite_task: Option<InstructionSwap>,
 }
 
