@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """Pretrains a small CLIP on a `vita synth --corpus` caption corpus and exports it as a VITA encoder.
 
-    # a corpus to train on and a held-out one of another seed, then ~4 minutes on 2 CPU cores:
-    vita synth --corpus --seed 7 --pairs 20000 --out corpora/train
-    vita synth --corpus --seed 8 --pairs 1000 --out corpora/heldout
+    # a corpus to train on and a held-out one of another seed, then about 4 minutes on 2 CPU cores:
+    vita synth --corpus 20000 --seed 7 --out corpora/train
+    vita synth --corpus 2000 --seed 8 --out corpora/heldout
     .venv/bin/python scripts/pretrain_clip.py --corpus corpora/train --heldout corpora/heldout --out encoders/synth-small
     # a few seconds, for tests:
     .venv/bin/python scripts/pretrain_clip.py --preset tiny --steps 3 --batch 8 --corpus ... --heldout ... --out ...
@@ -41,11 +41,11 @@ import export_openclip  # noqa: E402
 PRESETS = {
     "small": {  # trains to retrieval far above chance in a few minutes on 2 CPU cores
         "config": {"embed_dim": 128, "quick_gelu": True,
-                   "vision_cfg": {"image_size": 96, "patch_size": 16, "width": 128, "layers": 4,
+                   "vision_cfg": {"image_size": 96, "patch_size": 16, "width": 128, "layers": 2,
                                   "head_width": 32},
                    "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 128,
-                                "heads": 4, "layers": 4}},
-        "steps": 200, "batch": 128, "lr": 1e-3,
+                                "heads": 4, "layers": 2}},
+        "steps": 400, "batch": 64, "lr": 5e-4,
     },
     "tiny": {  # a few steps in seconds (tests)
         "config": {"embed_dim": 32, "quick_gelu": True,
@@ -71,9 +71,9 @@ def parse_args(argv):
     p.add_argument("--out", required=True, help="encoder folder to write (replaced atomically)")
     p.add_argument("--seed", type=int, default=0, help="seed of the init, the order and the texts (default 0)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="small", help="model size (default small)")
-    p.add_argument("--steps", type=int, help="optimizer steps (default: the preset's, small 200)")
-    p.add_argument("--batch", type=int, help="image-text pairs per step (default: the preset's, small 128)")
-    p.add_argument("--lr", type=float, help="peak learning rate (default: the preset's, 1e-3)")
+    p.add_argument("--steps", type=int, help="optimizer steps (default: the preset's, small 400)")
+    p.add_argument("--batch", type=int, help="image-text pairs per step (default: the preset's, small 64)")
+    p.add_argument("--lr", type=float, help="peak learning rate (default: the preset's, small 5e-4)")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--duplicate-texts", action="store_true",
                    help="draw texts uniformly even when another pair of the batch has the same one")
@@ -101,6 +101,10 @@ def parse_args(argv):
     seeds = [d["meta"]["config"]["seed"] for d in (a.corpus_data, a.heldout_data)]
     if os.path.realpath(a.corpus) == os.path.realpath(a.heldout) or seeds[0] == seeds[1]:
         p.error(f"--heldout {a.heldout}: must be a corpus of another seed than --corpus (seed {seeds[0]})")
+    out = os.path.realpath(a.out)
+    for flag, folder in (("--corpus", a.corpus), ("--heldout", a.heldout)):
+        if os.path.commonpath([out, os.path.realpath(folder)]) == out:
+            p.error(f"--out {a.out}: would replace {flag} {folder} (the folder is written anew)")
     if a.report and os.path.isdir(a.report):
         p.error(f"--report {a.report}: is a folder; give a file name")
     return a
@@ -184,28 +188,25 @@ def retrieval(torch, model, images, records, tokenize, device):
         row = {t: i for i, t in enumerate(texts)}
         txt = torch.cat([F.normalize(model.encode_text(tokenize(texts[i:i + 256]).to(device)), dim=-1)
                          for i in range(0, len(texts), 256)])
-    sims = (img @ txt.T).cpu()
-    own = torch.tensor([row[r["captions"][-1]] for r in records])
-    cand = sorted(set(own.tolist()))
+    sims = (img @ txt.T).double().cpu()
+    own = [row[r["captions"][-1]] for r in records]
+    cand = sorted(set(own))  # the distinct full descriptions
     n, u = len(records), len(cand)
-    i2t_sims = sims[:, cand]
     col = {c: j for j, c in enumerate(cand)}
-    pos = torch.tensor([col[c] for c in own.tolist()])
-    rank_i2t = (i2t_sims > i2t_sims[torch.arange(n), pos][:, None]).sum(1)  # 0 = own text first
-    per_text = {c: (own == c) for c in cand}
+    own_sim = sims[torch.arange(n), torch.tensor(own)][:, None]
+    # candidates above the own text; a tie counts against it
+    rank = (sims[:, cand] > own_sim).sum(1) + (sims[:, cand] == own_sim).sum(1) - 1
+    carries = torch.zeros(u, n, dtype=torch.bool)  # text j is image i's description
+    carries[torch.tensor([col[c] for c in own]), torch.arange(n)] = True
+    m = carries.sum(1).tolist()
     res = {"images": n, "texts": u, "image_to_text": {}, "text_to_image": {}}
     for k in (1, 5):
-        kk = min(k, u)
-        res["image_to_text"][f"top{k}"] = float((rank_i2t < kk).float().mean())
-        res["image_to_text"][f"chance_top{k}"] = kk / u
-        hits, chance = 0, 0.0
-        for c in cand:
-            top = sims[:, c].topk(min(k, n)).indices
-            m = int(per_text[c].sum())
-            hits += bool(per_text[c][top].any())
-            chance += 1 - math.comb(n - m, min(k, n)) / math.comb(n, min(k, n))
-        res["text_to_image"][f"top{k}"] = hits / u
-        res["text_to_image"][f"chance_top{k}"] = chance / u  # exact, for a random ranking
+        ki, kt = min(k, u), min(k, n)
+        top = sims[:, cand].T.topk(kt, dim=1).indices  # [u, kt] images
+        res["image_to_text"].update({f"top{k}": (rank < ki).double().mean().item(), f"chance_top{k}": ki / u})
+        res["text_to_image"].update({  # chance: exact, for a random ranking of the images
+            f"top{k}": carries.gather(1, top).any(1).double().mean().item(),
+            f"chance_top{k}": sum(1 - math.comb(n - mj, kt) / math.comb(n, kt) for mj in m) / u})
     wins = pairs = shown = 0
     for i, r in enumerate(records):
         done = [row[t["text"]] for t in r["tasks"] if t.get("done") is True]
@@ -229,6 +230,78 @@ def summary(res):
             f"{b['chance_top1']:.3f}/{b['chance_top5']:.3f}); done>not-done {acc} over {c['pairs']} pairs")
 
 
+def build(a, torch, open_clip):
+    """The preset's open_clip CLIP from --seed, its tokenizer and its own eval transform."""
+    name, config = f"vita-clip-{a.preset}", PRESETS[a.preset]["config"]
+    with tempfile.TemporaryDirectory() as cfg_dir:
+        with open(os.path.join(cfg_dir, f"{name}.json"), "w") as f:
+            json.dump(config, f)
+        open_clip.add_model_config(cfg_dir)
+        torch.manual_seed(a.seed)
+        model = open_clip.create_model(name, pretrained=None).to(a.device)
+        tokenizer = open_clip.get_tokenizer(name)
+    pp = dict(model.visual.preprocess_cfg)  # what export writes into encoder.json
+    transform = open_clip.image_transform(model.visual.image_size, is_train=False, mean=pp["mean"],
+                                          std=pp["std"], resize_mode=pp.get("resize_mode", "shortest"),
+                                          interpolation=pp.get("interpolation", "bicubic"))
+    return name, config, model, tokenizer, transform
+
+
+def train(a, torch, open_clip, np, model, images, tokens, choices):
+    """The training loop; returns the logged steps and the warm-up length."""
+    F = torch.nn.functional
+    # open_clip's training: no weight decay on gains, biases, logit_scale and 1-d embeddings.
+    exclude = lambda n, p: p.ndim < 2 or "bn" in n or "ln" in n or "bias" in n or "logit_scale" in n  # noqa: E731
+    named = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    opt = torch.optim.AdamW([{"params": [p for n, p in named if exclude(n, p)], "weight_decay": 0.0},
+                             {"params": [p for n, p in named if not exclude(n, p)], "weight_decay": WEIGHT_DECAY}],
+                            lr=a.lr, betas=(0.9, 0.98), eps=1e-6)
+    warmup = max(1, round(0.05 * a.steps))
+    loss_fn = open_clip.loss.ClipLoss()
+    order_rng, text_rng = np.random.default_rng(a.seed), random.Random(a.seed)
+    order, at = order_rng.permutation(len(choices)), 0
+    probe = tokens[:8].to(a.device)
+    with torch.no_grad():
+        gap = (encode_text_trimmed(torch, model, probe) - model.encode_text(probe)).abs().max().item()
+    assert gap < 1e-4, f"trimmed text tower differs from encode_text by {gap}"
+    model.train()
+    losses, window, every, t0 = [], [], max(1, a.steps // 10), time.time()
+    for step in range(a.steps):
+        if at + a.batch > len(order):  # a new epoch; the remainder of the last one is dropped
+            order, at = order_rng.permutation(len(choices)), 0
+        idx, at = order[at:at + a.batch], at + a.batch
+        rows, used = [], set()
+        for i in idx:
+            fresh = choices[i] if a.duplicate_texts else [t for t in choices[i] if t not in used] or choices[i]
+            rows.append(text_rng.choice(fresh))
+            used.add(rows[-1])
+        if step < warmup:  # open_clip's cosine_lr: linear warm-up, then cosine to 0
+            lr = a.lr * (step + 1) / warmup
+        else:
+            lr = 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, a.steps - warmup))) * a.lr
+        for g in opt.param_groups:
+            g["lr"] = lr
+        img = F.normalize(model.encode_image(images[torch.from_numpy(idx)].float().to(a.device)), dim=-1)
+        txt = F.normalize(encode_text_trimmed(torch, model, tokens[torch.tensor(rows)].to(a.device)), dim=-1)
+        loss = loss_fn(img, txt, model.logit_scale.exp())
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        with torch.no_grad():
+            model.logit_scale.clamp_(0, math.log(100))
+        window.append(loss.item())
+        if not math.isfinite(window[-1]):
+            sys.exit(f"pretrain_clip: the loss is {window[-1]} at step {step + 1}; try a lower --lr")
+        if (step + 1) % every == 0 or step + 1 == a.steps:
+            losses.append({"step": step + 1, "loss": window[-1], "mean_loss": sum(window) / len(window),
+                           "lr": lr, "logit_scale": model.logit_scale.exp().item(),
+                           "elapsed_s": round(time.time() - t0, 2)})
+            window = []
+            log(f"step {step + 1}/{a.steps} loss {losses[-1]['loss']:.4f} (mean {losses[-1]['mean_loss']:.4f}) "
+                f"lr {lr:.2e} elapsed {losses[-1]['elapsed_s']:.0f}s")
+    return losses, warmup
+
+
 def main(argv):
     a = parse_args(argv)
     start = time.time()
@@ -241,135 +314,61 @@ def main(argv):
         torch.set_num_threads(a.threads)
     random.seed(a.seed)
     np.random.seed(a.seed)
-    torch.manual_seed(a.seed)
-    name = f"vita-clip-{a.preset}"
-    config = PRESETS[a.preset]["config"]
-    with tempfile.TemporaryDirectory() as cfg_dir:
-        with open(os.path.join(cfg_dir, f"{name}.json"), "w") as f:
-            json.dump(config, f)
-        open_clip.add_model_config(cfg_dir)
-        torch.manual_seed(a.seed)
-        model = open_clip.create_model(name, pretrained=None).to(a.device)
-        tokenizer = open_clip.get_tokenizer(name)
-    pp = dict(model.visual.preprocess_cfg)  # what export writes into encoder.json
-    transform = open_clip.image_transform(model.visual.image_size, is_train=False, mean=pp["mean"],
-                                          std=pp["std"], resize_mode=pp.get("resize_mode", "shortest"),
-                                          interpolation=pp.get("interpolation", "bicubic"))
-
-    train, held = a.corpus_data["records"], a.heldout_data["records"]
+    name, config, model, tokenizer, transform = build(a, torch, open_clip)
+    train_set, held = a.corpus_data["records"], a.heldout_data["records"]
     images = load_images(torch, a.corpus_data, transform, "--corpus")
     held_images = load_images(torch, a.heldout_data, transform, "--heldout")
     # Every text once through the tokenizer; a pair's text is then a row of `tokens`.
     choices = [list(r["captions"]) + [t["text"] for t in r["tasks"] if t.get("done") is True]
-               for r in train]
+               for r in train_set]
     texts = sorted({t for c in choices for t in c})
     row = {t: i for i, t in enumerate(texts)}
     tokens = torch.cat([tokenizer(texts[i:i + 4096]) for i in range(0, len(texts), 4096)])
     choices = [[row[t] for t in c] for c in choices]
     t_pre = time.time() - start
-    log(f"{len(train)} pairs, {len(texts)} distinct texts, held out {len(held)} images "
-        f"({t_pre:.0f}s); model {name}, "
-        f"{sum(p.numel() for p in model.parameters()) / 1e6:.2f}M parameters")
+    log(f"{len(train_set)} pairs, {len(texts)} distinct texts, held out {len(held)} images ({t_pre:.0f}s); "
+        f"model {name}, {sum(p.numel() for p in model.parameters()) / 1e6:.2f}M parameters")
 
     t0 = time.time()
     before = retrieval(torch, model, held_images, held, tokenizer, a.device)
     t_eval = time.time() - t0
     log(f"untrained: {summary(before)}")
-
-    # open_clip's training: no weight decay on gains, biases, logit_scale and 1-d embeddings.
-    exclude = lambda n, p: p.ndim < 2 or "bn" in n or "ln" in n or "bias" in n or "logit_scale" in n  # noqa: E731
-    named = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
-    opt = torch.optim.AdamW([{"params": [p for n, p in named if exclude(n, p)], "weight_decay": 0.0},
-                             {"params": [p for n, p in named if not exclude(n, p)], "weight_decay": WEIGHT_DECAY}],
-                            lr=a.lr, betas=(0.9, 0.98), eps=1e-6)
-    warmup = max(1, round(0.05 * a.steps))
-
-    def lr_at(step):  # open_clip's cosine_lr with a linear warm-up
-        if step < warmup:
-            return a.lr * (step + 1) / warmup
-        e, es = step - warmup, max(1, a.steps - warmup)
-        return 0.5 * (1 + math.cos(math.pi * e / es)) * a.lr
-
-    loss_fn = open_clip.loss.ClipLoss()
-    F = torch.nn.functional
-    order_rng, text_rng = np.random.default_rng(a.seed), random.Random(a.seed)
-    order, at = order_rng.permutation(len(train)), 0
-    probe = tokens[:8].to(a.device)
-    with torch.no_grad():
-        gap = (encode_text_trimmed(torch, model, probe) - model.encode_text(probe)).abs().max().item()
-    assert gap < 1e-4, f"trimmed text tower differs from encode_text by {gap}"
-    model.train()
-    losses, window, every = [], [], max(1, a.steps // 10)
     t0 = time.time()
-    for step in range(a.steps):
-        if at + a.batch > len(order):  # a new epoch; the remainder of the last one is dropped
-            order, at = order_rng.permutation(len(train)), 0
-        idx = order[at:at + a.batch]
-        at += a.batch
-        rows, used = [], set()
-        for i in idx:
-            fresh = choices[i] if a.duplicate_texts else [t for t in choices[i] if t not in used] or choices[i]
-            rows.append(text_rng.choice(fresh))
-            used.add(rows[-1])
-        rows = torch.tensor(rows)
-        lr = lr_at(step)
-        for g in opt.param_groups:
-            g["lr"] = lr
-        img = F.normalize(model.encode_image(images[torch.from_numpy(idx)].float().to(a.device)), dim=-1)
-        txt = F.normalize(encode_text_trimmed(torch, model, tokens[rows].to(a.device)), dim=-1)
-        loss = loss_fn(img, txt, model.logit_scale.exp())
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        with torch.no_grad():
-            model.logit_scale.clamp_(0, math.log(100))
-        window.append(loss.item())
-        if not math.isfinite(window[-1]):
-            sys.exit(f"pretrain_clip: the loss is {window[-1]} at step {step + 1}; try a lower --lr")
-        if (step + 1) % every == 0 or step + 1 == a.steps:
-            rec = {"step": step + 1, "loss": window[-1], "mean_loss": sum(window) / len(window),
-                   "lr": lr, "logit_scale": model.logit_scale.exp().item(), "elapsed_s": round(time.time() - t0, 2)}
-            losses.append(rec)
-            window = []
-            log(f"step {rec['step']}/{a.steps} loss {rec['loss']:.4f} (mean {rec['mean_loss']:.4f}) "
-                f"lr {lr:.2e} elapsed {rec['elapsed_s']:.0f}s")
-    t_train = time.time() - t0
-
-    t0 = time.time()
+    losses, warmup = train(a, torch, open_clip, np, model, images, tokens, choices)
+    t_train, t0 = time.time() - t0, time.time()
     after = retrieval(torch, model, held_images, held, tokenizer, a.device)
     t_eval += time.time() - t0
     log(f"trained:   {summary(after)}")
 
-    corpus_cfg = a.corpus_data["meta"]["config"]
-    weights = {"kind": "pretrained-in-house", "corpus": "vita synth corpus",
-               "corpus_seed": corpus_cfg["seed"], "pairs": len(train), "seed": a.seed,
-               "steps": a.steps, "batch": a.batch, "lr": a.lr, "preset": a.preset,
-               "description": f"pretrained on the vita synth corpus, seed {corpus_cfg['seed']}, "
-                              f"{len(train)} pairs (not OpenAI weights)"}
+    corpus, heldout = a.corpus_data["meta"], a.heldout_data["meta"]
+    seed = corpus["config"]["seed"]
+    weights = {"kind": "pretrained-in-house", "corpus": "vita synth corpus", "corpus_seed": seed,
+               "pairs": len(train_set), "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr,
+               "preset": a.preset, "description": f"pretrained on the vita synth corpus, seed {seed}, "
+                                                  f"{len(train_set)} pairs (not OpenAI weights)"}
     report = {
-        "kind": "vita-pretrain-clip",
-        "vita_version": a.corpus_data["meta"].get("vita_version"),
+        "kind": "vita-pretrain-clip", "vita_version": corpus.get("vita_version"),
         "model": name, "preset": a.preset, "model_config": config,
         "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr, "warmup_steps": warmup,
         "weight_decay": WEIGHT_DECAY, "schedule": "linear warm-up, then cosine to 0",
-        "texts_per_batch": "uniform among all" if a.duplicate_texts else "uniform among those not yet in the batch",
+        "texts_per_batch": "uniform" if a.duplicate_texts else "uniform among those not yet in the batch",
         "threads": torch.get_num_threads(), "device": str(a.device),
-        "corpus": {"path": os.path.abspath(a.corpus), "config": corpus_cfg, "pairs": len(train),
-                   "texts": len(texts), "vita_version": a.corpus_data["meta"].get("vita_version")},
-        "heldout": {"path": os.path.abspath(a.heldout), "config": a.heldout_data["meta"]["config"],
-                    "pairs": len(held), "vita_version": a.heldout_data["meta"].get("vita_version")},
+        "corpus": {"path": os.path.abspath(a.corpus), "config": corpus["config"], "pairs": len(train_set),
+                   "texts": len(texts), "vita_version": corpus.get("vita_version")},
+        "heldout": {"path": os.path.abspath(a.heldout), "config": heldout["config"], "pairs": len(held),
+                    "vita_version": heldout.get("vita_version")},
         "versions": {"open_clip": open_clip.__version__, "torch": torch.__version__.split("+")[0],
                      "numpy": np.__version__, "pillow": PIL.__version__, "python": platform.python_version()},
         "losses": losses,
         "retrieval": {"untrained": before, "trained": after},
-        "elapsed_s": {"preprocess": round(t_pre, 2), "train": round(t_train, 2),
-                      "retrieval": round(t_eval, 2), "total_before_export": round(time.time() - start, 2)},
+        "elapsed_s": {"preprocess": round(t_pre, 2), "train": round(t_train, 2), "retrieval": round(t_eval, 2),
+                      "total_before_export": round(time.time() - start, 2)},
         "weights": weights,
     }
     text = json.dumps(report, indent=2) + "\n"
     export_openclip.export(model.cpu(), name, weights, a.out, device="cpu",
                            extra_files=None if a.report else {"pretrain.json": text})
-    if a.report:
+    if a.report:  # atomically: a temporary file beside it, then renamed
         path = os.path.abspath(a.report)
         os.makedirs(os.path.dirname(path), exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".pretrain-", dir=os.path.dirname(path))
@@ -377,7 +376,7 @@ def main(argv):
             f.write(text)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
-    log(f"wrote {os.path.abspath(a.out)}; report {os.path.abspath(a.report or os.path.join(a.out, 'pretrain.json'))} "
+    log(f"wrote {os.path.abspath(a.out)} and {os.path.abspath(a.report or os.path.join(a.out, 'pretrain.json'))} "
         f"({time.time() - start:.0f}s in all)")
 
 
