@@ -45,7 +45,7 @@ PRESETS = {
                                   "head_width": 32},
                    "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 128,
                                 "heads": 4, "layers": 2}},
-        "steps": 400, "batch": 64, "lr": 5e-4,
+        "steps": 400, "batch": 64, "lr": 1e-3,
     },
     "tiny": {  # a few steps in seconds (tests)
         "config": {"embed_dim": 32, "quick_gelu": True,
@@ -73,7 +73,7 @@ def parse_args(argv):
     p.add_argument("--preset", choices=sorted(PRESETS), default="small", help="model size (default small)")
     p.add_argument("--steps", type=int, help="optimizer steps (default: the preset's, small 400)")
     p.add_argument("--batch", type=int, help="image-text pairs per step (default: the preset's, small 64)")
-    p.add_argument("--lr", type=float, help="peak learning rate (default: the preset's, small 5e-4)")
+    p.add_argument("--lr", type=float, help="peak learning rate (default: the preset's, small 1e-3)")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--duplicate-texts", action="store_true",
                    help="draw texts uniformly even when another pair of the batch has the same one")
