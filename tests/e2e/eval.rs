@@ -212,7 +212,8 @@ fn the_demo_protocol_end_to_end() {
         .iter()
         .map(|p| p.as_str().unwrap())
         .collect();
-    assert_eq!(plots.len(), 6 * 3 + 1);
+    // Three trajectories of every test dataset (the expert ones and the scripted), the bars.
+    assert_eq!(plots.len(), (EXPERT.len() + 1) * 3 + 1);
     for p in &plots {
         let bytes = std::fs::read(eval.join(p)).unwrap();
         assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{p}");
@@ -261,7 +262,7 @@ fn splits_are_kept_apart(demo: &Path, encoder: &Path) {
         "--split: the trajectories to train on mix splits",
     );
     assert!(
-        err.contains("test: 20") && err.contains("train: 12") && err.contains("val: 4"),
+        err.contains("test: 28") && err.contains("train: 12") && err.contains("val: 4"),
         "{err}"
     );
     fails(
