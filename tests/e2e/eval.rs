@@ -262,7 +262,7 @@ fn splits_are_kept_apart(demo: &Path, encoder: &Path) {
         "--split: the trajectories to train on mix splits",
     );
     assert!(
-        err.contains("test: 28") && err.contains("train: 12") && err.contains("val: 4"),
+        err.contains("test: 24") && err.contains("train: 12") && err.contains("val: 4"),
         "{err}"
     );
     fails(
