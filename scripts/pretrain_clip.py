@@ -255,7 +255,10 @@ def train(a, torch, open_clip, np, model, images, tokens, choices):
     named = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
     opt = torch.optim.AdamW([{"params": [p for n, p in named if exclude(n, p)], "weight_decay": 0.0},
                              {"params": [p for n, p in named if not exclude(n, p)], "weight_decay": WEIGHT_DECAY}],
-                            lr=a.lr, betas=(0.9, 0.98), eps=1e-6)
+                            lr=a.lr, betas=(0.9, 0.98), eps=1e-6,
+                            # one kernel per step instead of a loop of ops: the dense update of the
+                            # 49408-token embedding took 40 % of a step on 2 CPU cores
+                            fused=True)
     warmup = max(1, round(0.05 * a.steps))
     loss_fn = open_clip.loss.ClipLoss()
     order_rng, text_rng = np.random.default_rng(a.seed), random.Random(a.seed)
@@ -350,7 +353,7 @@ def main(argv):
         "kind": "vita-pretrain-clip", "vita_version": corpus.get("vita_version"),
         "model": name, "preset": a.preset, "model_config": config,
         "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr, "warmup_steps": warmup,
-        "weight_decay": WEIGHT_DECAY, "schedule": "linear warm-up, then cosine to 0",
+        "weight_decay": WEIGHT_DECAY, "optimizer": "torch AdamW (fused), betas (0.9, 0.98), eps 1e-6", "schedule": "linear warm-up, then cosine to 0",
         "texts_per_batch": "uniform" if a.duplicate_texts else "uniform among those not yet in the batch",
         "threads": torch.get_num_threads(), "device": str(a.device),
         "corpus": {"path": os.path.abspath(a.corpus), "config": corpus["config"], "pairs": len(train_set),
