@@ -55,7 +55,15 @@ const EXPERT: [&str; 6] = [
     "synth_both_shifts",
     "synth_revisit",
 ];
-const METHODS: [&str; 5] = ["vita", "clip-ft", "clip-gru", "vlm-cl", "vlm-rm"];
+const METHODS: [&str; 7] = [
+    "vita",
+    "vita-mixed",
+    "clip-ft",
+    "clip-gru",
+    "vlm-cl",
+    "vlm-rm",
+    "clock",
+];
 
 #[test]
 fn the_demo_protocol_end_to_end() {
@@ -80,6 +88,8 @@ fn the_demo_protocol_end_to_end() {
         "0.1,0.01",
         "--sweep-steps",
         "1,2",
+        "--order-augment",
+        "mixed",
     ];
     let first = ok(vita(&args));
     let table = String::from_utf8_lossy(&first.stdout).to_string();
@@ -109,10 +119,15 @@ fn the_demo_protocol_end_to_end() {
         assert!(report.contains(heading), "{heading}");
     }
 
-    // Checkpoints of the three learned methods, with their method.
-    for m in ["vita", "clip-ft", "clip-gru"] {
+    // Checkpoints of the three learned methods and of VITA with order augmentation, with
+    // their method.
+    for m in ["vita", "vita-mixed", "clip-ft", "clip-gru"] {
         let cfg = json(&out.join("checkpoints").join(m).join("config.json"));
-        assert_eq!(cfg["method"], m);
+        assert_eq!(cfg["method"], m.strip_suffix("-mixed").unwrap_or(m));
+        if m.starts_with("vita") {
+            let want = if m == "vita" { "none" } else { "mixed" };
+            assert_eq!(cfg["train"]["order_augment"], want, "{m}");
+        }
         assert_eq!(cfg["vita_version"], env!("CARGO_PKG_VERSION"));
         assert_eq!(cfg["epochs_done"], 2, "{m}");
         // Trained on the train split only (the store also holds val and test).
@@ -170,7 +185,7 @@ fn the_demo_protocol_end_to_end() {
         let doc = json(&eval.join(format!("{stem}.json")));
         assert_eq!(doc["vita_version"], env!("CARGO_PKG_VERSION"));
         assert_eq!(doc["seed"], 0);
-        assert_eq!(doc["methods"].as_array().unwrap().len(), 5);
+        assert_eq!(doc["methods"].as_array().unwrap().len(), METHODS.len());
     }
     let voc = json(&eval.join("voc.json"));
     let results = voc["results"].as_array().unwrap();
@@ -551,7 +566,7 @@ fn check_demo_tables(eval: &Path, voc: &[serde_json::Value], encoder: &Path) {
         "--no-ablation",
     ];
     let store = eval.parent().unwrap().join("store");
-    let ckpts: Vec<String> = ["vita", "clip-ft", "clip-gru"]
+    let ckpts: Vec<String> = ["vita", "vita-mixed", "clip-ft", "clip-gru"]
         .iter()
         .map(|m| {
             format!(
@@ -568,6 +583,8 @@ fn check_demo_tables(eval: &Path, voc: &[serde_json::Value], encoder: &Path) {
         "vlm-cl",
         "--method",
         "vlm-rm",
+        "--method",
+        "clock",
         "--encoder",
         s(encoder),
     ]);
@@ -609,7 +626,13 @@ fn check_demo_tables(eval: &Path, voc: &[serde_json::Value], encoder: &Path) {
     // modes that update differ from the frozen head and from each other.
     let ablation = json(&eval.join("ablation.json"));
     let rows = ablation["results"].as_array().unwrap();
-    assert_eq!(rows.len(), 5 * EXPERT.len());
+    assert_eq!(rows.len(), 2 * 5 * EXPERT.len(), "vita and vita-mixed");
+    let rows: Vec<serde_json::Value> = rows
+        .iter()
+        .filter(|r| r["checkpoint"] == "vita")
+        .cloned()
+        .collect();
+    let rows = &rows[..];
     let mode_voc = |rows: &[serde_json::Value], mode: &str, d: &str| {
         rows.iter()
             .find(|r| r["mode"] == mode && r["dataset"] == d)
@@ -645,8 +668,14 @@ fn check_demo_tables(eval: &Path, voc: &[serde_json::Value], encoder: &Path) {
     assert_eq!(tuned["data"]["validation"]["selection"]["split"], "val");
     assert_eq!(tuned["data"]["test"]["split"], "test");
     let modes = tuned["results"].as_array().unwrap();
+    assert_eq!(modes.len(), 2 * 5, "vita and vita-mixed");
+    let modes: Vec<serde_json::Value> = modes
+        .iter()
+        .filter(|m| m["checkpoint"] == "vita")
+        .cloned()
+        .collect();
     assert_eq!(modes.len(), 5);
-    for m in modes {
+    for m in &modes {
         let grid = m["validation_grid"].as_array().unwrap();
         if m["mode"] == "frozen" {
             assert!(grid.is_empty());
@@ -703,6 +732,11 @@ fn check_demo_tables(eval: &Path, voc: &[serde_json::Value], encoder: &Path) {
     let sweep = json(&eval.join("sweep.json"));
     assert_eq!(sweep["table_data"], "validation");
     let points = sweep["results"].as_array().unwrap();
+    assert_eq!(points.len(), 2 * 4, "vita and vita-mixed");
+    let points: Vec<&serde_json::Value> = points
+        .iter()
+        .filter(|p| p["checkpoint"] == "vita")
+        .collect();
     assert_eq!(points.len(), 4);
     let vita_grid = modes.iter().find(|m| m["mode"] == "vita").unwrap()["validation_grid"].clone();
     for (p, g) in points.iter().zip(vita_grid.as_array().unwrap()) {
@@ -1460,6 +1494,29 @@ fn probes_and_the_clock_against_hand_computed_values() {
     let md = std::fs::read_to_string(out.join("probes.md")).unwrap();
     assert!(
         md.contains("| clock | 1.0000 | 1.0000 | 1.0000 | 1.0000 (1.0000) | 1.0000 (1.0000) |"),
+        "{md}"
+    );
+    // Per dataset: the same three numbers per method, VLM-CL's reversed VOC the negative of
+    // its forward one.
+    let order = json(&out.join("probes_order.json"));
+    let order = order["results"].as_array().unwrap();
+    assert_eq!(order.len(), 2);
+    let by = |m: &str| order.iter().find(|r| r["method"] == m).unwrap().clone();
+    let (clock, cl_row) = (by("clock"), by("vlm-cl"));
+    assert_eq!(clock["dataset"], "synth_test_id");
+    for k in ["forward", "reversed", "shuffled"] {
+        assert_eq!(clock[k].as_f64().unwrap(), 1.0, "{k}");
+    }
+    let f = cl_row["forward"].as_f64().unwrap();
+    assert_eq!(f, cl["forward"]["voc"].as_f64().unwrap());
+    assert!((cl_row["reversed"].as_f64().unwrap() + f).abs() < 1e-12);
+    assert_eq!(
+        cl_row["shuffled"].as_f64().unwrap(),
+        cl["probes"]["shuffled"]["voc"].as_f64().unwrap()
+    );
+    let md = std::fs::read_to_string(out.join("probes_order.md")).unwrap();
+    assert!(
+        md.contains("| synth_test_id | 1.00 / 1.00 / 1.00 | "),
         "{md}"
     );
 }

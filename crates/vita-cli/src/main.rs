@@ -23,7 +23,7 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// The whole protocol offline: tiny encoder, synthetic world, training, evaluation, report.
+    /// The whole protocol offline: in-house CLIP, synthetic world, training, evaluation, report.
     Demo(Box<commands::demo::Args>),
     /// Evaluation metrics (VOC, IQM with bootstrap CIs) on values or scores you already have.
     #[command(subcommand)]

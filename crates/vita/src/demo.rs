@@ -26,6 +26,7 @@ use crate::experiment::{run_sampler_experiment, SamplerExperiment, SamplerReport
 use crate::method::MethodKind;
 use crate::selection::Selection;
 use crate::training::{run_training, TrainPlan, TrainingConfig};
+use vita_ttt::OrderAugment;
 
 /// The demo's settings (the flags of `vita demo`).
 #[derive(Debug, Clone, PartialEq)]
@@ -52,6 +53,10 @@ pub struct DemoPlan {
     pub sweep: Sweep,
     /// Also the sampler ablation (five more VITA runs, the Disc@VOC table).
     pub full: bool,
+    /// Also meta-train a second VITA with this order augmentation
+    /// ([`vita_ttt::OrderAugment`]; `checkpoints/vita-<kind>`, column `vita-<kind>`) and
+    /// evaluate it beside the paper's VITA, whose windows all run forward.
+    pub order_augment: Option<OrderAugment>,
 }
 
 impl Default for DemoPlan {
@@ -68,6 +73,7 @@ impl Default for DemoPlan {
             bootstrap_reps: 10_000,
             sweep: Sweep::default(),
             full: false,
+            order_augment: None,
         }
     }
 }
@@ -301,33 +307,7 @@ fn encoder(plan: &DemoPlan, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
         steps: n_steps,
     } = &plan.make_encoder
     {
-        let corpora = [
-            ("corpus", *pairs, plan.seed + 1),
-            ("corpus-heldout", 2000, plan.seed + 2),
-        ];
-        for (sub, pairs, seed) in corpora {
-            let out = plan.out.join(sub);
-            let config = vita_synth::CorpusConfig {
-                seed,
-                pairs,
-                ..vita_synth::CorpusConfig::default()
-            };
-            let args = strings(&[
-                "synth",
-                "--corpus",
-                &pairs.to_string(),
-                "--seed",
-                &seed.to_string(),
-                "--out",
-                &s(&out),
-            ]);
-            steps.run(
-                "synthesize a caption corpus of the world's states",
-                "vita",
-                &args,
-                |on_event| crate::synthesize_corpus(&out, &config, on_event),
-            )?;
-        }
+        corpora(plan, *pairs, steps)?;
         let mut args = strings(&[
             "scripts/pretrain_clip.py",
             "--corpus",
@@ -370,6 +350,39 @@ fn encoder(plan: &DemoPlan, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
         &root,
     )?;
     Ok(dir)
+}
+
+/// The pretraining corpus (`out/corpus`, `pairs` frames, seed + 1) and the held-out one
+/// its retrieval is measured on (`out/corpus-heldout`, 2000 frames, seed + 2).
+fn corpora(plan: &DemoPlan, pairs: usize, steps: &mut Steps<'_, '_>) -> Result<()> {
+    let corpora = [
+        ("corpus", pairs, plan.seed + 1),
+        ("corpus-heldout", 2000, plan.seed + 2),
+    ];
+    for (sub, pairs, seed) in corpora {
+        let out = plan.out.join(sub);
+        let config = vita_synth::CorpusConfig {
+            seed,
+            pairs,
+            ..vita_synth::CorpusConfig::default()
+        };
+        let args = strings(&[
+            "synth",
+            "--corpus",
+            &pairs.to_string(),
+            "--seed",
+            &seed.to_string(),
+            "--out",
+            &s(&out),
+        ]);
+        steps.run(
+            "synthesize a caption corpus of the world's states",
+            "vita",
+            &args,
+            |on_event| crate::synthesize_corpus(&out, &config, on_event),
+        )?;
+    }
+    Ok(())
 }
 
 /// Whether the encoder in `dir` is what `plan` would make.
@@ -473,6 +486,13 @@ fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
 /// through `on_event`.
 pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<DemoReport> {
     plan.sweep.validate()?;
+    if plan.order_augment == Some(OrderAugment::None) {
+        return Err(Error::setting(
+            "order_augment",
+            "none",
+            "the demo always trains the paper's VITA (no augmentation); give reverse, shuffle or mixed",
+        ));
+    }
     for (setting, v) in [
         ("train", plan.train),
         ("eval", plan.eval),
@@ -604,23 +624,43 @@ fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Re
     // Read back as `vita train --config train_config.json` reads it.
     let config: TrainingConfig = crate::read_json(&config_path)?;
     let checkpoints = plan.out.join("checkpoints");
-    for (method, what) in [
-        (MethodKind::Vita, "meta-train VITA on the train split"),
-        (MethodKind::ClipFt, "train CLIP-FT (frames, 10x the steps)"),
-        (MethodKind::ClipGru, "train CLIP-GRU"),
-    ] {
+    let mut runs = vec![
+        (MethodKind::Vita, "meta-train VITA on the train split", None),
+        (
+            MethodKind::ClipFt,
+            "train CLIP-FT (frames, 10x the steps)",
+            None,
+        ),
+        (MethodKind::ClipGru, "train CLIP-GRU", None),
+    ];
+    if let Some(kind) = plan.order_augment {
+        runs.push((
+            MethodKind::Vita,
+            "meta-train VITA with order augmentation",
+            Some(kind),
+        ));
+    }
+    for (method, what, augment) in runs {
+        let mut config = config.clone();
+        let name = match augment {
+            Some(kind) => {
+                config.train.order_augment = kind;
+                augmented_name(kind)
+            }
+            None => method.name().to_string(),
+        };
         let train = TrainPlan {
             method,
             stores: vec![store.to_path_buf()],
             data: Selection::split("train"),
-            out: checkpoints.join(method.name()),
-            config: config.clone(),
+            out: checkpoints.join(&name),
+            config,
             val_store: None,
             val: Selection::split("val"),
             resume: true,
             device: Device::Cpu,
         };
-        let args = strings(&[
+        let mut args = strings(&[
             "train",
             "--method",
             method.name(),
@@ -636,11 +676,19 @@ fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Re
             &s(&train.out),
             "--resume",
         ]);
+        if let Some(kind) = augment {
+            args.extend(["--order-augment".to_string(), kind.name().to_string()]);
+        }
         steps.run(what, "vita", &args, |on_event| {
             run_training(&train, on_event)
         })?;
     }
     Ok(checkpoints)
+}
+
+/// The checkpoint folder and column of the demo's VITA trained with `kind`: `vita-<kind>`.
+fn augmented_name(kind: OrderAugment) -> String {
+    format!("vita-{}", kind.name())
 }
 
 /// Step 5: every method on the test split, with BinVOC, the ablation and the sweep, the
@@ -653,19 +701,25 @@ fn evaluation(
     steps: &mut Steps<'_, '_>,
 ) -> Result<EvalReport> {
     let eval_dir = plan.out.join("eval");
-    let mut specs: Vec<String> = MethodKind::ALL[..3]
+    let spec = |label: Option<String>, spec: String| MethodSpec { label, spec };
+    let mut specs: Vec<MethodSpec> = MethodKind::ALL[..1]
         .iter()
-        .map(|m| s(&checkpoints.join(m.name())))
+        .map(|m| spec(None, s(&checkpoints.join(m.name()))))
         .collect();
-    specs.extend(["vlm-cl".to_string(), "vlm-rm".to_string()]);
-    let mut eval = EvalPlan::new(
-        specs
+    // The augmented VITA beside the paper's.
+    if let Some(kind) = plan.order_augment {
+        let name = augmented_name(kind);
+        specs.push(spec(Some(name.clone()), s(&checkpoints.join(&name))));
+    }
+    specs.extend(
+        MethodKind::ALL[1..3]
             .iter()
-            .map(|m| MethodSpec {
-                label: None,
-                spec: m.clone(),
-            })
-            .collect(),
+            .map(|m| spec(None, s(&checkpoints.join(m.name())))),
+    );
+    // The clock (value = t/T) shows what counting frames alone scores on every table.
+    specs.extend(["vlm-cl", "vlm-rm", "clock"].map(|m| spec(None, m.to_string())));
+    let mut eval = EvalPlan::new(
+        specs,
         vec![StoreSpec {
             name: None,
             dir: store.to_path_buf(),
@@ -751,7 +805,11 @@ fn sampler_ablation(
 fn eval_command(eval: &EvalPlan, out: &Path) -> Vec<String> {
     let mut args = vec!["eval".to_string()];
     for m in &eval.methods {
-        args.extend(["--method".into(), m.spec.clone()]);
+        let spec = match &m.label {
+            Some(label) => format!("{label}={}", m.spec),
+            None => m.spec.clone(),
+        };
+        args.extend(["--method".into(), spec]);
     }
     let encoder = eval.encoder.as_deref().map(s).unwrap_or_default();
     args.extend([
@@ -829,27 +887,8 @@ fn filmstrips(plan: &DemoPlan, eval: &EvalReport) -> Result<Vec<String>> {
                             .map_err(|e| Error::invalid(p.display(), e.to_string()))
                     })
                     .collect::<Result<Vec<_>>>()?;
-                let labels: Vec<String> = eval
-                    .methods
-                    .iter()
-                    .enumerate()
-                    .map(|(mi, m)| {
-                        let v = eval.voc[mi][di]
-                            .per_trajectory
-                            .get(id)
-                            .copied()
-                            .unwrap_or(0.0);
-                        format!("{} (VOC {v:.2})", m.label)
-                    })
-                    .collect();
-                let curves: Vec<crate::plot::Curve> = labels
-                    .iter()
-                    .enumerate()
-                    .map(|(mi, label)| crate::plot::Curve {
-                        label,
-                        values: &eval.curves[mi][di][k],
-                    })
-                    .collect();
+                let labels = crate::plot::curve_labels(eval, di, id);
+                let curves = crate::plot::curves_of(eval, di, k, &labels);
                 let name = format!("filmstrips/{}_{k}.png", ds.name);
                 let path = plan.out.join(&name);
                 if let Some(parent) = path.parent() {
@@ -945,6 +984,17 @@ fn write_markdown(
         plan.lr,
         plan.epochs
     ));
+    if let Some(kind) = plan.order_augment {
+        md.push_str(&format!(
+            "`{}` is VITA trained the same way with `--order-augment {kind}`: half its meta-training windows play {}, each frame labelled with its own progress t/T (an option beside the paper's method, whose windows all run forward), so the fast weights' drift over a window stops coming with rising labels. Compare the two in the probes per dataset and the TTT-variant tables.\n\n",
+            augmented_name(kind),
+            match kind {
+                OrderAugment::Reverse => "backwards",
+                OrderAugment::Shuffle => "in a random order",
+                _ => "backwards or in a random order",
+            }
+        ));
+    }
     md.push_str("## What ran\n\nSeconds of this run; a step that found its results from an earlier run reused them.\n\n| step | command | seconds |\n|---|---|---:|\n");
     for st in &report.steps {
         md.push_str(&format!(

@@ -58,6 +58,10 @@ pub struct Args {
     /// Also run the sampler ablation (five more VITA runs; the Disc@VOC table).
     #[arg(long)]
     full: bool,
+    /// Also meta-train VITA with this order augmentation (reverse, shuffle, mixed; see
+    /// `vita train --order-augment`) and evaluate it beside the paper's VITA as `vita-KIND`.
+    #[arg(long, value_name = "KIND")]
+    order_augment: Option<vita::OrderAugment>,
 }
 
 /// Runs `vita demo`.
@@ -82,6 +86,7 @@ pub fn run(args: Args) -> Result<()> {
         bootstrap_reps: args.bootstrap_reps,
         sweep: args.sweep.sweep(),
         full: args.full,
+        order_augment: args.order_augment,
     };
     let mut printer = Printer::default();
     let report = vita::run_demo(&plan, &mut |e| printer.show(e))?;

@@ -379,6 +379,41 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
     })
 }
 
+/// Each method's legend entry for trajectory `id` of dataset `di`: "label (VOC x.xx)".
+pub(crate) fn curve_labels(report: &EvalReport, di: usize, id: &str) -> Vec<String> {
+    report
+        .methods
+        .iter()
+        .enumerate()
+        .map(|(mi, m)| {
+            let v = report.voc[mi][di]
+                .per_trajectory
+                .get(id)
+                .copied()
+                .unwrap_or(0.0);
+            format!("{} (VOC {v:.2})", m.label)
+        })
+        .collect()
+}
+
+/// Every method's value curve of the `k`-th plotted trajectory of dataset `di`, under
+/// `labels` ([`curve_labels`]).
+pub(crate) fn curves_of<'a>(
+    report: &'a EvalReport,
+    di: usize,
+    k: usize,
+    labels: &'a [String],
+) -> Vec<Curve<'a>> {
+    labels
+        .iter()
+        .enumerate()
+        .map(|(mi, label)| Curve {
+            label,
+            values: &report.curves[mi][di][k],
+        })
+        .collect()
+}
+
 /// Draws the report's plots into `out/plots/`: the value curves of the first trajectories of
 /// every dataset (every method on one axes, each one's VOC in its legend) and the VOC per
 /// dataset × method as grouped bars with the intervals. Returns the files, relative to `out`.
@@ -388,27 +423,8 @@ pub fn write_plots(report: &EvalReport, out: &Path) -> Result<Vec<String>> {
     let mut plots = Vec::new();
     for (di, ds) in report.datasets.iter().enumerate() {
         for (k, (id, task)) in ds.plotted.iter().enumerate() {
-            let labelled: Vec<String> = report
-                .methods
-                .iter()
-                .enumerate()
-                .map(|(mi, m)| {
-                    let v = report.voc[mi][di]
-                        .per_trajectory
-                        .get(id)
-                        .copied()
-                        .unwrap_or(0.0);
-                    format!("{} (VOC {v:.2})", m.label)
-                })
-                .collect();
-            let series: Vec<Curve> = labelled
-                .iter()
-                .enumerate()
-                .map(|(mi, label)| Curve {
-                    label,
-                    values: &report.curves[mi][di][k],
-                })
-                .collect();
+            let labelled = curve_labels(report, di, id);
+            let series = curves_of(report, di, k, &labelled);
             let name = format!("plots/curves_{}_{k}.png", safe_name(&ds.name));
             value_curves(
                 &out.join(&name),

@@ -118,6 +118,7 @@ pub fn write_report(report: &EvalReport, out: &Path) -> Result<ReportFiles> {
         tuned_table(report),
         sweep_table(report),
         probes_table(report),
+        order_probes_table(report),
     ];
     for (i, table) in tables.into_iter().flatten().enumerate() {
         if i > 0 {
@@ -585,6 +586,54 @@ fn probes_table(r: &EvalReport) -> Option<Table> {
             "mean value: own → other",
             "mean value: own → opposite",
         ]),
+        md_rows,
+        csv,
+        json: Value::Array(json),
+        data: "test",
+    })
+}
+
+/// The time-order probes per dataset: each method's VOC forward / reversed / shuffled. The
+/// means of [`probes_table`] can hide a clock whose direction differs between datasets
+/// (rising on some, falling on others); here each dataset shows it: a value that follows
+/// elapsed time keeps its VOC reversed and shuffled, one that reads the frames flips reversed
+/// and falls to ~0 shuffled.
+fn order_probes_table(r: &EvalReport) -> Option<Table> {
+    if r.probes.is_empty() {
+        return None;
+    }
+    let mut md_header = vec!["dataset".to_string()];
+    md_header.extend(r.probes.iter().map(|p| p.label.clone()));
+    let mut csv = vec![header(&[
+        "dataset", "method", "forward", "reversed", "shuffled",
+    ])];
+    let mut json = Vec::new();
+    let mut md_rows = Vec::new();
+    for (ri, &di) in r.rows.iter().enumerate() {
+        let name = &r.datasets[di].name;
+        let mut row = vec![name.clone()];
+        for (mi, p) in r.probes.iter().enumerate() {
+            let (f, c) = (r.voc[mi][di].voc, &p.rows[ri]);
+            let (rev, shuf) = (c.reversed.voc, c.shuffled.voc);
+            row.push(format!("{f:.2} / {rev:.2} / {shuf:.2}"));
+            csv.push(vec![
+                name.clone(),
+                p.label.clone(),
+                f.to_string(),
+                rev.to_string(),
+                shuf.to_string(),
+            ]);
+            json.push(json!({
+                "dataset": name, "method": p.label,
+                "forward": f, "reversed": rev, "shuffled": shuf,
+            }));
+        }
+        md_rows.push(row);
+    }
+    Some(Table {
+        stem: "probes_order",
+        title: "Time-order probes per dataset (VOC forward / reversed / shuffled): a value that reads progress from the frames flips reversed and falls to ~0 shuffled; one that follows elapsed time keeps its VOC (or its sign) whatever the order".into(),
+        md_header,
         md_rows,
         csv,
         json: Value::Array(json),
