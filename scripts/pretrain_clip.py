@@ -219,15 +219,37 @@ def retrieval(torch, model, images, records, tokenize, device):
                     wins += bool(sims[i, d] > sims[i, u_])
     res["done_vs_not_done"] = {"accuracy": wins / pairs if pairs else None, "pairs": pairs,
                                "images": shown, "chance": 0.5}
+    # The same question asked of one instruction at a time, so a preference for some wording
+    # (which an untrained text tower has, and the done tasks' wordings are not balanced) cannot
+    # score: is a frame that shows the task done closer to its instruction than a frame that
+    # shows it not done? Over all such pairs of frames (an AUC per instruction, pooled).
+    frames = {}
+    for i, r in enumerate(records):
+        for t in r["tasks"]:
+            if isinstance(t.get("done"), bool):
+                frames.setdefault(row[t["text"]], ([], []))[0 if t["done"] else 1].append(i)
+    wins = pairs = texts_used = 0.0
+    for j, (done, undone) in frames.items():
+        if done and undone:
+            d, u_ = sims[done, j], sims[undone, j]
+            wins += (d[:, None] > u_[None, :]).sum().item()
+            pairs += len(done) * len(undone)
+            texts_used += 1
+    res["done_frame_vs_not_done_frame"] = {"accuracy": wins / pairs if pairs else None,
+                                           "pairs": int(pairs), "instructions": int(texts_used),
+                                           "chance": 0.5}
     return res
 
 
 def summary(res):
     a, b, c = res["image_to_text"], res["text_to_image"], res["done_vs_not_done"]
     acc = "n/a" if c["accuracy"] is None else f"{c['accuracy']:.3f}"
+    e = res["done_frame_vs_not_done_frame"]
+    acc_frames = "n/a" if e["accuracy"] is None else f"{e['accuracy']:.3f}"
     return (f"image->text top1 {a['top1']:.3f} top5 {a['top5']:.3f} (chance {a['chance_top1']:.3f}/"
             f"{a['chance_top5']:.3f}); text->image top1 {b['top1']:.3f} top5 {b['top5']:.3f} (chance "
-            f"{b['chance_top1']:.3f}/{b['chance_top5']:.3f}); done>not-done {acc} over {c['pairs']} pairs")
+            f"{b['chance_top1']:.3f}/{b['chance_top5']:.3f}); done>not-done {acc} over {c['pairs']} pairs; "
+            f"done frame>not-done frame {acc_frames} over {e['pairs']} pairs of {e['instructions']} instructions")
 
 
 def build(a, torch, open_clip):

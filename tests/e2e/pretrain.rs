@@ -81,6 +81,34 @@ fn a_tiny_clip_pretrains_on_the_corpus_and_loads_in_rust() {
         }
     }
     assert_eq!(report["corpus"]["config"]["seed"], 1);
+    // The per-instruction check pairs every frame that shows an instruction done with every
+    // one that shows it not done: its count, from the held-out captions by hand.
+    let mut by_text: std::collections::HashMap<String, (u64, u64)> = Default::default();
+    let captions = std::fs::read_to_string(heldout.join("captions.jsonl")).unwrap();
+    for line in captions.lines() {
+        let r: serde_json::Value = serde_json::from_str(line).unwrap();
+        for t in r["tasks"].as_array().unwrap() {
+            let e = by_text
+                .entry(t["text"].as_str().unwrap().to_string())
+                .or_default();
+            match t["done"].as_bool().unwrap() {
+                true => e.0 += 1,
+                false => e.1 += 1,
+            }
+        }
+    }
+    let pairs: u64 = by_text.values().map(|(d, n)| d * n).sum();
+    let used = by_text.values().filter(|(d, n)| d * n > 0).count();
+    assert!(pairs > 0);
+    for when in ["untrained", "trained"] {
+        let e = &report["retrieval"][when]["done_frame_vs_not_done_frame"];
+        assert_eq!(e["pairs"].as_u64().unwrap(), pairs, "{e}");
+        assert_eq!(e["instructions"].as_u64().unwrap(), used as u64, "{e}");
+        assert!(
+            (0.0..=1.0).contains(&e["accuracy"].as_f64().unwrap()),
+            "{e}"
+        );
+    }
 
     // encoder.json says what it is, and Rust loads and runs it.
     let config = vita::crates::encoder::read_config(&enc).unwrap();

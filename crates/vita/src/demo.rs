@@ -932,7 +932,7 @@ fn encoder_markdown(encoder: &Path) -> String {
     let r = &doc["retrieval"];
     let f = |v: &serde_json::Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.3}"));
     md.push_str(&format!(
-        "`{}`: open_clip `{}` pretrained by `scripts/pretrain_clip.py` (open_clip's ClipLoss) for {} steps of {} pairs on a caption corpus of {} frames of random world states (seed {}), in {} s. Held-out retrieval on {} frames of another seed ({} distinct descriptions), before and after pretraining; chance in brackets. Done vs not done: how often a frame is closer to the instruction of a task it shows done than to one it shows not done (chance 0.5).\n\n",
+        "`{}`: open_clip `{}` pretrained by `scripts/pretrain_clip.py` (open_clip's ClipLoss) for {} steps of {} pairs on a caption corpus of {} frames of random world states (seed {}), in {} s. Held-out retrieval on {} frames of another seed ({} distinct descriptions), before and after pretraining; chance in brackets. Done vs not done: how often a frame is closer to the instruction of a task it shows done than to one it shows not done; done frame vs not: how often, for one instruction, a frame that shows it done is closer to it than a frame that shows it not done (this one cannot be won by preferring some wording; chance 0.5 for both).\n\n",
         encoder.display(),
         doc["model"].as_str().unwrap_or("?"),
         doc["steps"],
@@ -943,7 +943,7 @@ fn encoder_markdown(encoder: &Path) -> String {
         r["trained"]["images"],
         r["trained"]["texts"],
     ));
-    md.push_str("| | image→text top-1 | top-5 | text→image top-1 | top-5 | done vs not done |\n|---|---:|---:|---:|---:|---:|\n");
+    md.push_str("| | image→text top-1 | top-5 | text→image top-1 | top-5 | done vs not done | done frame vs not |\n|---|---:|---:|---:|---:|---:|---:|\n");
     for (name, x) in [
         ("untrained", &r["untrained"]),
         ("pretrained", &r["trained"]),
@@ -952,12 +952,13 @@ fn encoder_markdown(encoder: &Path) -> String {
             format!("{} ({})", f(&x[dir][k]), f(&x[dir][format!("chance_{k}")]))
         };
         md.push_str(&format!(
-            "| {name} | {} | {} | {} | {} | {} |\n",
+            "| {name} | {} | {} | {} | {} | {} | {} |\n",
             cell("image_to_text", "top1"),
             cell("image_to_text", "top5"),
             cell("text_to_image", "top1"),
             cell("text_to_image", "top5"),
             f(&x["done_vs_not_done"]["accuracy"]),
+            f(&x["done_frame_vs_not_done_frame"]["accuracy"]),
         ));
     }
     md.push('\n');
