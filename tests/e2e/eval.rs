@@ -244,6 +244,8 @@ fn the_demo_protocol_end_to_end() {
     assert_eq!(std::fs::read(eval.join("voc.json")).unwrap(), voc_before);
     assert_eq!(String::from_utf8_lossy(&second.stdout), table);
 
+    order_study(&out, &encoder);
+
     // Other settings: the demo starts over instead of reusing results made with others.
     let mut other = args.to_vec();
     let at = other.iter().position(|a| *a == "--epochs").unwrap();
@@ -258,6 +260,45 @@ fn the_demo_protocol_end_to_end() {
     assert_eq!(json(&out.join("demo.json"))["epochs"], 1);
     splits_are_kept_apart(&out, &encoder);
     the_sampler_experiment(&out);
+}
+
+/// `scripts/order_study.sh` on the demo's folder: VITA with each order augmentation at the
+/// demo's settings and at the paper's budget, every checkpoint through the probes.
+fn order_study(demo: &Path, encoder: &Path) {
+    let out = demo.parent().unwrap().join("order-study");
+    let run = Command::new("bash")
+        .arg(common::root().join("scripts/order_study.sh"))
+        .args([demo, &out, encoder])
+        .env("VITA_BIN", common::vita_exe())
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    for (name, augment, lr, epochs) in [
+        ("demo-mixed", "mixed", 3e-3, 2),
+        ("demo-reverse", "reverse", 3e-3, 2),
+        ("demo-shuffle", "shuffle", 3e-3, 2),
+        ("paper-none", "none", 1e-4, 5),
+        ("paper-mixed", "mixed", 1e-4, 5),
+    ] {
+        let cfg = json(&out.join(name).join("config.json"));
+        assert_eq!(cfg["train"]["order_augment"], augment, "{name}");
+        assert_eq!(cfg["train"]["lr"].as_f64().unwrap(), lr, "{name}");
+        assert_eq!(cfg["epochs_done"], epochs, "{name}");
+    }
+    // The demo's vita-mixed and the study's demo-mixed are the same run.
+    assert_eq!(
+        std::fs::read(out.join("demo-mixed/model.safetensors")).unwrap(),
+        std::fs::read(demo.join("checkpoints/vita-mixed/model.safetensors")).unwrap()
+    );
+    let probes = json(&out.join("eval/probes_order.json"));
+    let rows = probes["results"].as_array().unwrap();
+    assert_eq!(rows.len(), 7 * EXPERT.len());
+    let printed = String::from_utf8_lossy(&run.stdout);
+    assert!(printed.contains("| synth_revisit |"), "{printed}");
 }
 
 /// On the demo's store (train, val and test splits): runs that would mix splits are refused,
