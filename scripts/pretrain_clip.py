@@ -228,7 +228,7 @@ def retrieval(torch, model, images, records, tokenize, device):
         for t in r["tasks"]:
             if isinstance(t.get("done"), bool):
                 frames.setdefault(row[t["text"]], ([], []))[0 if t["done"] else 1].append(i)
-    wins = pairs = texts_used = 0.0
+    wins = pairs = texts_used = 0
     for j, (done, undone) in frames.items():
         if done and undone:
             d, u_ = sims[done, j], sims[undone, j]
@@ -236,7 +236,7 @@ def retrieval(torch, model, images, records, tokenize, device):
             pairs += len(done) * len(undone)
             texts_used += 1
     res["done_frame_vs_not_done_frame"] = {"accuracy": wins / pairs if pairs else None,
-                                           "pairs": int(pairs), "instructions": int(texts_used),
+                                           "pairs": pairs, "instructions": texts_used,
                                            "chance": 0.5}
     return res
 
