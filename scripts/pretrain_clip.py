@@ -77,6 +77,10 @@ def parse_args(argv):
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--duplicate-texts", action="store_true",
                    help="draw texts uniformly even when another pair of the batch has the same one")
+    p.add_argument("--hard-negatives", type=float, default=0.0, metavar="F",
+                   help="share of each batch given to done / not-done pairs: a frame with one of its done "
+                        "instructions beside a frame where that instruction is not done, with a caption "
+                        "(default 0: batches drawn uniformly)")
     p.add_argument("--device", default="cpu", help="device to train on (default cpu; export traces on cpu)")
     p.add_argument("--report", help="report file (default: pretrain.json inside --out)")
     a = p.parse_args(argv)
@@ -90,6 +94,8 @@ def parse_args(argv):
         p.error(f"--batch {a.batch}: a contrastive batch needs at least 2 pairs")
     if not (a.lr > 0 and math.isfinite(a.lr)):
         p.error(f"--lr {a.lr}: must be a positive number")
+    if not (0.0 <= a.hard_negatives <= 1.0):
+        p.error(f"--hard-negatives {a.hard_negatives}: must be a share between 0 and 1")
     if a.threads < 0:
         p.error(f"--threads {a.threads}: must be 0 (torch's choice) or more")
     a.corpus_data = read_corpus(p, "--corpus", a.corpus)
@@ -269,7 +275,60 @@ def build(a, torch, open_clip):
     return name, config, model, tokenizer, transform
 
 
-def train(a, torch, open_clip, np, model, images, tokens, choices):
+def hard_pairs(records, row):
+    """Per instruction row: the records that show it done and those that show it not done."""
+    done, undone = {}, {}
+    for i, r in enumerate(records):
+        for t in r["tasks"]:
+            if isinstance(t.get("done"), bool) and t["text"] in row:  # row: the texts trained on
+                (done if t["done"] else undone).setdefault(row[t["text"]], []).append(i)
+    return {t: (done[t], undone[t]) for t in done if t in undone}
+
+
+def draw_batch(a, order, at, choices, captions, pairs, text_rng):
+    """One batch: (image indices, text rows). With --hard-negatives F, F * batch of its pairs
+    are done / not-done partners (see hard_pairs): the first frame with one of its done
+    instructions, the second a frame where that instruction is not done, with a caption of
+    its own. The rest, and the first frames, come from the epoch's order."""
+    n_hard = int(a.hard_negatives * a.batch) // 2
+    idx = [int(i) for i in order[at:at + a.batch - n_hard]]
+    rows, used, members = [None] * len(idx), set(), set(idx)
+    for k in range(n_hard):  # the anchors: their text is a done instruction with a partner
+        options = [t for t in choices[idx[k]] if t in pairs and t not in used]
+        if not options:
+            continue
+        t = text_rng.choice(options)
+        partner = next((j for j in (text_rng.choice(pairs[t][1]) for _ in range(8)) if j not in members), None)
+        if partner is None:
+            continue
+        rows[k] = t
+        used.add(t)
+        fresh = [c for c in captions[partner] if c not in used] or captions[partner]
+        idx.append(partner)
+        members.add(partner)
+        rows.append(text_rng.choice(fresh))
+        used.add(rows[-1])
+    for k, i in enumerate(idx[:len(rows)]):
+        if rows[k] is None:
+            fresh = choices[i] if a.duplicate_texts else [t for t in choices[i] if t not in used] or choices[i]
+            rows[k] = text_rng.choice(fresh)
+            used.add(rows[k])
+    # an anchor without a partner leaves the batch short: fill it from the order
+    extra = at + a.batch - n_hard
+    while len(idx) < a.batch and extra < len(order):
+        i = int(order[extra])
+        extra += 1
+        if i in members:
+            continue
+        fresh = [t for t in choices[i] if t not in used] or choices[i]
+        idx.append(i)
+        members.add(i)
+        rows.append(text_rng.choice(fresh))
+        used.add(rows[-1])
+    return idx, rows, a.batch - n_hard
+
+
+def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs):
     """The training loop; returns the logged steps and the warm-up length."""
     F = torch.nn.functional
     # open_clip's training: no weight decay on gains, biases, logit_scale and 1-d embeddings.
@@ -294,12 +353,8 @@ def train(a, torch, open_clip, np, model, images, tokens, choices):
     for step in range(a.steps):
         if at + a.batch > len(order):  # a new epoch; the remainder of the last one is dropped
             order, at = order_rng.permutation(len(choices)), 0
-        idx, at = order[at:at + a.batch], at + a.batch
-        rows, used = [], set()
-        for i in idx:
-            fresh = choices[i] if a.duplicate_texts else [t for t in choices[i] if t not in used] or choices[i]
-            rows.append(text_rng.choice(fresh))
-            used.add(rows[-1])
+        idx, rows, taken = draw_batch(a, order, at, choices, captions, pairs, text_rng)
+        idx, at = np.asarray(idx), at + taken
         if step < warmup:  # open_clip's cosine_lr: linear warm-up, then cosine to 0
             lr = a.lr * (step + 1) / warmup
         else:
@@ -350,6 +405,8 @@ def main(argv):
     row = {t: i for i, t in enumerate(texts)}
     tokens = torch.cat([tokenizer(texts[i:i + 4096]) for i in range(0, len(texts), 4096)])
     choices = [[row[t] for t in c] for c in choices]
+    captions = [[row[t] for t in r["captions"]] for r in train_set]
+    pairs = hard_pairs(train_set, row) if a.hard_negatives > 0 else {}
     t_pre = time.time() - start
     log(f"{len(train_set)} pairs, {len(texts)} distinct texts, held out {len(held)} images ({t_pre:.0f}s); "
         f"model {name}, {sum(p.numel() for p in model.parameters()) / 1e6:.2f}M parameters")
@@ -359,7 +416,7 @@ def main(argv):
     t_eval = time.time() - t0
     log(f"untrained: {summary(before)}")
     t0 = time.time()
-    losses, warmup = train(a, torch, open_clip, np, model, images, tokens, choices)
+    losses, warmup = train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs)
     t_train, t0 = time.time() - t0, time.time()
     after = retrieval(torch, model, held_images, held, tokenizer, a.device)
     t_eval += time.time() - t0
@@ -377,6 +434,7 @@ def main(argv):
         "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr, "warmup_steps": warmup,
         "weight_decay": WEIGHT_DECAY, "optimizer": "torch AdamW (fused), betas (0.9, 0.98), eps 1e-6", "schedule": "linear warm-up, then cosine to 0",
         "texts_per_batch": "uniform" if a.duplicate_texts else "uniform among those not yet in the batch",
+        "hard_negatives": a.hard_negatives,
         "threads": torch.get_num_threads(), "device": str(a.device),
         "corpus": {"path": os.path.abspath(a.corpus), "config": corpus["config"], "pairs": len(train_set),
                    "texts": len(texts), "vita_version": corpus.get("vita_version")},

@@ -4,6 +4,7 @@
 
 mod encode;
 mod eval;
+mod hardening;
 mod layout;
 mod library;
 mod metrics;

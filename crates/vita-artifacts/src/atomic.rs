@@ -7,6 +7,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::error::{io, Error, Result};
+use crate::lock::FolderLock;
 
 /// Prefix of temporary files; [`remove_temporaries`] deletes what a crash left.
 pub const TMP_PREFIX: &str = ".tmp-";
@@ -36,14 +37,28 @@ pub fn write_atomic_with(
 
 /// Builds the folder `out` as a whole: `build` fills a fresh temporary folder beside it,
 /// which is then renamed to `out` (which must not exist), so `out` is complete or absent.
-/// If `build` fails the temporary folder is removed.
+/// If `build` fails the temporary folder is removed. Holds [`FolderLock::acquire_beside`]
+/// on `out` throughout, so a second process building the same folder is refused at once.
 pub fn build_dir_atomic<T, E: From<Error>>(
     out: &Path,
     build: impl FnOnce(&Path) -> std::result::Result<T, E>,
 ) -> std::result::Result<T, E> {
     let dir = parent(out);
     std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let _lock = FolderLock::acquire_beside(out)?;
+    if out.exists() {
+        // Made by another process while this one waited to get here.
+        return Err(Error::Io {
+            path: out.to_path_buf(),
+            source: std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                "already exists; remove it or write to another folder",
+            ),
+        }
+        .into());
+    }
     let tmp = temporary(out);
+    remove_stale_builds(out)?;
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
     }
@@ -59,6 +74,29 @@ pub fn build_dir_atomic<T, E: From<Error>>(
         let _ = std::fs::remove_dir_all(&tmp);
     }
     built
+}
+
+/// Deletes the temporary folders that builds of `out` by processes that crashed left beside
+/// it (`.tmp-<pid>-<name>`); called under the lock on `out`, so none is in use.
+fn remove_stale_builds(out: &Path) -> Result<()> {
+    let dir = parent(out);
+    let Some(name) = out.file_name().and_then(|n| n.to_str()) else {
+        return Ok(());
+    };
+    for entry in std::fs::read_dir(dir).map_err(io(dir))? {
+        let entry = entry.map_err(io(dir))?;
+        let file = entry.file_name();
+        let Some(rest) = file.to_str().and_then(|f| f.strip_prefix(TMP_PREFIX)) else {
+            continue;
+        };
+        let stale = rest
+            .split_once('-')
+            .is_some_and(|(pid, n)| n == name && pid.bytes().all(|b| b.is_ascii_digit()));
+        if stale && entry.path().is_dir() {
+            std::fs::remove_dir_all(entry.path()).map_err(io(entry.path()))?;
+        }
+    }
+    Ok(())
 }
 
 /// Deletes the temporaries a crash left in `dir`.

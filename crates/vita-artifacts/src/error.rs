@@ -15,6 +15,17 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// Another process holds the folder's lock ([`FolderLock`](crate::FolderLock)).
+    #[error(
+        "{}: in use by {holder}; wait for it to finish (or stop it), or write to another folder",
+        dir.display()
+    )]
+    Locked {
+        /// The locked folder.
+        dir: PathBuf,
+        /// Who holds the lock, as its lock file says.
+        holder: String,
+    },
 }
 
 /// `Result` with this crate's [`Error`].

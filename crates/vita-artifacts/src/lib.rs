@@ -8,6 +8,8 @@
 //! - [`EncoderConfig`]: the schema of an encoder folder's `encoder.json` (written by
 //!   `scripts/export_openclip.py`), with typed [`Weights`] provenance and [`ExportVersions`];
 //!   [`encoder_hash`] identifies an encoder by the sha256 of that file's bytes.
+//! - [`FolderLock`]: an exclusive OS lock on an output folder (a store, a training run, a
+//!   world), released however the process ends; a second writer is refused at once.
 //! - [`TrainingData`]: the record of one feature store a checkpoint was trained on, which is
 //!   what ties a checkpoint to the encoder of its features.
 //!
@@ -26,6 +28,7 @@
 mod atomic;
 mod encoder;
 mod error;
+mod lock;
 mod provenance;
 
 pub use atomic::{
@@ -36,4 +39,5 @@ pub use encoder::{
     ENCODER_SCHEMA_VERSION,
 };
 pub use error::{Error, Result};
+pub use lock::{FolderLock, LOCK_FILE};
 pub use provenance::TrainingData;

@@ -51,6 +51,39 @@ pub fn device(text: &str) -> Result<vita::Device, String> {
     }
 }
 
+/// Parses a count of at least one (`--batch`, `--threads`, `--epochs`, …).
+pub fn count(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(_) => Err("expected a whole number of at least 1".into()),
+    }
+}
+
+/// Parses a positive finite number (`--lr`, `--inner-lr`, `--overlay-fps`).
+pub fn positive(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err("expected a positive finite number".into()),
+    }
+}
+
+/// Parses a share in [0, 1] (`--vlm-rm-alpha`, `--order-augment-frac`).
+pub fn share(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(x) if (0.0..=1.0).contains(&x) => Ok(x),
+        _ => Err("expected a number between 0 and 1".into()),
+    }
+}
+
+/// Parses a confidence level, strictly between 0 and 1 (`--confidence`).
+pub fn confidence(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(x) if x > 0.0 && x < 1.0 => Ok(x),
+        _ => Err("expected a level strictly between 0 and 1, e.g. 0.95".into()),
+    }
+}
+
 /// The grid of the inner lr × steps sweep (the paper's Table 4), which also tunes the TTT
 /// variants on validation data.
 #[derive(Debug, Clone, clap::Args)]
@@ -59,11 +92,12 @@ pub struct SweepArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "5.0,1.0,0.1,0.05,0.01,0.001"
+        default_value = "5.0,1.0,0.1,0.05,0.01,0.001",
+        value_parser = positive
     )]
     pub sweep_lr: Vec<f64>,
     /// Inner steps of the sweep and of the TTT variants' tuning.
-    #[arg(long, value_delimiter = ',', default_value = "1,5,10")]
+    #[arg(long, value_delimiter = ',', default_value = "1,5,10", value_parser = count)]
     pub sweep_steps: Vec<usize>,
 }
 
@@ -86,7 +120,7 @@ pub struct TrainingArgs {
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Epochs (overrides the config; CLIP-FT runs 10x VITA's steps in each).
-    #[arg(long)]
+    #[arg(long, value_parser = count)]
     pub epochs: Option<usize>,
     /// Seed of the initialization, shuffles and sampler (overrides the config).
     #[arg(long)]
@@ -111,7 +145,7 @@ pub struct VlmRmArgs {
     #[arg(long = "vlm-rm-prompt", value_name = "TEXT", default_value_t = VlmRmConfig::default().baseline_prompt)]
     pub prompt: String,
     /// VLM-RM's α, the weight of the projection onto g − b, in [0, 1].
-    #[arg(long = "vlm-rm-alpha", value_name = "A", default_value_t = VlmRmConfig::default().alpha)]
+    #[arg(long = "vlm-rm-alpha", value_name = "A", default_value_t = VlmRmConfig::default().alpha, value_parser = share)]
     pub alpha: f64,
 }
 

@@ -48,7 +48,10 @@ pub use clean::clean_text;
 pub use config::read_config;
 pub use error::{Error, Result};
 pub use model::Encoder;
-pub use preprocess::{decode_image, load_image, preprocess, resize_crop, to_chw};
+pub use preprocess::{
+    decode_image, decode_image_within, image_dimensions, load_image, load_image_within, preprocess,
+    resize_crop, to_chw, DEFAULT_MAX_PIXELS,
+};
 pub use tokenizer::{ClipTokenizer, EOT_TOKEN, PAD_TOKEN, SOT_TOKEN};
 pub use video::{decode_video, ffmpeg_command};
 pub use vita_artifacts::{EncoderConfig, EncoderFiles, Weights, ENCODER_SCHEMA_VERSION};

@@ -9,7 +9,7 @@ use vita_artifacts::EncoderConfig;
 
 use crate::config::read_config;
 use crate::error::{Error, Result};
-use crate::preprocess::{load_image, preprocess};
+use crate::preprocess::{load_image_within, preprocess, DEFAULT_MAX_PIXELS};
 use crate::tokenizer::ClipTokenizer;
 use crate::video::decode_video;
 
@@ -22,6 +22,7 @@ pub struct Encoder {
     text_tower: CModule,
     tokenizer: ClipTokenizer,
     device: Device,
+    max_pixels: u64,
 }
 
 fn device_name(device: Device) -> &'static str {
@@ -82,7 +83,15 @@ impl Encoder {
             text_tower,
             tokenizer,
             device,
+            max_pixels: DEFAULT_MAX_PIXELS,
         })
+    }
+
+    /// The most pixels an image file may have for [`Encoder::preprocess_files`] (default
+    /// [`DEFAULT_MAX_PIXELS`]); larger ones are refused from their header, before decoding.
+    pub fn with_max_pixels(mut self, max_pixels: u64) -> Self {
+        self.max_pixels = max_pixels;
+        self
     }
 
     /// The folder's `encoder.json`.
@@ -119,7 +128,8 @@ impl Encoder {
     }
 
     /// Loads and preprocesses image files in parallel (rayon), in order; the error names the
-    /// first file that cannot be decoded.
+    /// first file that cannot be decoded or has more pixels than [`Encoder::with_max_pixels`]
+    /// allows.
     ///
     /// # Shapes
     /// `paths: T` → `T · 3 · S · S` f32, frame-major then channel-major.
@@ -127,7 +137,7 @@ impl Encoder {
         use rayon::prelude::*;
         let frames: Vec<Vec<f32>> = paths
             .par_iter()
-            .map(|p| load_image(p).map(|image| self.preprocess(&image)))
+            .map(|p| load_image_within(p, self.max_pixels).map(|image| self.preprocess(&image)))
             .collect::<Result<_>>()?;
         Ok(frames.concat())
     }

@@ -15,25 +15,77 @@ use image::{DynamicImage, GrayAlphaImage, GrayImage, ImageBuffer, Pixel, RgbImag
 use crate::error::{Error, Result};
 use crate::resample::resize_bicubic;
 
-/// Decodes a JPEG or PNG file (any of 8/16-bit, gray, gray+alpha, RGB, RGBA).
+/// The most pixels (width × height) an image may have to be decoded, by default: 50 Mpixel,
+/// far above any camera frame. A file's header is read first, so a "decompression bomb" (a
+/// few KB whose header says 60000 × 60000) is refused before anything is allocated.
+pub const DEFAULT_MAX_PIXELS: u64 = 50_000_000;
+
+/// Decodes a JPEG or PNG file (any of 8/16-bit, gray, gray+alpha, RGB, RGBA) of at most
+/// [`DEFAULT_MAX_PIXELS`]; see [`load_image_within`].
+pub fn load_image(path: &Path) -> Result<DynamicImage> {
+    load_image_within(path, DEFAULT_MAX_PIXELS)
+}
+
+/// Decodes a JPEG or PNG file whose header says it has at most `max_pixels` pixels.
 ///
 /// JPEGs go through libjpeg-turbo's decoder (as PIL's do), so frames decode to the same pixels
 /// as in open_clip's pipeline; a JPEG without its end marker is reported as truncated.
-pub fn load_image(path: &Path) -> Result<DynamicImage> {
+pub fn load_image_within(path: &Path, max_pixels: u64) -> Result<DynamicImage> {
     let data = std::fs::read(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    decode_image(&data).map_err(|reason| Error::Image {
+    decode_image_within(&data, max_pixels).map_err(|reason| Error::Image {
         path: path.to_path_buf(),
         reason,
     })
 }
 
-/// Decodes the bytes of a JPEG or PNG image; the error says why it cannot.
+/// Decodes the bytes of a JPEG or PNG image of at most [`DEFAULT_MAX_PIXELS`]; the error says
+/// why it cannot.
 pub fn decode_image(data: &[u8]) -> std::result::Result<DynamicImage, String> {
+    decode_image_within(data, DEFAULT_MAX_PIXELS)
+}
+
+/// Width and height from an image's header, without decoding it.
+pub fn image_dimensions(data: &[u8]) -> std::result::Result<(u32, u32), String> {
+    if data.starts_with(&[0xFF, 0xD8]) {
+        // libjpeg reports fatal errors by unwinding; keep them from crossing into the caller.
+        let header = std::panic::catch_unwind(|| {
+            mozjpeg::Decompress::new_mem(data).map(|d| (d.width() as u32, d.height() as u32))
+        });
+        return match header {
+            Ok(Ok(dims)) => Ok(dims),
+            Ok(Err(e)) => Err(format!("corrupt JPEG header: {e}")),
+            Err(_) => Err("corrupt JPEG header (libjpeg gave up)".to_string()),
+        };
+    }
+    image::ImageReader::new(std::io::Cursor::new(data))
+        .with_guessed_format()
+        .map_err(|e| e.to_string())?
+        .into_dimensions()
+        .map_err(|e| e.to_string())
+}
+
+/// Decodes the bytes of a JPEG or PNG image whose header says it has at most `max_pixels`
+/// pixels; the error says why it cannot.
+pub fn decode_image_within(
+    data: &[u8],
+    max_pixels: u64,
+) -> std::result::Result<DynamicImage, String> {
     if data.is_empty() {
         return Err("the file is empty (0 bytes)".to_string());
+    }
+    let (w, h) = image_dimensions(data)?;
+    let pixels = u64::from(w) * u64::from(h);
+    if pixels > max_pixels {
+        return Err(format!(
+            "its header says {w} × {h} pixels ({:.1} Mpixel), more than the limit of {:.1} \
+             Mpixel; a file this small that large is likely a decompression bomb (raise the \
+             limit with --max-pixels if the image is real)",
+            pixels as f64 / 1e6,
+            max_pixels as f64 / 1e6
+        ));
     }
     if data.starts_with(&[0xFF, 0xD8]) {
         if let Some(image) = decode_jpeg(data)? {

@@ -46,27 +46,111 @@ pub(crate) fn spearman_with_index(values: &[f64]) -> Option<f64> {
 /// Kendall's tau-b of `values` with the frame index (as `scipy.stats.kendalltau`, variant b).
 ///
 /// With no ties in the index, `tau_b = (C - D) / sqrt(n0 (n0 - n1))`, `n0 = T(T-1)/2`, `n1` the
-/// number of tied value pairs. O(T²) pairs, which is microseconds for trajectory lengths.
+/// number of tied value pairs. Knight's algorithm: as the index is already sorted, the
+/// discordant pairs `D` are the inversions of `values`, counted by a merge sort, and
+/// `C = n0 - n1 - D`; O(T log T), so a million-frame trajectory takes well under a second.
 pub(crate) fn kendall_with_index(values: &[f64]) -> Option<f64> {
     let n = values.len();
-    let mut concordant_minus_discordant: i64 = 0;
-    let mut tied_pairs: i64 = 0;
-    for i in 0..n {
-        let vi = values[i];
-        for &vj in &values[i + 1..] {
-            if vj > vi {
-                concordant_minus_discordant += 1;
-            } else if vj < vi {
-                concordant_minus_discordant -= 1;
-            } else {
-                tied_pairs += 1;
-            }
+    let mut sorted = values.to_vec();
+    let mut buffer = vec![0.0; n];
+    let discordant = count_inversions(&mut sorted, &mut buffer) as f64;
+    let mut tied_pairs = 0u64;
+    let mut run = 1u64;
+    for w in sorted.windows(2) {
+        if w[0] == w[1] {
+            run += 1;
+        } else {
+            tied_pairs += run * (run - 1) / 2;
+            run = 1;
         }
     }
-    let n0 = (n * n.saturating_sub(1) / 2) as f64;
+    tied_pairs += run * run.saturating_sub(1) / 2;
+    let n0 = (n as u64 * (n as u64).saturating_sub(1) / 2) as f64;
     let denom = (n0 * (n0 - tied_pairs as f64)).sqrt();
     if denom == 0.0 {
         return None;
     }
-    Some((concordant_minus_discordant as f64 / denom).clamp(-1.0, 1.0))
+    let c_minus_d = n0 - tied_pairs as f64 - 2.0 * discordant;
+    Some((c_minus_d / denom).clamp(-1.0, 1.0))
+}
+
+/// Sorts `v` ascending (stably, by merging) and returns the number of pairs `i < j` with
+/// `v[j] < v[i]` (equal values are no inversion). `buffer` is scratch of the same length.
+fn count_inversions(v: &mut [f64], buffer: &mut [f64]) -> u64 {
+    let n = v.len();
+    if n < 2 {
+        return 0;
+    }
+    let mid = n / 2;
+    let (left_buf, right_buf) = buffer.split_at_mut(mid);
+    let mut inversions = {
+        let (left, right) = v.split_at_mut(mid);
+        count_inversions(left, left_buf) + count_inversions(right, right_buf)
+    };
+    let (mut i, mut j, mut k) = (0, mid, 0);
+    while i < mid && j < n {
+        if v[j] < v[i] {
+            // v[j] is below every value left in the left half.
+            inversions += (mid - i) as u64;
+            buffer[k] = v[j];
+            j += 1;
+        } else {
+            buffer[k] = v[i];
+            i += 1;
+        }
+        k += 1;
+    }
+    buffer[k..k + mid - i].copy_from_slice(&v[i..mid]);
+    k += mid - i;
+    buffer[k..k + n - j].copy_from_slice(&v[j..n]);
+    v.copy_from_slice(&buffer[..n]);
+    inversions
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The O(T²) definition, pair by pair.
+    fn kendall_by_pairs(values: &[f64]) -> Option<f64> {
+        let n = values.len();
+        let (mut c_minus_d, mut tied) = (0i64, 0i64);
+        for i in 0..n {
+            for &vj in &values[i + 1..] {
+                match vj.partial_cmp(&values[i]).unwrap() {
+                    std::cmp::Ordering::Greater => c_minus_d += 1,
+                    std::cmp::Ordering::Less => c_minus_d -= 1,
+                    std::cmp::Ordering::Equal => tied += 1,
+                }
+            }
+        }
+        let n0 = (n * n.saturating_sub(1) / 2) as f64;
+        let denom = (n0 * (n0 - tied as f64)).sqrt();
+        (denom != 0.0).then(|| (c_minus_d as f64 / denom).clamp(-1.0, 1.0))
+    }
+
+    #[test]
+    fn knight_agrees_with_the_pairwise_definition() {
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as f64 / (1u64 << 31) as f64
+        };
+        for n in [0usize, 1, 2, 3, 5, 8, 17, 64, 301] {
+            for levels in [2.0, 5.0, 1e9] {
+                // Few levels make many ties; 1e9 almost none.
+                let v: Vec<f64> = (0..n).map(|_| (next() * levels).floor()).collect();
+                let (fast, slow) = (kendall_with_index(&v), kendall_by_pairs(&v));
+                match (fast, slow) {
+                    (Some(a), Some(b)) => assert!((a - b).abs() < 1e-12, "n {n}: {a} vs {b}"),
+                    (a, b) => assert_eq!(a, b, "n {n}"),
+                }
+            }
+        }
+        assert_eq!(kendall_with_index(&[1.0, 2.0, 3.0]), Some(1.0));
+        assert_eq!(kendall_with_index(&[3.0, 2.0, 1.0]), Some(-1.0));
+        assert_eq!(kendall_with_index(&[2.0, 2.0]), None);
+    }
 }

@@ -38,6 +38,8 @@ impl Default for FlushPolicy {
 /// from them and deletes temporaries; only the trajectories of the shard being written are
 /// done again.
 pub struct StoreWriter {
+    // Held while the writer lives: a second writer of the folder is refused at once.
+    _lock: vita_artifacts::FolderLock,
     dir: PathBuf,
     meta: StoreMeta,
     done: HashSet<String>,
@@ -121,8 +123,10 @@ pub(crate) fn read_meta(dir: &Path) -> Result<StoreMeta> {
 impl StoreWriter {
     /// Opens `dir` for writing: creates it with `meta`, or resumes it when it already holds a
     /// store made with the same settings (another encoder, input or option is an error that
-    /// names the setting).
+    /// names the setting). Holds the folder's [`FolderLock`](vita_artifacts::FolderLock) until
+    /// dropped: while one writer has it open, another fails at once, naming the first.
     pub fn open(dir: &Path, meta: StoreMeta, policy: FlushPolicy) -> Result<Self> {
+        let lock = vita_artifacts::FolderLock::acquire(dir)?;
         std::fs::create_dir_all(dir.join(SHARDS_DIR)).map_err(io(dir))?;
         remove_temporaries(dir)?;
         remove_temporaries(&dir.join(SHARDS_DIR))?;
@@ -154,6 +158,7 @@ impl StoreWriter {
         // Errors are found again: failed trajectories are retried on every run.
         write_atomic(&dir.join("errors.jsonl"), b"")?;
         Ok(StoreWriter {
+            _lock: lock,
             dir: dir.to_path_buf(),
             meta,
             done,

@@ -57,6 +57,19 @@ pub enum Error {
         #[source]
         source: tch::TchError,
     },
+    /// Training diverged: a step's loss, or a weight after an epoch, is not finite.
+    /// Nothing of the diverged epoch is kept.
+    #[error("training diverged at epoch {epoch}, step {step}: {what}; {hint}")]
+    Diverged {
+        /// The epoch (1-based).
+        epoch: usize,
+        /// The optimizer step (1-based, counted over the run).
+        step: usize,
+        /// What is not finite.
+        what: String,
+        /// The likely cause and what to do.
+        hint: &'static str,
+    },
     /// A crash-safe write failed.
     #[error(transparent)]
     Artifact(#[from] vita_artifacts::Error),

@@ -361,22 +361,56 @@ pub fn train_with<M: Objective>(
                 ),
             };
             let out = head.window_loss(&batch, config)?;
+            let loss = out.loss.double_value(&[]);
+            if !loss.is_finite() {
+                return Err(diverged(epoch, step, format!("the loss is {loss}")));
+            }
             let lr = scheduled_lr(config.lr, step - 1, total_steps, config.warmup_frac);
             optimizer.step(head.var_store(), &out.loss, lr)?;
             on_step(&StepReport {
                 epoch,
                 step,
                 total_steps,
-                loss: out.loss.double_value(&[]),
+                loss,
                 pred: out.pred.double_value(&[]),
                 self_loss: out.self_loss.double_value(&[]),
                 lr,
                 windows: batch.windows,
             });
         }
+        if let Some(name) = non_finite_weight(head.var_store()) {
+            let last = (epoch + 1) * per_epoch;
+            return Err(diverged(
+                epoch,
+                last,
+                format!("weight '{name}' is not finite"),
+            ));
+        }
         on_epoch(epoch, head, optimizer)?;
     }
     Ok(())
+}
+
+/// [`Error::Diverged`] at `epoch` (0-based here) and `step`.
+fn diverged(epoch: usize, step: usize, what: String) -> Error {
+    Error::Diverged {
+        epoch: epoch + 1,
+        step,
+        what,
+        hint: "the learning rate (train.lr) or the inner step size (train.inner_lr) is \
+               likely too high for these features; lower it and train into a new --out (the checkpoint \
+               of the last epoch that finished is kept)",
+    }
+}
+
+/// The name of the first weight of `vs` that holds a NaN or an infinity.
+fn non_finite_weight(vs: &nn::VarStore) -> Option<String> {
+    let mut named: Vec<(String, tch::Tensor)> = vs.variables().into_iter().collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    named
+        .into_iter()
+        .find(|(_, t)| t.isfinite().all().int64_value(&[]) == 0)
+        .map(|(name, _)| name)
 }
 
 /// Every frame of the training trajectories in an endless sequence of shuffled passes: pass

@@ -590,6 +590,7 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
         flush: FlushPolicy::default(),
         threads: None,
         strict: true,
+        max_pixels: vita_encoder::DEFAULT_MAX_PIXELS,
     };
     let args = strings(&[
         "encode",

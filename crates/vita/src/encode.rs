@@ -40,6 +40,53 @@ pub struct EncodePlan {
     pub threads: Option<usize>,
     /// Fail at the end if any trajectory was skipped.
     pub strict: bool,
+    /// The most pixels an image file may have (its header is read first); a trajectory with
+    /// a larger frame is skipped and recorded in `errors.jsonl`. Default
+    /// [`DEFAULT_MAX_PIXELS`](crate::DEFAULT_MAX_PIXELS).
+    pub max_pixels: u64,
+}
+
+impl EncodePlan {
+    /// Refuses counts that cannot work (a zero batch, thread count or frame limit), naming
+    /// the setting: libtorch panics on zero threads, a zero batch never ends, and zero-frame
+    /// trajectories have no progress to score.
+    pub fn validate(&self) -> Result<()> {
+        if self.batch == 0 {
+            return Err(Error::setting(
+                "batch",
+                0,
+                "must be at least 1 frame per forward pass",
+            ));
+        }
+        if self.threads == Some(0) {
+            return Err(Error::setting(
+                "threads",
+                0,
+                "must be at least 1 (or left out for libtorch's choice)",
+            ));
+        }
+        if self.source.max_frames == Some(0) {
+            return Err(Error::setting(
+                "max_frames",
+                0,
+                "must be at least 1 (or left out for every frame)",
+            ));
+        }
+        if self.max_pixels == 0 {
+            return Err(Error::setting("max_pixels", 0, "must be at least 1 pixel"));
+        }
+        if self.source.stride == 0 {
+            return Err(Error::setting("stride", 0, "must be at least 1"));
+        }
+        if self.flush.max_trajectories == 0 || self.flush.max_frames == 0 {
+            return Err(Error::setting(
+                "shard_trajectories",
+                0,
+                "a shard must hold at least 1 trajectory",
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// What [`encode_dataset`] did.
@@ -71,6 +118,7 @@ struct Opened {
 /// Sets the threads, loads the encoder, lists the input and opens (or resumes) the store.
 fn open(plan: &EncodePlan) -> Result<Opened> {
     crate::cuda::require(plan.device)?;
+    plan.validate()?;
     if let Some(n) = plan.threads {
         tch::set_num_threads(n as i32);
         // Fails only if a pool exists already, which nothing here has made.
@@ -89,7 +137,7 @@ fn open(plan: &EncodePlan) -> Result<Opened> {
         .context(what)
     })?;
     source.path = input.display().to_string();
-    let encoder = Encoder::load(&plan.encoder, plan.device)?;
+    let encoder = Encoder::load(&plan.encoder, plan.device)?.with_max_pixels(plan.max_pixels);
     let json_path = plan.encoder.join("encoder.json");
     let json = std::fs::read(&json_path).map_err(io(&json_path))?;
     let listed = list_trajectories(&source)?;

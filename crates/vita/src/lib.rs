@@ -99,7 +99,7 @@ pub use tch::Device;
 pub use vita_artifacts::{encoder_dir_hash, write_atomic, EncoderConfig, TrainingData, Weights};
 pub use vita_baselines::learned::{LearnedConfig, LearnedMethod};
 pub use vita_baselines::VlmRmConfig;
-pub use vita_encoder::Encoder;
+pub use vita_encoder::{Encoder, DEFAULT_MAX_PIXELS};
 pub use vita_metrics::{BootstrapConfig, DatasetVoc, TrajectoryVoc};
 pub use vita_sampling::{SamplerConfig, SamplerKind};
 pub use vita_store::{

@@ -163,8 +163,26 @@ pub fn load_sequences(
     let mut dim = None;
     let mut record = Vec::new();
     let mut splits = SplitCounts::default();
+    let mut encoder: Option<(&PathBuf, String)> = None;
     for dir in stores {
         let store = Store::open(dir)?;
+        let hash = &store.meta().encoder_hash;
+        match &encoder {
+            None => encoder = Some((dir, hash.clone())),
+            Some((first, h)) if h != hash => {
+                return Err(Error::invalid(
+                    dir.display(),
+                    format!(
+                        "encoded with another encoder (encoder_hash {}…) than {} ({}…); a model \
+                         trained on both could score neither: train on stores of one encoder",
+                        &hash[..hash.len().min(12)],
+                        first.display(),
+                        &h[..h.len().min(12)]
+                    ),
+                ))
+            }
+            Some(_) => {}
+        }
         let d = store.meta().embed_dim;
         if *dim.get_or_insert(d) != d {
             let first = dim.unwrap_or(0);
@@ -196,6 +214,17 @@ pub fn load_sequences(
         for (entry, f) in store.load_all()? {
             if !(entry.expert && selection.matches_entry(&entry)) {
                 continue;
+            }
+            let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+            if !finite(&f.image_embeds) || !finite(&f.text_embeds) {
+                return Err(Error::invalid(
+                    dir.display(),
+                    format!(
+                        "trajectory '{}' has a NaN or infinite feature; re-encode it (or leave it \
+                         out with --dataset / --split)",
+                        entry.id
+                    ),
+                ));
             }
             splits.add(entry.split.as_deref());
             sequences.push(Sequence::from_embeddings(&f.image_embeds, &f.text_embeds));
@@ -356,6 +385,8 @@ pub fn run_training(plan: &TrainPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Re
     })?;
     run.inner.validate()?;
     let out = &plan.out;
+    // Held to the end: a second `vita train` into this folder is refused at once.
+    let _lock = vita_artifacts::FolderLock::acquire(out)?;
     if out.join("config.json").is_file() && !plan.resume {
         return Err(Error::invalid(
             out.display(),

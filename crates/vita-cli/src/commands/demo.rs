@@ -27,31 +27,31 @@ pub struct Args {
     #[arg(long, conflicts_with = "encoder")]
     random_init_encoder: bool,
     /// Frames of the pretraining corpus.
-    #[arg(long, default_value_t = 20_000, value_name = "N")]
+    #[arg(long, default_value_t = 20_000, value_name = "N", value_parser = crate::args::count)]
     corpus_pairs: usize,
     /// Model preset of scripts/pretrain_clip.py: small, or tiny (seconds; for tests).
     #[arg(long, default_value = "small", value_name = "NAME")]
     pretrain_preset: String,
     /// Pretraining optimizer steps [default: the preset's].
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::args::count)]
     pretrain_steps: Option<usize>,
     /// Training trajectories of the synthetic world.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = crate::args::count)]
     train: usize,
     /// Trajectories of each held-out dataset (validation and test).
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = 40, value_parser = crate::args::count)]
     eval: usize,
     /// Training epochs (CLIP-FT runs 10x VITA's steps in each).
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = 40, value_parser = crate::args::count)]
     epochs: usize,
     /// Outer learning rate of the demo's training.
-    #[arg(long, default_value_t = 3e-3)]
+    #[arg(long, default_value_t = 3e-3, value_parser = crate::args::positive)]
     lr: f64,
     /// Seed of the world, the training runs and the bootstrap.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Bootstrap resamples of the confidence intervals.
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = 10_000, value_parser = crate::args::count)]
     bootstrap_reps: usize,
     #[command(flatten)]
     sweep: SweepArgs,

@@ -36,7 +36,7 @@ pub struct Args {
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     stride: u64,
     /// Keep at most N frames per trajectory (after the stride).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::count)]
     max_frames: Option<usize>,
     /// Dataset name for every trajectory (default: from the path or the manifest).
     #[arg(long)]
@@ -54,7 +54,7 @@ pub struct Args {
     #[arg(long, value_name = "I/N")]
     shard: Option<String>,
     /// Frames per forward pass of the image tower.
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 32, value_parser = args::count)]
     batch: usize,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu", value_parser = args::device)]
@@ -63,11 +63,20 @@ pub struct Args {
     #[arg(long, default_value_t = FlushPolicy::default().max_trajectories as u64, value_parser = clap::value_parser!(u64).range(1..))]
     shard_trajectories: u64,
     /// CPU threads for libtorch and for image decoding (default: libtorch's choice).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = args::count)]
     threads: Option<usize>,
+    /// Largest image to decode, in pixels (read from the file's header first; larger frames
+    /// skip their trajectory, recorded in errors.jsonl).
+    #[arg(long, value_name = "N", default_value_t = vita_encoder_max_pixels(), value_parser = args::count)]
+    max_pixels: usize,
     /// Exit with status 1 at the end if any trajectory was skipped.
     #[arg(long)]
     strict: bool,
+}
+
+/// The library's default pixel limit, as a flag default.
+const fn vita_encoder_max_pixels() -> usize {
+    vita::DEFAULT_MAX_PIXELS as usize
 }
 
 /// Runs `vita encode`.
@@ -106,6 +115,7 @@ pub fn run(args: Args) -> Result<()> {
         },
         threads: args.threads,
         strict: args.strict,
+        max_pixels: args.max_pixels as u64,
     };
     let mut printer = Printer::default();
     vita::encode_dataset(&plan, &mut |e| printer.show(e))?;

@@ -70,10 +70,10 @@ pub struct Args {
     #[arg(long, default_value_t = 3)]
     plot_trajectories: usize,
     /// Bootstrap resamples of the confidence intervals.
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = 10_000, value_parser = args::count)]
     bootstrap_reps: usize,
     /// Coverage of the intervals.
-    #[arg(long, default_value_t = 0.95)]
+    #[arg(long, default_value_t = 0.95, value_parser = args::confidence)]
     confidence: f64,
     /// Seed of the bootstrap.
     #[arg(long, default_value_t = 0)]

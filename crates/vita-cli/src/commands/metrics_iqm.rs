@@ -17,13 +17,13 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     input: PathBuf,
     /// Bootstrap resamples.
-    #[arg(long, default_value_t = BootstrapConfig::default().reps)]
+    #[arg(long, default_value_t = BootstrapConfig::default().reps, value_parser = crate::args::count)]
     reps: usize,
     /// Seed of the bootstrap; the same seed gives the same interval.
     #[arg(long, default_value_t = BootstrapConfig::default().seed)]
     seed: u64,
     /// Coverage of the confidence interval, in (0, 1).
-    #[arg(long, default_value_t = BootstrapConfig::default().confidence)]
+    #[arg(long, default_value_t = BootstrapConfig::default().confidence, value_parser = crate::args::confidence)]
     confidence: f64,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]

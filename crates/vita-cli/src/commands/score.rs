@@ -46,7 +46,7 @@ pub struct Args {
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     stride: u64,
     /// At most this many frames of --frames or --video (after --stride).
-    #[arg(long)]
+    #[arg(long, value_parser = args::count)]
     max_frames: Option<usize>,
     /// The task text of --frames or --video.
     #[arg(long)]
@@ -59,14 +59,14 @@ pub struct Args {
     #[arg(long, default_value = "vita", value_parser = args::mode())]
     mode: Mode,
     /// Inner learning rate η (default: the checkpoint's).
-    #[arg(long)]
+    #[arg(long, value_parser = args::positive)]
     inner_lr: Option<f64>,
     /// Inner steps per frame t_ep (default: the checkpoint's).
-    #[arg(long)]
+    #[arg(long, value_parser = args::count)]
     inner_steps: Option<usize>,
     /// Frames of window mode's update (default: the checkpoint's training window w_tr, as the
     /// paper's TTT-EX).
-    #[arg(long)]
+    #[arg(long, value_parser = args::count)]
     window: Option<usize>,
     #[command(flatten)]
     vlm_rm: VlmRmArgs,
@@ -80,7 +80,7 @@ pub struct Args {
     #[arg(long, value_name = "FILE.mp4", conflicts_with_all = ["features", "store"])]
     overlay: Option<PathBuf>,
     /// Frames per second of --overlay.
-    #[arg(long, default_value_t = 10.0, requires = "overlay")]
+    #[arg(long, default_value_t = 10.0, requires = "overlay", value_parser = args::positive)]
     overlay_fps: f64,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu", value_parser = args::device)]

@@ -19,7 +19,7 @@ pub struct Args {
     seed: Option<u64>,
     /// Write a pretraining corpus of N captioned frames of random world states instead of
     /// the trajectories (for scripts/pretrain_clip.py).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::args::count)]
     corpus: Option<usize>,
     /// Trajectories of the training split.
     #[arg(long, default_value_t = SynthConfig::default().train_trajectories)]

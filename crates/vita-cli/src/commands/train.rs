@@ -40,7 +40,7 @@ pub struct Args {
     #[arg(long, value_name = "KIND")]
     order_augment: Option<vita::OrderAugment>,
     /// The fraction of the windows --order-augment changes [default: 0.5].
-    #[arg(long, value_name = "F")]
+    #[arg(long, value_name = "F", value_parser = crate::args::share)]
     order_augment_frac: Option<f64>,
     /// A store whose expert trajectories give the validation VOC after every epoch.
     #[arg(long, value_name = "DIR")]

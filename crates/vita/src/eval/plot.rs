@@ -91,8 +91,29 @@ fn write_png(
     }
 }
 
-/// Width of the legend column right of the plotting area, in pixels.
+/// Narrowest legend column right of the plotting area, in pixels.
 const LEGEND_WIDTH: u32 = 200;
+
+/// Widest legend column, as a share of the plot's width: a label longer than that is cut
+/// rather than squeezing the plot away.
+const LEGEND_MOST_SHARE: f64 = 0.4;
+
+/// Width of the legend column for `labels` in a plot `width` pixels wide: room for the swatch
+/// and the longest label as the bundled font renders it, at least [`LEGEND_WIDTH`].
+fn legend_width(labels: &[&str], width: u32) -> u32 {
+    register_font();
+    let font = (FONT_FAMILY, LEGEND_FONT).into_font();
+    let longest = labels
+        .iter()
+        .filter_map(|l| font.box_size(l).ok())
+        .map(|(w, _)| w)
+        .max()
+        .unwrap_or(0);
+    // 10 px before the swatch, 30 for it, 15 after the text.
+    let need = longest + 55;
+    let most = (width as f64 * LEGEND_MOST_SHARE) as u32;
+    need.clamp(LEGEND_WIDTH, most.max(LEGEND_WIDTH))
+}
 
 /// What a legend entry shows beside its label.
 #[derive(Clone, Copy)]
@@ -104,7 +125,7 @@ enum Swatch {
 /// Draws a legend in the column right of the plotting area: one entry per label, in its
 /// palette color, from the top of the plotting area down.
 fn side_legend(root: &Area, width: u32, labels: &[&str], swatch: Swatch) -> DrawResult {
-    let x = (width - LEGEND_WIDTH + 10) as i32;
+    let x = (width - legend_width(labels, width) + 10) as i32;
     for (i, label) in labels.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
         let y = 60 + 26 * i as i32;
@@ -175,16 +196,16 @@ pub fn value_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
         .unwrap_or(1)
         .max(2);
     let width = 1000;
+    let labels: Vec<&str> = curves.iter().map(|c| c.label).collect();
     write_png(path, (width, 500), |root| {
         let mut chart = ChartBuilder::on(root)
             .caption(title, (FONT_FAMILY, 22))
             .margin(15)
-            .margin_right(LEGEND_WIDTH)
+            .margin_right(legend_width(&labels, width))
             .x_label_area_size(40)
             .y_label_area_size(50)
             .build_cartesian_2d(0f64..(frames - 1) as f64, lo..hi)?;
         draw_curves(&mut chart, curves, &[], (lo, hi))?;
-        let labels: Vec<&str> = curves.iter().map(|c| c.label).collect();
         side_legend(root, width, &labels, Swatch::Line)
     })
 }
@@ -248,6 +269,7 @@ pub fn filmstrip(path: &Path, title: &str, frames: &[RgbImage], curves: &[Curve]
     let (lo, hi) = value_range(curves.iter().flat_map(|c| c.values.iter().copied()));
     let shown = spaced_frames(len, FILMSTRIP_FRAMES);
     let width = FILMSTRIP_WIDTH;
+    let labels: Vec<&str> = curves.iter().map(|c| c.label).collect();
     write_png(path, (width, FILMSTRIP_HEIGHT), |root| {
         let body = root.titled(title, (FONT_FAMILY, 22))?;
         let (strip, lower) = body.split_vertically(STRIP_HEIGHT);
@@ -255,7 +277,7 @@ pub fn filmstrip(path: &Path, title: &str, frames: &[RgbImage], curves: &[Curve]
         let mut chart = ChartBuilder::on(&lower)
             .margin(15)
             .margin_left(40)
-            .margin_right(LEGEND_WIDTH)
+            .margin_right(legend_width(&labels, width))
             .x_label_area_size(40)
             .y_label_area_size(50)
             .build_cartesian_2d(0f64..(len.max(2) - 1) as f64, lo..hi)?;
@@ -270,7 +292,6 @@ pub fn filmstrip(path: &Path, title: &str, frames: &[RgbImage], curves: &[Curve]
         for (&t, &x) in shown.iter().zip(&xs) {
             thumbnail(&strip, &frames[t], t, x, most_wide, width)?;
         }
-        let labels: Vec<&str> = curves.iter().map(|c| c.label).collect();
         side_legend(&lower, width, &labels, Swatch::Line)
     })
 }
@@ -333,12 +354,13 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
         .fold((-1f64, 1f64), |(lo, hi), v| (lo.min(v), hi.max(v)));
     let n = groups.len().max(1) as f64;
     let per = series.len().max(1) as f64;
+    let labels: Vec<&str> = series.iter().map(|s| s.label.as_str()).collect();
     let width = (220 * groups.len().max(1) as u32 + LEGEND_WIDTH).clamp(1000, 2600);
     write_png(path, (width, 560), |root| {
         let mut chart = ChartBuilder::on(root)
             .caption(title, (FONT_FAMILY, 22))
             .margin(15)
-            .margin_right(LEGEND_WIDTH)
+            .margin_right(legend_width(&labels, width))
             .x_label_area_size(30)
             .y_label_area_size(50)
             .build_cartesian_2d(0f64..n, (lo - 0.05)..hi)?;
@@ -374,7 +396,6 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
                 (FONT_FAMILY, 14).into_font(),
             ))?;
         }
-        let labels: Vec<&str> = series.iter().map(|s| s.label.as_str()).collect();
         side_legend(root, width, &labels, Swatch::Box)
     })
 }
@@ -549,6 +570,40 @@ mod tests {
             .file_name()
             .to_string_lossy()
             .starts_with(".tmp")));
+    }
+
+    #[test]
+    fn legend_column_holds_the_longest_label() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("curves.png");
+        let values: Vec<f64> = (0..10).map(|t| t as f64 / 9.0).collect();
+        let long = "vita-shuffle (VOC -0.61)";
+        let curves = [
+            Curve {
+                label: "clock (VOC 1.00)",
+                values: &values,
+            },
+            Curve {
+                label: long,
+                values: &values,
+            },
+        ];
+        let font = (FONT_FAMILY, LEGEND_FONT).into_font();
+        let text = font.box_size(long).unwrap().0;
+        assert!(
+            legend_width(&[long], 1000) >= text + 40,
+            "{text} px of text"
+        );
+        assert_eq!(legend_width(&["vita"], 1000), LEGEND_WIDTH);
+        value_curves(&path, "long labels", &curves).unwrap();
+        // Nothing is drawn in the last columns above the version stamp: no label runs off
+        // the edge (the old fixed 200-px column cut this one at "(VOC -0.6").
+        let png = image::open(&path).unwrap().to_rgb8();
+        let inked = (png.width() - 8..png.width())
+            .flat_map(|x| (0..png.height() - 20).map(move |y| (x, y)))
+            .filter(|&(x, y)| png.get_pixel(x, y).0.iter().any(|&c| c < 200))
+            .count();
+        assert_eq!(inked, 0);
     }
 
     #[test]
