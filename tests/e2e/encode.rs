@@ -543,11 +543,17 @@ fn train_then_score_and_bad_features() {
         .all(|(a, b)| (a.as_f64().unwrap() - b.as_f64().unwrap()).abs() < 1e-5);
     assert!(close, "{on_the_fly} vs {report}");
 
-    // Features files: right, wrong width, NaN, empty.
+    // Features files: right, wrong width, NaN, empty, not unit vectors, missing. `fill`
+    // scales unit rows (1 / sqrt(d) in every column).
     let feats = |name: &str, t: i64, d: i64, fill: f32| {
         let path = dir.path().join(name);
-        let image = tch::Tensor::full([t, d], fill as f64, (tch::Kind::Float, tch::Device::Cpu));
-        let text = tch::Tensor::full([d], 0.1, (tch::Kind::Float, tch::Device::Cpu));
+        let unit = 1.0 / (d as f64).sqrt();
+        let image = tch::Tensor::full(
+            [t, d],
+            fill as f64 * unit,
+            (tch::Kind::Float, tch::Device::Cpu),
+        );
+        let text = tch::Tensor::full([d], unit, (tch::Kind::Float, tch::Device::Cpu));
         tch::Tensor::write_safetensors(&[("image_embeds", image), ("text_embeds", text)], &path)
             .unwrap();
         path
@@ -557,12 +563,17 @@ fn train_then_score_and_bad_features() {
         "--checkpoint",
         s(&ckpt),
         "--features",
-        s(&feats("ok.safetensors", 5, 64, 0.1)),
+        s(&feats("ok.safetensors", 5, 64, 1.0)),
     ]));
     for (file, what) in [
-        (feats("wide.safetensors", 5, 32, 0.1), "vita needs 64"),
+        (feats("wide.safetensors", 5, 32, 1.0), "vita needs 64"),
         (feats("nan.safetensors", 5, 64, f32::NAN), "NaN"),
-        (feats("empty.safetensors", 0, 64, 0.1), "no frames"),
+        (feats("empty.safetensors", 0, 64, 1.0), "no frames"),
+        (
+            feats("raw.safetensors", 5, 64, 3.0),
+            "row 0 has norm 3.0000",
+        ),
+        (dir.path().join("missing.safetensors"), "no such file"),
     ] {
         let out = vita(&["score", "--checkpoint", s(&ckpt), "--features", s(&file)]);
         assert_eq!(out.status.code(), Some(1), "{}", file.display());

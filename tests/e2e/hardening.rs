@@ -483,3 +483,422 @@ fn training_refuses_bad_features_mixed_encoders_and_stops_when_it_diverges() {
         assert!(!files(&ckpt).iter().any(|f| f.contains(".tmp")), "{field}");
     }
 }
+
+#[test]
+fn unclear_inputs_get_messages_that_name_the_thing_and_what_to_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let encoder = common::encoder_dir("tiny");
+    let enc = s(&encoder);
+    // A lang.txt in Latin-1 is no missing file.
+    let root = dir.path().join("bridge");
+    bridge(&root, 2, 3);
+    std::fs::write(
+        root.join("lab/pnp/raw/traj_group0/traj0/lang.txt"),
+        b"put the caf\xe9 cup away\n",
+    )
+    .unwrap();
+    let store = dir.path().join("store");
+    ok(vita(&[
+        "encode",
+        "--encoder",
+        enc,
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&store),
+    ]));
+    let errors = std::fs::read_to_string(store.join("errors.jsonl")).unwrap();
+    assert!(
+        errors.contains("lang.txt is not UTF-8 text (byte 11)"),
+        "{errors}"
+    );
+    // --bridge at a file.
+    let lang = root.join("lab/pnp/raw/traj_group0/traj1/lang.txt");
+    let out = dir.path().join("s2");
+    refused(
+        vita(&[
+            "encode",
+            "--encoder",
+            enc,
+            "--bridge",
+            s(&lang),
+            "--out",
+            s(&out),
+        ]),
+        &["lang.txt: is a file", "--bridge takes the folder"],
+    );
+    // Manifests: a byte-order mark is skipped; an array line and non-UTF-8 bytes are named
+    // by line.
+    let frames = root.join("lab/pnp/raw/traj_group0/traj1/images0");
+    let line = format!(
+        r#"{{"id": "a", "task": "open the drawer", "frames": "{}"}}"#,
+        s(&frames)
+    );
+    let bom = dir.path().join("bom.jsonl");
+    std::fs::write(&bom, format!("\u{feff}{line}\n")).unwrap();
+    let out = dir.path().join("s3");
+    ok(vita(&[
+        "encode",
+        "--encoder",
+        enc,
+        "--manifest",
+        s(&bom),
+        "--out",
+        s(&out),
+    ]));
+    assert_eq!(vita::Store::open(&out).unwrap().entries().len(), 1);
+    let array = dir.path().join("array.jsonl");
+    std::fs::write(&array, format!("{line}\n[{line}]\n")).unwrap();
+    refused(
+        vita(&[
+            "encode",
+            "--encoder",
+            enc,
+            "--manifest",
+            s(&array),
+            "--out",
+            s(&out),
+        ]),
+        &["array.jsonl:2", "one JSON object per line"],
+    );
+    let latin = dir.path().join("latin.jsonl");
+    let mut bytes = format!("{line}\n").into_bytes();
+    bytes.extend_from_slice(b"{\"id\": \"b\", \"task\": \"caf\xe9\"}\n");
+    std::fs::write(&latin, bytes).unwrap();
+    refused(
+        vita(&[
+            "encode",
+            "--encoder",
+            enc,
+            "--manifest",
+            s(&latin),
+            "--out",
+            s(&out),
+        ]),
+        &["latin.jsonl:2", "not UTF-8"],
+    );
+    // A truncated tower: libtorch's first line and what to do, no C++ stack; an encoder.json
+    // that does not describe its towers: refused before a store exists.
+    let cut = dir.path().join("cut");
+    let wrong = dir.path().join("wrong");
+    for copy in [&cut, &wrong] {
+        std::fs::create_dir_all(copy).unwrap();
+        for f in ["encoder.json", "image.pt", "text.pt", "tokenizer.json"] {
+            std::fs::copy(encoder.join(f), copy.join(f)).unwrap();
+        }
+    }
+    let tower = std::fs::read(encoder.join("image.pt")).unwrap();
+    std::fs::write(cut.join("image.pt"), &tower[..tower.len() / 2]).unwrap();
+    let json = std::fs::read_to_string(encoder.join("encoder.json")).unwrap();
+    let mut config: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let dim = config["embed_dim"].as_u64().unwrap();
+    config["embed_dim"] = serde_json::json!(dim + 16);
+    std::fs::write(wrong.join("encoder.json"), config.to_string()).unwrap();
+    for (copy, what) in [
+        (&cut, "image.pt: TorchScript failed"),
+        (&wrong, "the towers do not match it"),
+    ] {
+        let out = dir.path().join(format!(
+            "store-{}",
+            copy.file_name().unwrap().to_string_lossy()
+        ));
+        let err = refused(
+            vita(&[
+                "encode",
+                "--encoder",
+                s(copy),
+                "--bridge",
+                s(&root),
+                "--out",
+                s(&out),
+            ]),
+            &[what, "export_openclip.py"],
+        );
+        assert!(!err.contains("frame #"), "{err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(!out.exists());
+    }
+    // A scores CSV with two `score` columns.
+    let csv = dir.path().join("two.csv");
+    std::fs::write(&csv, "task,seed,score,score\na,0,0.5,0.6\n").unwrap();
+    refused(
+        vita(&["metrics", "iqm", "--input", s(&csv)]),
+        &["two.csv:1", "column `score` twice"],
+    );
+    // A world of no trajectories.
+    let world = dir.path().join("world");
+    refused(
+        vita(&["synth", "--out", s(&world), "--train", "0", "--eval", "0"]),
+        &["--train and --eval are both 0"],
+    );
+    assert!(!world.exists());
+}
+
+#[test]
+fn checkpoints_features_and_logs_that_went_wrong_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    library_store(&store, &encoder_json("a"), 4, None);
+    let st = s(&store);
+    // A run killed after its first epoch, maybe half-way through a later one: the resume
+    // logs every step once (the killed epoch's lines are dropped and done again).
+    let big = dir.path().join("big");
+    library_store(&big, &encoder_json("a"), 32, None);
+    let ckpt = dir.path().join("ckpt");
+    let log = ckpt.join("train_log.jsonl");
+    let train = |resume: bool| {
+        let mut c = Command::new(common::vita_exe());
+        c.args([
+            "train",
+            "--store",
+            s(&big),
+            "--out",
+            s(&ckpt),
+            "--epochs",
+            "8",
+        ]);
+        if resume {
+            c.arg("--resume");
+        }
+        c
+    };
+    let mut child = train(false)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !std::fs::read_to_string(&log).is_ok_and(|t| t.contains("\"epoch_done\":1")) {
+        assert!(Instant::now() < deadline, "no epoch finished");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    ok(train(true).output().unwrap());
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let steps: Vec<u64> = lines.iter().filter_map(|v| v["step"].as_u64()).collect();
+    let epochs: Vec<u64> = lines
+        .iter()
+        .filter_map(|v| v["epoch_done"].as_u64())
+        .collect();
+    assert_eq!(steps, (1..=steps.len() as u64).collect::<Vec<_>>());
+    assert_eq!(epochs, (1..=8).collect::<Vec<_>>());
+    assert_eq!(steps.len() % 8, 0);
+    let ckpt = dir.path().join("small");
+    ok(vita(&[
+        "train",
+        "--store",
+        st,
+        "--out",
+        s(&ckpt),
+        "--epochs",
+        "1",
+    ]));
+    // A one-frame trajectory has no VOC (not 0); a blank task and --task with stored
+    // features are refused.
+    let one = dir.path().join("one.safetensors");
+    let unit = 1.0 / 8f64.sqrt();
+    let image = tch::Tensor::full([1, 8], unit, (tch::Kind::Float, tch::Device::Cpu));
+    let text = tch::Tensor::full([8], unit, (tch::Kind::Float, tch::Device::Cpu));
+    tch::Tensor::write_safetensors(&[("image_embeds", image), ("text_embeds", text)], &one)
+        .unwrap();
+    let out = ok(vita(&[
+        "score",
+        "--checkpoint",
+        s(&ckpt),
+        "--features",
+        s(&one),
+    ]));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("VOC n/a (one frame"));
+    let out = ok(vita(&[
+        "score",
+        "--checkpoint",
+        s(&ckpt),
+        "--features",
+        s(&one),
+        "--format",
+        "json",
+    ]));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(json["voc"].is_null(), "{json}");
+    refused(
+        vita(&[
+            "score",
+            "--checkpoint",
+            s(&ckpt),
+            "--store",
+            st,
+            "--id",
+            "traj0",
+            "--task",
+            "open it",
+        ]),
+        &["--task"],
+    );
+    let frames = dir.path();
+    refused(
+        vita(&[
+            "score",
+            "--method",
+            "vlm-cl",
+            "--frames",
+            s(frames),
+            "--task",
+            " ",
+            "--encoder",
+            s(frames),
+        ]),
+        &["--task", "must not be empty"],
+    );
+    // A checkpoint with a tensor of another run, one with NaN weights, one without its
+    // optimizer state on --resume.
+    let weights = tch::Tensor::read_safetensors(ckpt.join("model.safetensors")).unwrap();
+    let copy = |name: &str, tensors: &[(String, tch::Tensor)]| {
+        let d = dir.path().join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        for f in ["config.json", "optimizer.safetensors"] {
+            std::fs::copy(ckpt.join(f), d.join(f)).unwrap();
+        }
+        let named: Vec<(&str, tch::Tensor)> = tensors
+            .iter()
+            .map(|(n, t)| (n.as_str(), t.shallow_clone()))
+            .collect();
+        tch::Tensor::write_safetensors(&named, d.join("model.safetensors")).unwrap();
+        d
+    };
+    let mut renamed: Vec<(String, tch::Tensor)> = weights
+        .iter()
+        .map(|(n, t)| (n.clone(), t.shallow_clone()))
+        .collect();
+    let gone = renamed[0].0.clone();
+    renamed[0].0 = "head.extra".to_string();
+    let other = copy("other", &renamed);
+    let mut poisoned: Vec<(String, tch::Tensor)> = weights
+        .iter()
+        .map(|(n, t)| (n.clone(), t.shallow_clone()))
+        .collect();
+    poisoned[1].1 = poisoned[1].1.full_like(f64::NAN);
+    let nan = copy("nan", &poisoned);
+    let score = |c: &Path| {
+        vita(&[
+            "score",
+            "--checkpoint",
+            s(c),
+            "--store",
+            st,
+            "--id",
+            "traj0",
+        ])
+    };
+    refused(
+        score(&other),
+        &[
+            "model.safetensors",
+            &format!("lacks '{gone}'"),
+            "holds 'head.extra'",
+        ],
+    );
+    refused(
+        score(&nan),
+        &[
+            "model.safetensors",
+            &format!("tensor '{}'", poisoned[1].0),
+            "NaN",
+        ],
+    );
+    std::fs::remove_file(ckpt.join("optimizer.safetensors")).unwrap();
+    refused(
+        vita(&[
+            "train",
+            "--store",
+            st,
+            "--out",
+            s(&ckpt),
+            "--epochs",
+            "1",
+            "--resume",
+        ]),
+        &["optimizer.safetensors", "missing", "--resume needs"],
+    );
+    // A shard damaged after it was written blocks a rerun with the fix in the message.
+    let encoder = common::encoder_dir("tiny");
+    let root = dir.path().join("bridge");
+    bridge(&root, 2, 3);
+    let real = dir.path().join("real");
+    encode(&root, &real);
+    let shard = std::fs::read_dir(real.join("shards"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let bytes = std::fs::read(&shard).unwrap();
+    std::fs::write(&shard, &bytes[..bytes.len() / 3]).unwrap();
+    refused(
+        vita(&[
+            "encode",
+            "--encoder",
+            s(&encoder),
+            "--bridge",
+            s(&root),
+            "--out",
+            s(&real),
+        ]),
+        &[s(&shard), "delete that file and run again"],
+    );
+}
+
+#[test]
+fn eval_says_which_data_is_expert_and_counts_diverged_trajectories() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    library_store(&store, &encoder_json("a"), 4, None);
+    let st = s(&store);
+    // A test-time step size that makes the fast weights blow up on every trajectory.
+    let config = dir.path().join("config.json");
+    std::fs::write(&config, r#"{"inner": {"lr": 1e30}}"#).unwrap();
+    let ckpt = dir.path().join("ckpt");
+    ok(vita(&[
+        "train",
+        "--store",
+        st,
+        "--out",
+        s(&ckpt),
+        "--epochs",
+        "1",
+        "--config",
+        s(&config),
+    ]));
+    let eval = |extra: &[&str]| {
+        let out = dir.path().join("eval");
+        let mut a = vec![
+            "eval",
+            "--method",
+            s(&ckpt),
+            "--method",
+            "clock",
+            "--store",
+            st,
+        ];
+        a.extend_from_slice(&["--out", s(&out), "--bootstrap-reps", "100", "--no-ablation"]);
+        a.extend_from_slice(extra);
+        vita(&a)
+    };
+    let out = ok(eval(&[]));
+    let printed = String::from_utf8_lossy(&out.stdout);
+    assert!(printed.contains("datasets: lab expert (4)"), "{printed}");
+    assert!(
+        printed.contains("BinVOC: not made: no dataset is non-expert"),
+        "{printed}"
+    );
+    assert!(
+        printed.contains("note: vita on lab: 4 of 4 trajectories diverged"),
+        "{printed}"
+    );
+    let err = refused(eval(&["--strict"]), &["diverged trajectories (--strict)"]);
+    assert!(dir.path().join("eval/voc.json").is_file(), "{err}");
+}

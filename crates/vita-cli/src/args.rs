@@ -60,6 +60,14 @@ pub fn count(text: &str) -> Result<usize, String> {
     }
 }
 
+/// Parses a text that is not blank (`--task`).
+pub fn text(text: &str) -> Result<String, String> {
+    match text.trim().is_empty() {
+        true => Err("must not be empty (give the task's instruction)".into()),
+        false => Ok(text.to_string()),
+    }
+}
+
 /// Parses a positive finite number (`--lr`, `--inner-lr`, `--overlay-fps`).
 pub fn positive(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {

@@ -53,7 +53,13 @@ pub fn render(err: &anyhow::Error) -> String {
             _ => e.to_string(),
         })
         .filter(|p| !p.is_empty())
-        .collect();
+        .fold(Vec::<String>::new(), |mut kept, p| {
+            // A wrapper that already shows its cause's words (an OS error twice).
+            if !kept.last().is_some_and(|last| last.ends_with(&p)) {
+                kept.push(p);
+            }
+            kept
+        });
     parts.join(": ")
 }
 
@@ -134,5 +140,30 @@ mod tests {
             ],
         );
         assert_eq!(t, "id    voc  note\na     0.5  x\nlong   -1  yz\n");
+    }
+
+    /// An error that shows its cause's words and also returns it as its source.
+    #[derive(Debug)]
+    struct Shows(std::io::Error);
+
+    impl std::fmt::Display for Shows {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "{}", self.0)
+        }
+    }
+
+    impl std::error::Error for Shows {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    #[test]
+    fn a_cause_shown_by_its_wrapper_is_not_repeated() {
+        let os = std::io::Error::from_raw_os_error(30);
+        let shown = os.to_string();
+        let err = anyhow::Error::new(Shows(os)).context("out/store.json");
+        assert_eq!(err.chain().count(), 3);
+        assert_eq!(render(&err), format!("out/store.json: {shown}"));
     }
 }

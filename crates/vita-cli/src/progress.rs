@@ -16,6 +16,8 @@ struct Progress {
     done: u64,
     started: Instant,
     last_line: Instant,
+    /// Units done when the last line was printed.
+    done_at_last_line: u64,
 }
 
 impl Progress {
@@ -39,6 +41,7 @@ impl Progress {
             done: 0,
             started: now,
             last_line: now,
+            done_at_last_line: 0,
         }
     }
 
@@ -53,11 +56,16 @@ impl Progress {
             None if self.last_line.elapsed() >= Duration::from_secs(5)
                 || self.done >= self.total =>
             {
-                self.last_line = Instant::now();
+                // The run's average and the rate since the last line (a slow start, a
+                // cache or a stall shows in the second).
                 let secs = self.started.elapsed().as_secs_f64().max(1e-9);
                 let rate = self.done as f64 / secs;
+                let since = self.last_line.elapsed().as_secs_f64().max(1e-9);
+                let recent = (self.done - self.done_at_last_line) as f64 / since;
+                self.last_line = Instant::now();
+                self.done_at_last_line = self.done;
                 eprintln!(
-                    "{}/{} {} ({rate:.1}/s) {msg}",
+                    "{}/{} {} ({rate:.1}/s, recent {recent:.1}/s) {msg}",
                     self.done, self.total, self.what
                 );
             }

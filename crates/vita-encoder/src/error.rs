@@ -45,13 +45,18 @@ pub enum Error {
         #[source]
         source: serde_json::Error,
     },
-    /// A TorchScript file failed to load or run.
-    #[error("{}: TorchScript failed", path.display())]
+    /// A TorchScript file failed to load or run. `reason` is the first line of libtorch's
+    /// message (the rest is a C++ stack trace, of no use to a user).
+    #[error(
+        "{}: TorchScript failed: {reason}; if the file is damaged or partly copied, export the \
+         encoder again with scripts/export_openclip.py",
+        path.display()
+    )]
     TorchScript {
         /// The `.pt` file.
         path: PathBuf,
-        /// libtorch's error.
-        source: tch::TchError,
+        /// What libtorch said, its first line.
+        reason: String,
     },
     /// The tokenizer file failed to load or to encode.
     #[error("{}: tokenizer: {message}", path.display())]

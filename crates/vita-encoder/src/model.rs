@@ -25,6 +25,15 @@ pub struct Encoder {
     max_pixels: u64,
 }
 
+/// The first line of a libtorch error, without tch's "Internal torch error: " prefix.
+fn first_line(e: &tch::TchError) -> String {
+    let text = e.to_string();
+    let line = text.lines().next().unwrap_or("").trim();
+    line.strip_prefix("Internal torch error: ")
+        .unwrap_or(line)
+        .to_string()
+}
+
 fn device_name(device: Device) -> &'static str {
     match device {
         Device::Cpu => "cpu",
@@ -61,8 +70,11 @@ impl Encoder {
                     },
                 });
             }
-            let mut module = CModule::load_on_device(&path, device)
-                .map_err(|source| Error::TorchScript { path, source })?;
+            let mut module =
+                CModule::load_on_device(&path, device).map_err(|e| Error::TorchScript {
+                    path,
+                    reason: first_line(&e),
+                })?;
             module.set_eval();
             Ok(module)
         };
@@ -76,7 +88,7 @@ impl Encoder {
             });
         }
         let tokenizer = ClipTokenizer::from_file(&tokenizer_path, config.context_length)?;
-        Ok(Encoder {
+        let encoder = Encoder {
             config,
             dir: dir.to_path_buf(),
             image_tower,
@@ -84,7 +96,31 @@ impl Encoder {
             tokenizer,
             device,
             max_pixels: DEFAULT_MAX_PIXELS,
-        })
+        };
+        encoder.probe()?;
+        Ok(encoder)
+    }
+
+    /// Runs both towers once on a blank input, so that an `encoder.json` that does not
+    /// describe its towers (another `embed_dim` or `image_size`) fails at load, before
+    /// anything is written.
+    fn probe(&self) -> Result<()> {
+        let s = self.config.image_size as i64;
+        let blank = Tensor::zeros([1, 3, s, s], (Kind::Float, Device::Cpu));
+        let check = |e: Error| match e {
+            Error::Shape { what, got, .. } => Error::BadConfig {
+                path: self.dir.join("encoder.json"),
+                reason: format!(
+                    "the towers do not match it: {what} of a blank input is {got:?}, for \
+                     embed_dim {} and image_size {s}",
+                    self.config.embed_dim
+                ),
+            },
+            other => other,
+        };
+        let _ = self.encode_pixels(&blank).map_err(check)?;
+        let _ = self.encode_texts(&["a"]).map_err(check)?;
+        Ok(())
     }
 
     /// The most pixels an image file may have for [`Encoder::preprocess_files`] (default
@@ -235,11 +271,10 @@ impl Encoder {
 
     fn run(&self, tower: &CModule, input: &Tensor, file: &str) -> Result<Tensor> {
         let path = || self.dir.join(file);
-        let out =
-            tch::no_grad(|| tower.forward_ts(&[input])).map_err(|source| Error::TorchScript {
-                path: path(),
-                source,
-            })?;
+        let out = tch::no_grad(|| tower.forward_ts(&[input])).map_err(|e| Error::TorchScript {
+            path: path(),
+            reason: first_line(&e),
+        })?;
         let (b, d) = (input.size()[0], self.config.embed_dim as i64);
         if out.size() != [b, d] {
             return Err(Error::Shape {

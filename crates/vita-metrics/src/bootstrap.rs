@@ -109,6 +109,16 @@ where
 /// a resample is a count per sorted run, and its IQM is a weighted sum over the middle counts.
 /// The two agree to rounding (the sums run in another order).
 pub fn iqm_interval(strata: &[Vec<f64>], config: &BootstrapConfig) -> Result<Interval> {
+    iqm_interval_with_progress(strata, config, &mut |_| {})
+}
+
+/// [`iqm_interval`], calling `on_resamples(k)` after every `k` resamples done (in steps of
+/// about 1 % of them): the cost is resamples × runs, minutes for a million runs.
+pub fn iqm_interval_with_progress(
+    strata: &[Vec<f64>],
+    config: &BootstrapConfig,
+    on_resamples: &mut dyn FnMut(usize),
+) -> Result<Interval> {
     check_inputs(strata, config)?;
     let mut sorted: Vec<f64> = strata.iter().flatten().copied().collect();
     let n = sorted.len();
@@ -127,7 +137,11 @@ pub fn iqm_interval(strata: &[Vec<f64>], config: &BootstrapConfig) -> Result<Int
     let mut rng = Rng::new(config.seed);
     let mut counts = vec![0u32; n];
     let mut stats = Vec::with_capacity(config.reps);
-    for _ in 0..config.reps {
+    let every = (config.reps / 100).max(1);
+    for rep in 0..config.reps {
+        if rep > 0 && rep % every == 0 {
+            on_resamples(every);
+        }
         counts.fill(0);
         let mut offset = 0;
         for runs in strata {
@@ -148,6 +162,7 @@ pub fn iqm_interval(strata: &[Vec<f64>], config: &BootstrapConfig) -> Result<Int
         }
         stats.push(sum / kept);
     }
+    on_resamples(config.reps - (config.reps - 1) / every * every);
     let (lower, upper) = percentile_interval(&mut stats, config.confidence);
     Ok(Interval {
         estimate,

@@ -98,6 +98,15 @@ fn name_of(path: &Path) -> &str {
 /// Lists a BridgeData V2 raw download (see the module doc).
 pub fn list_bridge(spec: &SourceSpec) -> Result<Vec<Listed>> {
     let root = Path::new(&spec.path);
+    if root.is_file() {
+        return Err(Error::Malformed {
+            path: root.to_path_buf(),
+            line: None,
+            reason: "is a file; --bridge takes the folder of a BridgeData V2 raw download \
+                     (the one holding <dataset>/…/raw/traj_group*/traj*/)"
+                .to_string(),
+        });
+    }
     if !root.is_dir() {
         return Err(Error::Io {
             path: root.to_path_buf(),
@@ -156,15 +165,32 @@ fn bridge_trajectory(root: &Path, traj: &Path, spec: &SourceSpec) -> Listed {
     let expert = spec.expert.unwrap_or(!top.starts_with("scripted"));
 
     let lang = traj.join("lang.txt");
-    let task = match std::fs::read_to_string(&lang) {
-        Err(_) => {
+    let task = match std::fs::read(&lang) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             return Err(record(
                 &id,
                 &lang,
                 "missing lang.txt: the trajectory has no task text",
             ))
         }
-        Ok(text) => text.lines().next().unwrap_or("").trim().to_string(),
+        Err(e) => return Err(record(&id, &lang, &format!("cannot read lang.txt: {e}"))),
+        Ok(bytes) => match String::from_utf8(bytes) {
+            Ok(text) => text
+                .trim_start_matches('\u{feff}')
+                .lines()
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_string(),
+            Err(e) => {
+                let at = e.utf8_error().valid_up_to();
+                return Err(record(
+                    &id,
+                    &lang,
+                    &format!("lang.txt is not UTF-8 text (byte {at}); save it as UTF-8"),
+                ));
+            }
+        },
     };
     if task.is_empty() {
         return Err(record(
@@ -243,7 +269,23 @@ enum FramesField {
 /// Lists a JSONL manifest (see the module doc).
 pub fn list_manifest(spec: &SourceSpec) -> Result<Vec<Listed>> {
     let path = Path::new(&spec.path);
-    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    let text = match String::from_utf8(bytes) {
+        Ok(text) => text,
+        Err(e) => {
+            let at = e.utf8_error().valid_up_to();
+            let line = e.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count() + 1;
+            return Err(Error::Malformed {
+                path: path.to_path_buf(),
+                line: Some(line),
+                reason: format!(
+                    "not UTF-8 text (byte {at} of the file); save the manifest as UTF-8"
+                ),
+            });
+        }
+    };
+    // A byte-order mark (some Windows editors write one) is no JSON: skip it.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
     let base = path.parent().unwrap_or(Path::new("."));
     let stem = path
         .file_stem()
@@ -260,6 +302,13 @@ pub fn list_manifest(spec: &SourceSpec) -> Result<Vec<Listed>> {
             line: Some(i + 1),
             reason,
         };
+        if !raw.trim_start().starts_with('{') {
+            return Err(bad(
+                "expected one JSON object per line ({\"id\": …, \"task\": …, \"frames\" | \"video\": …}); \
+                 a JSON array or other value is not a manifest line"
+                    .to_string(),
+            ));
+        }
         let line: ManifestLine = serde_json::from_str(raw).map_err(|source| Error::Json {
             path: path.to_path_buf(),
             line: Some(i + 1),

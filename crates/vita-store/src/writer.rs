@@ -138,7 +138,17 @@ impl StoreWriter {
             // The shards are the truth; the manifest is rebuilt from them.
             let mut entries = Vec::new();
             for name in shard_files(dir)? {
-                let shard = Shard::read(&dir.join(SHARDS_DIR).join(&name))?;
+                let path = dir.join(SHARDS_DIR).join(&name);
+                let shard = Shard::read(&path).map_err(|e| Error::Invalid {
+                    dir: dir.to_path_buf(),
+                    reason: format!(
+                        "shard {} cannot be read ({}); it was damaged after it was written \
+                         (a copy cut short, a full disk): delete that file and run again, and \
+                         the trajectories it held are encoded again",
+                        path.display(),
+                        std::error::Error::source(&e).map_or(e.to_string(), |s| s.to_string())
+                    ),
+                })?;
                 if let Some(n) = name
                     .strip_prefix("shard-")
                     .and_then(|s| s.strip_suffix(".safetensors"))

@@ -289,6 +289,14 @@ pub fn generate(
             reason: "from 32 to 4096 pixels".into(),
         });
     }
+    if config.train_trajectories == 0 && config.eval_trajectories == 0 {
+        return Err(Error::InvalidConfig {
+            field: "train",
+            reason: "--train and --eval are both 0: the world would hold no trajectory; ask for \
+                     at least one of either"
+                .into(),
+        });
+    }
     let record = serde_json::json!({"vita_version": env!("CARGO_PKG_VERSION"), "world_version": WORLD_VERSION, "config": config, "datasets": datasets()});
     let written = write_once(out, "synth.json", &record, |tmp| {
         write_world(tmp, config, &mut on_trajectory)

@@ -185,13 +185,55 @@ pub fn load_variables(
     let path = dir.join("model.safetensors");
     let tensors = read_tensors(&path)?;
     let vars = vars.variables();
-    if tensors.len() != vars.len() {
+    let mut missing: Vec<&str> = vars
+        .keys()
+        .filter(|k| !tensors.iter().any(|(n, _)| n == *k))
+        .map(String::as_str)
+        .collect();
+    let mut extra: Vec<&str> = tensors
+        .iter()
+        .filter(|(n, _)| !vars.contains_key(n))
+        .map(|(n, _)| n.as_str())
+        .collect();
+    if !missing.is_empty() || !extra.is_empty() {
+        missing.sort_unstable();
+        extra.sort_unstable();
+        let list = |v: &[&str]| {
+            v.iter()
+                .map(|n| format!("'{n}'"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let mut parts = Vec::new();
+        if !missing.is_empty() {
+            parts.push(format!(
+                "lacks {} that config.json's model has",
+                list(&missing)
+            ));
+        }
+        if !extra.is_empty() {
+            parts.push(format!(
+                "holds {} that config.json's model has not",
+                list(&extra)
+            ));
+        }
         return Err(bad(
             &path,
             format!(
-                "{} tensors, the config's model has {}",
-                tensors.len(),
-                vars.len()
+                "{}; the files are of two runs (or damaged): train again",
+                parts.join(" and ")
+            ),
+        ));
+    }
+    if let Some((name, _)) = tensors
+        .iter()
+        .find(|(_, t)| t.isfinite().all().int64_value(&[]) == 0)
+    {
+        return Err(bad(
+            &path,
+            format!(
+                "tensor '{name}' holds NaN or infinite weights: the training that wrote it \
+                 diverged; train again with a lower lr"
             ),
         ));
     }
@@ -220,6 +262,14 @@ pub fn load_variables(
 /// Restores the optimizer state saved beside the model.
 pub fn load_optimizer(dir: &Path, optimizer: &mut AdamW, device: Device) -> Result<()> {
     let path = dir.join("optimizer.safetensors");
+    if !path.is_file() {
+        return Err(bad(
+            &path,
+            "missing: --resume needs the optimizer state that `vita train` writes beside \
+             model.safetensors after every epoch; train into a new --out, or copy the file back"
+                .to_string(),
+        ));
+    }
     let state = read_tensors(&path)?;
     optimizer.load_state(
         state

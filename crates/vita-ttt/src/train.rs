@@ -528,14 +528,28 @@ fn window_batch(
     epoch: usize,
     (device, kind): (Device, Kind),
 ) -> Result<WindowBatch> {
-    let w = config.sampler.window_len;
     let (mut z, mut mask, mut labels) = (Vec::new(), Vec::new(), Vec::new());
     let mut n = 0;
-    for &i in chunk {
+    let chosen: Vec<_> = chunk
+        .iter()
+        .map(|&i| {
+            let sampler_seed = seed ^ ((epoch as u64) << 32) ^ i as u64;
+            let windows = select_windows(&config.sampler, &train[i].joint, two_d, sampler_seed);
+            (i, sampler_seed, windows)
+        })
+        .collect();
+    // Padded to the batch's longest window, not to window_len: a window_len far above the
+    // trajectories' lengths would otherwise cost padding for the same result.
+    let w = chosen
+        .iter()
+        .flat_map(|(_, _, ws)| ws.iter().map(|win| win.len))
+        .max()
+        .unwrap_or(0)
+        .min(config.sampler.window_len.max(1));
+    for (i, sampler_seed, windows) in chosen {
         let s = &train[i];
-        let sampler_seed = seed ^ ((epoch as u64) << 32) ^ i as u64;
         let mut rng = ChaCha8Rng::seed_from_u64(sampler_seed ^ 0x0DE5_0A06_2E17);
-        for win in select_windows(&config.sampler, &s.joint, two_d, sampler_seed) {
+        for win in windows {
             let order = window_order(config, win.len, &mut rng);
             for &k in &order {
                 let t = win.start + k;

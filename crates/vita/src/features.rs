@@ -121,6 +121,13 @@ impl FeatureSource {
 /// kind; returned as f32).
 pub fn read_features(path: &Path) -> Result<TrajectoryFeatures> {
     let bad = |reason: String| Error::invalid(path.display(), reason);
+    if !path.is_file() {
+        return Err(bad(
+            "no such file; --features takes a safetensors file with image_embeds [T, D] and \
+             text_embeds [D] (CLIP embeddings, each row L2-normalized)"
+                .to_string(),
+        ));
+    }
     let tensors = Tensor::read_safetensors(path).map_err(|e| {
         Error::from(e).context(format!("{}: not a safetensors file", path.display()))
     })?;
@@ -151,6 +158,33 @@ pub fn read_features(path: &Path) -> Result<TrajectoryFeatures> {
         frames,
         dim,
     })
+}
+
+/// Refuses features whose rows are not unit vectors (the encoder L2-normalizes every
+/// embedding, and the models were trained on such features): the error names the row, so a
+/// user sees the features are at fault rather than the method's settings.
+fn check_normalized(input: &str, f: &TrajectoryFeatures) -> Result<()> {
+    let norm = |row: &[f32]| {
+        row.iter()
+            .map(|&x| f64::from(x).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    let off = |n: f64| (n - 1.0).abs() > 1e-3;
+    let text = norm(&f.text_embeds);
+    if off(text) {
+        return Err(Error::invalid(input, format!("text_embeds has norm {text:.4}, not 1: the features are not CLIP embeddings as the encoder writes them; divide each embedding by its L2 norm")));
+    }
+    if let Some((t, n)) = f
+        .image_embeds
+        .chunks(f.dim.max(1))
+        .map(norm)
+        .enumerate()
+        .find(|&(_, n)| off(n))
+    {
+        return Err(Error::invalid(input, format!("image_embeds row {t} has norm {n:.4}, not 1: the features are not CLIP embeddings as the encoder writes them; divide each row by its L2 norm")));
+    }
+    Ok(())
 }
 
 /// Encodes image files (in order) and the task text.
@@ -213,8 +247,8 @@ pub struct ScoredTrajectory {
     pub frames: usize,
     /// One value per frame.
     pub values: Vec<f64>,
-    /// Their VOC (0 for a single frame).
-    pub voc: f64,
+    /// Their VOC; `None` for a single frame, where a correlation with time is undefined.
+    pub voc: Option<f64>,
 }
 
 /// Loads the features of `source`, checks that they come from the method's encoder (see
@@ -242,6 +276,7 @@ pub fn score_trajectory(
             format!("the embeddings hold NaN or Inf (value {i}); re-encode the trajectory"),
         ));
     }
+    check_normalized(&input, &features)?;
     let (mode, inner) = method.resolve(options)?;
     let values = method
         .score_embeddings(
@@ -257,10 +292,9 @@ pub fn score_trajectory(
             None => format!("{} gave a non-finite value at frame {t}; check the features", method.kind()),
         }));
     }
-    let voc = if values.len() >= 2 {
-        vita_metrics::voc_spearman(&input, &values)?
-    } else {
-        0.0
+    let voc = match values.len() {
+        0 | 1 => None,
+        _ => Some(vita_metrics::voc_spearman(&input, &values)?),
     };
     Ok(ScoredTrajectory {
         method: method.kind().name(),

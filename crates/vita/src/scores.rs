@@ -7,9 +7,12 @@ use std::path::Path;
 
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
-use vita_metrics::{dataset_voc, iqm_interval, voc, BootstrapConfig, DatasetVoc, TrajectoryVoc};
+use vita_metrics::{
+    dataset_voc, iqm_interval_with_progress, voc, BootstrapConfig, DatasetVoc, TrajectoryVoc,
+};
 
 use crate::error::{Error, Result};
+use crate::event::Event;
 
 /// The dataset of trajectories that name none, and the method of rows without a `method`.
 pub const DEFAULT_GROUP: &str = "default";
@@ -176,11 +179,28 @@ struct MethodRuns {
 }
 
 /// The IQM and its interval per method of a scores CSV (columns `method,task,seed,score`,
-/// `method` optional, any order, other columns ignored; one row per run).
-pub fn iqm_of_scores(path: &Path, config: &BootstrapConfig) -> Result<Vec<MethodIqm>> {
+/// `method` optional, any order, other columns ignored; one row per run). Reports the
+/// resamples done through `on_event` (the cost is resamples × runs: minutes for a million).
+pub fn iqm_of_scores(
+    path: &Path,
+    config: &BootstrapConfig,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<Vec<MethodIqm>> {
+    let methods = read_scores(path)?;
+    on_event(Event::Begin {
+        total: (methods.len() * config.reps) as u64,
+        unit: "resamples",
+    });
     let mut rows = Vec::new();
-    for m in read_scores(path)? {
-        let ci = iqm_interval(&m.scores, config).map_err(|e| {
+    for m in methods {
+        let message = format!("method {}", m.method);
+        let mut advance = |k: usize| {
+            on_event(Event::Advance {
+                n: k as u64,
+                message: &message,
+            })
+        };
+        let ci = iqm_interval_with_progress(&m.scores, config, &mut advance).map_err(|e| {
             Error::from(e).context(format!("{}: method '{}'", path.display(), m.method))
         })?;
         rows.push(MethodIqm {
@@ -192,6 +212,7 @@ pub fn iqm_of_scores(path: &Path, config: &BootstrapConfig) -> Result<Vec<Method
             ci_upper: ci.upper,
         });
     }
+    on_event(Event::End);
     Ok(rows)
 }
 
@@ -245,6 +266,11 @@ fn read_scores(path: &Path) -> Result<Vec<MethodRuns>> {
         .headers()
         .map_err(|e| at(1, format!("cannot read the header: {e}")))?
         .clone();
+    for want in ["method", "task", "seed", "score"] {
+        if header.iter().filter(|h| *h == want).count() > 1 {
+            return Err(at(1, format!("the header has column `{want}` twice; keep one (which one is meant cannot be guessed)")));
+        }
+    }
     let column = |want: &str| header.iter().position(|h| h == want);
     let need = |want: &str| {
         column(want).ok_or_else(|| {

@@ -268,15 +268,35 @@ fn overlap(stores: &[PathBuf], a: &Selection, b: &Selection) -> Result<usize> {
 /// Mean VOC of `score` (one trajectory's values) over `val`.
 pub fn validation_voc(
     val: &[Sequence],
-    mut score: impl FnMut(&Sequence) -> vita_ttt::Result<Vec<f64>>,
+    score: impl FnMut(&Sequence) -> vita_ttt::Result<Vec<f64>>,
 ) -> Result<f64> {
-    let mut total = 0.0;
+    Ok(validation_stats(val, score)?.0)
+}
+
+/// [`validation_voc`] and the mean spread of the values over a trajectory (max − min): a
+/// spread near 0 is a near-constant head, whose VOC says little.
+fn validation_stats(
+    val: &[Sequence],
+    mut score: impl FnMut(&Sequence) -> vita_ttt::Result<Vec<f64>>,
+) -> Result<(f64, f64)> {
+    let (mut total, mut spread) = (0.0, 0.0);
     for (i, s) in val.iter().enumerate() {
         let values = score(s)?;
         total += vita_metrics::voc_spearman(&format!("validation trajectory {i}"), &values)?;
+        let (lo, hi) = values
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+                (lo.min(v), hi.max(v))
+            });
+        spread += hi - lo;
     }
-    Ok(total / val.len().max(1) as f64)
+    let n = val.len().max(1) as f64;
+    Ok((total / n, spread / n))
 }
+
+/// Below this mean spread of validation values over a trajectory, training warns that the
+/// head is near-constant.
+const FLAT_SPREAD: f64 = 0.02;
 
 /// The training data of a plan, checked: sequences, width, provenance and the validation set.
 struct Data {
@@ -549,6 +569,16 @@ impl Fit<'_> {
         }
         let (log_path, mut steps_log, mut epochs_log) = self.open_log()?;
         let per_epoch = self.batching.steps_per_epoch(self.sequences.len(), config);
+        let total = per_epoch * config.epochs;
+        let mut plan_line = format!(
+            "{} trajectories: {} epochs × {per_epoch} optimizer steps = {total} steps",
+            self.sequences.len(),
+            config.epochs
+        );
+        if total < FEW_STEPS {
+            plan_line.push_str(&format!("; note: only {total} optimizer steps: the head will stay near its initialization, and a near-constant head's VOC follows elapsed time (more epochs, more data or a higher lr)"));
+        }
+        log(on_event, &plan_line);
         on_event(Event::Begin {
             total: (per_epoch * (config.epochs - start)) as u64,
             unit: "steps",
@@ -575,7 +605,7 @@ impl Fit<'_> {
                     field: "val_store",
                     reason: crate::error_chain(&e),
                 };
-                let voc = validation_voc(val, |s| score(m, s)).map_err(as_config)?;
+                let (voc, spread) = validation_stats(val, |s| score(m, s)).map_err(as_config)?;
                 let back = validation_voc(&reversed_val, |s| score(m, s)).map_err(as_config)?;
                 let mut message = format!(
                     "epoch {}: validation VOC {voc:.4} (the same videos reversed: {back:.4})",
@@ -584,6 +614,10 @@ impl Fit<'_> {
                 if counts_time(voc, back) {
                     message.push_str("; note: reversed videos score about as high as forward ones, so the value follows elapsed time, not the frames (train longer or at a higher lr)");
                 }
+                if spread < FLAT_SPREAD {
+                    message.push_str(&format!("; note: the values vary by only {spread:.4} over a validation trajectory on average: the head is still near-constant (train longer or at a higher lr)"));
+                }
+                line["val_value_spread"] = serde_json::json!(spread);
                 log(*on_event.borrow_mut(), &message);
                 line["val_voc"] = serde_json::json!(voc);
                 line["val_voc_reversed"] = serde_json::json!(back);
@@ -654,10 +688,33 @@ impl Fit<'_> {
         false
     }
 
-    /// Opens `train_log.jsonl` for appending, twice: for the steps and for the epochs.
+    /// Opens `train_log.jsonl` for appending, twice: for the steps and for the epochs. A
+    /// resumed run first drops the lines of epochs its checkpoint does not hold (those of an
+    /// epoch that was killed half-way), so every step is logged once.
     fn open_log(&self) -> Result<(PathBuf, std::fs::File, std::fs::File)> {
         std::fs::create_dir_all(self.out).map_err(io(self.out))?;
         let path = self.out.join("train_log.jsonl");
+        if path.is_file() {
+            let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+            let start = self.start as u64;
+            let kept = |line: &str| match serde_json::from_str::<serde_json::Value>(line) {
+                Ok(v) => match (v["epoch"].as_u64(), v["epoch_done"].as_u64()) {
+                    (Some(e), _) => e < start,
+                    (None, Some(done)) => done <= start,
+                    (None, None) => true,
+                },
+                // A line cut by the kill.
+                Err(_) => false,
+            };
+            let keep: String = text
+                .lines()
+                .filter(|l| kept(l))
+                .map(|l| format!("{l}\n"))
+                .collect();
+            if keep.len() != text.len() {
+                crate::write_atomic(&path, keep.as_bytes())?;
+            }
+        }
         let open = || {
             std::fs::OpenOptions::new()
                 .create(true)
@@ -686,6 +743,9 @@ fn reversed(s: &Sequence) -> Sequence {
 /// Whether validation VOCs forward and reversed say the value follows elapsed time: the
 /// same sign, the reversed one at least half as large (a value read from the frames flips
 /// its sign when time runs backwards; a drift up or down does not).
+/// Fewer optimizer steps than this in a whole run earn a note.
+const FEW_STEPS: usize = 100;
+
 fn counts_time(forward: f64, reversed: f64) -> bool {
     forward * reversed > 0.0 && reversed.abs() >= 0.5 * forward.abs()
 }

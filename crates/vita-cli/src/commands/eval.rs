@@ -84,6 +84,9 @@ pub struct Args {
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu", value_parser = args::device)]
     device: vita::Device,
+    /// Exit with status 1 (after writing the tables) if any trajectory diverged.
+    #[arg(long)]
+    strict: bool,
 }
 
 /// Runs `vita eval`.
@@ -123,5 +126,20 @@ pub fn run(args: Args) -> Result<()> {
     eprintln!("{}", files.summary(&args.out));
     let (header, rows) = report.voc_summary();
     let header: Vec<&str> = header.iter().map(String::as_str).collect();
-    print_stdout(&table(&header, &rows))
+    let notes = report.diverged_notes();
+    let mut text = table(&header, &rows);
+    for line in report.summary_notes()? {
+        text.push_str(&format!("{line}\n"));
+    }
+    for note in &notes {
+        text.push_str(&format!("note: {note}\n"));
+    }
+    print_stdout(&text)?;
+    if args.strict && !notes.is_empty() {
+        anyhow::bail!(
+            "{} cells of the VOC table have diverged trajectories (--strict)",
+            notes.len()
+        );
+    }
+    Ok(())
 }

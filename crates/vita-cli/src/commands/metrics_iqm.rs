@@ -53,7 +53,8 @@ pub fn run(args: Args) -> Result<()> {
         };
         anyhow::anyhow!("{e} (flag --{flag})")
     })?;
-    let methods = vita::iqm_of_scores(&args.input, &config)?;
+    let mut printer = crate::progress::Printer::default();
+    let methods = vita::iqm_of_scores(&args.input, &config, &mut |e| printer.show(e))?;
     let report = Report {
         vita_version: env!("CARGO_PKG_VERSION"),
         command: "metrics iqm",

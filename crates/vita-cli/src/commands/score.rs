@@ -43,13 +43,13 @@ pub struct Args {
     #[arg(long, value_name = "FILE", requires_all = ["task", "encoder"])]
     video: Option<PathBuf>,
     /// Every N-th frame of --frames or --video.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..), conflicts_with_all = ["features", "store"])]
     stride: u64,
     /// At most this many frames of --frames or --video (after --stride).
-    #[arg(long, value_parser = args::count)]
+    #[arg(long, value_parser = args::count, conflicts_with_all = ["features", "store"])]
     max_frames: Option<usize>,
-    /// The task text of --frames or --video.
-    #[arg(long)]
+    /// The task text of --frames or --video (stored features carry their own text).
+    #[arg(long, value_parser = args::text, conflicts_with_all = ["features", "store"])]
     task: Option<String>,
     /// The encoder folder of --frames or --video (and of vlm-rm's baseline prompt).
     #[arg(long, value_name = "DIR")]
@@ -158,7 +158,10 @@ pub fn run(args: Args) -> Result<()> {
             Some(_) => format!("{} mode", scored.mode),
             None => scored.method.to_string(),
         };
-        let title = format!("{} ({how}): VOC {:.3}", scored.input, scored.voc);
+        let voc = scored
+            .voc
+            .map_or("n/a (one frame)".to_string(), |v| format!("{v:.3}"));
+        let title = format!("{} ({how}): VOC {voc}", scored.input);
         let curve = vita::plot::Curve {
             label: scored.method,
             values: &scored.values,
@@ -192,10 +195,11 @@ pub fn run(args: Args) -> Result<()> {
                 .collect();
             let trained = method.describe()["train"]["sampler"]["window_len"].as_u64();
             let how = settings_note(&report.scored, args.window.is_some(), trained);
-            print_stdout(&format!(
-                "frame  value\n{lines}VOC {}{how}\n",
-                fixed4(report.scored.voc)
-            ))
+            let voc = report.scored.voc.map_or(
+                "n/a (one frame: a correlation with time needs two)".to_string(),
+                fixed4,
+            );
+            print_stdout(&format!("frame  value\n{lines}VOC {voc}{how}\n"))
         }
     }
 }

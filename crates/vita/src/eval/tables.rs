@@ -350,4 +350,74 @@ impl EvalReport {
             .collect();
         (header, rows)
     }
+
+    /// What `vita eval` prints under the VOC table: which datasets count as expert (and
+    /// why), the BinVOC table in one line per method or why it was not made, and each VITA
+    /// checkpoint's TTT-mode ablation as mean VOC over the table's datasets.
+    pub fn summary_notes(&self) -> Result<Vec<String>> {
+        let mut notes = Vec::new();
+        let role = |d: &DatasetRecord| if d.expert { "expert" } else { "non-expert" };
+        let roles: Vec<String> = self
+            .datasets
+            .iter()
+            .map(|d| format!("{} {} ({})", d.name, role(d), d.trajectories))
+            .collect();
+        notes.push(format!(
+            "datasets: {} (as the stores mark them: `vita encode` marks BridgeData folders named scripted* non-expert, --expert / --scripted override; so do --expert NAME / --scripted NAME here)",
+            roles.join(", ")
+        ));
+        let scripted = self.scripted();
+        match (&self.expert_dataset, self.reference(), scripted.is_empty()) {
+            (_, _, true) => notes.push("BinVOC: not made: no dataset is non-expert (mark one with --scripted NAME)".to_string()),
+            (None, _, false) => notes.push("BinVOC: not made: give --expert-dataset NAME, the expert data the non-expert datasets are compared with".to_string()),
+            (Some(name), None, false) => notes.push(format!("BinVOC: not made: --expert-dataset {name} is not among the datasets")),
+            (Some(name), Some(_), false) => {
+                let (_, averages) = self.bin_voc()?;
+                let cells: Vec<String> = self
+                    .methods
+                    .iter()
+                    .zip(&averages)
+                    .map(|(m, a)| format!("{} {a:.4}", m.label))
+                    .collect();
+                notes.push(format!(
+                    "Avg BinVOC against {name} over {} non-expert datasets: {}",
+                    scripted.len(),
+                    cells.join(", ")
+                ));
+            }
+        }
+        for a in &self.ablations {
+            let cells: Vec<String> = ABLATION_MODES
+                .iter()
+                .zip(&a.cells)
+                .map(|(mode, row)| {
+                    let mean = row.iter().map(|c| c.voc).sum::<f64>() / row.len().max(1) as f64;
+                    format!("{mode} {mean:.4}")
+                })
+                .collect();
+            notes.push(format!(
+                "TTT ablation of {} (mean VOC over the table's datasets): {}",
+                a.label,
+                cells.join(", ")
+            ));
+        }
+        Ok(notes)
+    }
+
+    /// One line per cell of the VOC table where trajectories diverged (non-finite values,
+    /// counted as VOC 0): "vita on synth_test_id: 3 of 40 trajectories diverged".
+    pub fn diverged_notes(&self) -> Vec<String> {
+        let mut notes = Vec::new();
+        for (m, cells) in self.methods.iter().zip(&self.voc) {
+            for (d, c) in self.datasets.iter().zip(cells) {
+                if c.diverged > 0 {
+                    notes.push(format!(
+                        "{} on {}: {} of {} trajectories diverged (values not finite; counted as VOC 0)",
+                        m.label, d.name, c.diverged, c.trajectories
+                    ));
+                }
+            }
+        }
+        notes
+    }
 }
