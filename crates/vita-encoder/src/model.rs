@@ -205,7 +205,7 @@ impl Encoder {
     pub fn encode_preprocessed(&self, pixels: &[f32], batch: usize) -> Result<Vec<f32>> {
         let s = self.config.image_size as i64;
         let per_frame = (3 * s * s) as usize;
-        if pixels.len() % per_frame != 0 {
+        if !pixels.len().is_multiple_of(per_frame) {
             return Err(Error::Shape {
                 what: "pixels",
                 expected: format!("a multiple of 3·{s}·{s} values"),

@@ -173,7 +173,7 @@ fn bridge_trajectory(root: &Path, traj: &Path, spec: &SourceSpec) -> Listed {
                 "missing lang.txt: the trajectory has no task text",
             ))
         }
-        Err(e) => return Err(record(&id, &lang, &format!("cannot read lang.txt: {e}"))),
+        Err(e) => return Err(record(&id, &lang, format!("cannot read lang.txt: {e}"))),
         Ok(bytes) => match String::from_utf8(bytes) {
             Ok(text) => text
                 .trim_start_matches('\u{feff}')
@@ -187,7 +187,7 @@ fn bridge_trajectory(root: &Path, traj: &Path, spec: &SourceSpec) -> Listed {
                 return Err(record(
                     &id,
                     &lang,
-                    &format!("lang.txt is not UTF-8 text (byte {at}); save it as UTF-8"),
+                    format!("lang.txt is not UTF-8 text (byte {at}); save it as UTF-8"),
                 ));
             }
         },

@@ -40,7 +40,7 @@ fn meta(shard: Option<ShardSpec>) -> StoreMeta {
 fn entry(i: usize) -> ManifestEntry {
     ManifestEntry {
         id: format!("traj{i}"),
-        dataset: if i % 2 == 0 {
+        dataset: if i.is_multiple_of(2) {
             "even".into()
         } else {
             "odd".into()

@@ -34,7 +34,7 @@ impl Sequence {
     /// `image.len()` a multiple of `text.len()`.
     pub fn checked(image: &[f32], text: &[f32]) -> Result<Sequence> {
         let d = text.len();
-        if d == 0 || image.is_empty() || image.len() % d != 0 {
+        if d == 0 || image.is_empty() || !image.len().is_multiple_of(d) {
             return Err(Error::Shape {
                 what: "image embeddings",
                 expected: format!("[T, {d}] with T >= 1 (the text embedding is {d} wide)"),

@@ -433,7 +433,7 @@ impl Method {
                 ));
             }
         }
-        if image.is_empty() || d == 0 || image.len() % d != 0 {
+        if image.is_empty() || d == 0 || !image.len().is_multiple_of(d) {
             return Err(Error::invalid("features", "the trajectory has no frames"));
         }
         self.check_mode(mode)?;
