@@ -76,7 +76,15 @@ def python_side():
         stats = st.trim_mean(resampled.reshape(10_000, -1), 0.25, axis=1)
         return np.percentile(stats, [2.5, 97.5])
 
+    long = rng.random(1_000_000)
+    long_t = np.arange(1, len(long) + 1)
+
+    def long_voc_scipy():  # scipy's kendalltau is O(n log n) too
+        return (st.spearmanr(long, long_t).statistic, st.pearsonr(long, long_t).statistic,
+                st.kendalltau(long, long_t).statistic)
+
     return {
+        "long_voc_scipy_s": best_of(long_voc_scipy, 3),
         "voc_spearman_scipy_s": best_of(voc_scipy, 3),
         "voc_spearman_numpy_s": best_of(voc_numpy),
         "voc_all_scipy_s": best_of(voc_all_scipy, 1),
@@ -101,6 +109,7 @@ def main():
         ("VOC Spearman+Pearson+Kendall", "scipy loop (3 functions)", py["voc_all_scipy_s"], rust["voc_all_s"]),
         ("IQM CI, 10k reps, 10 tasks x 10 seeds", "rliable get_interval_estimates", py["bootstrap_rliable_s"], rust["bootstrap_s"]),
         ("IQM CI, 10k reps, 10 tasks x 10 seeds", "numpy vectorized", py["bootstrap_numpy_s"], rust["bootstrap_s"]),
+        ("VOC Spearman+Pearson+Kendall, 1 traj x 1M frames", "scipy (3 functions)", py["long_voc_scipy_s"], rust["long_voc_s"]),
     ]
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, {platform.platform()}; "
           f"python {platform.python_version()}, numpy {np.__version__}; one thread each")

@@ -1190,7 +1190,7 @@ fn eval_and_score_options_and_their_errors() {
     );
     fails(
         with(&["--checkpoint", ck, "--inner-steps", "0"]),
-        "inner_steps",
+        "--inner-steps",
     );
     fails(
         vita(&[
@@ -1281,7 +1281,7 @@ fn eval_and_score_options_and_their_errors() {
     );
     fails(
         eval(&["--method", ck, "--sweep", "--sweep-lr=-1"]),
-        "--sweep-lr -1",
+        "'-1' for '--sweep-lr",
     );
     fails(eval(&["--method", "vlm-cl", "--store", "a="]), "a=");
     fails(
@@ -1295,15 +1295,18 @@ fn eval_and_score_options_and_their_errors() {
         ]),
         "choose one",
     );
-    // Without --sweep the sweep grid is not looked at.
-    ok(eval(&[
-        "--method",
-        "vlm-cl",
-        "--sweep-steps",
-        "0",
-        "--plot-trajectories",
-        "0",
-    ]));
+    // The grid also tunes the TTT variants: a bad one is refused with or without --sweep.
+    fails(
+        eval(&[
+            "--method",
+            "vlm-cl",
+            "--sweep-steps",
+            "0",
+            "--plot-trajectories",
+            "0",
+        ]),
+        "'0' for '--sweep-steps",
+    );
     // A label with '|' keeps the markdown table's columns.
     ok(eval(&[
         "--method",

@@ -902,3 +902,77 @@ fn eval_says_which_data_is_expert_and_counts_diverged_trajectories() {
     let err = refused(eval(&["--strict"]), &["diverged trajectories (--strict)"]);
     assert!(dir.path().join("eval/voc.json").is_file(), "{err}");
 }
+
+#[test]
+fn score_takes_many_ids_of_a_store_in_one_call() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    library_store(&store, &encoder_json("a"), 4, None);
+    let (st, ckpt) = (s(&store), dir.path().join("ckpt"));
+    ok(vita(&[
+        "train",
+        "--store",
+        st,
+        "--out",
+        s(&ckpt),
+        "--epochs",
+        "1",
+    ]));
+    let ck = s(&ckpt);
+    let one = |id: &str| -> serde_json::Value {
+        let out = ok(vita(&[
+            "score",
+            "--checkpoint",
+            ck,
+            "--store",
+            st,
+            "--id",
+            id,
+            "--format",
+            "json",
+        ]));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let ids = ["traj2", "traj0", "traj3"];
+    let mut args = vec![
+        "score",
+        "--checkpoint",
+        ck,
+        "--store",
+        st,
+        "--format",
+        "json",
+    ];
+    for id in &ids {
+        args.extend(["--id", id]);
+    }
+    let all: serde_json::Value = serde_json::from_slice(&ok(vita(&args)).stdout).unwrap();
+    let all = all.as_array().unwrap();
+    assert_eq!(all.len(), 3);
+    for (got, id) in all.iter().zip(ids) {
+        assert_eq!(got["values"], one(id)["values"], "{id}");
+        assert!(got["input"].as_str().unwrap().ends_with(&format!("#{id}")));
+    }
+    args.truncate(args.len() - 6);
+    args.extend(["--id", "traj1", "--id", "traj0"]);
+    let pos = args.iter().position(|a| *a == "json").unwrap();
+    args[pos] = "csv";
+    let csv = String::from_utf8(ok(vita(&args)).stdout).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some("id,frame,value"));
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 12, "{csv}");
+    assert!(
+        rows[0].starts_with("traj1,0,") && rows[6].starts_with("traj0,0,"),
+        "{csv}"
+    );
+    args[pos] = "text";
+    let text = String::from_utf8(ok(vita(&args)).stdout).unwrap();
+    assert!(
+        text.starts_with("id") && text.contains("traj1") && text.contains("traj0"),
+        "{text}"
+    );
+    // An id the store lacks is named before anything is scored.
+    args.extend(["--id", "nope"]);
+    refused(vita(&args), &["no trajectory 'nope'", st]);
+}

@@ -74,7 +74,14 @@ fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(err) => {
-            // --help and --version print to stdout and succeed; usage errors exit 1.
+            // --help and --version print to stdout and succeed; usage errors exit 1. A bad
+            // flag value is one line, as every other error (clap adds a --help tip).
+            use clap::error::ErrorKind;
+            if err.kind() == ErrorKind::ValueValidation {
+                let text = err.to_string();
+                eprintln!("{}", text.lines().next().unwrap_or_default());
+                return ExitCode::from(1);
+            }
             let code = if err.use_stderr() { 1 } else { 0 };
             let _ = err.print();
             return ExitCode::from(code);

@@ -1,6 +1,6 @@
 //! Benchmark of the metrics at the sizes of the paper's protocol, one thread:
 //! VOC of 10,000 trajectories × 100 frames, and a 10,000-resample stratified bootstrap of the
-//! IQM on 10 tasks × 10 seeds. Prints a table, or one JSON object with `--json`
+//! IQM on 10 tasks × 10 seeds, and VOC of one trajectory of a million frames. Prints a table, or one JSON object with `--json`
 //! (what `scripts/bench_metrics.py` reads to compare with scipy/numpy/rliable side by side).
 //!
 //!     cargo bench -p vita-metrics --bench metrics [-- --json]
@@ -15,6 +15,7 @@ const FRAMES: usize = 100;
 const TASKS: usize = 10;
 const SEEDS: usize = 10;
 const REPEATS: usize = 5;
+const LONG_FRAMES: usize = 1_000_000;
 
 /// Uniform values in [0, 1) from a fixed LCG, so every run times the same data.
 fn uniform(n: usize, seed: u64) -> Vec<f64> {
@@ -63,10 +64,16 @@ fn main() {
     });
     let config = BootstrapConfig::default();
     let bootstrap_s = best_of(|| iqm_interval(&scores, &config).unwrap().lower);
+    // One very long trajectory: Kendall's tau is O(T log T) (Knight), not O(T^2).
+    let long = uniform(LONG_FRAMES, 7);
+    let long_voc_s = best_of(|| {
+        let r = voc("long", &long).unwrap();
+        r.spearman + r.pearson + r.kendall
+    });
 
     if json {
         println!(
-            "{{\"voc_spearman_s\": {voc_spearman_s}, \"voc_all_s\": {voc_all_s}, \"bootstrap_s\": {bootstrap_s}}}"
+            "{{\"voc_spearman_s\": {voc_spearman_s}, \"voc_all_s\": {voc_all_s}, \"bootstrap_s\": {bootstrap_s}, \"long_voc_s\": {long_voc_s}}}"
         );
     } else {
         println!("vita-metrics, best of {REPEATS}, one thread");
@@ -88,6 +95,11 @@ fn main() {
                 config.reps
             ),
             bootstrap_s * 1e3
+        );
+        println!(
+            "{:<58} {:>10.2}",
+            format!("VOC (Spearman + Pearson + Kendall), 1 traj x {LONG_FRAMES} frames"),
+            long_voc_s * 1e3
         );
     }
 }

@@ -251,6 +251,30 @@ pub struct ScoredTrajectory {
     pub voc: Option<f64>,
 }
 
+impl ScoredTrajectory {
+    /// ` (mode, η × t_ep[, window])`, what `vita score` prints after the VOC; for `window`
+    /// mode, whether the window was given (`window_given`), is the checkpoint's training
+    /// window `trained` (`w_tr`), or its default.
+    pub fn settings_note(&self, window_given: bool, trained: Option<u64>) -> String {
+        match (&self.inner, self.mode) {
+            (Some(i), Mode::Window) => {
+                let whose = match (window_given, trained == Some(i.window as u64)) {
+                    (true, _) => "",
+                    (false, true) => ": the checkpoint's training window",
+                    (false, false) => ": the checkpoint's default",
+                };
+                format!(
+                    " ({} mode, η {} × {}, window {} frames{whose})",
+                    self.mode, i.lr, i.steps, i.window
+                )
+            }
+            (Some(_), Mode::Frozen) => " (frozen mode: no update)".to_string(),
+            (Some(i), mode) => format!(" ({mode} mode, η {} × {})", i.lr, i.steps),
+            (None, _) => String::new(),
+        }
+    }
+}
+
 /// Loads the features of `source`, checks that they come from the method's encoder (see
 /// [`Method::check_encoder`]), scores them and takes their VOC. Non-finite
 /// embeddings and values that diverge are errors that say what to do.
@@ -266,6 +290,54 @@ pub fn score_trajectory(
     let LoadedFeatures {
         features, input, ..
     } = source.load(device)?;
+    if let FeatureSource::File(_) = source {
+        // A file made by hand (a store's and an encoder's features are unit vectors).
+        check_normalized(&input, &features)?;
+    }
+    score_features(method, features, input, options)
+}
+
+/// Scores the trajectories `ids` of the store `dir` (in that order), opening the store once:
+/// [`score_trajectory`] on each, for the cost of one call. An id the store lacks is an error
+/// naming it, before anything is scored.
+pub fn score_store(
+    method: &Method,
+    dir: &Path,
+    ids: &[String],
+    options: &ScoreOptions,
+    device: Device,
+) -> Result<Vec<ScoredTrajectory>> {
+    crate::cuda::require(device)?;
+    let store = Store::open(dir)?;
+    method.check_encoder(&store.meta().encoder_hash)?;
+    let entries = ids
+        .iter()
+        .map(|id| {
+            store.entry(id).ok_or_else(|| {
+                Error::invalid(
+                    dir.display(),
+                    format!("no trajectory '{id}' in manifest.jsonl"),
+                )
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    entries
+        .into_iter()
+        .map(|entry| {
+            let input = format!("{}#{}", dir.display(), entry.id);
+            score_features(method, store.features(entry)?, input, options)
+        })
+        .collect()
+}
+
+/// [`score_trajectory`] on features already loaded (and checked against the encoder);
+/// `input` names them in messages.
+fn score_features(
+    method: &Method,
+    features: TrajectoryFeatures,
+    input: String,
+    options: &ScoreOptions,
+) -> Result<ScoredTrajectory> {
     if features.frames == 0 {
         return Err(Error::invalid(&input, "the trajectory has no frames"));
     }
@@ -276,7 +348,6 @@ pub fn score_trajectory(
             format!("the embeddings hold NaN or Inf (value {i}); re-encode the trajectory"),
         ));
     }
-    check_normalized(&input, &features)?;
     let (mode, inner) = method.resolve(options)?;
     let values = method
         .score_embeddings(

@@ -8,7 +8,8 @@
 //!   CLIP-GRU (from `config.json`'s method), or VLM-CL / VLM-RM by name;
 //!   [`Method::score`] gives one value per frame of a [`TrajectoryFeatures`].
 //! - [`FeatureSource`] / [`score_trajectory`]: a trajectory from a store, a safetensors
-//!   file, a folder of frames or a video, checked against the method's encoder and scored.
+//!   file, a folder of frames or a video, checked against the method's encoder and scored;
+//!   [`score_store`] scores many trajectories of a store at once.
 //! - [`encode_dataset`] ([`EncodePlan`]): BridgeData V2 or a JSONL manifest into a feature
 //!   store, resumable and crash-safe.
 //! - [`run_training`] ([`TrainPlan`]): meta-training (or a learned baseline) on one split
@@ -83,8 +84,8 @@ pub use experiment::{
     SAMPLER_VARIANTS,
 };
 pub use features::{
-    encode_frames, encode_video, read_features, score_trajectory, FeatureSource, LoadedFeatures,
-    ScoredTrajectory,
+    encode_frames, encode_video, read_features, score_store, score_trajectory, FeatureSource,
+    LoadedFeatures, ScoredTrajectory,
 };
 pub use method::{Method, MethodKind, MethodOptions, ScoreOptions};
 pub use scores::{

@@ -10,7 +10,7 @@ use vita::{
 };
 
 use crate::args::{self, VlmRmArgs};
-use crate::output::{fixed4, print_json, print_stdout};
+use crate::output::{fixed4, print_json, print_stdout, table};
 
 /// Flags of `vita score`.
 #[derive(Debug, clap::Args)]
@@ -33,9 +33,10 @@ pub struct Args {
     /// A feature store (with --id).
     #[arg(long, value_name = "DIR", requires = "id", conflicts_with_all = ["frames", "video"])]
     store: Option<PathBuf>,
-    /// The trajectory of --store.
+    /// The trajectory of --store; repeat it to score several in one call (a table of their
+    /// VOCs; `--format json` an array, `csv` rows of id,frame,value).
     #[arg(long)]
-    id: Option<String>,
+    id: Vec<String>,
     /// A folder of frames (with --task and --encoder).
     #[arg(long, value_name = "DIR", requires_all = ["task", "encoder"], conflicts_with = "video")]
     frames: Option<PathBuf>,
@@ -105,12 +106,20 @@ struct Report {
     scored: ScoredTrajectory,
 }
 
+/// What `--format json` prints of one trajectory.
+fn report(scored: ScoredTrajectory) -> Report {
+    Report {
+        vita_version: env!("CARGO_PKG_VERSION"),
+        scored,
+    }
+}
+
 /// Where the features come from.
 fn source(args: &Args) -> Result<FeatureSource> {
     if let Some(path) = &args.features {
         return Ok(FeatureSource::File(path.clone()));
     }
-    if let (Some(dir), Some(id)) = (&args.store, &args.id) {
+    if let (Some(dir), [id]) = (&args.store, &args.id[..]) {
         return Ok(FeatureSource::Store {
             dir: dir.clone(),
             id: id.clone(),
@@ -151,6 +160,9 @@ pub fn run(args: Args) -> Result<()> {
         inner_steps: args.inner_steps,
         window: args.window,
     };
+    if args.id.len() > 1 {
+        return many(&args, &method, &settings);
+    }
     let input = source(&args)?;
     let scored = vita::score_trajectory(&method, &input, &settings, args.device)?;
     if let Some(png) = &args.plot {
@@ -172,10 +184,7 @@ pub fn run(args: Args) -> Result<()> {
         vita::overlay::overlay_scored(video, &input, &scored, args.overlay_fps)?;
         eprintln!("wrote {}", video.display());
     }
-    let report = Report {
-        vita_version: env!("CARGO_PKG_VERSION"),
-        scored,
-    };
+    let report = report(scored);
     let values = &report.scored.values;
     match args.format {
         ScoreFormat::Json => print_json(&report),
@@ -194,7 +203,7 @@ pub fn run(args: Args) -> Result<()> {
                 .map(|(t, v)| format!("{t:>5}  {}\n", fixed4(*v)))
                 .collect();
             let trained = method.describe()["train"]["sampler"]["window_len"].as_u64();
-            let how = settings_note(&report.scored, args.window.is_some(), trained);
+            let how = report.scored.settings_note(args.window.is_some(), trained);
             let voc = report.scored.voc.map_or(
                 "n/a (one frame: a correlation with time needs two)".to_string(),
                 fixed4,
@@ -204,23 +213,38 @@ pub fn run(args: Args) -> Result<()> {
     }
 }
 
-/// ` (mode, η × t_ep[, window])` after the VOC of `vita score`'s text; for `window` mode, whether
-/// the window is the checkpoint's training window `trained` (`w_tr`) or its default.
-fn settings_note(scored: &ScoredTrajectory, window_given: bool, trained: Option<u64>) -> String {
-    match (&scored.inner, scored.mode) {
-        (Some(i), Mode::Window) => {
-            let whose = match (window_given, trained == Some(i.window as u64)) {
-                (true, _) => "",
-                (false, true) => ": the checkpoint's training window",
-                (false, false) => ": the checkpoint's default",
-            };
-            format!(
-                " ({} mode, η {} × {}, window {} frames{whose})",
-                scored.mode, i.lr, i.steps, i.window
-            )
+/// `vita score --store DIR --id A --id B …`: the store opened once, every id scored.
+fn many(args: &Args, method: &Method, settings: &ScoreOptions) -> Result<()> {
+    if args.plot.is_some() {
+        bail!("--plot draws one trajectory: give a single --id");
+    }
+    let dir = args.store.as_ref().expect("clap: --id requires --store");
+    let scored = vita::score_store(method, dir, &args.id, settings, args.device)?;
+    let voc = |s: &ScoredTrajectory| s.voc.map_or("n/a".to_string(), fixed4);
+    match args.format {
+        ScoreFormat::Json => print_json(&scored.into_iter().map(report).collect::<Vec<_>>()),
+        ScoreFormat::Csv => {
+            let mut text = "id,frame,value\n".to_string();
+            for (id, s) in args.id.iter().zip(&scored) {
+                for (t, v) in s.values.iter().enumerate() {
+                    text.push_str(&format!("{id},{t},{v}\n"));
+                }
+            }
+            print_stdout(&text)
         }
-        (Some(_), Mode::Frozen) => " (frozen mode: no update)".to_string(),
-        (Some(i), mode) => format!(" ({mode} mode, η {} × {})", i.lr, i.steps),
-        (None, _) => String::new(),
+        ScoreFormat::Text => {
+            let rows: Vec<Vec<String>> = args
+                .id
+                .iter()
+                .zip(&scored)
+                .map(|(id, s)| vec![id.clone(), s.frames.to_string(), voc(s)])
+                .collect();
+            let trained = method.describe()["train"]["sampler"]["window_len"].as_u64();
+            let how = scored[0].settings_note(args.window.is_some(), trained);
+            print_stdout(&format!(
+                "{}{how}\n",
+                table(&["id", "frames", "voc"], &rows)
+            ))
+        }
     }
 }
