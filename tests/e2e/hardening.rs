@@ -901,6 +901,31 @@ fn eval_says_which_data_is_expert_and_counts_diverged_trajectories() {
     );
     let err = refused(eval(&["--strict"]), &["diverged trajectories (--strict)"]);
     assert!(dir.path().join("eval/voc.json").is_file(), "{err}");
+    // values.jsonl: every trajectory's per-frame values, NaN written as null.
+    let text = std::fs::read_to_string(dir.path().join("eval/values.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines[0]["vita_version"], env!("CARGO_PKG_VERSION"));
+    assert_eq!(lines.len(), 1 + 2 * 4);
+    for line in &lines[1..] {
+        let values = line["values"].as_array().unwrap();
+        assert_eq!(values.len(), 6);
+        match line["method"].as_str().unwrap() {
+            "clock" => {
+                let want: Vec<f64> = (1..=6).map(|t| t as f64 / 6.0).collect();
+                let got: Vec<f64> = values.iter().map(|v| v.as_f64().unwrap()).collect();
+                assert!(
+                    got.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-12),
+                    "{got:?}"
+                );
+                assert_eq!(line["voc"], 1.0);
+            }
+            "vita" => assert!(values.iter().any(|v| v.is_null()), "{line}"),
+            other => panic!("method {other}"),
+        }
+    }
 }
 
 #[test]

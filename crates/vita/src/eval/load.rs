@@ -38,6 +38,7 @@ impl Dataset {
                 .take(plotted)
                 .map(|t| (t.id.clone(), t.task.clone()))
                 .collect(),
+            ids: self.trajectories.iter().map(|t| t.id.clone()).collect(),
         }
     }
 }

@@ -245,7 +245,15 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         total: run.total(columns.len(), vita.len()),
         unit: "trajectories",
     });
-    let (voc, curves) = run.main(&columns, on_event)?;
+    let (voc, values) = run.main(&columns, on_event)?;
+    let curves = values
+        .iter()
+        .map(|m| {
+            m.iter()
+                .map(|d| d.iter().take(plan.plot_trajectories).cloned().collect())
+                .collect()
+        })
+        .collect();
     let mut probes = Vec::new();
     if plan.probes {
         let opposites = opposite_table(plan, &datasets, &validation, &rows, on_event)?;
@@ -325,6 +333,7 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         sweeps,
         probes,
         curves,
+        values,
     })
 }
 
@@ -501,7 +510,8 @@ impl Run<'_> {
             .collect()
     }
 
-    /// Every method on every dataset: the cells and the kept curves, `[method][dataset]`.
+    /// Every method on every dataset: the cells and every trajectory's values,
+    /// `[method][dataset]`.
     #[allow(clippy::type_complexity)]
     fn main(
         &self,
@@ -514,7 +524,7 @@ impl Run<'_> {
             let how = Scoring {
                 mode: Mode::Vita,
                 inner: &inner,
-                keep: self.plan.plot_trajectories,
+                keep: usize::MAX,
                 label: &c.label,
             };
             let (mut row, mut kept) = (Vec::new(), Vec::new());

@@ -126,6 +126,7 @@ pub fn write_report(report: &EvalReport, out: &Path) -> Result<ReportFiles> {
         }
         markdown.push_str(&writer.emit(&table, &header_json, &footer)?);
     }
+    writer.write("values.jsonl", &values_jsonl(report)?)?;
     let plots = plots(report, out)?;
     let mut doc = header_json;
     doc["tables"] = json!(writer.written);
@@ -148,6 +149,33 @@ fn plots(report: &EvalReport, out: &Path) -> Result<Vec<String>> {
 #[cfg(not(feature = "plot"))]
 fn plots(_: &EvalReport, _: &Path) -> Result<Vec<String>> {
     Ok(Vec::new())
+}
+
+/// `values.jsonl`: a first line with the vita version, then one line per method and
+/// trajectory of the VOC table: method (its label), dataset, id, VOC and the per-frame values.
+fn values_jsonl(report: &EvalReport) -> Result<Vec<u8>> {
+    let line = |v: &Value| {
+        serde_json::to_string(v).map_err(|source| Error::Json {
+            path: "values.jsonl".into(),
+            source,
+        })
+    };
+    let mut text = line(&json!({
+        "vita_version": env!("CARGO_PKG_VERSION"),
+        "what": "per-frame values of every trajectory of the VOC table; config in eval.json",
+    }))? + "\n";
+    for (mi, m) in report.methods.iter().enumerate() {
+        for (di, d) in report.datasets.iter().enumerate() {
+            for (id, values) in d.ids.iter().zip(&report.values[mi][di]) {
+                let voc = report.voc[mi][di].per_trajectory.get(id);
+                text.push_str(&line(&json!({
+                    "method": m.label, "dataset": d.name, "id": id, "voc": voc, "values": values,
+                }))?);
+                text.push('\n');
+            }
+        }
+    }
+    Ok(text.into_bytes())
 }
 
 fn pretty(doc: &Value) -> Result<Vec<u8>> {

@@ -77,6 +77,9 @@ pub struct DatasetRecord {
     /// Ids and tasks of the first trajectories, whose values are in [`EvalReport::curves`].
     #[serde(skip)]
     pub plotted: Vec<(String, String)>,
+    /// Every trajectory's id, in the order of [`EvalReport::values`].
+    #[serde(skip)]
+    pub ids: Vec<String>,
 }
 
 /// One VITA checkpoint's TTT variants at its own test-time settings: `cells[mode][row]`,
@@ -213,6 +216,9 @@ pub struct EvalReport {
     pub probes: Vec<super::Probes>,
     /// `curves[method][dataset][k]`: the values of the first plotted trajectories.
     pub curves: Vec<Vec<Vec<Vec<f64>>>>,
+    /// `values[method][dataset][i]`: the per-frame values of every trajectory of the VOC
+    /// table, in the order of [`DatasetRecord::ids`] (`values.jsonl`).
+    pub values: Vec<Vec<Vec<Vec<f64>>>>,
 }
 
 /// BinVOC of one scripted dataset against the expert reference, per method.
@@ -258,6 +264,15 @@ impl EvalReport {
         };
         if self.curves.len() != methods || !self.curves.iter().all(plotted) {
             return bad("the curves");
+        }
+        let every = |m: &Vec<Vec<Vec<f64>>>| {
+            m.len() == datasets
+                && m.iter()
+                    .zip(&self.datasets)
+                    .all(|(v, d)| v.len() == d.ids.len())
+        };
+        if self.values.len() != methods || !self.values.iter().all(every) {
+            return bad("the values");
         }
         if self.ablations.iter().any(|a| {
             a.cells.len() != ABLATION_MODES.len() || a.cells.iter().any(|c| c.len() != rows)
