@@ -269,6 +269,23 @@ fn a_decompression_bomb_is_refused_from_its_header_and_recorded() {
     let held = vita::Store::open(&store).unwrap();
     assert_eq!(held.entries().len(), 2);
     assert!(held.entries().iter().all(|e| !e.id.contains("traj1")));
+    // A resume with another --batch is told that embeddings depend on it.
+    let out = ok(vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&store),
+        "--batch",
+        "4",
+    ]));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("was begun with --batch 32 on cpu, this run uses --batch 4 on cpu"),
+        "{stderr}"
+    );
     // A limit below the real frames' 0.3 Mpixel refuses them all, naming the limit.
     let low = dir.path().join("low");
     let out = vita(&[
@@ -497,6 +514,9 @@ fn unclear_inputs_get_messages_that_name_the_thing_and_what_to_do() {
         b"put the caf\xe9 cup away\n",
     )
     .unwrap();
+    // A symlink back up the tree: each trajectory is still found once.
+    #[cfg(unix)]
+    std::os::unix::fs::symlink("../..", root.join("lab/pnp/loop")).unwrap();
     let store = dir.path().join("store");
     ok(vita(&[
         "encode",
@@ -512,6 +532,8 @@ fn unclear_inputs_get_messages_that_name_the_thing_and_what_to_do() {
         errors.contains("lang.txt is not UTF-8 text (byte 11)"),
         "{errors}"
     );
+    assert_eq!(errors.lines().count(), 1, "{errors}");
+    assert_eq!(vita::Store::open(&store).unwrap().entries().len(), 1);
     // --bridge at a file.
     let lang = root.join("lab/pnp/raw/traj_group0/traj1/lang.txt");
     let out = dir.path().join("s2");

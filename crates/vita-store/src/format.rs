@@ -39,6 +39,20 @@ pub struct StoreMeta {
     /// For a merged store: the stores it was made of.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub merged_from: Vec<String>,
+    /// How the first run computed the embeddings (`--batch`, `--device`): embeddings depend
+    /// on them at the level of float rounding (up to ~1e-7), so a resume with others is told.
+    /// `None` in stores of vita 0.2.0 and before.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub compute: Option<Compute>,
+}
+
+/// The compute settings a store was first encoded with ([`StoreMeta::compute`]).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Compute {
+    /// Frames per forward pass.
+    pub batch: usize,
+    /// The device, as `cpu` or `cuda:N`.
+    pub device: String,
 }
 
 impl StoreMeta {
@@ -59,6 +73,7 @@ impl StoreMeta {
             source,
             shard,
             merged_from: Vec::new(),
+            compute: None,
         })
     }
 }

@@ -40,7 +40,7 @@ mod writer;
 
 pub use error::{Error, Result};
 pub use format::{
-    ErrorRecord, ManifestEntry, ShardSpec, SourceSpec, StoreMeta, STORE_SCHEMA_VERSION,
+    Compute, ErrorRecord, ManifestEntry, ShardSpec, SourceSpec, StoreMeta, STORE_SCHEMA_VERSION,
 };
 pub use shard::TrajectoryFeatures;
 pub use sources::{

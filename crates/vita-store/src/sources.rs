@@ -114,7 +114,11 @@ pub fn list_bridge(spec: &SourceSpec) -> Result<Vec<Listed>> {
         });
     }
     let mut trajectories = Vec::new();
-    collect_bridge(root, &mut trajectories)?;
+    let mut seen = std::collections::HashSet::new();
+    if let Ok(real) = std::fs::canonicalize(root) {
+        seen.insert(real);
+    }
+    collect_bridge(root, &mut trajectories, &mut seen)?;
     if trajectories.is_empty() {
         return Err(Error::Malformed {
             path: root.to_path_buf(),
@@ -129,10 +133,21 @@ pub fn list_bridge(spec: &SourceSpec) -> Result<Vec<Listed>> {
         .collect())
 }
 
-fn collect_bridge(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+/// Every trajectory folder under `dir`, each once: a folder reached a second time (through
+/// a symlink loop, or two links to one folder) is skipped, by its canonical path in `seen`.
+fn collect_bridge(
+    dir: &Path,
+    out: &mut Vec<PathBuf>,
+    seen: &mut std::collections::HashSet<PathBuf>,
+) -> Result<()> {
     for path in read_dir_sorted(dir)? {
         if !path.is_dir() || name_of(&path) == "lmdb" {
             continue;
+        }
+        if let Ok(real) = std::fs::canonicalize(&path) {
+            if !seen.insert(real) {
+                continue;
+            }
         }
         let parent = path.parent().map(name_of).unwrap_or("");
         let grandparent = path
@@ -146,7 +161,7 @@ fn collect_bridge(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
         {
             out.push(path);
         } else {
-            collect_bridge(&path, out)?;
+            collect_bridge(&path, out, seen)?;
         }
     }
     Ok(())

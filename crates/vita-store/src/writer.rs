@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use crate::atomic::{append_synced, remove_temporaries, write_atomic};
 use crate::error::{io, Error, Result};
-use crate::format::{ErrorRecord, ManifestEntry, StoreMeta, STORE_SCHEMA_VERSION};
+use crate::format::{Compute, ErrorRecord, ManifestEntry, StoreMeta, STORE_SCHEMA_VERSION};
 use crate::shard::{write_shard, Shard, TrajectoryFeatures};
 
 /// When a shard is written out (whichever comes first). A crash loses at most the pending
@@ -40,6 +40,7 @@ impl Default for FlushPolicy {
 pub struct StoreWriter {
     // Held while the writer lives: a second writer of the folder is refused at once.
     _lock: vita_artifacts::FolderLock,
+    first_compute: Option<Compute>,
     dir: PathBuf,
     meta: StoreMeta,
     done: HashSet<String>,
@@ -121,6 +122,12 @@ pub(crate) fn read_meta(dir: &Path) -> Result<StoreMeta> {
 }
 
 impl StoreWriter {
+    /// The compute settings of the run that created the store (this one's for a new store;
+    /// `None` for a store that did not record them).
+    pub fn first_compute(&self) -> Option<&Compute> {
+        self.first_compute.as_ref()
+    }
+
     /// Opens `dir` for writing: creates it with `meta`, or resumes it when it already holds a
     /// store made with the same settings (another encoder, input or option is an error that
     /// names the setting). Holds the folder's [`FolderLock`](vita_artifacts::FolderLock) until
@@ -132,9 +139,11 @@ impl StoreWriter {
         remove_temporaries(&dir.join(SHARDS_DIR))?;
         let mut done = HashSet::new();
         let mut next_shard = 0;
+        let mut first_compute = meta.compute.clone();
         if dir.join("store.json").is_file() {
             let existing = read_meta(dir)?;
             check_same_settings(dir, &existing, &meta)?;
+            first_compute = existing.compute.clone();
             // The shards are the truth; the manifest is rebuilt from them.
             let mut entries = Vec::new();
             for name in shard_files(dir)? {
@@ -169,6 +178,7 @@ impl StoreWriter {
         write_atomic(&dir.join("errors.jsonl"), b"")?;
         Ok(StoreWriter {
             _lock: lock,
+            first_compute,
             dir: dir.to_path_buf(),
             meta,
             done,

@@ -116,7 +116,7 @@ struct Opened {
 }
 
 /// Sets the threads, loads the encoder, lists the input and opens (or resumes) the store.
-fn open(plan: &EncodePlan) -> Result<Opened> {
+fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
     crate::cuda::require(plan.device)?;
     plan.validate()?;
     if let Some(n) = plan.threads {
@@ -141,14 +141,25 @@ fn open(plan: &EncodePlan) -> Result<Opened> {
     let json_path = plan.encoder.join("encoder.json");
     let json = std::fs::read(&json_path).map_err(io(&json_path))?;
     let listed = list_trajectories(&source)?;
-    let meta =
+    let mut meta =
         StoreMeta::new(&json, encoder.embed_dim(), source.clone(), plan.shard).map_err(|e| {
             Error::Json {
                 path: json_path,
                 source: e,
             }
         })?;
+    let compute = vita_store::Compute {
+        batch: plan.batch,
+        device: match plan.device {
+            Device::Cuda(n) => format!("cuda:{n}"),
+            _ => "cpu".to_string(),
+        },
+    };
+    meta.compute = Some(compute.clone());
     let writer = StoreWriter::open(&plan.out, meta, plan.flush)?;
+    if let Some(first) = writer.first_compute().filter(|f| **f != compute) {
+        log(on_event, &format!("note: {} was begun with --batch {} on {}, this run uses --batch {} on {}: the embeddings of the two runs may differ at the level of float rounding (up to ~1e-7); resume with the first run's flags for a store that is bit for bit one run's", plan.out.display(), first.batch, first.device, compute.batch, compute.device));
+    }
     Ok(Opened {
         encoder,
         source,
@@ -168,7 +179,7 @@ pub fn encode_dataset(
         source,
         mut writer,
         listed,
-    } = open(plan)?;
+    } = open(plan, on_event)?;
     if let Some(max) = plan.source.max_frames {
         log(on_event, &format!("note: --max-frames {max} cuts longer trajectories: fine for scoring, but progress labels t/T of a cut trajectory are wrong, so `vita train` refuses trajectories of {max} frames from this store"));
     }
