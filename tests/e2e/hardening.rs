@@ -1023,3 +1023,64 @@ fn score_takes_many_ids_of_a_store_in_one_call() {
     args.extend(["--id", "nope"]);
     refused(vita(&args), &["no trajectory 'nope'", st]);
 }
+
+#[test]
+fn long_work_reports_its_progress_and_a_small_run_says_how_small() {
+    let dir = tempfile::tempdir().unwrap();
+    // The IQM bootstrap reports resamples (plain lines off a terminal), the last at the end.
+    let csv = dir.path().join("scores.csv");
+    std::fs::write(
+        &csv,
+        "task,seed,score\na,0,0.5\na,1,0.6\nb,0,0.4\nb,1,0.7\n",
+    )
+    .unwrap();
+    let out = ok(vita(&[
+        "metrics",
+        "iqm",
+        "--input",
+        s(&csv),
+        "--reps",
+        "2000",
+    ]));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("2000/2000 resamples ("), "{stderr}");
+    assert!(stderr.contains("/s, recent "), "{stderr}");
+    // Training says how many optimizer steps it will take, and that a few are few.
+    let store = dir.path().join("store");
+    library_store(&store, &encoder_json("a"), 4, None);
+    let train = |name: &str, config: &str| {
+        let cfg = dir.path().join(format!("{name}.json"));
+        std::fs::write(&cfg, config).unwrap();
+        let ckpt = dir.path().join(name);
+        let out = ok(vita(&[
+            "train",
+            "--store",
+            s(&store),
+            "--out",
+            s(&ckpt),
+            "--epochs",
+            "2",
+            "--config",
+            s(&cfg),
+        ]));
+        (ckpt, String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (six, stderr) = train("six", r#"{"train": {"sampler": {"window_len": 6}}}"#);
+    assert!(
+        stderr.contains("4 trajectories: 2 epochs × 1 optimizer steps = 2 steps"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("note: only 2 optimizer steps"), "{stderr}");
+    // A window longer than every trajectory is the whole trajectory, as a window of its
+    // length is: the same weights (the batch is padded to its longest window).
+    let (long, _) = train("long", r#"{"train": {"sampler": {"window_len": 1000}}}"#);
+    let weights = |d: &Path| {
+        let mut w = tch::Tensor::read_safetensors(d.join("model.safetensors")).unwrap();
+        w.sort_by(|a, b| a.0.cmp(&b.0));
+        w
+    };
+    for ((n, a), (m, b)) in weights(&six).into_iter().zip(weights(&long)) {
+        assert_eq!(n, m);
+        assert!(a.equal(&b), "{n}");
+    }
+}
