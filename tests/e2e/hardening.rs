@@ -1045,6 +1045,34 @@ fn long_work_reports_its_progress_and_a_small_run_says_how_small() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("2000/2000 resamples ("), "{stderr}");
     assert!(stderr.contains("/s, recent "), "{stderr}");
+    // VOC of a long trajectory: Kendall's tau in O(T log T), and a progress line in frames.
+    let values: Vec<String> = (0..200_000u64)
+        .map(|t| format!("{}", (t * 7919 % 100_003) as f64 / 100_003.0))
+        .collect();
+    let file = dir.path().join("long.json");
+    std::fs::write(
+        &file,
+        format!(
+            r#"{{"trajectories": [{{"id": "long", "values": [{}]}}]}}"#,
+            values.join(",")
+        ),
+    )
+    .unwrap();
+    let out = ok(vita(&[
+        "metrics",
+        "voc",
+        "--input",
+        s(&file),
+        "--format",
+        "json",
+    ]));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("200000/200000 frames ("), "{stderr}");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        report["trajectories"][0]["kendall"].as_f64().unwrap().abs() < 0.05,
+        "{report}"
+    );
     // Training says how many optimizer steps it will take, and that a few are few.
     let store = dir.path().join("store");
     library_store(&store, &encoder_json("a"), 4, None);

@@ -102,8 +102,11 @@ pub struct DatasetRow {
 }
 
 /// The VOC of every trajectory of a values file, and of every dataset (in order of first
-/// appearance).
-pub fn voc_of_values(path: &Path) -> Result<(Vec<TrajectoryRow>, Vec<DatasetRow>)> {
+/// appearance). Reports the frames done through `on_event`.
+pub fn voc_of_values(
+    path: &Path,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<(Vec<TrajectoryRow>, Vec<DatasetRow>)> {
     let file: ValuesFile = read_json(path)?;
     let shown = path.display();
     if file.trajectories.is_empty() {
@@ -114,6 +117,11 @@ pub fn voc_of_values(path: &Path) -> Result<(Vec<TrajectoryRow>, Vec<DatasetRow>
     }
     let mut seen = HashSet::new();
     let mut rows = Vec::with_capacity(file.trajectories.len());
+    let frames: usize = file.trajectories.iter().map(|t| t.values.len()).sum();
+    on_event(Event::Begin {
+        total: frames as u64,
+        unit: "frames",
+    });
     for (i, t) in file.trajectories.into_iter().enumerate() {
         if !seen.insert(t.id.clone()) {
             return Err(Error::invalid(
@@ -124,6 +132,10 @@ pub fn voc_of_values(path: &Path) -> Result<(Vec<TrajectoryRow>, Vec<DatasetRow>
         let v = voc(&t.id, &t.values).map_err(|e| {
             Error::from(e).context(format!("{shown}: trajectories[{i}]: field `values`"))
         })?;
+        on_event(Event::Advance {
+            n: t.values.len() as u64,
+            message: &t.id,
+        });
         let dataset = t.dataset.unwrap_or_else(|| DEFAULT_GROUP.to_string());
         rows.push(TrajectoryRow {
             id: t.id,
@@ -131,6 +143,7 @@ pub fn voc_of_values(path: &Path) -> Result<(Vec<TrajectoryRow>, Vec<DatasetRow>
             voc: v,
         });
     }
+    on_event(Event::End);
     let mut names: Vec<&str> = Vec::new();
     for row in &rows {
         if !names.contains(&row.dataset.as_str()) {

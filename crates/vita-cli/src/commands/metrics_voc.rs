@@ -31,7 +31,8 @@ struct Report<'a> {
 
 /// Runs `vita metrics voc`.
 pub fn run(args: Args) -> Result<()> {
-    let (trajectories, datasets) = vita::voc_of_values(&args.input)?;
+    let mut printer = crate::progress::Printer::default();
+    let (trajectories, datasets) = vita::voc_of_values(&args.input, &mut |e| printer.show(e))?;
     let report = Report {
         vita_version: env!("CARGO_PKG_VERSION"),
         command: "metrics voc",
