@@ -44,18 +44,32 @@ fn bridge(root: &Path, n: usize, frames: usize) {
     }
 }
 
+/// Runs `vita encode --encoder ENCODER --bridge ROOT --out OUT EXTRA…`.
+fn encode_into(encoder: &str, root: &str, out: &str, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "encode",
+        "--encoder",
+        encoder,
+        "--bridge",
+        root,
+        "--out",
+        out,
+    ];
+    args.extend_from_slice(extra);
+    vita(&args)
+}
+
+/// Runs `vita train --store STORE --out OUT EXTRA…`.
+fn train_into(store: &str, out: &str, extra: &[&str]) -> Output {
+    let mut args = vec!["train", "--store", store, "--out", out];
+    args.extend_from_slice(extra);
+    vita(&args)
+}
+
 /// Encodes `root` with the tiny encoder into `out`.
 fn encode(root: &Path, out: &Path) {
     let encoder = common::encoder_dir("tiny");
-    ok(vita(&[
-        "encode",
-        "--encoder",
-        s(&encoder),
-        "--bridge",
-        s(root),
-        "--out",
-        s(out),
-    ]));
+    ok(encode_into(s(&encoder), s(root), s(out), &[]));
 }
 
 /// A store written through the library, of `n` expert trajectories of 6 frames, with the
@@ -249,15 +263,7 @@ fn a_decompression_bomb_is_refused_from_its_header_and_recorded() {
     let store = dir.path().join("store");
     let encoder = common::encoder_dir("tiny");
     let started = Instant::now();
-    let out = ok(vita(&[
-        "encode",
-        "--encoder",
-        s(&encoder),
-        "--bridge",
-        s(&root),
-        "--out",
-        s(&store),
-    ]));
+    let out = ok(encode_into(s(&encoder), s(&root), s(&store), &[]));
     assert!(started.elapsed() < Duration::from_secs(60));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("1 skipped"), "{stderr}");
@@ -270,17 +276,12 @@ fn a_decompression_bomb_is_refused_from_its_header_and_recorded() {
     assert_eq!(held.entries().len(), 2);
     assert!(held.entries().iter().all(|e| !e.id.contains("traj1")));
     // A resume with another --batch is told that embeddings depend on it.
-    let out = ok(vita(&[
-        "encode",
-        "--encoder",
+    let out = ok(encode_into(
         s(&encoder),
-        "--bridge",
         s(&root),
-        "--out",
         s(&store),
-        "--batch",
-        "4",
-    ]));
+        &["--batch", "4"],
+    ));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         stderr.contains("was begun with --batch 32 on cpu, this run uses --batch 4 on cpu"),
@@ -288,18 +289,12 @@ fn a_decompression_bomb_is_refused_from_its_header_and_recorded() {
     );
     // A limit below the real frames' 0.3 Mpixel refuses them all, naming the limit.
     let low = dir.path().join("low");
-    let out = vita(&[
-        "encode",
-        "--encoder",
+    let out = encode_into(
         s(&encoder),
-        "--bridge",
         s(&root),
-        "--out",
         s(&low),
-        "--max-pixels",
-        "1000",
-        "--strict",
-    ]);
+        &["--max-pixels", "1000", "--strict"],
+    );
     assert_eq!(out.status.code(), Some(1));
     let errors = std::fs::read_to_string(low.join("errors.jsonl")).unwrap();
     assert_eq!(errors.lines().count(), 3, "{errors}");
@@ -338,15 +333,7 @@ fn a_second_encode_into_one_store_is_refused_naming_the_first() {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    let second = vita(&[
-        "encode",
-        "--encoder",
-        s(&encoder),
-        "--bridge",
-        s(&root),
-        "--out",
-        s(&store),
-    ]);
+    let second = encode_into(s(&encoder), s(&root), s(&store), &[]);
     let running = first.try_wait().unwrap().is_none();
     let err = refused(second, &[s(&store), "in use by process", "vita encode"]);
     assert!(err.contains(&format!("process {}", first.id())), "{err}");
@@ -360,15 +347,7 @@ fn a_second_encode_into_one_store_is_refused_naming_the_first() {
     let held = vita::Store::open(&store).unwrap();
     assert_eq!(held.entries().len(), 120);
     // The lock is the OS's: once the first is gone, a rerun takes it and finds all done.
-    ok(vita(&[
-        "encode",
-        "--encoder",
-        s(&encoder),
-        "--bridge",
-        s(&root),
-        "--out",
-        s(&store),
-    ]));
+    ok(encode_into(s(&encoder), s(&root), s(&store), &[]));
 }
 
 #[test]
@@ -380,27 +359,11 @@ fn train_merge_and_synth_refuse_a_folder_another_process_holds() {
     // This test process holds each folder's lock, as a running vita would.
     let ckpt = dir.path().join("ckpt");
     let held = FolderLock::acquire(&ckpt).unwrap();
-    let out = vita(&[
-        "train",
-        "--store",
-        s(&store),
-        "--out",
-        s(&ckpt),
-        "--epochs",
-        "1",
-    ]);
+    let out = train_into(s(&store), s(&ckpt), &["--epochs", "1"]);
     refused(out, &[s(&ckpt), &me]);
     assert!(!ckpt.join("config.json").exists());
     drop(held);
-    ok(vita(&[
-        "train",
-        "--store",
-        s(&store),
-        "--out",
-        s(&ckpt),
-        "--epochs",
-        "1",
-    ]));
+    ok(train_into(s(&store), s(&ckpt), &["--epochs", "1"]));
     let merged = dir.path().join("merged");
     let held = FolderLock::acquire_beside(&merged).unwrap();
     refused(
@@ -433,7 +396,7 @@ fn training_refuses_bad_features_mixed_encoders_and_stops_when_it_diverges() {
         let store = dir.path().join(name);
         library_store(&store, &encoder_json("a"), 4, Some(bad));
         let ckpt = dir.path().join(format!("ckpt-{name}"));
-        let out = vita(&["train", "--store", s(&store), "--out", s(&ckpt)]);
+        let out = train_into(s(&store), s(&ckpt), &[]);
         refused(out, &[s(&store), "trajectory 'traj0'", "NaN or infinite"]);
         assert!(!ckpt.join("model.safetensors").exists());
     }
@@ -458,17 +421,7 @@ fn training_refuses_bad_features_mixed_encoders_and_stops_when_it_diverges() {
         let config = dir.path().join(format!("{field}.json"));
         std::fs::write(&config, format!(r#"{{"{part}": {{"{field}": 1e30}}}}"#)).unwrap();
         let ckpt = dir.path().join(format!("ckpt-{field}"));
-        let out = vita(&[
-            "train",
-            "--store",
-            s(&a),
-            "--out",
-            s(&ckpt),
-            "--config",
-            s(&config),
-            "--epochs",
-            "3",
-        ]);
+        let out = train_into(s(&a), s(&ckpt), &["--config", s(&config), "--epochs", "3"]);
         let err = refused(out, &["diverged at epoch", "step", "too high", field]);
         // What is kept is the last epoch that finished, with finite weights; nothing of the
         // diverged one.
@@ -518,15 +471,7 @@ fn unclear_inputs_get_messages_that_name_the_thing_and_what_to_do() {
     #[cfg(unix)]
     std::os::unix::fs::symlink("../..", root.join("lab/pnp/loop")).unwrap();
     let store = dir.path().join("store");
-    ok(vita(&[
-        "encode",
-        "--encoder",
-        enc,
-        "--bridge",
-        s(&root),
-        "--out",
-        s(&store),
-    ]));
+    ok(encode_into(enc, s(&root), s(&store), &[]));
     let errors = std::fs::read_to_string(store.join("errors.jsonl")).unwrap();
     assert!(
         errors.contains("lang.txt is not UTF-8 text (byte 11)"),
@@ -538,15 +483,7 @@ fn unclear_inputs_get_messages_that_name_the_thing_and_what_to_do() {
     let lang = root.join("lab/pnp/raw/traj_group0/traj1/lang.txt");
     let out = dir.path().join("s2");
     refused(
-        vita(&[
-            "encode",
-            "--encoder",
-            enc,
-            "--bridge",
-            s(&lang),
-            "--out",
-            s(&out),
-        ]),
+        encode_into(enc, s(&lang), s(&out), &[]),
         &["lang.txt: is a file", "--bridge takes the folder"],
     );
     // Manifests: a byte-order mark is skipped; an array line and non-UTF-8 bytes are named
@@ -625,15 +562,7 @@ fn unclear_inputs_get_messages_that_name_the_thing_and_what_to_do() {
             copy.file_name().unwrap().to_string_lossy()
         ));
         let err = refused(
-            vita(&[
-                "encode",
-                "--encoder",
-                s(copy),
-                "--bridge",
-                s(&root),
-                "--out",
-                s(&out),
-            ]),
+            encode_into(s(copy), s(&root), s(&out), &[]),
             &[what, "export_openclip.py"],
         );
         assert!(!err.contains("frame #"), "{err}");
@@ -711,15 +640,7 @@ fn checkpoints_features_and_logs_that_went_wrong_are_named() {
     assert_eq!(epochs, (1..=8).collect::<Vec<_>>());
     assert_eq!(steps.len() % 8, 0);
     let ckpt = dir.path().join("small");
-    ok(vita(&[
-        "train",
-        "--store",
-        st,
-        "--out",
-        s(&ckpt),
-        "--epochs",
-        "1",
-    ]));
+    ok(train_into(st, s(&ckpt), &["--epochs", "1"]));
     // A one-frame trajectory has no VOC (not 0); a blank task and --task with stored
     // features are refused.
     let one = dir.path().join("one.safetensors");
@@ -834,16 +755,7 @@ fn checkpoints_features_and_logs_that_went_wrong_are_named() {
     );
     std::fs::remove_file(ckpt.join("optimizer.safetensors")).unwrap();
     refused(
-        vita(&[
-            "train",
-            "--store",
-            st,
-            "--out",
-            s(&ckpt),
-            "--epochs",
-            "1",
-            "--resume",
-        ]),
+        train_into(st, s(&ckpt), &["--epochs", "1", "--resume"]),
         &["optimizer.safetensors", "missing", "--resume needs"],
     );
     // A shard damaged after it was written blocks a rerun with the fix in the message.
@@ -861,15 +773,7 @@ fn checkpoints_features_and_logs_that_went_wrong_are_named() {
     let bytes = std::fs::read(&shard).unwrap();
     std::fs::write(&shard, &bytes[..bytes.len() / 3]).unwrap();
     refused(
-        vita(&[
-            "encode",
-            "--encoder",
-            s(&encoder),
-            "--bridge",
-            s(&root),
-            "--out",
-            s(&real),
-        ]),
+        encode_into(s(&encoder), s(&root), s(&real), &[]),
         &[s(&shard), "delete that file and run again"],
     );
 }
@@ -884,17 +788,11 @@ fn eval_says_which_data_is_expert_and_counts_diverged_trajectories() {
     let config = dir.path().join("config.json");
     std::fs::write(&config, r#"{"inner": {"lr": 1e30}}"#).unwrap();
     let ckpt = dir.path().join("ckpt");
-    ok(vita(&[
-        "train",
-        "--store",
+    ok(train_into(
         st,
-        "--out",
         s(&ckpt),
-        "--epochs",
-        "1",
-        "--config",
-        s(&config),
-    ]));
+        &["--epochs", "1", "--config", s(&config)],
+    ));
     let eval = |extra: &[&str]| {
         let out = dir.path().join("eval");
         let mut a = vec![
@@ -956,15 +854,7 @@ fn score_takes_many_ids_of_a_store_in_one_call() {
     let store = dir.path().join("store");
     library_store(&store, &encoder_json("a"), 4, None);
     let (st, ckpt) = (s(&store), dir.path().join("ckpt"));
-    ok(vita(&[
-        "train",
-        "--store",
-        st,
-        "--out",
-        s(&ckpt),
-        "--epochs",
-        "1",
-    ]));
+    ok(train_into(st, s(&ckpt), &["--epochs", "1"]));
     let ck = s(&ckpt);
     let one = |id: &str| -> serde_json::Value {
         let out = ok(vita(&[
@@ -1080,17 +970,11 @@ fn long_work_reports_its_progress_and_a_small_run_says_how_small() {
         let cfg = dir.path().join(format!("{name}.json"));
         std::fs::write(&cfg, config).unwrap();
         let ckpt = dir.path().join(name);
-        let out = ok(vita(&[
-            "train",
-            "--store",
+        let out = ok(train_into(
             s(&store),
-            "--out",
             s(&ckpt),
-            "--epochs",
-            "2",
-            "--config",
-            s(&cfg),
-        ]));
+            &["--epochs", "2", "--config", s(&cfg)],
+        ));
         (ckpt, String::from_utf8_lossy(&out.stderr).into_owned())
     };
     let (six, stderr) = train("six", r#"{"train": {"sampler": {"window_len": 6}}}"#);
