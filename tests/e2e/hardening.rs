@@ -983,6 +983,28 @@ fn long_work_reports_its_progress_and_a_small_run_says_how_small() {
         "{stderr}"
     );
     assert!(stderr.contains("note: only 2 optimizer steps"), "{stderr}");
+    // The validation line warns when the values barely vary, exactly when the logged
+    // spread is under 0.02.
+    let ckpt = dir.path().join("val");
+    let out = ok(train_into(
+        s(&store),
+        s(&ckpt),
+        &["--epochs", "1", "--val-store", s(&store)],
+    ));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let log = std::fs::read_to_string(ckpt.join("train_log.jsonl")).unwrap();
+    let epoch: serde_json::Value = log
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .find(|v| v["epoch_done"] == 1)
+        .unwrap();
+    let spread = epoch["val_value_spread"].as_f64().unwrap();
+    assert!(spread >= 0.0);
+    assert_eq!(
+        stderr.contains("the head is still near-constant"),
+        spread < 0.02,
+        "spread {spread}: {stderr}"
+    );
     // A window longer than every trajectory is the whole trajectory, as a window of its
     // length is: the same weights (the batch is padded to its longest window).
     let (long, _) = train("long", r#"{"train": {"sampler": {"window_len": 1000}}}"#);
