@@ -187,3 +187,103 @@ fn the_demo_pretrains_its_encoder_by_default() {
         hash
     );
 }
+
+/// Pretraining with done / not-done partners in every batch, and the linear probes of
+/// done-ness (`scripts/probe_done.py`), at a tiny size.
+#[test]
+fn hard_negatives_and_the_done_probe_run_at_a_tiny_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let (corpus, heldout) = (dir.path().join("corpus"), dir.path().join("heldout"));
+    for (out, n, seed) in [(&corpus, "400", "1"), (&heldout, "120", "2")] {
+        ok(vita(&[
+            "synth",
+            "--corpus",
+            n,
+            "--seed",
+            seed,
+            "--out",
+            s(out),
+        ]));
+    }
+    let enc = dir.path().join("encoder");
+    let script = |name: &str| common::root().join("scripts").join(name);
+    let out = Command::new(common::python())
+        .arg(script("pretrain_clip.py"))
+        .args([
+            "--preset",
+            "tiny",
+            "--steps",
+            "6",
+            "--batch",
+            "32",
+            "--threads",
+            "2",
+        ])
+        .args([
+            "--hard-negatives",
+            "0.5",
+            "--corpus",
+            s(&corpus),
+            "--heldout",
+            s(&heldout),
+        ])
+        .args(["--out", s(&enc)])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(json(&enc.join("pretrain.json"))["hard_negatives"], 0.5);
+    let bad = Command::new(common::python())
+        .arg(script("pretrain_clip.py"))
+        .args([
+            "--preset",
+            "tiny",
+            "--hard-negatives",
+            "1.5",
+            "--corpus",
+            s(&corpus),
+        ])
+        .args(["--heldout", s(&heldout), "--out", s(&dir.path().join("no"))])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--hard-negatives 1.5"));
+    let probe = || {
+        let out = Command::new(common::python())
+            .arg(script("probe_done.py"))
+            .args(["--encoder", s(&enc), "--corpus", s(&corpus), "--min", "5"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let report = probe();
+    assert_eq!(report["kind"], "vita-probe-done");
+    let rows = report["per_instruction"].as_array().unwrap();
+    assert!(!rows.is_empty());
+    assert_eq!(
+        report["instructions"].as_u64().unwrap() as usize,
+        rows.len()
+    );
+    for key in ["features_auc", "pixels_auc"] {
+        let mean = rows.iter().map(|r| r[key].as_f64().unwrap()).sum::<f64>() / rows.len() as f64;
+        assert!(
+            (report[key].as_f64().unwrap() - mean).abs() < 1e-12,
+            "{key}"
+        );
+        assert!(rows
+            .iter()
+            .all(|r| (0.0..=1.0).contains(&r[key].as_f64().unwrap())));
+    }
+    assert!(rows
+        .iter()
+        .all(|r| r["done"].as_u64() >= Some(5) && r["not_done"].as_u64() >= Some(5)));
+    // Deterministic for a seed.
+    assert_eq!(probe(), report);
+}
