@@ -229,13 +229,8 @@ def retrieval(torch, model, images, records, tokenize, device):
     # (which an untrained text tower has, and the done tasks' wordings are not balanced) cannot
     # score: is a frame that shows the task done closer to its instruction than a frame that
     # shows it not done? Over all such pairs of frames (an AUC per instruction, pooled).
-    frames = {}
-    for i, r in enumerate(records):
-        for t in r["tasks"]:
-            if isinstance(t.get("done"), bool):
-                frames.setdefault(row[t["text"]], ([], []))[0 if t["done"] else 1].append(i)
     wins = pairs = texts_used = 0
-    for j, (done, undone) in frames.items():
+    for j, (done, undone) in instruction_frames(records, row).items():
         if done and undone:
             d, u_ = sims[done, j], sims[undone, j]
             wins += (d[:, None] > u_[None, :]).sum().item()
@@ -275,14 +270,20 @@ def build(a, torch, open_clip):
     return name, config, model, tokenizer, transform
 
 
-def hard_pairs(records, row):
-    """Per instruction row: the records that show it done and those that show it not done."""
-    done, undone = {}, {}
+def instruction_frames(records, row):
+    """Per instruction row (texts of `row` only): the records that show it done and those
+    that show it not done."""
+    frames = {}
     for i, r in enumerate(records):
         for t in r["tasks"]:
-            if isinstance(t.get("done"), bool) and t["text"] in row:  # row: the texts trained on
-                (done if t["done"] else undone).setdefault(row[t["text"]], []).append(i)
-    return {t: (done[t], undone[t]) for t in done if t in undone}
+            if isinstance(t.get("done"), bool) and t["text"] in row:
+                frames.setdefault(row[t["text"]], ([], []))[0 if t["done"] else 1].append(i)
+    return frames
+
+
+def hard_pairs(records, row):
+    """instruction_frames of the texts trained on (`row`) that have both kinds of frames."""
+    return {t: (d, u) for t, (d, u) in instruction_frames(records, row).items() if d and u}
 
 
 def draw_batch(a, order, at, choices, captions, pairs, text_rng):

@@ -11,10 +11,9 @@ fn json(path: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
-#[test]
-fn a_tiny_clip_pretrains_on_the_corpus_and_loads_in_rust() {
-    let dir = tempfile::tempdir().unwrap();
-    let (corpus, heldout) = (dir.path().join("corpus"), dir.path().join("heldout"));
+/// A corpus of 400 frames (seed 1) and a held-out one of 120 (seed 2) under `dir`.
+fn corpora(dir: &std::path::Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let (corpus, heldout) = (dir.join("corpus"), dir.join("heldout"));
     for (out, n, seed) in [(&corpus, "400", "1"), (&heldout, "120", "2")] {
         ok(vita(&[
             "synth",
@@ -26,6 +25,13 @@ fn a_tiny_clip_pretrains_on_the_corpus_and_loads_in_rust() {
             s(out),
         ]));
     }
+    (corpus, heldout)
+}
+
+#[test]
+fn a_tiny_clip_pretrains_on_the_corpus_and_loads_in_rust() {
+    let dir = tempfile::tempdir().unwrap();
+    let (corpus, heldout) = corpora(dir.path());
     let enc = dir.path().join("encoder");
     let out = Command::new(common::python())
         .arg(common::root().join("scripts/pretrain_clip.py"))
@@ -193,18 +199,7 @@ fn the_demo_pretrains_its_encoder_by_default() {
 #[test]
 fn hard_negatives_and_the_done_probe_run_at_a_tiny_size() {
     let dir = tempfile::tempdir().unwrap();
-    let (corpus, heldout) = (dir.path().join("corpus"), dir.path().join("heldout"));
-    for (out, n, seed) in [(&corpus, "400", "1"), (&heldout, "120", "2")] {
-        ok(vita(&[
-            "synth",
-            "--corpus",
-            n,
-            "--seed",
-            seed,
-            "--out",
-            s(out),
-        ]));
-    }
+    let (corpus, heldout) = corpora(dir.path());
     let enc = dir.path().join("encoder");
     let script = |name: &str| common::root().join("scripts").join(name);
     let out = Command::new(common::python())

@@ -111,7 +111,7 @@ pub fn remove_temporaries(dir: &Path) -> Result<()> {
 }
 
 /// The folder of `path` (`.` for a bare file name).
-fn parent(path: &Path) -> &Path {
+pub(crate) fn parent(path: &Path) -> &Path {
     path.parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."))

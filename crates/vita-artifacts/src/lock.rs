@@ -68,10 +68,7 @@ impl FolderLock {
     /// beside it, removed again on drop; fails at once with [`Error::Locked`] naming the
     /// holder. For folders built whole and renamed into place.
     pub fn acquire_beside(out: &Path) -> Result<FolderLock> {
-        let parent = out
-            .parent()
-            .filter(|p| !p.as_os_str().is_empty())
-            .unwrap_or(Path::new("."));
+        let parent = crate::atomic::parent(out);
         std::fs::create_dir_all(parent).map_err(|source| Error::Io {
             path: parent.to_path_buf(),
             source,

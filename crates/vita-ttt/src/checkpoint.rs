@@ -225,10 +225,7 @@ pub fn load_variables(
             ),
         ));
     }
-    if let Some((name, _)) = tensors
-        .iter()
-        .find(|(_, t)| t.isfinite().all().int64_value(&[]) == 0)
-    {
+    if let Some(name) = crate::train::first_non_finite(&tensors) {
         return Err(bad(
             &path,
             format!(

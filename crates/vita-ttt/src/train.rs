@@ -403,14 +403,19 @@ fn diverged(epoch: usize, step: usize, what: String) -> Error {
     }
 }
 
-/// The name of the first weight of `vs` that holds a NaN or an infinity.
+/// The name of the first weight of `vs` (by name) that holds a NaN or an infinity.
 fn non_finite_weight(vs: &nn::VarStore) -> Option<String> {
     let mut named: Vec<(String, tch::Tensor)> = vs.variables().into_iter().collect();
     named.sort_by(|a, b| a.0.cmp(&b.0));
+    first_non_finite(&named).map(str::to_string)
+}
+
+/// The name of the first of `named` that holds a NaN or an infinity.
+pub(crate) fn first_non_finite(named: &[(String, Tensor)]) -> Option<&str> {
     named
-        .into_iter()
+        .iter()
         .find(|(_, t)| t.isfinite().all().int64_value(&[]) == 0)
-        .map(|(name, _)| name)
+        .map(|(name, _)| name.as_str())
 }
 
 /// Every frame of the training trajectories in an endless sequence of shuffled passes: pass

@@ -71,12 +71,7 @@ impl FeatureSource {
             FeatureSource::Store { dir, id } => {
                 let store = Store::open(dir)?;
                 let hash = store.meta().encoder_hash.clone();
-                let entry = store.entry(id).ok_or_else(|| {
-                    Error::invalid(
-                        dir.display(),
-                        format!("no trajectory '{id}' in manifest.jsonl"),
-                    )
-                })?;
+                let entry = entry_in(&store, dir, id)?;
                 (
                     store.features(entry)?,
                     format!("{}#{id}", dir.display()),
@@ -115,6 +110,16 @@ impl FeatureSource {
             encoder_hash,
         })
     }
+}
+
+/// The manifest entry `id` of `store` (the folder `dir`), or an error naming both.
+fn entry_in<'a>(store: &'a Store, dir: &Path, id: &str) -> Result<&'a vita_store::ManifestEntry> {
+    store.entry(id).ok_or_else(|| {
+        Error::invalid(
+            dir.display(),
+            format!("no trajectory '{id}' in manifest.jsonl"),
+        )
+    })
 }
 
 /// Reads a safetensors file with `image_embeds [T, D]` and `text_embeds [D]` (any float
@@ -312,14 +317,7 @@ pub fn score_store(
     method.check_encoder(&store.meta().encoder_hash)?;
     let entries = ids
         .iter()
-        .map(|id| {
-            store.entry(id).ok_or_else(|| {
-                Error::invalid(
-                    dir.display(),
-                    format!("no trajectory '{id}' in manifest.jsonl"),
-                )
-            })
-        })
+        .map(|id| entry_in(&store, dir, id))
         .collect::<Result<Vec<_>>>()?;
     entries
         .into_iter()

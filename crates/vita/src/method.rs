@@ -288,6 +288,11 @@ impl Method {
         }
     }
 
+    /// The training window `w_tr` of a checkpoint trained on windows (VITA, CLIP-GRU).
+    pub fn training_window(&self) -> Option<u64> {
+        self.describe()["train"]["sampler"]["window_len"].as_u64()
+    }
+
     /// The resolved config to record beside results: a checkpoint's `config.json`, or the
     /// training-free method's settings.
     pub fn describe(&self) -> serde_json::Value {

@@ -202,7 +202,7 @@ pub fn run(args: Args) -> Result<()> {
                 .enumerate()
                 .map(|(t, v)| format!("{t:>5}  {}\n", fixed4(*v)))
                 .collect();
-            let trained = method.describe()["train"]["sampler"]["window_len"].as_u64();
+            let trained = method.training_window();
             let how = report.scored.settings_note(args.window.is_some(), trained);
             let voc = report.scored.voc.map_or(
                 "n/a (one frame: a correlation with time needs two)".to_string(),
@@ -239,7 +239,7 @@ fn many(args: &Args, method: &Method, settings: &ScoreOptions) -> Result<()> {
                 .zip(&scored)
                 .map(|(id, s)| vec![id.clone(), s.frames.to_string(), voc(s)])
                 .collect();
-            let trained = method.describe()["train"]["sampler"]["window_len"].as_u64();
+            let trained = method.training_window();
             let how = scored[0].settings_note(args.window.is_some(), trained);
             print_stdout(&format!(
                 "{}{how}\n",
