@@ -33,6 +33,7 @@
 mod atomic;
 mod error;
 mod format;
+pub mod npz;
 mod shard;
 mod sources;
 mod store;
