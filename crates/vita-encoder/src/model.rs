@@ -163,6 +163,32 @@ impl Encoder {
         )
     }
 
+    /// Preprocesses frames held in memory as `H × W × 3` RGB bytes each (a dataset's `uint8`
+    /// frames array), in parallel (rayon), in order.
+    ///
+    /// # Shapes
+    /// `frames: T · H · W · 3` u8 → `T · 3 · S · S` f32 as [`Encoder::preprocess_files`].
+    ///
+    /// # Panics
+    /// If `frames.len()` is not a multiple of `H · W · 3`.
+    pub fn preprocess_rgb(&self, frames: &[u8], height: usize, width: usize) -> Vec<f32> {
+        use rayon::prelude::*;
+        let size = height * width * 3;
+        assert!(
+            size > 0 && frames.len().is_multiple_of(size),
+            "frames of {height}x{width}x3 bytes"
+        );
+        let out: Vec<Vec<f32>> = frames
+            .par_chunks(size)
+            .map(|rgb| {
+                let image = image::RgbImage::from_raw(width as u32, height as u32, rgb.to_vec())
+                    .expect("sized above");
+                self.preprocess(&DynamicImage::ImageRgb8(image))
+            })
+            .collect();
+        out.concat()
+    }
+
     /// Loads and preprocesses image files in parallel (rayon), in order; the error names the
     /// first file that cannot be decoded or has more pixels than [`Encoder::with_max_pixels`]
     /// allows.
