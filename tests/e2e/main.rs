@@ -10,3 +10,4 @@ mod library;
 mod metrics;
 mod overlay;
 mod pretrain;
+mod relabel;

@@ -34,6 +34,8 @@ enum Command {
     Train(Box<commands::train::Args>),
     /// Per-frame values of one trajectory from a checkpoint or a training-free baseline.
     Score(Box<commands::score::Args>),
+    /// Rewards for offline RL: an .npz dataset relabelled with a method's per-step values.
+    Relabel(Box<commands::relabel::Args>),
     /// The paper's evaluation: VOC table, BinVOC, TTT ablation, sweep and plots.
     Eval(Box<commands::eval::Args>),
     /// Experiments of several training runs: `samplers` (the paper's sampler ablation).
@@ -94,6 +96,7 @@ fn main() -> ExitCode {
         Command::Train(args) => commands::train::run(*args),
         Command::Synth(args) => commands::synth::run(args),
         Command::Score(args) => commands::score::run(*args),
+        Command::Relabel(args) => commands::relabel::run(*args),
         Command::Demo(args) => commands::demo::run(*args),
         Command::Eval(args) => commands::eval::run(*args),
         Command::Experiment(ExperimentCommand::Samplers(args)) => {

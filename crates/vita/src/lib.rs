@@ -62,6 +62,7 @@ mod features;
 mod method;
 #[cfg(feature = "plot")]
 pub mod overlay;
+pub mod relabel;
 mod scores;
 mod selection;
 mod training;

@@ -7,6 +7,7 @@ pub mod experiment_samplers;
 pub mod info;
 pub mod metrics_iqm;
 pub mod metrics_voc;
+pub mod relabel;
 pub mod score;
 pub mod store_check;
 pub mod store_merge;

@@ -1,0 +1,595 @@
+//! Zero-shot rewards for offline RL: an `.npz` dataset in the D4RL layout (flat per-step
+//! arrays, episodes cut at `terminals` / `timeouts`) gets per-step rewards from any method's
+//! values, computed episode by episode from its frames.
+//!
+//! The input's arrays: `rewards [N]`, `terminals [N]` and / or `timeouts [N]` (bool or
+//! numbers), the frames as `frames [N, H, W, 3]` uint8 or `frame_paths [N]` (image files,
+//! relative to the dataset's folder), and the task text per step in `tasks [N]` (constant
+//! within an episode) unless [`RelabelPlan::task`] gives one for all; `observations`,
+//! `actions` and anything else are copied through untouched. The output is the same archive
+//! with `rewards` replaced, the original kept as `rewards_env` (unless the input already has
+//! one: relabelling a relabelled file keeps the simulator's reward), the per-step `values`,
+//! and `vita_relabel`, a JSON string saying how it was made. It loads straight into
+//! d3rlpy's `MDPDataset(observations, actions, rewards, terminals, timeouts)`.
+//!
+//! Rewards (as SPEC "Reward shaping"): `value` is `r_t = V_t`; `delta` is the potential
+//! difference `r_t = V_{t+1} − V_t` within an episode, and 0 at its last step, which has no
+//! next frame.
+//!
+//! Long datasets resume: every finished episode's values go to `.<out>.relabel.jsonl`
+//! beside the output; a rerun with the same settings skips them, and the file is removed
+//! once the output is written (atomically).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use vita_encoder::Encoder;
+use vita_store::npz::{Dtype, Npy, NpzReader, NpzWriter};
+
+use crate::error::{Error, Result};
+use crate::event::{log, OnEvent};
+use crate::method::{Method, ScoreOptions};
+use crate::Event;
+
+/// How values become rewards.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RewardKind {
+    /// `r_t = V_t`.
+    Value,
+    /// `r_t = V_{t+1} − V_t` (0 at an episode's last step).
+    Delta,
+}
+
+impl RewardKind {
+    /// The rewards of one episode's values.
+    pub fn rewards(self, values: &[f64]) -> Vec<f64> {
+        match self {
+            RewardKind::Value => values.to_vec(),
+            RewardKind::Delta => {
+                let mut r: Vec<f64> = values.windows(2).map(|w| w[1] - w[0]).collect();
+                if !values.is_empty() {
+                    r.push(0.0);
+                }
+                r
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for RewardKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            RewardKind::Value => "value",
+            RewardKind::Delta => "delta",
+        })
+    }
+}
+
+/// What [`relabel`] does.
+#[derive(Debug, Clone)]
+pub struct RelabelPlan {
+    /// The input `.npz`.
+    pub input: PathBuf,
+    /// Where the relabelled `.npz` goes (not the input).
+    pub output: PathBuf,
+    /// The task text of every episode (instead of a `tasks` array).
+    pub task: Option<String>,
+    /// `value` or `delta`.
+    pub reward: RewardKind,
+    /// The method's test-time settings (mode, η, …).
+    pub options: ScoreOptions,
+    /// Frames per encoder batch.
+    pub batch: usize,
+}
+
+/// What [`relabel`] did.
+#[derive(Debug, Clone, Serialize)]
+pub struct RelabelSummary {
+    /// Episodes relabelled.
+    pub episodes: usize,
+    /// Steps (rows) relabelled.
+    pub steps: usize,
+    /// Episodes taken from the resume file of an earlier, interrupted run.
+    pub resumed: usize,
+    /// Mean of the new rewards.
+    pub mean_reward: f64,
+    /// The provenance written into the file (`vita_relabel`).
+    pub provenance: serde_json::Value,
+}
+
+/// Where a dataset's frames are.
+enum Frames {
+    Array { height: usize, width: usize },
+    Paths(Vec<String>),
+}
+
+/// One episode: rows `start..end` and its task.
+#[derive(Debug, Clone, PartialEq)]
+struct Episode {
+    start: usize,
+    end: usize,
+    task: String,
+}
+
+/// The resume file's first line.
+#[derive(Debug, Serialize, Deserialize, PartialEq)]
+struct ResumeHeader {
+    settings: serde_json::Value,
+}
+
+/// One finished episode in the resume file.
+#[derive(Debug, Serialize, Deserialize)]
+struct ResumeLine {
+    episode: usize,
+    start: usize,
+    values: Vec<f64>,
+}
+
+fn invalid(path: &Path, reason: impl Into<String>) -> Error {
+    Error::invalid(path.display(), reason)
+}
+
+/// Cuts rows `0..n` into episodes at every row where `ends[row]` is set; rows after the last
+/// end make a last episode.
+fn episodes_of(ends: &[bool]) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let mut start = 0;
+    for (i, &end) in ends.iter().enumerate() {
+        if end {
+            out.push((start, i + 1));
+            start = i + 1;
+        }
+    }
+    if start < ends.len() {
+        out.push((start, ends.len()));
+    }
+    out
+}
+
+/// sha256 of a file, streamed.
+fn file_sha256(path: &Path) -> Result<String> {
+    use sha2::Digest;
+    let mut file = std::fs::File::open(path).map_err(crate::error::io(path))?;
+    let mut hasher = sha2::Sha256::new();
+    std::io::copy(&mut file, &mut hasher).map_err(crate::error::io(path))?;
+    Ok(hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect())
+}
+
+/// The resume file of `output`: `.<name>.relabel.jsonl` beside it.
+pub fn resume_file(output: &Path) -> PathBuf {
+    let name = output
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    output.with_file_name(format!(".{name}.relabel.jsonl"))
+}
+
+/// Reads the dataset's layout and checks it: lengths, episodes, tasks, frames.
+fn read_layout(npz: &mut NpzReader, plan: &RelabelPlan) -> Result<(usize, Vec<Episode>, Frames)> {
+    let path = plan.input.clone();
+    if !npz.contains("rewards") {
+        return Err(invalid(&path, "no 'rewards' array: an offline-RL dataset has rewards [N] (and terminals, timeouts) per step"));
+    }
+    let n = npz.info("rewards")?.shape.first().copied().unwrap_or(0);
+    if n == 0 {
+        return Err(invalid(
+            &path,
+            "'rewards' is empty or 0-d: there are no steps to relabel",
+        ));
+    }
+    // Every per-step array has N rows.
+    for name in npz.names() {
+        if name == "vita_relabel" {
+            continue;
+        }
+        let info = npz.info(&name)?;
+        let rows = info.shape.first().copied();
+        if rows != Some(n) {
+            return Err(invalid(&path, format!("array '{name}' has {} rows, 'rewards' has {n}: every per-step array needs one row per step", rows.map_or("no".to_string(), |r| r.to_string()))));
+        }
+    }
+    let flag = |npz: &mut NpzReader, name: &str| -> Result<Option<Vec<bool>>> {
+        if !npz.contains(name) {
+            return Ok(None);
+        }
+        let values = npz
+            .read(name)?
+            .to_f64()
+            .map_err(|e| invalid(&path, format!("array '{name}' {e}")))?;
+        Ok(Some(values.iter().map(|&v| v != 0.0).collect()))
+    };
+    let terminals = flag(npz, "terminals")?;
+    let timeouts = flag(npz, "timeouts")?;
+    if terminals.is_none() && timeouts.is_none() {
+        return Err(invalid(
+            &path,
+            "neither 'terminals' nor 'timeouts': without them the episodes' ends are unknown",
+        ));
+    }
+    let ends: Vec<bool> = (0..n)
+        .map(|i| {
+            terminals.as_ref().is_some_and(|t| t[i]) || timeouts.as_ref().is_some_and(|t| t[i])
+        })
+        .collect();
+    let tasks: Option<Vec<String>> = match (&plan.task, npz.contains("tasks")) {
+        (Some(_), _) => None,
+        (None, true) => Some(
+            npz.read("tasks")?
+                .to_strings()
+                .map_err(|e| invalid(&path, format!("array 'tasks' {e}: it holds each step's task text")))?,
+        ),
+        (None, false) => {
+            return Err(invalid(&path, "no 'tasks' array: give the task text of every episode with --task, or store tasks [N] (one string per step)"))
+        }
+    };
+    let mut episodes = Vec::new();
+    for (e, (start, end)) in episodes_of(&ends).into_iter().enumerate() {
+        let task = match (&plan.task, &tasks) {
+            (Some(t), _) => t.clone(),
+            (None, Some(tasks)) => {
+                let task = tasks[start].trim().to_string();
+                if task.is_empty() {
+                    return Err(invalid(&path, format!("episode {e} (rows {start}..{end}) has no task: 'tasks' row {start} is blank; fill it or give --task")));
+                }
+                if let Some(i) = (start..end).find(|&i| tasks[i].trim() != task) {
+                    return Err(invalid(&path, format!("episode {e} (rows {start}..{end}) changes task at row {i} ('{task}' then '{}'): one episode has one task; check terminals/timeouts", tasks[i].trim())));
+                }
+                task
+            }
+            (None, None) => unreachable!("checked above"),
+        };
+        episodes.push(Episode { start, end, task });
+    }
+    let frames = if npz.contains("frames") {
+        let info = npz.info("frames")?;
+        match (info.dtype, &info.shape[..]) {
+            (Dtype::Uint(1), [_, h, w, 3]) if *h > 0 && *w > 0 => Frames::Array {
+                height: *h,
+                width: *w,
+            },
+            _ => {
+                return Err(invalid(
+                    &path,
+                    format!(
+                        "array 'frames' is {} {:?}: frames are uint8 [N, H, W, 3] (RGB)",
+                        info.dtype.descr(),
+                        info.shape
+                    ),
+                ))
+            }
+        }
+    } else if npz.contains("frame_paths") {
+        let paths = npz
+            .read("frame_paths")?
+            .to_strings()
+            .map_err(|e| invalid(&path, format!("array 'frame_paths' {e}")))?;
+        if let Some(i) = paths.iter().position(|p| p.trim().is_empty()) {
+            let e = episodes.iter().position(|ep| i < ep.end).unwrap_or(0);
+            return Err(invalid(
+                &path,
+                format!("episode {e}: 'frame_paths' row {i} is blank: every step needs its frame"),
+            ));
+        }
+        Frames::Paths(paths)
+    } else {
+        return Err(invalid(&path, "no frames: store frames [N, H, W, 3] uint8 or frame_paths [N] (image files relative to the dataset's folder)"));
+    };
+    Ok((n, episodes, frames))
+}
+
+/// Relabels `plan.input` with `method`'s values, writing `plan.output`; `encoder` embeds the
+/// frames and task texts (it must be the encoder the method was trained with). Reports
+/// progress in frames; see the module docs for the layout, the rewards and resuming.
+pub fn relabel(
+    method: &Method,
+    encoder: &Encoder,
+    encoder_dir: &Path,
+    plan: &RelabelPlan,
+    on_event: OnEvent<'_>,
+) -> Result<RelabelSummary> {
+    let same = std::fs::canonicalize(&plan.input)
+        .ok()
+        .zip(std::fs::canonicalize(&plan.output).ok());
+    if plan.input == plan.output || same.is_some_and(|(a, b)| a == b) {
+        return Err(Error::setting(
+            "out",
+            plan.output.display(),
+            "is the input: write the relabelled dataset to another file (the input stays as it is)",
+        ));
+    }
+    let encoder_hash = vita_artifacts::encoder_dir_hash(encoder_dir)?;
+    method.check_encoder(&encoder_hash)?;
+    let (mode, inner) = method.resolve(&plan.options)?;
+    let mut npz = NpzReader::open(&plan.input)?;
+    let (n, episodes, frames) = read_layout(&mut npz, plan)?;
+    let checkpoint_sha256 = match method.checkpoint() {
+        Some(dir) => Some(file_sha256(&dir.join("model.safetensors"))?),
+        None => None,
+    };
+    let settings = serde_json::json!({
+        "input": std::fs::canonicalize(&plan.input).unwrap_or(plan.input.clone()),
+        "input_bytes": std::fs::metadata(&plan.input).map(|m| m.len()).unwrap_or(0),
+        "method": method.describe(),
+        "checkpoint_sha256": checkpoint_sha256,
+        "encoder_hash": encoder_hash,
+        "mode": mode,
+        "inner": inner,
+        "task": plan.task,
+    });
+    // Values of episodes an interrupted run finished.
+    let resume = resume_file(&plan.output);
+    let mut values: Vec<Option<Vec<f64>>> = vec![None; episodes.len()];
+    let mut resumed = 0;
+    if let Ok(text) = std::fs::read_to_string(&resume) {
+        let mut lines = text.lines();
+        let header: Option<ResumeHeader> = lines.next().and_then(|l| serde_json::from_str(l).ok());
+        if header.as_ref().is_some_and(|h| h.settings == settings) {
+            for line in lines {
+                // A line cut by a crash is the last one; it is done again.
+                let Ok(done) = serde_json::from_str::<ResumeLine>(line) else {
+                    break;
+                };
+                let fits = episodes
+                    .get(done.episode)
+                    .is_some_and(|e| e.start == done.start && e.end - e.start == done.values.len());
+                if fits && values[done.episode].is_none() {
+                    values[done.episode] = Some(done.values);
+                    resumed += 1;
+                }
+            }
+            log(
+                on_event,
+                &format!(
+                    "resuming: {resumed} of {} episodes done earlier ({})",
+                    episodes.len(),
+                    resume.display()
+                ),
+            );
+        } else {
+            log(
+                on_event,
+                &format!(
+                    "note: {} was made with other settings or input; starting over",
+                    resume.display()
+                ),
+            );
+        }
+    }
+    let mut journal = open_journal(&resume, &settings, &episodes, &values)?;
+    let todo: u64 = episodes
+        .iter()
+        .zip(&values)
+        .filter(|(_, v)| v.is_none())
+        .map(|(e, _)| (e.end - e.start) as u64)
+        .sum();
+    on_event(Event::Begin {
+        total: todo,
+        unit: "frames",
+    });
+    let dataset_dir = plan
+        .input
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    let mut rows = match &frames {
+        Frames::Array { .. } => Some(npz.rows("frames")?),
+        Frames::Paths(_) => None,
+    };
+    let mut text_cache: Option<(String, Vec<f32>)> = None;
+    for (e, episode) in episodes.iter().enumerate() {
+        let len = episode.end - episode.start;
+        let pixels = match (&frames, rows.as_mut()) {
+            (Frames::Array { height, width }, Some(rows)) => {
+                let rgb = rows.next_rows(len)?;
+                if values[e].is_some() {
+                    continue;
+                }
+                encoder.preprocess_rgb(&rgb, *height, *width)
+            }
+            (Frames::Paths(paths), _) => {
+                if values[e].is_some() {
+                    continue;
+                }
+                let files = frame_files(&plan.input, &dataset_dir, paths, episode, e)?;
+                encoder.preprocess_files(&files).map_err(|err| {
+                    Error::from(err).context(format!(
+                        "episode {e} (rows {}..{})",
+                        episode.start, episode.end
+                    ))
+                })?
+            }
+            _ => unreachable!("rows exist for an array"),
+        };
+        let image = encoder.encode_preprocessed(&pixels, plan.batch.max(1))?;
+        let text = match &text_cache {
+            Some((t, embeds)) if *t == episode.task => embeds.clone(),
+            _ => {
+                let embeds = encoder.encode_text(&episode.task)?;
+                text_cache = Some((episode.task.clone(), embeds.clone()));
+                embeds
+            }
+        };
+        let v = method
+            .score_embeddings(&image, &text, mode, &inner.unwrap_or_default())
+            .map_err(|err| {
+                err.context(format!(
+                    "episode {e} (rows {}..{})",
+                    episode.start, episode.end
+                ))
+            })?;
+        if let Some(t) = v.iter().position(|x| !x.is_finite()) {
+            return Err(invalid(&plan.input, format!("episode {e}: the value at row {} is not finite; check the checkpoint and the frames", episode.start + t)));
+        }
+        let line = serde_json::to_string(&ResumeLine {
+            episode: e,
+            start: episode.start,
+            values: v.clone(),
+        })
+        .expect("serializable");
+        writeln!(journal, "{line}")
+            .and_then(|()| journal.flush())
+            .map_err(crate::error::io(&resume))?;
+        values[e] = Some(v);
+        on_event(Event::Advance {
+            n: len as u64,
+            message: &episode.task,
+        });
+    }
+    drop(rows);
+    on_event(Event::End);
+    // Assemble the columns.
+    let mut all_values = vec![0f32; n];
+    let mut rewards = vec![0f32; n];
+    for (episode, v) in episodes.iter().zip(&values) {
+        let v = v.as_ref().expect("every episode scored");
+        for (i, (value, reward)) in v.iter().zip(plan.reward.rewards(v)).enumerate() {
+            all_values[episode.start + i] = *value as f32;
+            rewards[episode.start + i] = reward as f32;
+        }
+    }
+    let provenance = serde_json::json!({
+        "kind": "vita-relabel",
+        "vita_version": env!("CARGO_PKG_VERSION"),
+        "created": crate::date_utc(),
+        "reward": plan.reward,
+        "rewards_env": "the input's rewards",
+        "episodes": episodes.len(),
+        "steps": n,
+        "encoder": encoder.config(),
+        "settings": settings,
+    });
+    let mut out = NpzWriter::new();
+    for name in npz.names() {
+        if !matches!(name.as_str(), "rewards" | "values" | "vita_relabel") {
+            out.copy(&name, &name);
+        }
+    }
+    if !npz.contains("rewards_env") {
+        out.copy("rewards_env", "rewards");
+    }
+    out.add("rewards", Npy::from_f32(vec![n], &rewards));
+    out.add("values", Npy::from_f32(vec![n], &all_values));
+    out.add(
+        "vita_relabel",
+        Npy::text(&serde_json::to_string(&provenance).expect("json")),
+    );
+    out.write(&plan.output, Some(&mut npz))?;
+    drop(journal);
+    let _ = std::fs::remove_file(&resume);
+    let mean_reward = rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / n as f64;
+    Ok(RelabelSummary {
+        episodes: episodes.len(),
+        steps: n,
+        resumed,
+        mean_reward,
+        provenance,
+    })
+}
+
+/// The resume file, rewritten with the header and the episodes already done (so that a
+/// file of other settings starts over, and a line cut by a crash is dropped).
+fn open_journal(
+    path: &Path,
+    settings: &serde_json::Value,
+    episodes: &[Episode],
+    values: &[Option<Vec<f64>>],
+) -> Result<std::fs::File> {
+    let header = ResumeHeader {
+        settings: settings.clone(),
+    };
+    let mut text = serde_json::to_string(&header).expect("json") + "\n";
+    for (e, (episode, v)) in episodes.iter().zip(values).enumerate() {
+        if let Some(v) = v {
+            let line = ResumeLine {
+                episode: e,
+                start: episode.start,
+                values: v.clone(),
+            };
+            text.push_str(&serde_json::to_string(&line).expect("json"));
+            text.push('\n');
+        }
+    }
+    vita_artifacts::write_atomic(path, text.as_bytes())?;
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(path)
+        .map_err(crate::error::io(path))
+}
+
+/// The image files of one episode, checked to exist and to share the first frame's size.
+fn frame_files(
+    input: &Path,
+    dir: &Path,
+    paths: &[String],
+    episode: &Episode,
+    e: usize,
+) -> Result<Vec<PathBuf>> {
+    let files: Vec<PathBuf> = paths[episode.start..episode.end]
+        .iter()
+        .map(|p| dir.join(p))
+        .collect();
+    let mut first: Option<(u32, u32)> = None;
+    for (i, file) in files.iter().enumerate() {
+        let row = episode.start + i;
+        let size = image_size(file).map_err(|why| {
+            invalid(
+                input,
+                format!(
+                    "episode {e}: 'frame_paths' row {row} ({}): {why}",
+                    file.display()
+                ),
+            )
+        })?;
+        match first {
+            None => first = Some(size),
+            Some(want) if want != size => {
+                return Err(invalid(input, format!("episode {e}: frame at row {row} ({}) is {}x{}, the episode's first is {}x{}: one episode's frames share a size", file.display(), size.0, size.1, want.0, want.1)))
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(files)
+}
+
+fn image_size(file: &Path) -> std::result::Result<(u32, u32), String> {
+    let bytes = std::fs::read(file).map_err(|e| e.to_string())?;
+    vita_encoder::image_dimensions(&bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episodes_cut_at_ends_and_keep_a_trailing_one() {
+        assert_eq!(
+            episodes_of(&[false, true, false, false, true]),
+            vec![(0, 2), (2, 5)]
+        );
+        assert_eq!(episodes_of(&[false, true, false]), vec![(0, 2), (2, 3)]);
+        assert_eq!(episodes_of(&[true]), vec![(0, 1)]);
+    }
+
+    #[test]
+    fn rewards_follow_the_spec() {
+        let v = [0.1, 0.4, 0.3];
+        assert_eq!(RewardKind::Value.rewards(&v), v.to_vec());
+        let d = RewardKind::Delta.rewards(&v);
+        assert!((d[0] - 0.3).abs() < 1e-12 && (d[1] + 0.1).abs() < 1e-12 && d[2] == 0.0);
+        assert_eq!(RewardKind::Delta.rewards(&[0.5]), vec![0.0]);
+    }
+
+    #[test]
+    fn the_resume_file_sits_beside_the_output() {
+        assert_eq!(
+            resume_file(Path::new("/d/out.npz")),
+            Path::new("/d/.out.npz.relabel.jsonl")
+        );
+    }
+}
