@@ -13,12 +13,20 @@ encoder's image embeddings and once on the pixels the encoder sees, average-pool
 reference: what a linear read of the image itself gets). Prints one JSON report: the mean AUC
 over instructions for both, and each instruction's.
 
+With --cnn EPOCHS it also asks whether what the linear probes miss is in the pixels at all:
+for four facts of the captions (an object in or on the container, a block on a block, the
+drawer open, the gripper holding something), each frame labelled from its captions, the same
+seeded halves of the whole corpus are scored by the linear probe on the embeddings, by the
+linear probe on the pooled pixels, and by a small convolutional network trained on the full
+pixels for EPOCHS epochs (four convolutions, global max pooling, one output per fact; Adam).
+
 Needs torch and Pillow (`scripts/bootstrap.sh --export`). Deterministic for a seed.
 """
 import argparse
 import json
 import os
 import random
+import re
 import sys
 
 
@@ -28,11 +36,15 @@ def parse_args(argv):
     p.add_argument("--corpus", required=True, help="a `vita synth --corpus` folder")
     p.add_argument("--seed", type=int, default=0, help="seed of the train/test halves (default 0)")
     p.add_argument("--min", type=int, default=30, help="frames per class an instruction needs (default 30)")
+    p.add_argument("--cnn", type=int, default=0, metavar="EPOCHS",
+                   help="also probe four caption facts with a small CNN on the pixels (default 0: off)")
     p.add_argument("--out", help="also write the report to this file")
     a = p.parse_args(argv)
     for flag, path, need in (("--encoder", a.encoder, "encoder.json"), ("--corpus", a.corpus, "captions.jsonl")):
         if not os.path.isfile(os.path.join(path, need)):
             p.error(f"{flag} {path}: no {need}")
+    if a.cnn < 0:
+        p.error(f"--cnn {a.cnn}: must be 0 (off) or a number of epochs")
     if a.min < 2:
         p.error(f"--min {a.min}: must be at least 2")
     return a
@@ -78,6 +90,59 @@ def probe(torch, x, y, train, test):
     opt.step(closure)
     with torch.no_grad():
         return auc(torch, z[test] @ w + b, y[test])
+
+
+# The facts of a caption the --cnn probe reads: a name, and a test of one caption.
+FACTS = (
+    ("an object in or on the container", lambda c: " is in the bowl" in c or " is on the plate" in c),
+    ("a block on a block", lambda c: re.fullmatch(r"the \w+ block is on the \w+ block", c) is not None),
+    ("the drawer open", lambda c: c == "the drawer is open"),
+    ("the gripper holding an object", lambda c: c.startswith("the gripper is holding")),
+)
+
+
+def cnn_probe(torch, pixels, y, train, test, epochs, seed):
+    """A small CNN trained from scratch on pixels[train] for every column of y; test AUCs."""
+    nn = torch.nn
+    torch.manual_seed(seed)
+    net = nn.Sequential(
+        nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.ReLU(),
+        nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(),
+        nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(),
+        nn.Conv2d(64, 64, 3, stride=2, padding=1), nn.ReLU(),
+        nn.AdaptiveMaxPool2d(1), nn.Flatten(), nn.Linear(64, y.shape[1]))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(epochs):
+        order = train[torch.randperm(len(train), generator=gen)]
+        for i in range(0, len(order), 64):
+            b = order[i:i + 64]
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(net(pixels[b]), y[b].float())
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    with torch.no_grad():
+        out = torch.cat([net(pixels[test[i:i + 256]]) for i in range(0, len(test), 256)])
+    return [auc(torch, out[:, k].double(), y[test, k]) for k in range(y.shape[1])]
+
+
+def facts_report(torch, records, pixels, feats, pooled, epochs, seed):
+    """The --cnn report: per fact, frames with it, and the three probes' test AUCs."""
+    # Each caption but the last (all facts in one sentence) is one fact.
+    y = torch.tensor([[int(any(test(c) for c in r["captions"][:-1])) for _, test in FACTS] for r in records])
+    perm = torch.randperm(len(records), generator=torch.Generator().manual_seed(seed))
+    train, test = perm[: len(perm) // 2], perm[len(perm) // 2:]
+    cnn = cnn_probe(torch, pixels, y, train, test, epochs, seed)
+    rows = []
+    for k, (name, _) in enumerate(FACTS):
+        n = int(y[:, k].sum())
+        if n < 2 or n > len(records) - 2:
+            continue
+        rows.append({"fact": name, "frames_with": n, "frames": len(records),
+                     "features_linear_auc": probe(torch, feats, y[:, k], train, test),
+                     "pixels_linear_auc": probe(torch, pooled, y[:, k], train, test),
+                     "pixels_cnn_auc": cnn[k]})
+    return {"epochs": epochs, "per_fact": rows}
 
 
 def main(argv):
@@ -127,6 +192,8 @@ def main(argv):
               "instructions": len(rows), "features_auc": mean("features_auc"),
               "pixels_auc": mean("pixels_auc"), "chance": 0.5,
               "versions": {"torch": torch.__version__.split("+")[0]}, "per_instruction": rows}
+    if a.cnn:
+        report["facts"] = facts_report(torch, records, pixels, feats, pooled, a.cnn, a.seed)
     text = json.dumps(report, indent=2) + "\n"
     if a.out:
         tmp = a.out + ".tmp"

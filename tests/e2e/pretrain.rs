@@ -249,6 +249,7 @@ fn hard_negatives_and_the_done_probe_run_at_a_tiny_size() {
         let out = Command::new(common::python())
             .arg(script("probe_done.py"))
             .args(["--encoder", s(&enc), "--corpus", s(&corpus), "--min", "5"])
+            .args(["--cnn", "1"])
             .output()
             .unwrap();
         assert!(
@@ -279,6 +280,16 @@ fn hard_negatives_and_the_done_probe_run_at_a_tiny_size() {
     assert!(rows
         .iter()
         .all(|r| r["done"].as_u64() >= Some(5) && r["not_done"].as_u64() >= Some(5)));
+    // The CNN's facts: four named, each with its three AUCs in [0, 1].
+    let facts = report["facts"]["per_fact"].as_array().unwrap();
+    assert!(!facts.is_empty() && facts.len() <= 4);
+    for f in facts {
+        assert!(f["frames_with"].as_u64().unwrap() >= 2, "{f}");
+        for key in ["features_linear_auc", "pixels_linear_auc", "pixels_cnn_auc"] {
+            assert!((0.0..=1.0).contains(&f[key].as_f64().unwrap()), "{key}: {f}");
+        }
+    }
+    assert_eq!(report["facts"]["epochs"], 1);
     // Deterministic for a seed.
     assert_eq!(probe(), report);
 }
