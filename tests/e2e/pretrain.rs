@@ -286,7 +286,10 @@ fn hard_negatives_and_the_done_probe_run_at_a_tiny_size() {
     for f in facts {
         assert!(f["frames_with"].as_u64().unwrap() >= 2, "{f}");
         for key in ["features_linear_auc", "pixels_linear_auc", "pixels_cnn_auc"] {
-            assert!((0.0..=1.0).contains(&f[key].as_f64().unwrap()), "{key}: {f}");
+            assert!(
+                (0.0..=1.0).contains(&f[key].as_f64().unwrap()),
+                "{key}: {f}"
+            );
         }
     }
     assert_eq!(report["facts"]["epochs"], 1);

@@ -191,6 +191,65 @@ fn relabel_gives_vita_scores_values_as_rewards_and_copies_the_rest() {
         assert_eq!(values[row..row + len], want[..], "episode {e}");
         row += len;
     }
+    // The same from a feature store of the episodes (no frames needed then).
+    let manifest: String = (0..LENGTHS.len())
+        .map(|e| {
+            let frames = dir.path().join(format!("ep{e}"));
+            format!(
+                "{{\"id\": \"ep{e}\", \"task\": \"{}\", \"frames\": \"{}\"}}\n",
+                TASKS[e],
+                s(&frames)
+            )
+        })
+        .collect();
+    std::fs::write(dir.path().join("manifest.jsonl"), manifest).unwrap();
+    let store = dir.path().join("store");
+    ok(vita(&[
+        "encode",
+        "--encoder",
+        s(&shared().encoder),
+        "--manifest",
+        s(&dir.path().join("manifest.jsonl")),
+        "--out",
+        s(&store),
+    ]));
+    let ids: Vec<String> = LENGTHS
+        .iter()
+        .enumerate()
+        .flat_map(|(e, &len)| std::iter::repeat_n(format!("ep{e}"), len))
+        .collect();
+    let mut by_id: Vec<(String, Npy)> = arrays
+        .iter()
+        .filter(|(n, _)| n != "frames")
+        .cloned()
+        .collect();
+    by_id.push(("episode_ids".to_string(), Npy::strings(&ids)));
+    let by_id_in = dir.path().join("by_id.npz");
+    write(&by_id_in, &by_id);
+    let by_id_out = dir.path().join("by_id_out.npz");
+    let args = [
+        "relabel",
+        "--input",
+        s(&by_id_in),
+        "--out",
+        s(&by_id_out),
+        "--checkpoint",
+        s(&ckpt),
+    ];
+    ok(vita(&[&args[..], &["--store", s(&store)]].concat()));
+    let from_store = read(&by_id_out, "values").to_f64().unwrap();
+    for (a, b) in from_store.iter().zip(&values) {
+        assert!((a - b).abs() < 1e-5, "store {a} vs frames {b}");
+    }
+    let mut wrong = ids.clone();
+    wrong[3] = "ep1".into();
+    by_id.last_mut().unwrap().1 = Npy::strings(&wrong);
+    write(&by_id_in, &by_id);
+    let err = fails(
+        vita(&[&args[..], &["--store", s(&store)]].concat()),
+        "episode 0 (rows 0..5): 'episode_ids' row 3",
+    );
+    assert!(!err.contains("panicked"));
     // delta: the change to the next step within an episode, 0 at its last step.
     let delta_out = dir.path().join("delta.npz");
     ok(relabel(&input, &delta_out, &ckpt, &["--reward", "delta"]));

@@ -12,6 +12,10 @@
 //! and `vita_relabel`, a JSON string saying how it was made. It loads straight into
 //! d3rlpy's `MDPDataset(observations, actions, rewards, terminals, timeouts)`.
 //!
+//! Instead of frames, the embeddings can come from a feature store ([`Embeddings::Store`]):
+//! then `episode_ids [N]` names each step's trajectory in the store (one id per episode, with
+//! as many frames as the episode has steps), and the store's task text is used.
+//!
 //! Rewards (as SPEC "Reward shaping"): `value` is `r_t = V_t`; `delta` is the potential
 //! difference `r_t = V_{t+1} − V_t` within an episode, and 0 at its last step, which has no
 //! next frame.
@@ -26,6 +30,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use vita_encoder::Encoder;
 use vita_store::npz::{Dtype, Npy, NpzReader, NpzWriter};
+use vita_store::Store;
 
 use crate::error::{Error, Result};
 use crate::event::{log, OnEvent};
@@ -67,6 +72,21 @@ impl std::fmt::Display for RewardKind {
     }
 }
 
+/// Where the embeddings of the dataset's frames come from.
+#[derive(Clone, Copy)]
+pub enum Embeddings<'a> {
+    /// The dataset's `frames` / `frame_paths`, embedded by `encoder` (exported in `dir`, whose
+    /// `encoder.json` must be the one the method was trained with).
+    Encode {
+        /// The encoder.
+        encoder: &'a Encoder,
+        /// Its folder.
+        dir: &'a Path,
+    },
+    /// A feature store holding every episode under its `episode_ids` entry.
+    Store(&'a Path),
+}
+
 /// What [`relabel`] does.
 #[derive(Debug, Clone)]
 pub struct RelabelPlan {
@@ -101,8 +121,13 @@ pub struct RelabelSummary {
 
 /// Where a dataset's frames are.
 enum Frames {
-    Array { height: usize, width: usize },
+    Array {
+        height: usize,
+        width: usize,
+    },
     Paths(Vec<String>),
+    /// One store id per episode.
+    Store(Vec<String>),
 }
 
 /// One episode: rows `start..end` and its task.
@@ -171,7 +196,11 @@ pub fn resume_file(output: &Path) -> PathBuf {
 }
 
 /// Reads the dataset's layout and checks it: lengths, episodes, tasks, frames.
-fn read_layout(npz: &mut NpzReader, plan: &RelabelPlan) -> Result<(usize, Vec<Episode>, Frames)> {
+fn read_layout(
+    npz: &mut NpzReader,
+    plan: &RelabelPlan,
+    from_store: bool,
+) -> Result<(usize, Vec<Episode>, Frames)> {
     let path = plan.input.clone();
     if !npz.contains("rewards") {
         return Err(invalid(&path, "no 'rewards' array: an offline-RL dataset has rewards [N] (and terminals, timeouts) per step"));
@@ -219,6 +248,8 @@ fn read_layout(npz: &mut NpzReader, plan: &RelabelPlan) -> Result<(usize, Vec<Ep
         .collect();
     let tasks: Option<Vec<String>> = match (&plan.task, npz.contains("tasks")) {
         (Some(_), _) => None,
+        // The store's trajectories carry their own task text.
+        (None, _) if from_store => None,
         (None, true) => Some(
             npz.read("tasks")?
                 .to_strings()
@@ -232,6 +263,7 @@ fn read_layout(npz: &mut NpzReader, plan: &RelabelPlan) -> Result<(usize, Vec<Ep
     for (e, (start, end)) in episodes_of(&ends).into_iter().enumerate() {
         let task = match (&plan.task, &tasks) {
             (Some(t), _) => t.clone(),
+            (None, None) if from_store => String::new(),
             (None, Some(tasks)) => {
                 let task = tasks[start].trim().to_string();
                 if task.is_empty() {
@@ -246,7 +278,24 @@ fn read_layout(npz: &mut NpzReader, plan: &RelabelPlan) -> Result<(usize, Vec<Ep
         };
         episodes.push(Episode { start, end, task });
     }
-    let frames = if npz.contains("frames") {
+    let frames = if from_store {
+        if !npz.contains("episode_ids") {
+            return Err(invalid(&path, "no 'episode_ids' array: with a store, each step needs the store id of its episode (episode_ids [N], one string per step)"));
+        }
+        let ids = npz
+            .read("episode_ids")?
+            .to_strings()
+            .map_err(|e| invalid(&path, format!("array 'episode_ids' {e}")))?;
+        let mut per_episode = Vec::new();
+        for (e, ep) in episodes.iter().enumerate() {
+            let id = ids[ep.start].trim();
+            if let Some(i) = (ep.start..ep.end).find(|&i| ids[i].trim() != id || id.is_empty()) {
+                return Err(invalid(&path, format!("episode {e} (rows {}..{}): 'episode_ids' row {i} is '{}', not the episode's one id '{id}'", ep.start, ep.end, ids[i].trim())));
+            }
+            per_episode.push(id.to_string());
+        }
+        Frames::Store(per_episode)
+    } else if npz.contains("frames") {
         let info = npz.info("frames")?;
         match (info.dtype, &info.shape[..]) {
             (Dtype::Uint(1), [_, h, w, 3]) if *h > 0 && *w > 0 => Frames::Array {
@@ -288,8 +337,7 @@ fn read_layout(npz: &mut NpzReader, plan: &RelabelPlan) -> Result<(usize, Vec<Ep
 /// progress in frames; see the module docs for the layout, the rewards and resuming.
 pub fn relabel(
     method: &Method,
-    encoder: &Encoder,
-    encoder_dir: &Path,
+    embeddings: Embeddings<'_>,
     plan: &RelabelPlan,
     on_event: OnEvent<'_>,
 ) -> Result<RelabelSummary> {
@@ -303,11 +351,32 @@ pub fn relabel(
             "is the input: write the relabelled dataset to another file (the input stays as it is)",
         ));
     }
-    let encoder_hash = vita_artifacts::encoder_dir_hash(encoder_dir)?;
+    let (encoder, store) = match embeddings {
+        Embeddings::Encode { encoder, dir } => (Some((encoder, dir)), None),
+        Embeddings::Store(dir) => (None, Some((Store::open(dir)?, dir))),
+    };
+    let encoder_hash = match (&encoder, &store) {
+        (Some((_, dir)), _) => vita_artifacts::encoder_dir_hash(dir)?,
+        (None, Some((store, _))) => store.meta().encoder_hash.clone(),
+        (None, None) => unreachable!("one of the two"),
+    };
     method.check_encoder(&encoder_hash)?;
     let (mode, inner) = method.resolve(&plan.options)?;
     let mut npz = NpzReader::open(&plan.input)?;
-    let (n, episodes, frames) = read_layout(&mut npz, plan)?;
+    let (n, episodes, frames) = read_layout(&mut npz, plan, store.is_some())?;
+    if let (Frames::Store(ids), Some((store, dir))) = (&frames, &store) {
+        for (e, (id, ep)) in ids.iter().zip(&episodes).enumerate() {
+            let entry = store.entry(id).ok_or_else(|| {
+                invalid(
+                    dir,
+                    format!("no trajectory '{id}' (episode_ids of episode {e}) in manifest.jsonl"),
+                )
+            })?;
+            if entry.frames != ep.end - ep.start {
+                return Err(invalid(&plan.input, format!("episode {e} (rows {}..{}) has {} steps, its store trajectory '{id}' {} frames: encode the episode's every frame (no --stride)", ep.start, ep.end, ep.end - ep.start, entry.frames)));
+            }
+        }
+    }
     let checkpoint_sha256 = match method.checkpoint() {
         Some(dir) => Some(file_sha256(&dir.join("model.safetensors"))?),
         None => None,
@@ -318,6 +387,7 @@ pub fn relabel(
         "method": method.describe(),
         "checkpoint_sha256": checkpoint_sha256,
         "encoder_hash": encoder_hash,
+        "store": store.as_ref().map(|(_, dir)| std::fs::canonicalize(dir).unwrap_or(dir.to_path_buf())),
         "mode": mode,
         "inner": inner,
         "task": plan.task,
@@ -379,50 +449,54 @@ pub fn relabel(
         .unwrap_or_default();
     let mut rows = match &frames {
         Frames::Array { .. } => Some(npz.rows("frames")?),
-        Frames::Paths(_) => None,
+        _ => None,
     };
     let mut text_cache: Option<(String, Vec<f32>)> = None;
     for (e, episode) in episodes.iter().enumerate() {
         let len = episode.end - episode.start;
-        let pixels = match (&frames, rows.as_mut()) {
-            (Frames::Array { height, width }, Some(rows)) => {
-                let rgb = rows.next_rows(len)?;
-                if values[e].is_some() {
-                    continue;
-                }
-                encoder.preprocess_rgb(&rgb, *height, *width)
-            }
-            (Frames::Paths(paths), _) => {
-                if values[e].is_some() {
-                    continue;
-                }
-                let files = frame_files(&plan.input, &dataset_dir, paths, episode, e)?;
-                encoder.preprocess_files(&files).map_err(|err| {
-                    Error::from(err).context(format!(
-                        "episode {e} (rows {}..{})",
-                        episode.start, episode.end
-                    ))
-                })?
-            }
-            _ => unreachable!("rows exist for an array"),
+        // The frames array is read in order, also past the episodes done earlier.
+        let rgb = match rows.as_mut() {
+            Some(rows) => Some(rows.next_rows(len)?),
+            None => None,
         };
-        let image = encoder.encode_preprocessed(&pixels, plan.batch.max(1))?;
-        let text = match &text_cache {
-            Some((t, embeds)) if *t == episode.task => embeds.clone(),
-            _ => {
-                let embeds = encoder.encode_text(&episode.task)?;
-                text_cache = Some((episode.task.clone(), embeds.clone()));
-                embeds
+        if values[e].is_some() {
+            continue;
+        }
+        let at = || format!("episode {e} (rows {}..{})", episode.start, episode.end);
+        let (image, text) = match (&frames, encoder, &store) {
+            (Frames::Store(ids), _, Some((store, _))) => {
+                let f = store.features(store.entry(&ids[e]).expect("checked above"))?;
+                (f.image_embeds, f.text_embeds)
             }
+            (_, Some((encoder, _)), _) => {
+                let pixels = match (&frames, rgb) {
+                    (Frames::Array { height, width }, Some(rgb)) => {
+                        encoder.preprocess_rgb(&rgb, *height, *width)
+                    }
+                    (Frames::Paths(paths), _) => {
+                        let files = frame_files(&plan.input, &dataset_dir, paths, episode, e)?;
+                        encoder
+                            .preprocess_files(&files)
+                            .map_err(|err| Error::from(err).context(at()))?
+                    }
+                    _ => unreachable!("rows exist for an array"),
+                };
+                let image = encoder.encode_preprocessed(&pixels, plan.batch.max(1))?;
+                let text = match &text_cache {
+                    Some((t, embeds)) if *t == episode.task => embeds.clone(),
+                    _ => {
+                        let embeds = encoder.encode_text(&episode.task)?;
+                        text_cache = Some((episode.task.clone(), embeds.clone()));
+                        embeds
+                    }
+                };
+                (image, text)
+            }
+            _ => unreachable!("an encoder for frames, a store for ids"),
         };
         let v = method
             .score_embeddings(&image, &text, mode, &inner.unwrap_or_default())
-            .map_err(|err| {
-                err.context(format!(
-                    "episode {e} (rows {}..{})",
-                    episode.start, episode.end
-                ))
-            })?;
+            .map_err(|err| err.context(at()))?;
         if let Some(t) = v.iter().position(|x| !x.is_finite()) {
             return Err(invalid(&plan.input, format!("episode {e}: the value at row {} is not finite; check the checkpoint and the frames", episode.start + t)));
         }
@@ -461,7 +535,7 @@ pub fn relabel(
         "rewards_env": "the input's rewards",
         "episodes": episodes.len(),
         "steps": n,
-        "encoder": encoder.config(),
+        "encoder": encoder.map(|(encoder, _)| serde_json::to_value(encoder.config()).unwrap_or_default()),
         "settings": settings,
     });
     let mut out = NpzWriter::new();

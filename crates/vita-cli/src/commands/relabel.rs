@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Result};
-use vita::relabel::{RelabelPlan, RewardKind};
+use vita::relabel::{Embeddings, RelabelPlan, RewardKind};
 use vita::{Method, MethodKind, MethodOptions, Mode, ScoreOptions};
 
 use crate::args::{self, VlmRmArgs};
@@ -32,9 +32,13 @@ pub struct Args {
     /// A training-free baseline instead of a checkpoint: vlm-cl or vlm-rm.
     #[arg(long, value_name = "NAME", value_parser = args::method(true))]
     method: Option<MethodKind>,
-    /// The encoder folder the method's features come from.
-    #[arg(long, value_name = "DIR")]
-    encoder: PathBuf,
+    /// The encoder folder the method's features come from (embeds the dataset's frames).
+    #[arg(long, value_name = "DIR", required_unless_present = "store")]
+    encoder: Option<PathBuf>,
+    /// A feature store with every episode's embeddings instead of frames: the dataset's
+    /// episode_ids [N] name each step's trajectory (its task text is the store's).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["encoder", "task"])]
+    store: Option<PathBuf>,
     /// The task text of every episode (instead of the dataset's tasks array).
     #[arg(long, value_parser = args::text)]
     task: Option<String>,
@@ -76,7 +80,7 @@ enum Reward {
 pub fn run(args: Args) -> Result<()> {
     let options = MethodOptions {
         device: args.device,
-        encoder: Some(args.encoder.clone()),
+        encoder: args.encoder.clone(),
         vlm_rm: args.vlm_rm.config(),
     };
     let method = match (&args.checkpoint, args.method) {
@@ -84,7 +88,15 @@ pub fn run(args: Args) -> Result<()> {
         (None, Some(kind)) => Method::training_free(kind, &options)?,
         (None, None) => bail!("give --checkpoint DIR or --method vlm-cl|vlm-rm"),
     };
-    let encoder = vita::Encoder::load(&args.encoder, args.device)?;
+    let encoder = match &args.encoder {
+        Some(dir) => Some(vita::Encoder::load(dir, args.device)?),
+        None => None,
+    };
+    let embeddings = match (&encoder, &args.encoder, &args.store) {
+        (Some(encoder), Some(dir), _) => Embeddings::Encode { encoder, dir },
+        (_, _, Some(store)) => Embeddings::Store(store),
+        _ => bail!("give --encoder DIR (frames in the dataset) or --store DIR (their features)"),
+    };
     let plan = RelabelPlan {
         input: args.input,
         output: args.out,
@@ -102,9 +114,7 @@ pub fn run(args: Args) -> Result<()> {
         batch: args.batch,
     };
     let mut printer = Printer::default();
-    let summary = vita::relabel::relabel(&method, &encoder, &args.encoder, &plan, &mut |e| {
-        printer.show(e)
-    })?;
+    let summary = vita::relabel::relabel(&method, embeddings, &plan, &mut |e| printer.show(e))?;
     let resumed = match summary.resumed {
         0 => String::new(),
         n => format!(" ({n} from the interrupted run)"),
