@@ -5,6 +5,7 @@
 #   scripts/bootstrap.sh --export   also open_clip, for scripts/export_openclip.py
 #   scripts/bootstrap.sh --tools    also the Python reference tools (scipy, rliable, open_clip)
 #                                   used by the fixture generators and the benchmarks
+#   scripts/bootstrap.sh --metaworld  also Meta-World, MuJoCo and d3rlpy (scripts/metaworld/)
 #
 # A user who already has libtorch 2.13 sets LIBTORCH=/path/to/libtorch: then nothing is
 # downloaded for the build. VITA_VENV moves the virtual environment (default: .venv).
@@ -14,12 +15,14 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 venv=${VITA_VENV:-$root/.venv}
 want_tools=0
 want_export=0
+want_metaworld=0
 for arg in "$@"; do
   case "$arg" in
     --tools) want_tools=1; want_export=1 ;;
     --export) want_export=1 ;;
-    -h|--help) sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
-    *) echo "bootstrap: unknown argument '$arg' (expected --export or --tools)" >&2; exit 1 ;;
+    --metaworld) want_metaworld=1; want_export=1 ;;
+    -h|--help) sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "bootstrap: unknown argument '$arg' (expected --export, --tools or --metaworld)" >&2; exit 1 ;;
   esac
 done
 
@@ -74,4 +77,7 @@ if [ "$want_export" = 1 ]; then
 fi
 if [ "$want_tools" = 1 ]; then
   pip_install tools "$root/scripts/requirements-tools.txt" -c "$root/scripts/requirements-torch.txt"
+fi
+if [ "$want_metaworld" = 1 ]; then
+  pip_install metaworld "$root/scripts/requirements-metaworld.txt" -c "$root/scripts/requirements-torch.txt"
 fi

@@ -14,8 +14,9 @@ if [ -n "${CI:-}" ] && [ -z "${LIBTORCH:-}" ]; then
   export VITA_VENV=${VITA_VENV:-$cache/venv}
   export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$cache/target}
 fi
-# --export: the encoder tests export their test encoders with open_clip.
-bash scripts/bootstrap.sh --export
+# --export: the encoder tests export their test encoders with open_clip; --metaworld: the
+# MT10 experiment's tiny run (Meta-World, MuJoCo, d3rlpy).
+bash scripts/bootstrap.sh --export --metaworld
 if [ -z "${LIBTORCH:-}" ]; then
   # A fixed path (not this clone's .libtorch link), so cached builds of torch-sys stay valid.
   LIBTORCH=$(cd "$root/.libtorch" && pwd -P)

@@ -7,6 +7,7 @@ mod eval;
 mod hardening;
 mod layout;
 mod library;
+mod metaworld;
 mod metrics;
 mod overlay;
 mod pretrain;

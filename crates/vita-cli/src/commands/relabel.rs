@@ -32,12 +32,13 @@ pub struct Args {
     /// A training-free baseline instead of a checkpoint: vlm-cl or vlm-rm.
     #[arg(long, value_name = "NAME", value_parser = args::method(true))]
     method: Option<MethodKind>,
-    /// The encoder folder the method's features come from (embeds the dataset's frames).
+    /// The encoder folder the method's features come from: it embeds the dataset's frames
+    /// (with --store only VLM-RM's baseline prompt).
     #[arg(long, value_name = "DIR", required_unless_present = "store")]
     encoder: Option<PathBuf>,
     /// A feature store with every episode's embeddings instead of frames: the dataset's
     /// episode_ids [N] name each step's trajectory (its task text is the store's).
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["encoder", "task"])]
+    #[arg(long, value_name = "DIR", conflicts_with = "task")]
     store: Option<PathBuf>,
     /// The task text of every episode (instead of the dataset's tasks array).
     #[arg(long, value_parser = args::text)]
@@ -88,13 +89,13 @@ pub fn run(args: Args) -> Result<()> {
         (None, Some(kind)) => Method::training_free(kind, &options)?,
         (None, None) => bail!("give --checkpoint DIR or --method vlm-cl|vlm-rm"),
     };
-    let encoder = match &args.encoder {
-        Some(dir) => Some(vita::Encoder::load(dir, args.device)?),
-        None => None,
+    let encoder = match (&args.encoder, &args.store) {
+        (Some(dir), None) => Some(vita::Encoder::load(dir, args.device)?),
+        _ => None,
     };
     let embeddings = match (&encoder, &args.encoder, &args.store) {
-        (Some(encoder), Some(dir), _) => Embeddings::Encode { encoder, dir },
         (_, _, Some(store)) => Embeddings::Store(store),
+        (Some(encoder), Some(dir), None) => Embeddings::Encode { encoder, dir },
         _ => bail!("give --encoder DIR (frames in the dataset) or --store DIR (their features)"),
     };
     let plan = RelabelPlan {

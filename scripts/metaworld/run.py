@@ -1,0 +1,271 @@
+#!/usr/bin/env python3
+"""The paper's offline-RL experiment (Table 2b) on Meta-World MT10, in one command:
+
+    scripts/bootstrap.sh --metaworld && cargo build --release -p vita-cli
+    .venv/bin/python scripts/metaworld/run.py --out runs/mt10 --size quick
+
+1. The value models (VITA, CLIP-FT, CLIP-GRU) are trained on expert demos of the 40 Meta-World
+   tasks outside MT10 (rendered from `metaworld.policies`' scripted experts), so MT10's
+   rewards are zero-shot to new tasks.
+2. MT10's offline data: expert episodes of each of its ten tasks, with states, actions, the
+   simulator's dense reward and frames (`mt10/data.npz`, the D4RL layout), encoded once
+   into a feature store.
+3. `vita relabel` writes one dataset per reward source: VITA, VLM-CL, VLM-RM, CLIP-FT,
+   CLIP-GRU, and META-WL (the simulator's own reward, the data as collected).
+4. IQL (d3rlpy, the paper's settings) trains one multi-task policy per source and seed
+   (the task's one-hot id in the observation), evaluated on rollouts of every task.
+5. `vita metrics iqm`: IQM and 95 % stratified-bootstrap CI over (task, seed) of the success
+   rate and of the return, per source; `results.md` and `results.json` in --out.
+
+Every step's output is cached in --out: a rerun skips what is there (rendering and encoding
+are never redone for a new IQL run; delete `rl/` to retrain the policies). Sizes:
+`tiny` (the test suite's: two training tasks, one MT10 task, a few hundred IQL steps), `quick`
+(all 40 + 10 tasks, fewer episodes, seeds and steps: under an hour on 2 CPU cores), `paper`
+(20 episodes per MT10 task, 10 seeds, 100k IQL steps, 20 rollouts: a GPU or cluster run).
+The encoder is a random-init ViT-B-32-quickgelu unless --encoder names an exported one (the
+results say which): pretrained weights cannot be downloaded here.
+"""
+import argparse
+import csv
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.normpath(os.path.join(HERE, "..", ".."))
+sys.path.insert(0, HERE)
+import world  # noqa: E402
+
+SIZES = {
+    "tiny": dict(train_tasks=2, train_episodes=2, mt10_tasks=1, mt10_episodes=2, horizon=30, image=64,
+                 encoder="tiny", epochs=2, lr=1e-3, iql_steps=200, seeds=1, rollouts=1),
+    "quick": dict(train_tasks=40, train_episodes=2, mt10_tasks=10, mt10_episodes=5, horizon=150, image=128,
+                  encoder="vit-b-32", epochs=30, lr=1e-3, iql_steps=3000, seeds=2, rollouts=5),
+    "paper": dict(train_tasks=40, train_episodes=10, mt10_tasks=10, mt10_episodes=20, horizon=150, image=224,
+                  encoder="vit-b-32", epochs=30, lr=1e-3, iql_steps=100000, seeds=10, rollouts=20),
+}
+SOURCES = ["vita", "vlm-cl", "vlm-rm", "clip-ft", "clip-gru", "meta-wl"]
+LEARNED = ["vita", "clip-ft", "clip-gru"]
+
+
+def say(text):
+    print(f"mt10: {text}", file=sys.stderr, flush=True)
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True, help="the run's folder (a rerun reuses what is there)")
+    p.add_argument("--size", choices=sorted(SIZES), default="quick", help="tiny, quick (default) or paper")
+    p.add_argument("--encoder", help="an exported encoder folder (default: random-init ViT-B-32-quickgelu)")
+    p.add_argument("--vita", default=os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(ROOT, "target")),
+                                                 "release", "vita"), help="the vita binary")
+    p.add_argument("--reward", choices=["value", "delta"], default="value", help="vita relabel --reward (default value)")
+    p.add_argument("--sources", default=",".join(SOURCES), help=f"reward sources (default {','.join(SOURCES)})")
+    p.add_argument("--seed", type=int, default=0, help="first seed (data, training, IQL; default 0)")
+    p.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
+    a = p.parse_args(argv)
+    a.sources = [s.strip() for s in a.sources.split(",") if s.strip()]
+    for s in a.sources:
+        if s not in SOURCES:
+            p.error(f"--sources: unknown source {s!r} (known: {', '.join(SOURCES)})")
+    if not os.access(a.vita, os.X_OK):
+        p.error(f"--vita {a.vita}: no such binary; build it with `cargo build --release -p vita-cli`")
+    if a.encoder and not os.path.isfile(os.path.join(a.encoder, "encoder.json")):
+        p.error(f"--encoder {a.encoder}: no encoder.json (export one with scripts/export_openclip.py)")
+    return a
+
+
+def vita(a, *args):
+    """Runs the vita binary; its stderr (progress) passes through."""
+    cmd = [a.vita, *map(str, args)]
+    r = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)
+    if r.returncode != 0:
+        sys.exit(f"mt10: `{' '.join(cmd)}` failed (exit {r.returncode})")
+    return r.stdout
+
+
+def encoder_dir(a, size):
+    if a.encoder:
+        return os.path.abspath(a.encoder)
+    out = os.path.join(a.out, f"encoder-{size['encoder']}")
+    if not os.path.isfile(os.path.join(out, "encoder.json")):
+        args = ["--preset", "tiny"] if size["encoder"] == "tiny" else ["--model", "ViT-B-32-quickgelu", "--random-init"]
+        say(f"exporting the encoder ({' '.join(args)}, seed {a.seed})")
+        subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "export_openclip.py"), *args, "--seed",
+                        str(a.seed), "--out", out], check=True)
+    return out
+
+
+def collect(a, size, tasks, episodes, name, stop_after_success):
+    """Renders `episodes` expert episodes of each task into `name/`: frames as JPEG folders, a
+    manifest for `vita encode`, and (for MT10) the D4RL arrays in data.npz."""
+    import numpy as np
+    folder = os.path.join(a.out, name)
+    done = os.path.join(folder, "collected.json")
+    if os.path.isfile(done):
+        return folder
+    os.makedirs(folder, exist_ok=True)
+    manifest, parts, stats = [], [], {}
+    for k, task in enumerate(tasks):
+        env, policy = world.make_env(task, size["image"], a.seed + k)
+        rng = np.random.default_rng(a.seed + k)
+        eps = []
+        for e in range(episodes):
+            ep = world.episode(env, policy, rng, size["horizon"], 0.0, a.seed * 1000 + e, stop_after_success)
+            ep_id = f"{task}-ep{e}"
+            frames_dir = os.path.join(folder, "frames", ep_id)
+            world.save_frames(frames_dir, ep["frames"])
+            manifest.append({"id": ep_id, "task": world.INSTRUCTIONS[task], "frames": frames_dir,
+                             "dataset": f"metaworld_{name}", "expert": True})
+            eps.append(ep)
+        env.close()
+        rows = world.to_rows(eps, task)
+        rows["task_index"] = np.full(len(rows["rewards"]), k, dtype=np.int64)
+        rows["episode_ids"] = np.concatenate([[f"{task}-ep{e}"] * len(ep["frames"]) for e, ep in enumerate(eps)])
+        parts.append(rows)
+        stats[task] = {"episodes": episodes, "frames": int(sum(len(ep["frames"]) for ep in eps)),
+                       "success": float(np.mean([ep["first_success"] is not None for ep in eps]))}
+        say(f"{name}: {task} ({k + 1}/{len(tasks)}): {episodes} episodes, expert success {stats[task]['success']:.2f}")
+    with open(os.path.join(folder, "manifest.jsonl"), "w") as f:
+        for line in manifest:
+            f.write(json.dumps(line) + "\n")
+    data = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    data.pop("successes")
+    world.save_npz(os.path.join(folder, "data.npz"), data)
+    world.write_json(done, {"tasks": tasks, "image": size["image"], "horizon": size["horizon"], "seed": a.seed,
+                            "per_task": stats})
+    return folder
+
+
+def encode(a, encoder, folder):
+    store = os.path.join(folder, "store")
+    if not os.path.isfile(os.path.join(store, "store.json")) or os.path.exists(os.path.join(store, ".vita.lock")):
+        vita(a, "encode", "--encoder", encoder, "--manifest", os.path.join(folder, "manifest.jsonl"), "--out", store,
+             "--threads", a.threads)
+    return store
+
+
+def train_models(a, size, store):
+    out = {}
+    for m in LEARNED:
+        ckpt = os.path.join(a.out, "checkpoints", m)
+        if not os.path.isfile(os.path.join(ckpt, "config.json")) or json.load(
+                open(os.path.join(ckpt, "config.json"))).get("epochs_done") != size["epochs"]:
+            say(f"training {m} on the 40 tasks outside MT10 ({size['epochs']} epochs, lr {size['lr']})")
+            config = os.path.join(a.out, "train_config.json")
+            world.write_json(config, {"train": {"lr": size["lr"]}})
+            vita(a, "train", "--method", m, "--store", store, "--out", ckpt, "--epochs", size["epochs"], "--config",
+                 config, "--seed", a.seed)
+        out[m] = ckpt
+    return out
+
+
+def relabel(a, encoder, mt10, store, checkpoints):
+    out = {}
+    for source in a.sources:
+        path = os.path.join(a.out, "relabelled", f"{source}.npz")
+        if source == "meta-wl":
+            out[source] = os.path.join(mt10, "data.npz")
+            continue
+        if not os.path.isfile(path):
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            how = ["--checkpoint", checkpoints[source]] if source in LEARNED else ["--method", source,
+                                                                                 "--encoder", encoder]
+            say(f"relabelling MT10 with {source} ({a.reward})")
+            vita(a, "relabel", "--input", os.path.join(mt10, "data.npz"), "--out", path, "--store", store,
+                 "--reward", a.reward, *how)
+        out[source] = path
+    return out
+
+
+def run_rl(a, size, tasks, datasets):
+    rows = []
+    for source, path in datasets.items():
+        for seed in range(a.seed, a.seed + size["seeds"]):
+            result = os.path.join(a.out, "rl", source, f"seed{seed}.json")
+            if not os.path.isfile(result):
+                os.makedirs(os.path.dirname(result), exist_ok=True)
+                t = time.time()
+                cmd = [sys.executable, os.path.join(HERE, "iql.py"), "--dataset", path, "--tasks", ",".join(tasks),
+                       "--steps", str(size["iql_steps"]), "--seed", str(seed), "--rollouts", str(size["rollouts"]),
+                       "--horizon", str(size["horizon"]), "--threads", str(a.threads), "--source", source,
+                       "--out", result]
+                r = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)
+                if r.returncode != 0:
+                    sys.exit(f"mt10: IQL for {source} seed {seed} failed (exit {r.returncode}):\n{r.stderr[-2000:]}")
+                per_task = json.load(open(result))["per_task"]
+                say(f"IQL {source} seed {seed}: mean success "
+                    f"{sum(v['success'] for v in per_task.values()) / len(per_task):.2f} ({time.time() - t:.0f} s)")
+            for task, v in json.load(open(result))["per_task"].items():
+                rows.append({"method": source, "task": task, "seed": seed, "success": v["success"],
+                             "return": v["return"]})
+    return rows
+
+
+def iqm(a, rows, key):
+    path = os.path.join(a.out, f"scores_{key}.csv")
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "task", "seed", "score"])
+        for r in rows:
+            w.writerow([r["method"], r["task"], r["seed"], r[key]])
+    return json.loads(vita(a, "metrics", "iqm", "--input", path, "--seed", a.seed, "--format", "json"))
+
+
+def quiet_python_logs():
+    """d3rlpy's per-fit info lines and the old gym package's import warning, off."""
+    import logging
+    import warnings
+    warnings.filterwarnings("ignore")
+    try:
+        import structlog
+        structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
+    except ImportError:
+        pass
+
+
+def main(argv):
+    a = parse_args(argv)
+    quiet_python_logs()
+    size = SIZES[a.size]
+    a.out = os.path.abspath(a.out)
+    os.makedirs(a.out, exist_ok=True)
+    started = time.time()
+    encoder = encoder_dir(a, size)
+    train_tasks = world.outside_mt10()[: size["train_tasks"]]
+    mt10_tasks = world.MT10[: size["mt10_tasks"]]
+    train = collect(a, size, train_tasks, size["train_episodes"], "train", stop_after_success=10)
+    train_store = encode(a, encoder, train)
+    checkpoints = train_models(a, size, train_store)
+    mt10 = collect(a, size, mt10_tasks, size["mt10_episodes"], "mt10", stop_after_success=None)
+    mt10_store = encode(a, encoder, mt10)
+    datasets = relabel(a, encoder, mt10, mt10_store, checkpoints)
+    rows = run_rl(a, size, mt10_tasks, datasets)
+    results = {"kind": "vita-mt10", "size": a.size, "config": size, "sources": a.sources, "reward": a.reward,
+               "seed": a.seed, "encoder": json.load(open(os.path.join(encoder, "encoder.json"))).get("weights"),
+               "train_tasks": train_tasks, "mt10_tasks": mt10_tasks,
+               "vita_version": vita(a, "--version").split()[-1],
+               "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+               "iqm_success": iqm(a, rows, "success")["methods"], "iqm_return": iqm(a, rows, "return")["methods"],
+               "seconds": round(time.time() - started, 1)}
+    world.write_json(os.path.join(a.out, "results.json"), results)
+    lines = [f"# MT10 offline RL ({a.size}): IQL on rewards from each source", "",
+             f"Encoder: {results['encoder']}. Value models trained on {len(train_tasks)} tasks outside MT10; "
+             f"{len(mt10_tasks)} MT10 tasks, {size['mt10_episodes']} expert episodes each; IQL {size['iql_steps']} "
+             f"steps, {size['seeds']} seeds, {size['rollouts']} rollouts per task. {results['seconds']:.0f} s.", "",
+             "| source | success IQM [95% CI] | return IQM [95% CI] |", "|---|---|---|"]
+    by = {m["method"]: m for m in results["iqm_return"]}
+    for m in results["iqm_success"]:
+        r = by[m["method"]]
+        lines.append(f"| {m['method']} | {m['iqm']:.3f} [{m['ci_lower']:.3f}, {m['ci_upper']:.3f}] | "
+                     f"{r['iqm']:.1f} [{r['ci_lower']:.1f}, {r['ci_upper']:.1f}] |")
+    with open(os.path.join(a.out, "results.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
