@@ -64,6 +64,9 @@ def parse_args(argv):
                                                  "release", "vita"), help="the vita binary")
     p.add_argument("--reward", choices=["value", "delta"], default="value", help="vita relabel --reward (default value)")
     p.add_argument("--sources", default=",".join(SOURCES), help=f"reward sources (default {','.join(SOURCES)})")
+    p.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",
+                   help="Gaussian action noise of the scripted expert in the second half of each MT10 task's "
+                        "episodes (non-expert data beside the expert's; default 0: all expert)")
     p.add_argument("--seed", type=int, default=0, help="first seed (data, training, IQL; default 0)")
     p.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
     a = p.parse_args(argv)
@@ -71,6 +74,8 @@ def parse_args(argv):
     for s in a.sources:
         if s not in SOURCES:
             p.error(f"--sources: unknown source {s!r} (known: {', '.join(SOURCES)})")
+    if a.noise < 0:
+        p.error(f"--noise {a.noise}: a standard deviation is at least 0")
     if not os.access(a.vita, os.X_OK):
         p.error(f"--vita {a.vita}: no such binary; build it with `cargo build --release -p vita-cli`")
     if a.encoder and not os.path.isfile(os.path.join(a.encoder, "encoder.json")):
@@ -99,13 +104,21 @@ def encoder_dir(a, size):
     return out
 
 
-def collect(a, size, tasks, episodes, name, stop_after_success):
+def collect(a, size, tasks, episodes, name, stop_after_success, noise=0.0):
     """Renders `episodes` expert episodes of each task into `name/`: frames as JPEG folders, a
     manifest for `vita encode`, and (for MT10) the D4RL arrays in data.npz."""
     import numpy as np
     folder = os.path.join(a.out, name)
     done = os.path.join(folder, "collected.json")
+    want = {"tasks": tasks, "episodes": episodes, "image": size["image"], "horizon": size["horizon"],
+            "seed": a.seed, "noise": noise}
     if os.path.isfile(done):
+        have = json.load(open(done))
+        # Folders of the first version of this script lack the last two.
+        defaults = {"episodes": episodes, "noise": 0.0}
+        differ = [k for k in want if have.get(k, defaults.get(k)) != want[k]]
+        if differ:
+            sys.exit(f"mt10: {folder} was collected with other settings ({', '.join(differ)}); use another --out")
         return folder
     os.makedirs(folder, exist_ok=True)
     manifest, parts, stats = [], [], {}
@@ -114,12 +127,13 @@ def collect(a, size, tasks, episodes, name, stop_after_success):
         rng = np.random.default_rng(a.seed + k)
         eps = []
         for e in range(episodes):
-            ep = world.episode(env, policy, rng, size["horizon"], 0.0, a.seed * 1000 + e, stop_after_success)
+            sigma = noise if e >= (episodes + 1) // 2 else 0.0
+            ep = world.episode(env, policy, rng, size["horizon"], sigma, a.seed * 1000 + e, stop_after_success)
             ep_id = f"{task}-ep{e}"
             frames_dir = os.path.join(folder, "frames", ep_id)
             world.save_frames(frames_dir, ep["frames"])
             manifest.append({"id": ep_id, "task": world.INSTRUCTIONS[task], "frames": frames_dir,
-                             "dataset": f"metaworld_{name}", "expert": True})
+                             "dataset": f"metaworld_{name}", "expert": sigma == 0.0})
             eps.append(ep)
         env.close()
         rows = world.to_rows(eps, task)
@@ -135,8 +149,7 @@ def collect(a, size, tasks, episodes, name, stop_after_success):
     data = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     data.pop("successes")
     world.save_npz(os.path.join(folder, "data.npz"), data)
-    world.write_json(done, {"tasks": tasks, "image": size["image"], "horizon": size["horizon"], "seed": a.seed,
-                            "per_task": stats})
+    world.write_json(done, {**want, "per_task": stats})
     return folder
 
 
@@ -227,6 +240,29 @@ def quiet_python_logs():
         pass
 
 
+def plot(path, results):
+    """Bars of the IQM (success rate and return) with their 95 % CIs, one per source."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    for ax, key, label in ((axes[0], "iqm_success", "success rate (IQM)"), (axes[1], "iqm_return", "return (IQM)")):
+        rows = results[key]
+        names = [m["method"] for m in rows]
+        iqms = [m["iqm"] for m in rows]
+        err = [[m["iqm"] - m["ci_lower"] for m in rows], [m["ci_upper"] - m["iqm"] for m in rows]]
+        ax.barh(names, iqms, xerr=err, color=["#c0392b" if n == "vita" else "#7f8c8d" for n in names], capsize=3)
+        ax.invert_yaxis()
+        ax.set_xlabel(label)
+    weights = results["encoder"] or {}
+    fig.suptitle(f"MT10 offline RL, IQL ({results['size']}; encoder {weights.get('kind', '?')}; "
+                 f"vita {results['vita_version']}, seed {results['seed']}); 95 % CIs", fontsize=9)
+    fig.tight_layout()
+    tmp = f"{path}.tmp-{os.getpid()}.png"
+    fig.savefig(tmp, dpi=120)
+    os.replace(tmp, path)
+
+
 def main(argv):
     a = parse_args(argv)
     quiet_python_logs()
@@ -240,11 +276,12 @@ def main(argv):
     train = collect(a, size, train_tasks, size["train_episodes"], "train", stop_after_success=10)
     train_store = encode(a, encoder, train)
     checkpoints = train_models(a, size, train_store)
-    mt10 = collect(a, size, mt10_tasks, size["mt10_episodes"], "mt10", stop_after_success=None)
+    mt10 = collect(a, size, mt10_tasks, size["mt10_episodes"], "mt10", stop_after_success=None, noise=a.noise)
     mt10_store = encode(a, encoder, mt10)
     datasets = relabel(a, encoder, mt10, mt10_store, checkpoints)
     rows = run_rl(a, size, mt10_tasks, datasets)
     results = {"kind": "vita-mt10", "size": a.size, "config": size, "sources": a.sources, "reward": a.reward,
+               "noise": a.noise,
                "seed": a.seed, "encoder": json.load(open(os.path.join(encoder, "encoder.json"))).get("weights"),
                "train_tasks": train_tasks, "mt10_tasks": mt10_tasks,
                "vita_version": vita(a, "--version").split()[-1],
@@ -252,6 +289,7 @@ def main(argv):
                "iqm_success": iqm(a, rows, "success")["methods"], "iqm_return": iqm(a, rows, "return")["methods"],
                "seconds": round(time.time() - started, 1)}
     world.write_json(os.path.join(a.out, "results.json"), results)
+    plot(os.path.join(a.out, "results.png"), results)
     lines = [f"# MT10 offline RL ({a.size}): IQL on rewards from each source", "",
              f"Encoder: {results['encoder']}. Value models trained on {len(train_tasks)} tasks outside MT10; "
              f"{len(mt10_tasks)} MT10 tasks, {size['mt10_episodes']} expert episodes each; IQL {size['iql_steps']} "
@@ -262,8 +300,11 @@ def main(argv):
         r = by[m["method"]]
         lines.append(f"| {m['method']} | {m['iqm']:.3f} [{m['ci_lower']:.3f}, {m['ci_upper']:.3f}] | "
                      f"{r['iqm']:.1f} [{r['ci_lower']:.1f}, {r['ci_upper']:.1f}] |")
-    with open(os.path.join(a.out, "results.md"), "w") as f:
+    lines += ["", "![IQM per reward source](results.png)"]
+    tmp = os.path.join(a.out, f"results.md.tmp-{os.getpid()}")
+    with open(tmp, "w") as f:
         f.write("\n".join(lines) + "\n")
+    os.replace(tmp, os.path.join(a.out, "results.md"))
     print("\n".join(lines))
 
 

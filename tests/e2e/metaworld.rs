@@ -99,6 +99,8 @@ fn the_mt10_experiment_runs_end_to_end_at_its_tiny_size() {
     }
     let table = std::fs::read_to_string(out.join("results.md")).unwrap();
     assert!(table.contains("| meta-wl |"), "{table}");
+    let png = std::fs::read(out.join("results.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
     // A rerun reuses every step: nothing is rendered, encoded, trained or relabelled again.
     let before = std::fs::metadata(out.join("relabelled/vita.npz"))
         .unwrap()

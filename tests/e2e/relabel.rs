@@ -373,7 +373,10 @@ fn relabel_names_bad_input_writes_nothing_and_resumes_an_interrupted_run() {
         "episode 2: frame at row 11",
     );
     let input = dir.path().join("data.npz");
-    write(&input, &good);
+    // An array of another length that is not a per-step one (metadata) is copied as it is.
+    let mut with_meta = good.clone();
+    with_meta.push(("source".to_string(), Npy::text("made by the e2e test")));
+    write(&input, &with_meta);
     fails(relabel(&input, &input, &ckpt, &[]), "--out");
 
     // An interrupted run: episode 2's last frame is missing, so the run stops there with
@@ -394,6 +397,10 @@ fn relabel_names_bad_input_writes_nothing_and_resumes_an_interrupted_run() {
     let told = String::from_utf8_lossy(&run.stderr);
     assert!(told.contains("resuming: 2 of 3 episodes"), "{told}");
     assert!(!resume_file(&out).exists());
+    assert_eq!(
+        read(&out, "source").to_strings().unwrap(),
+        vec!["made by the e2e test"]
+    );
     let fresh = dir.path().join("fresh.npz");
     ok(relabel(
         &input,

@@ -195,6 +195,24 @@ pub fn resume_file(output: &Path) -> PathBuf {
     output.with_file_name(format!(".{name}.relabel.jsonl"))
 }
 
+/// The arrays of the D4RL layout (and of this module) that have one row per step.
+const PER_STEP: [&str; 14] = [
+    "observations",
+    "next_observations",
+    "actions",
+    "rewards",
+    "rewards_env",
+    "values",
+    "terminals",
+    "timeouts",
+    "frames",
+    "frame_paths",
+    "tasks",
+    "episode_ids",
+    "task_index",
+    "infos/success",
+];
+
 /// Reads the dataset's layout and checks it: lengths, episodes, tasks, frames.
 fn read_layout(
     npz: &mut NpzReader,
@@ -212,9 +230,9 @@ fn read_layout(
             "'rewards' is empty or 0-d: there are no steps to relabel",
         ));
     }
-    // Every per-step array has N rows.
+    // Every per-step array has N rows (others, such as metadata, are copied as they are).
     for name in npz.names() {
-        if name == "vita_relabel" {
+        if !PER_STEP.contains(&name.as_str()) {
             continue;
         }
         let info = npz.info(&name)?;
