@@ -8,7 +8,7 @@ seed, evaluated in the simulator on every task. run.py starts one process per po
 MuJoCo's EGL context before).
 
 The policy sees the state with the task's one-hot id appended (MT10's ten tasks). IQL has the
-paper's settings (SPEC "Reward shaping"): expectile 0.7, weight temperature 3.0, max weight
+paper's settings (docs/METHOD.md, "Reward shaping"): expectile 0.7, weight temperature 3.0, max weight
 100, actor lr 1e-4, critic lr 3e-4, batch 256; the number of updates and rollouts are the
 run's size.
 """

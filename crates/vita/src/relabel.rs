@@ -16,7 +16,7 @@
 //! then `episode_ids [N]` names each step's trajectory in the store (one id per episode, with
 //! as many frames as the episode has steps), and the store's task text is used.
 //!
-//! Rewards (as SPEC "Reward shaping"): `value` is `r_t = V_t`; `delta` is the potential
+//! Rewards (docs/METHOD.md, "Reward shaping"): `value` is `r_t = V_t`; `delta` is the potential
 //! difference `r_t = V_{t+1} − V_t` within an episode, and 0 at its last step, which has no
 //! next frame.
 //!
