@@ -166,3 +166,67 @@ impl VlmRmArgs {
         }
     }
 }
+
+/// The flags that choose the method to score with and its test-time settings (`vita score`,
+/// `vita relabel`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct MethodArgs {
+    /// Checkpoint folder (made by `vita train`, any --method).
+    #[arg(
+        long,
+        value_name = "DIR",
+        required_unless_present = "method",
+        conflicts_with = "method"
+    )]
+    pub checkpoint: Option<PathBuf>,
+    /// A training-free baseline instead of a checkpoint: vlm-cl, or vlm-rm (needs --encoder
+    /// for its baseline prompt).
+    #[arg(long, value_name = "NAME", value_parser = method(true))]
+    pub method: Option<MethodKind>,
+    /// How the fast weights adapt: vita (sequential, never reset; the paper's), reset
+    /// (TTT-RS), window (TTT-EX), trajectory (TTT-TR) or frozen (no update).
+    #[arg(long, default_value = "vita", value_parser = mode())]
+    pub mode: Mode,
+    /// Inner learning rate η (default: the checkpoint's).
+    #[arg(long, value_parser = positive)]
+    pub inner_lr: Option<f64>,
+    /// Inner steps per frame t_ep (default: the checkpoint's).
+    #[arg(long, value_parser = count)]
+    pub inner_steps: Option<usize>,
+    /// Frames of window mode's update (default: the checkpoint's training window w_tr, as the
+    /// paper's TTT-EX).
+    #[arg(long, value_parser = count)]
+    pub window: Option<usize>,
+    #[command(flatten)]
+    pub vlm_rm: VlmRmArgs,
+}
+
+impl MethodArgs {
+    /// The checkpoint's method, or the training-free one (`encoder` embeds VLM-RM's prompt).
+    pub fn open(
+        &self,
+        device: vita::Device,
+        encoder: Option<PathBuf>,
+    ) -> anyhow::Result<vita::Method> {
+        let options = vita::MethodOptions {
+            device,
+            encoder,
+            vlm_rm: self.vlm_rm.config(),
+        };
+        Ok(match (&self.checkpoint, self.method) {
+            (Some(dir), _) => vita::Method::from_checkpoint(dir, device)?,
+            (None, Some(kind)) => vita::Method::training_free(kind, &options)?,
+            (None, None) => anyhow::bail!("give --checkpoint DIR or --method vlm-cl|vlm-rm"),
+        })
+    }
+
+    /// The test-time settings.
+    pub fn score_options(&self) -> vita::ScoreOptions {
+        vita::ScoreOptions {
+            mode: Some(self.mode),
+            inner_lr: self.inner_lr,
+            inner_steps: self.inner_steps,
+            window: self.window,
+        }
+    }
+}

@@ -5,9 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use vita::relabel::{Embeddings, RelabelPlan, RewardKind};
-use vita::{Method, MethodKind, MethodOptions, Mode, ScoreOptions};
 
-use crate::args::{self, VlmRmArgs};
+use crate::args::{self, MethodArgs};
 use crate::progress::Printer;
 
 /// Flags of `vita relabel`.
@@ -21,17 +20,8 @@ pub struct Args {
     /// the values and the provenance added); a rerun after a crash resumes it.
     #[arg(long, value_name = "FILE.npz")]
     out: PathBuf,
-    /// Checkpoint folder (made by `vita train`, any --method).
-    #[arg(
-        long,
-        value_name = "DIR",
-        required_unless_present = "method",
-        conflicts_with = "method"
-    )]
-    checkpoint: Option<PathBuf>,
-    /// A training-free baseline instead of a checkpoint: vlm-cl or vlm-rm.
-    #[arg(long, value_name = "NAME", value_parser = args::method(true))]
-    method: Option<MethodKind>,
+    #[command(flatten)]
+    method: MethodArgs,
     /// The encoder folder the method's features come from: it embeds the dataset's frames
     /// (with --store only VLM-RM's baseline prompt).
     #[arg(long, value_name = "DIR", required_unless_present = "store")]
@@ -46,23 +36,13 @@ pub struct Args {
     /// value (r_t = V_t) or delta (r_t = V_{t+1} − V_t, 0 at an episode's last step).
     #[arg(long, value_enum, default_value = "value")]
     reward: Reward,
-    /// How VITA's fast weights adapt (vita, reset, window, trajectory, frozen).
-    #[arg(long, default_value = "vita", value_parser = args::mode())]
-    mode: Mode,
-    /// Inner learning rate η (default: the checkpoint's).
-    #[arg(long, value_parser = args::positive)]
-    inner_lr: Option<f64>,
-    /// Inner steps per frame t_ep (default: the checkpoint's).
-    #[arg(long, value_parser = args::count)]
-    inner_steps: Option<usize>,
-    /// Frames of window mode's update (default: the checkpoint's training window).
-    #[arg(long, value_parser = args::count)]
-    window: Option<usize>,
-    #[command(flatten)]
-    vlm_rm: VlmRmArgs,
     /// Frames per forward pass of the image tower.
     #[arg(long, default_value_t = 32, value_parser = args::count)]
     batch: usize,
+    /// Input arrays to leave out of the output, comma-separated (e.g. frames, once the rewards
+    /// are in: IQL needs only states and actions); every other array is copied.
+    #[arg(long, value_name = "NAME", value_delimiter = ',')]
+    drop: Vec<String>,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu", value_parser = args::device)]
     device: vita::Device,
@@ -79,16 +59,7 @@ enum Reward {
 
 /// Runs `vita relabel`.
 pub fn run(args: Args) -> Result<()> {
-    let options = MethodOptions {
-        device: args.device,
-        encoder: args.encoder.clone(),
-        vlm_rm: args.vlm_rm.config(),
-    };
-    let method = match (&args.checkpoint, args.method) {
-        (Some(dir), _) => Method::from_checkpoint(dir, args.device)?,
-        (None, Some(kind)) => Method::training_free(kind, &options)?,
-        (None, None) => bail!("give --checkpoint DIR or --method vlm-cl|vlm-rm"),
-    };
+    let method = args.method.open(args.device, args.encoder.clone())?;
     let encoder = match (&args.encoder, &args.store) {
         (Some(dir), None) => Some(vita::Encoder::load(dir, args.device)?),
         _ => None,
@@ -106,13 +77,9 @@ pub fn run(args: Args) -> Result<()> {
             Reward::Value => RewardKind::Value,
             Reward::Delta => RewardKind::Delta,
         },
-        options: ScoreOptions {
-            mode: Some(args.mode),
-            inner_lr: args.inner_lr,
-            inner_steps: args.inner_steps,
-            window: args.window,
-        },
+        options: args.method.score_options(),
         batch: args.batch,
+        drop: args.drop,
     };
     let mut printer = Printer::default();
     let summary = vita::relabel::relabel(&method, embeddings, &plan, &mut |e| printer.show(e))?;

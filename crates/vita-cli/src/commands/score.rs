@@ -5,28 +5,16 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use serde::Serialize;
-use vita::{
-    FeatureSource, Method, MethodKind, MethodOptions, Mode, ScoreOptions, ScoredTrajectory,
-};
+use vita::{FeatureSource, Method, ScoreOptions, ScoredTrajectory};
 
-use crate::args::{self, VlmRmArgs};
+use crate::args::{self, MethodArgs};
 use crate::output::{fixed4, print_json, print_stdout, table};
 
 /// Flags of `vita score`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Checkpoint folder (made by `vita train`, any --method).
-    #[arg(
-        long,
-        value_name = "DIR",
-        required_unless_present = "method",
-        conflicts_with = "method"
-    )]
-    checkpoint: Option<PathBuf>,
-    /// A training-free baseline instead of a checkpoint: vlm-cl, or vlm-rm (needs --encoder
-    /// for its baseline prompt).
-    #[arg(long, value_name = "NAME", value_parser = args::method(true))]
-    method: Option<MethodKind>,
+    #[command(flatten)]
+    method: MethodArgs,
     /// A safetensors file with `image_embeds [T, D]` and `text_embeds [D]`.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["store", "frames", "video"])]
     features: Option<PathBuf>,
@@ -55,22 +43,6 @@ pub struct Args {
     /// The encoder folder of --frames or --video (and of vlm-rm's baseline prompt).
     #[arg(long, value_name = "DIR")]
     encoder: Option<PathBuf>,
-    /// How the fast weights adapt: vita (sequential, never reset; the paper's), reset
-    /// (TTT-RS), window (TTT-EX), trajectory (TTT-TR) or frozen (no update).
-    #[arg(long, default_value = "vita", value_parser = args::mode())]
-    mode: Mode,
-    /// Inner learning rate η (default: the checkpoint's).
-    #[arg(long, value_parser = args::positive)]
-    inner_lr: Option<f64>,
-    /// Inner steps per frame t_ep (default: the checkpoint's).
-    #[arg(long, value_parser = args::count)]
-    inner_steps: Option<usize>,
-    /// Frames of window mode's update (default: the checkpoint's training window w_tr, as the
-    /// paper's TTT-EX).
-    #[arg(long, value_parser = args::count)]
-    window: Option<usize>,
-    #[command(flatten)]
-    vlm_rm: VlmRmArgs,
     /// Output format.
     #[arg(long, value_enum, default_value = "text")]
     format: ScoreFormat,
@@ -144,22 +116,8 @@ fn source(args: &Args) -> Result<FeatureSource> {
 
 /// Runs `vita score`.
 pub fn run(args: Args) -> Result<()> {
-    let options = MethodOptions {
-        device: args.device,
-        encoder: args.encoder.clone(),
-        vlm_rm: args.vlm_rm.config(),
-    };
-    let method = match (&args.checkpoint, args.method) {
-        (Some(dir), _) => Method::from_checkpoint(dir, args.device)?,
-        (None, Some(kind)) => Method::training_free(kind, &options)?,
-        (None, None) => bail!("give --checkpoint DIR or --method vlm-cl|vlm-rm"),
-    };
-    let settings = ScoreOptions {
-        mode: Some(args.mode),
-        inner_lr: args.inner_lr,
-        inner_steps: args.inner_steps,
-        window: args.window,
-    };
+    let method = args.method.open(args.device, args.encoder.clone())?;
+    let settings = args.method.score_options();
     if args.id.len() > 1 {
         return many(&args, &method, &settings);
     }
@@ -203,7 +161,9 @@ pub fn run(args: Args) -> Result<()> {
                 .map(|(t, v)| format!("{t:>5}  {}\n", fixed4(*v)))
                 .collect();
             let trained = method.training_window();
-            let how = report.scored.settings_note(args.window.is_some(), trained);
+            let how = report
+                .scored
+                .settings_note(args.method.window.is_some(), trained);
             let voc = report.scored.voc.map_or(
                 "n/a (one frame: a correlation with time needs two)".to_string(),
                 fixed4,
@@ -240,7 +200,7 @@ fn many(args: &Args, method: &Method, settings: &ScoreOptions) -> Result<()> {
                 .map(|(id, s)| vec![id.clone(), s.frames.to_string(), voc(s)])
                 .collect();
             let trained = method.training_window();
-            let how = scored[0].settings_note(args.window.is_some(), trained);
+            let how = scored[0].settings_note(args.method.window.is_some(), trained);
             print_stdout(&format!(
                 "{}{how}\n",
                 table(&["id", "frames", "voc"], &rows)
