@@ -102,7 +102,20 @@ pub struct RelabelPlan {
     pub options: ScoreOptions,
     /// Frames per encoder batch.
     pub batch: usize,
+    /// Input arrays left out of the output (the frames, say, once the rewards are in: a
+    /// policy learner needs only states and actions). Everything else is copied.
+    pub drop: Vec<String>,
 }
+
+/// Arrays [`RelabelPlan::drop`] may not name: the output's own and the episode ends.
+const KEPT: [&str; 6] = [
+    "rewards",
+    "rewards_env",
+    "values",
+    "vita_relabel",
+    "terminals",
+    "timeouts",
+];
 
 /// What [`relabel`] did.
 #[derive(Debug, Clone, Serialize)]
@@ -381,6 +394,29 @@ pub fn relabel(
     method.check_encoder(&encoder_hash)?;
     let (mode, inner) = method.resolve(&plan.options)?;
     let mut npz = NpzReader::open(&plan.input)?;
+    for name in &plan.drop {
+        if KEPT.contains(&name.as_str()) {
+            return Err(Error::setting(
+                "drop",
+                name,
+                format!(
+                    "cannot be dropped: the relabelled dataset needs it ({} are always written)",
+                    KEPT.join(", ")
+                ),
+            ));
+        }
+        if !npz.contains(name) {
+            return Err(Error::setting(
+                "drop",
+                name,
+                format!(
+                    "is not an array of {} (it has {})",
+                    plan.input.display(),
+                    npz.names().join(", ")
+                ),
+            ));
+        }
+    }
     let (n, episodes, frames) = read_layout(&mut npz, plan, store.is_some())?;
     if let (Frames::Store(ids), Some((store, dir))) = (&frames, &store) {
         for (e, (id, ep)) in ids.iter().zip(&episodes).enumerate() {
@@ -409,6 +445,7 @@ pub fn relabel(
         "mode": mode,
         "inner": inner,
         "task": plan.task,
+        "dropped": plan.drop,
     });
     // Values of episodes an interrupted run finished.
     let resume = resume_file(&plan.output);
@@ -481,37 +518,12 @@ pub fn relabel(
             continue;
         }
         let at = || format!("episode {e} (rows {}..{})", episode.start, episode.end);
-        let (image, text) = match (&frames, encoder, &store) {
-            (Frames::Store(ids), _, Some((store, _))) => {
-                let f = store.features(store.entry(&ids[e]).expect("checked above"))?;
-                (f.image_embeds, f.text_embeds)
-            }
-            (_, Some((encoder, _)), _) => {
-                let pixels = match (&frames, rgb) {
-                    (Frames::Array { height, width }, Some(rgb)) => {
-                        encoder.preprocess_rgb(&rgb, *height, *width)
-                    }
-                    (Frames::Paths(paths), _) => {
-                        let files = frame_files(&plan.input, &dataset_dir, paths, episode, e)?;
-                        encoder
-                            .preprocess_files(&files)
-                            .map_err(|err| Error::from(err).context(at()))?
-                    }
-                    _ => unreachable!("rows exist for an array"),
-                };
-                let image = encoder.encode_preprocessed(&pixels, plan.batch.max(1))?;
-                let text = match &text_cache {
-                    Some((t, embeds)) if *t == episode.task => embeds.clone(),
-                    _ => {
-                        let embeds = encoder.encode_text(&episode.task)?;
-                        text_cache = Some((episode.task.clone(), embeds.clone()));
-                        embeds
-                    }
-                };
-                (image, text)
-            }
+        let source = match (&frames, encoder, &store) {
+            (Frames::Store(ids), _, Some((store, _))) => Source::Store(store, &ids[e]),
+            (_, Some((encoder, _)), _) => Source::Encode(encoder, &mut text_cache),
             _ => unreachable!("an encoder for frames, a store for ids"),
         };
+        let (image, text) = embed_episode(source, &frames, rgb, plan, &dataset_dir, episode, e)?;
         let v = method
             .score_embeddings(&image, &text, mode, &inner.unwrap_or_default())
             .map_err(|err| err.context(at()))?;
@@ -558,7 +570,9 @@ pub fn relabel(
     });
     let mut out = NpzWriter::new();
     for name in npz.names() {
-        if !matches!(name.as_str(), "rewards" | "values" | "vita_relabel") {
+        if !matches!(name.as_str(), "rewards" | "values" | "vita_relabel")
+            && !plan.drop.contains(&name)
+        {
             out.copy(&name, &name);
         }
     }
@@ -582,6 +596,58 @@ pub fn relabel(
         mean_reward,
         provenance,
     })
+}
+
+/// Where one episode's embeddings come from.
+enum Source<'a> {
+    /// Its trajectory in the store.
+    Store(&'a Store, &'a str),
+    /// Its frames through the encoder; the task text's embedding is kept for the next episode.
+    Encode(&'a Encoder, &'a mut Option<(String, Vec<f32>)>),
+}
+
+/// The image embeddings `[T, D]` and the text embedding of episode `e`; `rgb` holds its rows
+/// of a frames array.
+fn embed_episode(
+    source: Source<'_>,
+    frames: &Frames,
+    rgb: Option<Vec<u8>>,
+    plan: &RelabelPlan,
+    dataset_dir: &Path,
+    episode: &Episode,
+    e: usize,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    let at = || format!("episode {e} (rows {}..{})", episode.start, episode.end);
+    match source {
+        Source::Store(store, id) => {
+            let f = store.features(store.entry(id).expect("checked before"))?;
+            Ok((f.image_embeds, f.text_embeds))
+        }
+        Source::Encode(encoder, text_cache) => {
+            let pixels = match (frames, rgb) {
+                (Frames::Array { height, width }, Some(rgb)) => {
+                    encoder.preprocess_rgb(&rgb, *height, *width)
+                }
+                (Frames::Paths(paths), _) => {
+                    let files = frame_files(&plan.input, dataset_dir, paths, episode, e)?;
+                    encoder
+                        .preprocess_files(&files)
+                        .map_err(|err| Error::from(err).context(at()))?
+                }
+                _ => unreachable!("rows exist for an array"),
+            };
+            let image = encoder.encode_preprocessed(&pixels, plan.batch.max(1))?;
+            let text = match text_cache.as_ref() {
+                Some((t, embeds)) if *t == episode.task => embeds.clone(),
+                _ => {
+                    let embeds = encoder.encode_text(&episode.task)?;
+                    *text_cache = Some((episode.task.clone(), embeds.clone()));
+                    embeds
+                }
+            };
+            Ok((image, text))
+        }
+    }
 }
 
 /// The resume file, rewritten with the header and the episodes already done (so that a
