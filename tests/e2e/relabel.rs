@@ -3,7 +3,6 @@
 //! interrupted run resumed, and the file loaded by NumPy (and d3rlpy where it is installed).
 
 use std::path::Path;
-use std::process::Command;
 
 use vita::crates::store::npz::{Dtype, Npy, NpzReader, NpzWriter};
 use vita::relabel::resume_file;
@@ -276,6 +275,33 @@ fn relabel_gives_vita_scores_values_as_rewards_and_copies_the_rest() {
     ok(relabel(&delta_out, &again, &ckpt, &[]));
     assert_eq!(read(&again, "rewards_env"), arrays[2].1);
     assert_eq!(read(&again, "rewards").to_f64().unwrap(), values);
+    // --drop leaves arrays out (the frames, once the rewards are in); what relabel writes or
+    // needs cannot be dropped, and a name the input lacks is refused.
+    let slim = dir.path().join("slim.npz");
+    ok(relabel(&input, &slim, &ckpt, &["--drop", "frames,tasks"]));
+    let slim_names = NpzReader::open(&slim).unwrap().names();
+    assert!(
+        !slim_names.iter().any(|n| n == "frames" || n == "tasks"),
+        "{slim_names:?}"
+    );
+    assert_eq!(read(&slim, "values").to_f64().unwrap(), values);
+    assert_eq!(read(&slim, "observations"), arrays[0].1);
+    let provenance: serde_json::Value =
+        serde_json::from_str(&read(&slim, "vita_relabel").to_strings().unwrap()[0]).unwrap();
+    assert_eq!(
+        provenance["settings"]["dropped"],
+        serde_json::json!(["frames", "tasks"])
+    );
+    let none = dir.path().join("none.npz");
+    fails(
+        relabel(&input, &none, &ckpt, &["--drop", "terminals"]),
+        "--drop terminals",
+    );
+    fails(
+        relabel(&input, &none, &ckpt, &["--drop", "pixels"]),
+        "is not an array of",
+    );
+    assert!(!none.exists());
     python_loads(&out);
 }
 
@@ -299,20 +325,14 @@ ds = d3rlpy.dataset.MDPDataset(d["observations"], d["actions"], d["rewards"], d[
 assert len(ds.episodes) == 3, len(ds.episodes)
 print("d3rlpy", d3rlpy.__version__, "loaded", len(ds.episodes), "episodes", file=sys.stderr)
 "#;
-    let has_numpy = Command::new(common::python())
-        .args(["-c", "import numpy"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !has_numpy {
-        eprintln!("relabel: NumPy is not installed in the venv: skipped the Python load check");
+    if let Err(why) = common::python_probe("import numpy") {
+        eprintln!(
+            "relabel: NumPy cannot be imported in the venv ({why}): skipped the Python load check"
+        );
         return;
     }
-    let run = Command::new(common::python())
-        .args(["-c", code, s(out)])
-        .output()
-        .unwrap();
+    let run = common::python_ok(["-c", code, s(out)]);
     let said = String::from_utf8_lossy(&run.stderr);
-    assert!(run.status.success(), "{said}");
     eprintln!("relabel: {}", said.trim());
 }
 

@@ -57,6 +57,36 @@ pub fn python() -> PathBuf {
     venv.join("bin/python")
 }
 
+/// The venv's Python run with `args`, after asserting that it succeeded (a failure shows
+/// what it wrote to stderr).
+pub fn python_ok<S: AsRef<std::ffi::OsStr>>(args: impl IntoIterator<Item = S>) -> Output {
+    let out = Command::new(python())
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("{}: {e}", python().display()));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Whether the venv's Python runs `code`; else the last line it wrote (why a test that needs
+/// those packages skips).
+pub fn python_probe(code: &str) -> Result<(), String> {
+    let out = match Command::new(python()).args(["-c", code]).output() {
+        Ok(out) => out,
+        Err(e) => return Err(format!("{}: {e}", python().display())),
+    };
+    if out.status.success() {
+        return Ok(());
+    }
+    let err = String::from_utf8_lossy(&out.stderr);
+    let last = err.lines().rev().find(|l| !l.trim().is_empty());
+    Err(last.unwrap_or("no message").to_string())
+}
+
 /// The export arguments of the fixtures' encoders (as in scripts/make_encoder_fixtures.py).
 pub fn export_args(name: &str) -> &'static [&'static str] {
     match name {
