@@ -11,11 +11,17 @@
    simulator's dense reward and frames (`mt10/data.npz`, the D4RL layout), encoded once
    into a feature store.
 3. `vita relabel` writes one dataset per reward source: VITA, VLM-CL, VLM-RM, CLIP-FT,
-   CLIP-GRU, and META-WL (the simulator's own reward, the data as collected).
+   CLIP-GRU, and META-WL (the simulator's own reward, the data as collected); `meta-wl-scaled`
+   (the simulator's reward / 10, into the value models' [0, 1]) is a control to ask for.
 4. IQL (d3rlpy, the paper's settings) trains one multi-task policy per source and seed
-   (the task's one-hot id in the observation), evaluated on rollouts of every task.
+   (the task's one-hot id in the observation), evaluated on rollouts of every task; --jobs
+   policies train side by side (one thread each by default).
 5. `vita metrics iqm`: IQM and 95 % stratified-bootstrap CI over (task, seed) of the success
    rate and of the return, per source; `results.md` and `results.json` in --out.
+
+One --out holds runs with several --noise and --reward settings: they share the training
+demos and the value models, and each has its own `mt10-noise<σ>/`, `relabelled-<variant>/`,
+`rl-<variant>/` and `results-<variant>.*` (e.g. `results-noise0.5-delta.md`).
 
 Every step's output is cached in --out: a rerun skips what is there (rendering and encoding
 are never redone for a new IQL run; delete `rl/` to retrain the policies). Sizes:
@@ -43,11 +49,15 @@ SIZES = {
     "tiny": dict(train_tasks=2, train_episodes=2, mt10_tasks=1, mt10_episodes=2, horizon=30, image=64,
                  encoder="tiny", epochs=2, lr=1e-3, iql_steps=200, seeds=1, rollouts=1),
     "quick": dict(train_tasks=40, train_episodes=2, mt10_tasks=10, mt10_episodes=5, horizon=150, image=128,
-                  encoder="vit-b-32", epochs=30, lr=1e-3, iql_steps=3000, seeds=2, rollouts=5),
+                  encoder="vit-b-32", epochs=30, lr=1e-3, iql_steps=2000, seeds=2, rollouts=5),
     "paper": dict(train_tasks=40, train_episodes=10, mt10_tasks=10, mt10_episodes=20, horizon=150, image=224,
                   encoder="vit-b-32", epochs=30, lr=1e-3, iql_steps=100000, seeds=10, rollouts=20),
 }
 SOURCES = ["vita", "vlm-cl", "vlm-rm", "clip-ft", "clip-gru", "meta-wl"]
+# Controls one can ask for with --sources (not in the default six).
+CONTROLS = ["meta-wl-scaled"]
+# Meta-World v3's dense reward per step lies in [0, 10].
+METAWL_MAX = 10.0
 LEARNED = ["vita", "clip-ft", "clip-gru"]
 
 
@@ -68,19 +78,39 @@ def parse_args(argv):
                    help="Gaussian action noise of the scripted expert in the second half of each MT10 task's "
                         "episodes (non-expert data beside the expert's; default 0: all expert)")
     p.add_argument("--seed", type=int, default=0, help="first seed (data, training, IQL; default 0)")
-    p.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
+    p.add_argument("--threads", type=int, default=os.cpu_count() or 1,
+                   help="CPU threads in all (default: every CPU)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="IQL policies trained side by side, --threads / --jobs threads each (default: --threads)")
     a = p.parse_args(argv)
     a.sources = [s.strip() for s in a.sources.split(",") if s.strip()]
     for s in a.sources:
-        if s not in SOURCES:
-            p.error(f"--sources: unknown source {s!r} (known: {', '.join(SOURCES)})")
+        if s not in SOURCES + CONTROLS:
+            p.error(f"--sources: unknown source {s!r} (known: {', '.join(SOURCES + CONTROLS)})")
+    if a.threads < 1:
+        p.error(f"--threads {a.threads}: at least 1")
+    a.jobs = a.threads if a.jobs is None else a.jobs
+    if not 1 <= a.jobs:
+        p.error(f"--jobs {a.jobs}: at least 1")
     if a.noise < 0:
         p.error(f"--noise {a.noise}: a standard deviation is at least 0")
+    # One --out holds runs of several --noise / --reward settings: they share the training
+    # demos and value models; the MT10 data, relabelled sets, policies and results are theirs.
+    a.variant = "".join([f"-noise{a.noise:g}" if a.noise else "", "-delta" if a.reward == "delta" else ""])
     if not os.access(a.vita, os.X_OK):
         p.error(f"--vita {a.vita}: no such binary; build it with `cargo build --release -p vita-cli`")
     if a.encoder and not os.path.isfile(os.path.join(a.encoder, "encoder.json")):
         p.error(f"--encoder {a.encoder}: no encoder.json (export one with scripts/export_openclip.py)")
     return a
+
+
+def timed(a, step, seconds):
+    """Records how long `step` took when it did its work (a cached step keeps its time), so
+    that results say what the whole run costs from scratch."""
+    path = os.path.join(a.out, "timings.json")
+    have = json.load(open(path)) if os.path.isfile(path) else {}
+    have[step] = round(seconds, 1)
+    world.write_json(path, have)
 
 
 def vita(a, *args):
@@ -99,14 +129,47 @@ def encoder_dir(a, size):
     if not os.path.isfile(os.path.join(out, "encoder.json")):
         args = ["--preset", "tiny"] if size["encoder"] == "tiny" else ["--model", "ViT-B-32-quickgelu", "--random-init"]
         say(f"exporting the encoder ({' '.join(args)}, seed {a.seed})")
+        started = time.time()
         subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "export_openclip.py"), *args, "--seed",
                         str(a.seed), "--out", out], check=True)
+        timed(a, "export encoder", time.time() - started)
     return out
 
 
+def render_task(job):
+    """One task's episodes, rendered in a worker process: frames saved as JPEG folders; the
+    D4RL rows, manifest lines and stats returned."""
+    os.environ.setdefault("LP_NUM_THREADS", "1")  # Mesa's software rasterizer: one thread a worker
+    import warnings
+    warnings.filterwarnings("ignore")  # the scripted policies' "Constant(s) may be too high"
+    import numpy as np
+    k, task, episodes, folder, name, size, seed, noise, stop_after_success = job
+    env, policy = world.make_env(task, size["image"], seed + k)
+    rng = np.random.default_rng(seed + k)
+    eps, manifest = [], []
+    for e in range(episodes):
+        sigma = noise if e >= (episodes + 1) // 2 else 0.0
+        ep = world.episode(env, policy, rng, size["horizon"], sigma, seed * 1000 + e, stop_after_success)
+        ep_id = f"{task}-ep{e}"
+        frames_dir = os.path.join(folder, "frames", ep_id)
+        world.save_frames(frames_dir, ep["frames"])
+        manifest.append({"id": ep_id, "task": world.INSTRUCTIONS[task], "frames": frames_dir,
+                         "dataset": f"metaworld_{name}", "expert": sigma == 0.0})
+        eps.append(ep)
+    env.close()
+    rows = world.to_rows(eps, task)
+    rows["task_index"] = np.full(len(rows["rewards"]), k, dtype=np.int64)
+    rows["episode_ids"] = np.concatenate([[f"{task}-ep{e}"] * len(ep["frames"]) for e, ep in enumerate(eps)])
+    stats = {"episodes": episodes, "frames": int(sum(len(ep["frames"]) for ep in eps)),
+             "success": float(np.mean([ep["first_success"] is not None for ep in eps]))}
+    return rows, manifest, stats
+
+
 def collect(a, size, tasks, episodes, name, stop_after_success, noise=0.0):
-    """Renders `episodes` expert episodes of each task into `name/`: frames as JPEG folders, a
-    manifest for `vita encode`, and (for MT10) the D4RL arrays in data.npz."""
+    """Renders `episodes` expert episodes of each task into `name/` (--threads tasks at a
+    time, a process each): frames as JPEG folders, a manifest for `vita encode`, and the D4RL
+    arrays in data.npz."""
+    import multiprocessing
     import numpy as np
     folder = os.path.join(a.out, name)
     done = os.path.join(folder, "collected.json")
@@ -121,28 +184,16 @@ def collect(a, size, tasks, episodes, name, stop_after_success, noise=0.0):
             sys.exit(f"mt10: {folder} was collected with other settings ({', '.join(differ)}); use another --out")
         return folder
     os.makedirs(folder, exist_ok=True)
+    started = time.time()
+    jobs = [(k, task, episodes, folder, name, size, a.seed, noise, stop_after_success) for k, task in enumerate(tasks)]
     manifest, parts, stats = [], [], {}
-    for k, task in enumerate(tasks):
-        env, policy = world.make_env(task, size["image"], a.seed + k)
-        rng = np.random.default_rng(a.seed + k)
-        eps = []
-        for e in range(episodes):
-            sigma = noise if e >= (episodes + 1) // 2 else 0.0
-            ep = world.episode(env, policy, rng, size["horizon"], sigma, a.seed * 1000 + e, stop_after_success)
-            ep_id = f"{task}-ep{e}"
-            frames_dir = os.path.join(folder, "frames", ep_id)
-            world.save_frames(frames_dir, ep["frames"])
-            manifest.append({"id": ep_id, "task": world.INSTRUCTIONS[task], "frames": frames_dir,
-                             "dataset": f"metaworld_{name}", "expert": sigma == 0.0})
-            eps.append(ep)
-        env.close()
-        rows = world.to_rows(eps, task)
-        rows["task_index"] = np.full(len(rows["rewards"]), k, dtype=np.int64)
-        rows["episode_ids"] = np.concatenate([[f"{task}-ep{e}"] * len(ep["frames"]) for e, ep in enumerate(eps)])
-        parts.append(rows)
-        stats[task] = {"episodes": episodes, "frames": int(sum(len(ep["frames"]) for ep in eps)),
-                       "success": float(np.mean([ep["first_success"] is not None for ep in eps]))}
-        say(f"{name}: {task} ({k + 1}/{len(tasks)}): {episodes} episodes, expert success {stats[task]['success']:.2f}")
+    # A fresh interpreter per worker (spawn): EGL contexts do not survive a fork.
+    with multiprocessing.get_context("spawn").Pool(min(a.threads, len(tasks))) as pool:
+        for k, (rows, lines, st) in enumerate(pool.imap(render_task, jobs)):
+            parts.append(rows)
+            manifest += lines
+            stats[tasks[k]] = st
+            say(f"{name}: {tasks[k]} ({k + 1}/{len(tasks)}): {episodes} episodes, expert success {st['success']:.2f}")
     with open(os.path.join(folder, "manifest.jsonl"), "w") as f:
         for line in manifest:
             f.write(json.dumps(line) + "\n")
@@ -150,14 +201,21 @@ def collect(a, size, tasks, episodes, name, stop_after_success, noise=0.0):
     data.pop("successes")
     world.save_npz(os.path.join(folder, "data.npz"), data)
     world.write_json(done, {**want, "per_task": stats})
+    timed(a, f"render {name}", time.time() - started)
     return folder
 
 
 def encode(a, encoder, folder):
+    """The folder's frames in a feature store (`vita encode` skips the trajectories it holds,
+    so a rerun after a crash goes on where it stopped)."""
     store = os.path.join(folder, "store")
-    if not os.path.isfile(os.path.join(store, "store.json")) or os.path.exists(os.path.join(store, ".vita.lock")):
+    done = os.path.join(store, ".mt10-encoded")
+    if not os.path.isfile(done):
+        started = time.time()
         vita(a, "encode", "--encoder", encoder, "--manifest", os.path.join(folder, "manifest.jsonl"), "--out", store,
              "--threads", a.threads)
+        timed(a, f"encode {os.path.basename(folder)}", time.time() - started)
+        open(done, "w").close()
     return store
 
 
@@ -168,10 +226,12 @@ def train_models(a, size, store):
         if not os.path.isfile(os.path.join(ckpt, "config.json")) or json.load(
                 open(os.path.join(ckpt, "config.json"))).get("epochs_done") != size["epochs"]:
             say(f"training {m} on the 40 tasks outside MT10 ({size['epochs']} epochs, lr {size['lr']})")
+            started = time.time()
             config = os.path.join(a.out, "train_config.json")
             world.write_json(config, {"train": {"lr": size["lr"]}})
             vita(a, "train", "--method", m, "--store", store, "--out", ckpt, "--epochs", size["epochs"], "--config",
                  config, "--seed", a.seed)
+            timed(a, f"train {m}", time.time() - started)
         out[m] = ckpt
     return out
 
@@ -179,53 +239,101 @@ def train_models(a, size, store):
 def relabel(a, encoder, mt10, store, checkpoints):
     out = {}
     for source in a.sources:
-        path = os.path.join(a.out, "relabelled", f"{source}.npz")
+        path = os.path.join(a.out, f"relabelled{a.variant}", f"{source}.npz")
         if source == "meta-wl":
             out[source] = os.path.join(mt10, "data.npz")
             continue
         if not os.path.isfile(path):
             os.makedirs(os.path.dirname(path), exist_ok=True)
-            how = ["--checkpoint", checkpoints[source]] if source in LEARNED else ["--method", source,
-                                                                                 "--encoder", encoder]
-            say(f"relabelling MT10 with {source} ({a.reward})")
-            vita(a, "relabel", "--input", os.path.join(mt10, "data.npz"), "--out", path, "--store", store,
-                 "--reward", a.reward, *how)
+            started = time.time()
+            if source == "meta-wl-scaled":
+                import numpy as np
+                say(f"MT10 with the simulator's reward / {METAWL_MAX:g} (a control)")
+                with np.load(os.path.join(mt10, "data.npz")) as d:
+                    arrays = {k: d[k] for k in d.files if k != "frames"}
+                arrays["rewards_env"] = arrays["rewards"]
+                arrays["rewards"] = (arrays["rewards"] / METAWL_MAX).astype(np.float32)
+                world.save_npz(path, arrays)
+            else:
+                how = ["--checkpoint", checkpoints[source]] if source in LEARNED else ["--method", source,
+                                                                                     "--encoder", encoder]
+                say(f"relabelling MT10 with {source} ({a.reward})")
+                # The policies need states and actions only: the frames stay in mt10/data.npz.
+                vita(a, "relabel", "--input", os.path.join(mt10, "data.npz"), "--out", path, "--store", store,
+                     "--reward", a.reward, "--drop", "frames", *how)
+            timed(a, f"relabel {source}", time.time() - started)
         out[source] = path
     return out
 
 
 def run_rl(a, size, tasks, datasets):
+    """One IQL policy per (source, seed), --jobs at a time, each in a process of its own."""
+    from concurrent.futures import ThreadPoolExecutor
+    runs = [(source, path, seed) for source, path in datasets.items()
+            for seed in range(a.seed, a.seed + size["seeds"])]
+    result = {(source, seed): os.path.join(a.out, f"rl{a.variant}", source, f"seed{seed}.json") for source, _, seed in runs}
+    todo = [r for r in runs if not os.path.isfile(result[(r[0], r[2])])]
+    threads = max(1, a.threads // a.jobs)
+
+    def train(run):
+        source, path, seed = run
+        out = result[(source, seed)]
+        os.makedirs(os.path.dirname(out), exist_ok=True)
+        t = time.time()
+        cmd = [sys.executable, os.path.join(HERE, "iql.py"), "--dataset", path, "--tasks", ",".join(tasks),
+               "--steps", str(size["iql_steps"]), "--seed", str(seed), "--rollouts", str(size["rollouts"]),
+               "--horizon", str(size["horizon"]), "--threads", str(threads), "--source", source, "--out", out]
+        r = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)
+        if r.returncode != 0:
+            return f"IQL for {source} seed {seed} failed (exit {r.returncode}):\n{r.stderr[-2000:]}"
+        per_task = json.load(open(out))["per_task"]
+        say(f"IQL {source} seed {seed}: mean success "
+            f"{sum(v['success'] for v in per_task.values()) / len(per_task):.2f} ({time.time() - t:.0f} s)")
+        return None
+
+    if todo:
+        say(f"IQL: {len(todo)} policies, {a.jobs} at a time, {threads} thread(s) each")
+        started = time.time()
+        with ThreadPoolExecutor(max_workers=a.jobs) as pool:
+            failed = [f for f in pool.map(train, todo) if f]
+        timed(a, "iql " + ",".join(sorted({r[0] for r in todo})), time.time() - started)
+        if failed:
+            sys.exit("mt10: " + "\n".join(failed))
     rows = []
-    for source, path in datasets.items():
-        for seed in range(a.seed, a.seed + size["seeds"]):
-            result = os.path.join(a.out, "rl", source, f"seed{seed}.json")
-            if not os.path.isfile(result):
-                os.makedirs(os.path.dirname(result), exist_ok=True)
-                t = time.time()
-                cmd = [sys.executable, os.path.join(HERE, "iql.py"), "--dataset", path, "--tasks", ",".join(tasks),
-                       "--steps", str(size["iql_steps"]), "--seed", str(seed), "--rollouts", str(size["rollouts"]),
-                       "--horizon", str(size["horizon"]), "--threads", str(a.threads), "--source", source,
-                       "--out", result]
-                r = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)
-                if r.returncode != 0:
-                    sys.exit(f"mt10: IQL for {source} seed {seed} failed (exit {r.returncode}):\n{r.stderr[-2000:]}")
-                per_task = json.load(open(result))["per_task"]
-                say(f"IQL {source} seed {seed}: mean success "
-                    f"{sum(v['success'] for v in per_task.values()) / len(per_task):.2f} ({time.time() - t:.0f} s)")
-            for task, v in json.load(open(result))["per_task"].items():
-                rows.append({"method": source, "task": task, "seed": seed, "success": v["success"],
-                             "return": v["return"]})
+    for source, _, seed in runs:
+        for task, v in json.load(open(result[(source, seed)]))["per_task"].items():
+            rows.append({"method": source, "task": task, "seed": seed, "success": v["success"],
+                         "return": v["return"]})
     return rows
 
 
 def iqm(a, rows, key):
-    path = os.path.join(a.out, f"scores_{key}.csv")
+    path = os.path.join(a.out, f"scores{a.variant}_{key}.csv")
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "task", "seed", "score"])
         for r in rows:
             w.writerow([r["method"], r["task"], r["seed"], r[key]])
     return json.loads(vita(a, "metrics", "iqm", "--input", path, "--seed", a.seed, "--format", "json"))
+
+
+def value_voc(a, datasets):
+    """How well each source's per-step signal orders MT10's frames in time: `vita metrics voc`
+    (mean Spearman over episodes) of the values (META-WL: the simulator's reward), each
+    episode's final-observation row left out (META-WL's reward there is a pad)."""
+    import numpy as np
+    trajectories = []
+    for source, path in datasets.items():
+        with np.load(path) as d:
+            signal = d["values"] if "values" in d.files else d["rewards"]
+            ids = d["episode_ids"]
+        for e in dict.fromkeys(ids.tolist()):
+            v = signal[ids == e][:-1]
+            trajectories.append({"id": f"{source}/{e}", "dataset": source, "values": [float(x) for x in v]})
+    path = os.path.join(a.out, f"values{a.variant}.json")
+    world.write_json(path, {"trajectories": trajectories})
+    report = json.loads(vita(a, "metrics", "voc", "--input", path, "--format", "json"))
+    return {d["dataset"]: round(d["spearman"], 4) for d in report["datasets"]}
 
 
 def quiet_python_logs():
@@ -276,7 +384,8 @@ def main(argv):
     train = collect(a, size, train_tasks, size["train_episodes"], "train", stop_after_success=10)
     train_store = encode(a, encoder, train)
     checkpoints = train_models(a, size, train_store)
-    mt10 = collect(a, size, mt10_tasks, size["mt10_episodes"], "mt10", stop_after_success=None, noise=a.noise)
+    mt10 = collect(a, size, mt10_tasks, size["mt10_episodes"], "mt10" + (f"-noise{a.noise:g}" if a.noise else ""),
+                   stop_after_success=None, noise=a.noise)
     mt10_store = encode(a, encoder, mt10)
     datasets = relabel(a, encoder, mt10, mt10_store, checkpoints)
     rows = run_rl(a, size, mt10_tasks, datasets)
@@ -287,24 +396,34 @@ def main(argv):
                "vita_version": vita(a, "--version").split()[-1],
                "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
                "iqm_success": iqm(a, rows, "success")["methods"], "iqm_return": iqm(a, rows, "return")["methods"],
+               "value_voc": value_voc(a, datasets),
                "seconds": round(time.time() - started, 1)}
-    world.write_json(os.path.join(a.out, "results.json"), results)
-    plot(os.path.join(a.out, "results.png"), results)
+    timings = json.load(open(os.path.join(a.out, "timings.json"))) if os.path.isfile(
+        os.path.join(a.out, "timings.json")) else {}
+    results["timings"] = timings
+    results["compute_seconds"] = round(sum(timings.values()), 1)
+    world.write_json(os.path.join(a.out, f"results{a.variant}.json"), results)
+    plot(os.path.join(a.out, f"results{a.variant}.png"), results)
     lines = [f"# MT10 offline RL ({a.size}): IQL on rewards from each source", "",
              f"Encoder: {results['encoder']}. Value models trained on {len(train_tasks)} tasks outside MT10; "
              f"{len(mt10_tasks)} MT10 tasks, {size['mt10_episodes']} expert episodes each; IQL {size['iql_steps']} "
-             f"steps, {size['seeds']} seeds, {size['rollouts']} rollouts per task. {results['seconds']:.0f} s.", "",
-             "| source | success IQM [95% CI] | return IQM [95% CI] |", "|---|---|---|"]
+             f"steps, {size['seeds']} seeds, {size['rollouts']} rollouts per task.", "",
+             f"Time: {results['compute_seconds'] / 60:.1f} min of recorded steps "
+             f"({'; '.join(f'{k} {v / 60:.1f}' for k, v in timings.items())}); this call "
+             f"{results['seconds'] / 60:.1f} min.", "",
+             "| source | success IQM [95% CI] | return IQM [95% CI] | VOC of its values on MT10 |",
+             "|---|---|---|---|"]
     by = {m["method"]: m for m in results["iqm_return"]}
     for m in results["iqm_success"]:
         r = by[m["method"]]
         lines.append(f"| {m['method']} | {m['iqm']:.3f} [{m['ci_lower']:.3f}, {m['ci_upper']:.3f}] | "
-                     f"{r['iqm']:.1f} [{r['ci_lower']:.1f}, {r['ci_upper']:.1f}] |")
-    lines += ["", "![IQM per reward source](results.png)"]
-    tmp = os.path.join(a.out, f"results.md.tmp-{os.getpid()}")
+                     f"{r['iqm']:.1f} [{r['ci_lower']:.1f}, {r['ci_upper']:.1f}] | "
+                     f"{results['value_voc'].get(m['method'], float('nan')):.3f} |")
+    lines += ["", f"![IQM per reward source](results{a.variant}.png)"]
+    tmp = os.path.join(a.out, f"results{a.variant}.md.tmp-{os.getpid()}")
     with open(tmp, "w") as f:
         f.write("\n".join(lines) + "\n")
-    os.replace(tmp, os.path.join(a.out, "results.md"))
+    os.replace(tmp, os.path.join(a.out, f"results{a.variant}.md"))
     print("\n".join(lines))
 
 

@@ -23,20 +23,7 @@ env.reset(seed=0)
 assert env.render().shape == (32, 32, 3)
 env.close()
 "#;
-    let out = Command::new(common::python())
-        .args(["-c", probe])
-        .output()
-        .ok()?;
-    if out.status.success() {
-        return None;
-    }
-    let err = String::from_utf8_lossy(&out.stderr);
-    let last = err
-        .lines()
-        .rev()
-        .find(|l| !l.trim().is_empty())
-        .unwrap_or("");
-    Some(last.to_string())
+    common::python_probe(probe).err()
 }
 
 #[test]
@@ -47,10 +34,11 @@ fn the_mt10_experiment_runs_end_to_end_at_its_tiny_size() {
     }
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("mt10");
-    let run = || {
+    let run = |extra: &[&str]| {
         let r = Command::new(common::python())
             .arg(common::root().join("scripts/metaworld/run.py"))
             .args(["--out", s(&out), "--size", "tiny", "--threads", "2"])
+            .args(extra)
             .args(["--encoder", s(&shared().encoder)])
             .args(["--vita", s(&common::vita_exe())])
             .output()
@@ -59,7 +47,7 @@ fn the_mt10_experiment_runs_end_to_end_at_its_tiny_size() {
         assert!(r.status.success(), "{err}");
         err
     };
-    run();
+    run(&[]);
     let results: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     let sources = ["vita", "vlm-cl", "vlm-rm", "clip-ft", "clip-gru", "meta-wl"];
@@ -77,6 +65,14 @@ fn the_mt10_experiment_runs_end_to_end_at_its_tiny_size() {
         assert_eq!(got, want, "{key}");
     }
     assert_eq!(results["mt10_tasks"], serde_json::json!(["reach-v3"]));
+    // How each source's signal orders the frames, beside its policies' scores.
+    for source in sources {
+        let voc = results["value_voc"][source].as_f64();
+        assert!(
+            voc.is_some_and(|v| (-1.0..=1.0).contains(&v)),
+            "{source}: {voc:?}"
+        );
+    }
     // Each relabelled dataset keeps the simulator's reward and replaces the rewards.
     let data = out.join("mt10/data.npz");
     let env_rewards = NpzReader::open(&data).unwrap().read("rewards").unwrap();
@@ -87,6 +83,23 @@ fn the_mt10_experiment_runs_end_to_end_at_its_tiny_size() {
         assert_ne!(npz.read("rewards").unwrap(), env_rewards, "{source}");
         let episodes = npz.read("episode_ids").unwrap().to_strings().unwrap();
         assert_eq!(episodes.len(), env_rewards.rows());
+        // The policies need no frames: they stay in mt10/data.npz only.
+        assert!(!npz.contains("frames"), "{source}");
+    }
+    assert!(NpzReader::open(&data).unwrap().contains("frames"));
+    let timings: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("timings.json")).unwrap()).unwrap();
+    for step in [
+        "render train",
+        "encode train",
+        "train vita",
+        "render mt10",
+        "relabel vita",
+    ] {
+        assert!(
+            timings[step].as_f64().is_some_and(|t| t >= 0.0),
+            "{step}: {timings}"
+        );
     }
     // One policy per source and seed, evaluated on the task; success rates are rates.
     for source in sources {
@@ -106,9 +119,9 @@ fn the_mt10_experiment_runs_end_to_end_at_its_tiny_size() {
         .unwrap()
         .modified()
         .unwrap();
-    let again = run();
+    let again = run(&[]);
     assert!(
-        !again.contains("relabelling") && !again.contains("training "),
+        !again.contains("relabelling") && !again.contains("training ") && !again.contains("IQL"),
         "{again}"
     );
     let after = std::fs::metadata(out.join("relabelled/vita.npz"))
@@ -116,4 +129,25 @@ fn the_mt10_experiment_runs_end_to_end_at_its_tiny_size() {
         .modified()
         .unwrap();
     assert_eq!(before, after);
+    // The scale control: the simulator's reward / 10, beside the data as collected; only its
+    // policy is new.
+    let control = run(&["--sources", "meta-wl,meta-wl-scaled"]);
+    assert!(control.contains("IQL meta-wl-scaled seed 0"), "{control}");
+    assert!(!control.contains("IQL meta-wl seed 0"), "{control}");
+    let scaled = NpzReader::open(&out.join("relabelled/meta-wl-scaled.npz"))
+        .unwrap()
+        .read("rewards")
+        .unwrap()
+        .to_f64()
+        .unwrap();
+    let env = env_rewards.to_f64().unwrap();
+    for (a, b) in scaled.iter().zip(&env) {
+        assert!((a - b / 10.0).abs() < 1e-5, "{a} vs {b} / 10");
+    }
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(
+        results["sources"],
+        serde_json::json!(["meta-wl", "meta-wl-scaled"])
+    );
 }
