@@ -193,7 +193,8 @@ def collect(a, size, tasks, episodes, name, stop_after_success, noise=0.0):
             parts.append(rows)
             manifest += lines
             stats[tasks[k]] = st
-            say(f"{name}: {tasks[k]} ({k + 1}/{len(tasks)}): {episodes} episodes, expert success {st['success']:.2f}")
+            noisy = f" (action noise σ = {noise:g} in the second half)" if noise else ""
+            say(f"{name}: {tasks[k]} ({k + 1}/{len(tasks)}): {episodes} episodes, success {st['success']:.2f}{noisy}")
     with open(os.path.join(folder, "manifest.jsonl"), "w") as f:
         for line in manifest:
             f.write(json.dumps(line) + "\n")
