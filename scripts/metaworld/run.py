@@ -262,7 +262,7 @@ def relabel(a, encoder, mt10, store, checkpoints):
                 # The policies need states and actions only: the frames stay in mt10/data.npz.
                 vita(a, "relabel", "--input", os.path.join(mt10, "data.npz"), "--out", path, "--store", store,
                      "--reward", a.reward, "--drop", "frames", *how)
-            timed(a, f"relabel {source}", time.time() - started)
+            timed(a, f"relabel{a.variant} {source}", time.time() - started)
         out[source] = path
     return out
 
@@ -297,7 +297,7 @@ def run_rl(a, size, tasks, datasets):
         started = time.time()
         with ThreadPoolExecutor(max_workers=a.jobs) as pool:
             failed = [f for f in pool.map(train, todo) if f]
-        timed(a, "iql " + ",".join(sorted({r[0] for r in todo})), time.time() - started)
+        timed(a, f"iql{a.variant} " + ",".join(sorted({r[0] for r in todo})), time.time() - started)
         if failed:
             sys.exit("mt10: " + "\n".join(failed))
     rows = []
@@ -409,7 +409,8 @@ def main(argv):
              f"Encoder: {results['encoder']}. Value models trained on {len(train_tasks)} tasks outside MT10; "
              f"{len(mt10_tasks)} MT10 tasks, {size['mt10_episodes']} expert episodes each; IQL {size['iql_steps']} "
              f"steps, {size['seeds']} seeds, {size['rollouts']} rollouts per task.", "",
-             f"Time: {results['compute_seconds'] / 60:.1f} min of recorded steps "
+             f"Time: {results['compute_seconds'] / 60:.1f} min, every step this --out has recorded (all its "
+             f"variants and controls) "
              f"({'; '.join(f'{k} {v / 60:.1f}' for k, v in timings.items())}); this call "
              f"{results['seconds'] / 60:.1f} min.", "",
              "| source | success IQM [95% CI] | return IQM [95% CI] | VOC of its values on MT10 |",
