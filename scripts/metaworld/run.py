@@ -96,7 +96,8 @@ def parse_args(argv):
         p.error(f"--noise {a.noise}: a standard deviation is at least 0")
     # One --out holds runs of several --noise / --reward settings: they share the training
     # demos and value models; the MT10 data, relabelled sets, policies and results are theirs.
-    a.variant = "".join([f"-noise{a.noise:g}" if a.noise else "", "-delta" if a.reward == "delta" else ""])
+    a.noise_tag = f"-noise{a.noise:g}" if a.noise else ""
+    a.variant = a.noise_tag + ("-delta" if a.reward == "delta" else "")
     if not os.access(a.vita, os.X_OK):
         p.error(f"--vita {a.vita}: no such binary; build it with `cargo build --release -p vita-cli`")
     if a.encoder and not os.path.isfile(os.path.join(a.encoder, "encoder.json")):
@@ -104,13 +105,18 @@ def parse_args(argv):
     return a
 
 
+def timings(a):
+    """The seconds of every step recorded in --out (`timings.json`)."""
+    path = os.path.join(a.out, "timings.json")
+    return json.load(open(path)) if os.path.isfile(path) else {}
+
+
 def timed(a, step, seconds):
     """Records how long `step` took when it did its work (a cached step keeps its time), so
     that results say what the whole run costs from scratch."""
-    path = os.path.join(a.out, "timings.json")
-    have = json.load(open(path)) if os.path.isfile(path) else {}
+    have = timings(a)
     have[step] = round(seconds, 1)
-    world.write_json(path, have)
+    world.write_json(os.path.join(a.out, "timings.json"), have)
 
 
 def vita(a, *args):
@@ -385,8 +391,8 @@ def main(argv):
     train = collect(a, size, train_tasks, size["train_episodes"], "train", stop_after_success=10)
     train_store = encode(a, encoder, train)
     checkpoints = train_models(a, size, train_store)
-    mt10 = collect(a, size, mt10_tasks, size["mt10_episodes"], "mt10" + (f"-noise{a.noise:g}" if a.noise else ""),
-                   stop_after_success=None, noise=a.noise)
+    mt10 = collect(a, size, mt10_tasks, size["mt10_episodes"], "mt10" + a.noise_tag, stop_after_success=None,
+                   noise=a.noise)
     mt10_store = encode(a, encoder, mt10)
     datasets = relabel(a, encoder, mt10, mt10_store, checkpoints)
     rows = run_rl(a, size, mt10_tasks, datasets)
@@ -399,10 +405,9 @@ def main(argv):
                "iqm_success": iqm(a, rows, "success")["methods"], "iqm_return": iqm(a, rows, "return")["methods"],
                "value_voc": value_voc(a, datasets),
                "seconds": round(time.time() - started, 1)}
-    timings = json.load(open(os.path.join(a.out, "timings.json"))) if os.path.isfile(
-        os.path.join(a.out, "timings.json")) else {}
-    results["timings"] = timings
-    results["compute_seconds"] = round(sum(timings.values()), 1)
+    steps = timings(a)
+    results["timings"] = steps
+    results["compute_seconds"] = round(sum(steps.values()), 1)
     world.write_json(os.path.join(a.out, f"results{a.variant}.json"), results)
     plot(os.path.join(a.out, f"results{a.variant}.png"), results)
     lines = [f"# MT10 offline RL ({a.size}): IQL on rewards from each source", "",
@@ -411,7 +416,7 @@ def main(argv):
              f"steps, {size['seeds']} seeds, {size['rollouts']} rollouts per task.", "",
              f"Time: {results['compute_seconds'] / 60:.1f} min, every step this --out has recorded (all its "
              f"variants and controls) "
-             f"({'; '.join(f'{k} {v / 60:.1f}' for k, v in timings.items())}); this call "
+             f"({'; '.join(f'{k} {v / 60:.1f}' for k, v in steps.items())}); this call "
              f"{results['seconds'] / 60:.1f} min.", "",
              "| source | success IQM [95% CI] | return IQM [95% CI] | VOC of its values on MT10 |",
              "|---|---|---|---|"]

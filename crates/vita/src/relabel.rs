@@ -107,12 +107,15 @@ pub struct RelabelPlan {
     pub drop: Vec<String>,
 }
 
+/// Arrays the output writes anew (the input's are not copied).
+const WRITTEN: [&str; 3] = ["rewards", "values", "vita_relabel"];
+
 /// Arrays [`RelabelPlan::drop`] may not name: the output's own and the episode ends.
 const KEPT: [&str; 6] = [
-    "rewards",
+    WRITTEN[0],
+    WRITTEN[1],
+    WRITTEN[2],
     "rewards_env",
-    "values",
-    "vita_relabel",
     "terminals",
     "timeouts",
 ];
@@ -570,9 +573,7 @@ pub fn relabel(
     });
     let mut out = NpzWriter::new();
     for name in npz.names() {
-        if !matches!(name.as_str(), "rewards" | "values" | "vita_relabel")
-            && !plan.drop.contains(&name)
-        {
+        if !WRITTEN.contains(&name.as_str()) && !plan.drop.contains(&name) {
             out.copy(&name, &name);
         }
     }
