@@ -76,7 +76,13 @@ fn padding_frames_change_nothing() {
 fn a_trajectory_alone_equals_it_inside_a_padded_batch() {
     let head = small_head(Kind::Float);
     let lens = [9i64, 4, 6];
-    let trajs: Vec<Tensor> = lens.iter().map(|&t| joint(1, t, Kind::Float)).collect();
+    // Inputs from a seeded stream of their own (libtorch's global generator is shared with
+    // the tests beside this one): unit variance like `joint`'s, the same in every run.
+    let mut draws = vita_ttt::LinearInit::new(0);
+    let trajs: Vec<Tensor> = lens
+        .iter()
+        .map(|&t| draws.draw(&[1, t, 12], 1) * 3f64.sqrt())
+        .collect();
     let t_max = 9;
     let batch = Tensor::cat(
         &trajs
