@@ -370,8 +370,10 @@ def plot(path, results):
         ax.invert_yaxis()
         ax.set_xlabel(label)
     weights = results["encoder"] or {}
-    fig.suptitle(f"MT10 offline RL, IQL ({results['size']}; encoder {weights.get('kind', '?')}; "
-                 f"vita {results['vita_version']}, seed {results['seed']}); 95 % CIs", fontsize=9)
+    data = f"action noise {results['noise']:g} in half the episodes" if results["noise"] else "expert data"
+    fig.suptitle(f"MT10 offline RL, IQL ({results['size']}; {data}; {results['reward']} rewards; encoder "
+                 f"{weights.get('kind', '?')}; vita {results['vita_version']}, seed {results['seed']}); 95 % CIs",
+                 fontsize=9)
     fig.tight_layout()
     tmp = f"{path}.tmp-{os.getpid()}.png"
     fig.savefig(tmp, dpi=120)
