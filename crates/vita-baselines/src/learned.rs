@@ -435,3 +435,185 @@ pub fn load_learned(dir: &Path, device: Device, kind: Kind) -> Result<(LearnedMo
     vita_ttt::load_variables(dir, model.var_store_mut(), device, kind)?;
     Ok((model, meta))
 }
+
+/// A learned baseline's parameters as plain f32 on the CPU, for scoring frame by frame in a
+/// fixed order (see [`vita_ttt::PlainHead`]): a trajectory scored whole
+/// ([`PlainLearned::score`]) and streamed ([`PlainLearned::start`], [`PlainLearned::step`])
+/// give the same values bit for bit.
+#[derive(Debug, Clone)]
+pub struct PlainLearned {
+    method: LearnedMethod,
+    embed: usize,
+    hidden: usize,
+    /// The tensors of [`LearnedModel`], in its order, row-major.
+    params: Vec<Vec<f32>>,
+}
+
+/// One trajectory being scored frame by frame: the text's share of the first layer and
+/// CLIP-GRU's hidden state.
+#[derive(Debug, Clone)]
+pub struct LearnedStream {
+    text_term: Vec<f32>,
+    hidden: Vec<f32>,
+    frames: usize,
+}
+
+impl LearnedStream {
+    /// Frames scored so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+}
+
+/// `y = W x + b` with `W [rows, cols]` row-major and `x` the `offset..offset + x.len()`
+/// columns of it.
+fn affine_cols(w: &[f32], cols: usize, offset: usize, b: Option<&[f32]>, x: &[f32]) -> Vec<f32> {
+    (0..w.len() / cols)
+        .map(|r| {
+            let s = vita_ttt::dot(&w[r * cols + offset..r * cols + offset + x.len()], x);
+            b.map_or(s, |b| b[r] + s)
+        })
+        .collect()
+}
+
+impl PlainLearned {
+    /// Copies `model`'s parameters to the CPU as f32.
+    pub fn new(model: &LearnedModel) -> Result<PlainLearned> {
+        let params = model
+            .params
+            .iter()
+            .map(|t| {
+                Vec::<f32>::try_from(
+                    t.detach()
+                        .to_device(Device::Cpu)
+                        .to_kind(Kind::Float)
+                        .flatten(0, -1),
+                )
+            })
+            .collect::<std::result::Result<_, _>>()?;
+        Ok(PlainLearned {
+            method: model.method,
+            embed: model.config.embed_dim,
+            hidden: model.config.gru_hidden,
+            params,
+        })
+    }
+
+    /// Which baseline.
+    pub fn method(&self) -> LearnedMethod {
+        self.method
+    }
+
+    /// The embedding width `D` it needs.
+    pub fn embed_dim(&self) -> usize {
+        self.embed
+    }
+
+    fn check_width(&self, what: &'static str, x: &[f32]) -> Result<()> {
+        if x.len() == self.embed {
+            return Ok(());
+        }
+        Err(Error::Shape {
+            what,
+            expected: format!("[{}] (D of the model)", self.embed),
+            got: vec![x.len() as i64],
+        })
+    }
+
+    /// A new trajectory for the task `text` (`[D]`), CLIP-GRU from a zero hidden state.
+    pub fn start(&self, text: &[f32]) -> Result<LearnedStream> {
+        self.check_width("text embedding", text)?;
+        Ok(LearnedStream {
+            text_term: affine_cols(&self.params[0], 2 * self.embed, self.embed, None, text),
+            hidden: vec![0.0; self.hidden],
+            frames: 0,
+        })
+    }
+
+    /// The value of the next frame `image` (`[D]`).
+    pub fn step(&self, stream: &mut LearnedStream, image: &[f32]) -> Result<f32> {
+        use vita_ttt::{gelu, sigmoid};
+        self.check_width("image embedding", image)?;
+        let p = &self.params;
+        let first: Vec<f32> = affine_cols(&p[0], 2 * self.embed, 0, None, image)
+            .iter()
+            .zip(&stream.text_term)
+            .zip(&p[1])
+            .map(|((x, t), b)| b + (x + t))
+            .collect();
+        let logit = match self.method {
+            LearnedMethod::ClipFt => {
+                let a: Vec<f32> = first.into_iter().map(gelu).collect();
+                let b: Vec<f32> = affine_cols(&p[2], a.len(), 0, Some(&p[3]), &a)
+                    .into_iter()
+                    .map(gelu)
+                    .collect();
+                affine_cols(&p[4], b.len(), 0, Some(&p[5]), &b)[0]
+            }
+            LearnedMethod::ClipGru => {
+                let g = self.hidden;
+                let gi = affine_cols(&p[2], first.len(), 0, Some(&p[4]), &first);
+                let gh = affine_cols(&p[3], g, 0, Some(&p[5]), &stream.hidden);
+                for j in 0..g {
+                    let r = sigmoid(gi[j] + gh[j]);
+                    let z = sigmoid(gi[g + j] + gh[g + j]);
+                    let n = (gi[2 * g + j] + r * gh[2 * g + j]).tanh();
+                    stream.hidden[j] = (1.0 - z) * n + z * stream.hidden[j];
+                }
+                let u: Vec<f32> = affine_cols(&p[6], g, 0, Some(&p[7]), &stream.hidden)
+                    .into_iter()
+                    .map(gelu)
+                    .collect();
+                affine_cols(&p[8], u.len(), 0, Some(&p[9]), &u)[0]
+            }
+        };
+        stream.frames += 1;
+        Ok(sigmoid(logit))
+    }
+
+    /// Per-frame values of a whole trajectory, `image [T, D]` row-major: [`PlainLearned::step`]
+    /// on every frame.
+    pub fn score(&self, image: &[f32], text: &[f32]) -> Result<Vec<f64>> {
+        let mut stream = self.start(text)?;
+        image
+            .chunks(self.embed)
+            .map(|row| self.step(&mut stream, row).map(f64::from))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod plain_tests {
+    use super::*;
+
+    fn draws(n: i64, seed: u64) -> Vec<f32> {
+        Vec::<f32>::try_from(vita_ttt::LinearInit::new(seed).draw(&[n], 1) * 3f64.sqrt()).unwrap()
+    }
+
+    #[test]
+    fn plain_baselines_equal_libtorch_and_stream_bit_for_bit() {
+        let config = LearnedConfig {
+            embed_dim: 20,
+            adapt_dim: 6,
+            head_hidden: 5,
+            gru_hidden: 7,
+        };
+        for method in [LearnedMethod::ClipFt, LearnedMethod::ClipGru] {
+            let model =
+                LearnedModel::new(method, config, Device::Cpu, Kind::Float, 3).unwrap();
+            let plain = PlainLearned::new(&model).unwrap();
+            let (image, text) = (draws(12 * 20, 1), draws(20, 2));
+            let torch = model.score_features(&image, &text).unwrap();
+            let whole = plain.score(&image, &text).unwrap();
+            let mut stream = plain.start(&text).unwrap();
+            for t in 0..12 {
+                let v = plain
+                    .step(&mut stream, &image[t * 20..(t + 1) * 20])
+                    .unwrap();
+                assert_eq!(f64::from(v).to_bits(), whole[t].to_bits(), "{method:?} {t}");
+                assert!((whole[t] - torch[t]).abs() < 1e-5, "{method:?} {t}");
+            }
+            assert!(plain.step(&mut stream, &image[..19]).is_err());
+        }
+    }
+}

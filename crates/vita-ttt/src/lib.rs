@@ -5,6 +5,8 @@
 //!
 //! - [`ValueHead::score`]: the five inference modes ([`Mode`]) batched over trajectories,
 //!   with a closed-form inner gradient (no autograd graph).
+//! - [`PlainHead`]: the causal modes frame by frame ([`PlainHead::start`],
+//!   [`PlainHead::step`]) for streaming, bit for bit equal to scoring the trajectory whole.
 //! - [`ValueHead::meta_loss`]: the meta-training objective through every inner step
 //!   (second-order).
 //!
@@ -44,6 +46,7 @@ pub use checkpoint::{
 };
 pub use config::{HeadConfig, InnerConfig, Mode, SelfLossReduction, MAX_PARAMETERS, MAX_WIDTH};
 pub use error::{Error, Result};
+pub use fast::{dot, gelu, sigmoid, HeadStream, PlainHead};
 pub use meta::MetaLoss;
 pub use model::{FastWeights, LinearInit, ValueHead};
 pub use optim::AdamW;

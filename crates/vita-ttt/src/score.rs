@@ -26,10 +26,7 @@ impl ValueHead {
         inner.validate()?;
         let (b, t) = self.check_inputs(z, mask)?;
         let (device, kind) = self.device_kind();
-        if device == tch::Device::Cpu
-            && kind == tch::Kind::Float
-            && matches!(mode, Mode::Vita | Mode::Reset)
-        {
+        if device == tch::Device::Cpu && kind == tch::Kind::Float && mode != Mode::Trajectory {
             return self.score_plain(z, mask, mode, inner);
         }
         self.score_tensor(z, mask, mode, inner, b, t)
@@ -95,8 +92,8 @@ impl ValueHead {
         })
     }
 
-    /// `vita`/`reset` on the CPU in f32: projections by libtorch, the sequential part in
-    /// plain Rust ([`crate::fast`]), one sequence after another.
+    /// The causal modes on the CPU in f32: everything in plain Rust ([`crate::fast`]), one
+    /// sequence after another, in an order that does not depend on the batch.
     fn score_plain(
         &self,
         z: &Tensor,
@@ -104,54 +101,17 @@ impl ValueHead {
         mode: Mode,
         inner: &InnerConfig,
     ) -> Result<Tensor> {
-        let vec =
-            |t: &Tensor| Vec::<f32>::try_from(t.detach().to_kind(tch::Kind::Float).flatten(0, -1));
-        let (k, v, q) = tch::no_grad(|| self.project(&z.to_kind(tch::Kind::Float)));
-        let (b, t) = (k.size()[0], k.size()[1]);
-        let [hw1, hb1, hw2, hb2] = &self.head;
-        let (a_w1, a_b1, a_w2, a_b2) = (
-            vec(&self.adapt.w1)?,
-            vec(&self.adapt.b1)?,
-            vec(&self.adapt.w2)?,
-            vec(&self.adapt.b2)?,
-        );
-        let (h_w1, h_b1, h_w2) = (vec(hw1)?, vec(hb1)?, vec(hw2)?);
-        let c = self.config();
-        let params = crate::fast::Params {
-            a_w1: &a_w1,
-            a_b1: &a_b1,
-            a_w2: &a_w2,
-            a_b2: &a_b2,
-            h_w1: &h_w1,
-            h_b1: &h_b1,
-            h_w2: &h_w2,
-            h_b2: hb2.double_value(&[0]) as f32,
-            d: c.adapt_dim,
-            h: c.adapt_hidden,
-            hh: c.head_hidden,
-            reduction: c.self_loss,
-        };
-        let (k, v, q) = (vec(&k)?, vec(&v)?, vec(&q)?);
+        let size = z.size();
+        let (b, t) = (size[0], size[1]);
+        let joint = Vec::<f32>::try_from(z.detach().to_kind(tch::Kind::Float).flatten(0, -1))?;
         let mask = Vec::<f32>::try_from(mask.to_kind(tch::Kind::Float).flatten(0, -1))?;
-        let (t, per) = (t as usize, t as usize * c.adapt_dim);
-        let mut values = Vec::with_capacity(b as usize * t);
-        for s in 0..b as usize {
-            let valid = mask[s * t..(s + 1) * t]
-                .iter()
-                .take_while(|&&m| m > 0.0)
-                .count();
-            let rows = s * per..(s + 1) * per;
-            values.extend(crate::fast::score_sequence(
-                &params,
-                &k[rows.clone()],
-                &v[rows.clone()],
-                &q[rows],
-                valid,
-                mode,
-                inner,
-            ));
-        }
-        Ok(Tensor::from_slice(&values).view([b, t as i64]))
+        let valid: Vec<usize> = mask
+            .chunks(t as usize)
+            .map(|m| m.iter().take_while(|&&m| m > 0.0).count())
+            .collect();
+        let plain = crate::fast::PlainHead::new(self)?;
+        let values = plain.score_joint(&joint, &valid, t as usize, mode, inner)?;
+        Ok(Tensor::from_slice(&values).view([b, t]))
     }
 
     /// Checks `z: [B, T, 2D]` and `mask: [B, T]`; returns (B, T).
@@ -200,7 +160,7 @@ mod tests {
             .to_kind(Kind::Float)
             .unsqueeze(0)
             .repeat([3, 1]);
-        for mode in [Mode::Vita, Mode::Reset] {
+        for mode in [Mode::Vita, Mode::Reset, Mode::Window, Mode::Frozen] {
             let inner = InnerConfig {
                 lr: 0.2,
                 steps: 2,

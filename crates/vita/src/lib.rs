@@ -10,6 +10,9 @@
 //! - [`FeatureSource`] / [`score_trajectory`]: a trajectory from a store, a safetensors
 //!   file, a folder of frames or a video, checked against the method's encoder and scored;
 //!   [`score_store`] scores many trajectories of a store at once.
+//! - [`Episode`] ([`Method::start_episode`], [`Method::step_episode`]): frame-at-a-time
+//!   scoring for closed-loop control (what `vita serve` runs), equal to [`Method::score`]
+//!   on the same frames bit for bit on the CPU.
 //! - [`encode_dataset`] ([`EncodePlan`]): BridgeData V2 or a JSONL manifest into a feature
 //!   store, resumable and crash-safe.
 //! - [`run_training`] ([`TrainPlan`]): meta-training (or a learned baseline) on one split
@@ -65,6 +68,7 @@ pub mod overlay;
 pub mod relabel;
 mod scores;
 mod selection;
+mod stream;
 mod training;
 
 pub use cuda::load_cuda;
@@ -93,6 +97,7 @@ pub use scores::{
     iqm_of_scores, read_json, voc_of_values, DatasetRow, MethodIqm, TrajectoryRow, DEFAULT_GROUP,
 };
 pub use selection::{check_one_split, Selection, SplitCounts};
+pub use stream::{Episode, StepValue};
 pub use training::{
     load_sequences, run_training, validation_voc, TrainPlan, TrainSummary, TrainingConfig,
 };

@@ -8,10 +8,12 @@ use std::str::FromStr;
 
 use tch::{Device, Kind};
 use vita_artifacts::TrainingData;
-use vita_baselines::learned::{load_learned, LearnedMeta, LearnedMethod, LearnedModel};
+use vita_baselines::learned::{
+    load_learned, LearnedMeta, LearnedMethod, LearnedModel, PlainLearned,
+};
 use vita_baselines::VlmRmConfig;
 use vita_store::TrajectoryFeatures;
-use vita_ttt::{load_checkpoint, CheckpointMeta, InnerConfig, Mode, ValueHead};
+use vita_ttt::{load_checkpoint, CheckpointMeta, InnerConfig, Mode, PlainHead, ValueHead};
 
 use crate::error::{Error, Result};
 
@@ -142,10 +144,13 @@ pub struct Method {
 enum Model {
     Vita {
         head: ValueHead,
+        /// The same parameters on the CPU, for frame-by-frame scoring.
+        plain: Box<PlainHead>,
         meta: Box<CheckpointMeta>,
     },
     Learned {
         model: LearnedModel,
+        plain: Box<PlainLearned>,
         meta: Box<LearnedMeta>,
     },
     VlmCl,
@@ -182,6 +187,7 @@ impl Method {
             Ok(MethodKind::Vita) => {
                 let (head, meta) = load_checkpoint(dir, device, Kind::Float)?;
                 Model::Vita {
+                    plain: Box::new(PlainHead::new(&head)?),
                     head,
                     meta: Box::new(meta),
                 }
@@ -189,6 +195,7 @@ impl Method {
             Ok(MethodKind::ClipFt | MethodKind::ClipGru) => {
                 let (model, meta) = load_learned(dir, device, Kind::Float)?;
                 Model::Learned {
+                    plain: Box::new(PlainLearned::new(&model)?),
                     model,
                     meta: Box::new(meta),
                 }
@@ -442,17 +449,75 @@ impl Method {
             return Err(Error::invalid("features", "the trajectory has no frames"));
         }
         self.check_mode(mode)?;
+        if self.streams(mode) {
+            // Frame by frame, as `vita serve` scores: one path, the same values bit for bit.
+            let mut episode = self.start_episode_with(text, mode, inner)?;
+            return image
+                .chunks(d)
+                .map(|row| Ok(self.step_values(&mut episode, row)?.value))
+                .collect();
+        }
         Ok(match &self.model {
             Model::Vita { head, .. } => head.score_features(image, text, mode, inner)?,
             Model::Learned { model, .. } => model.score_features(image, text)?,
-            Model::VlmCl => vita_baselines::vlm_cl(image, text),
             Model::Clock => {
                 let frames = image.len() / d;
                 (1..=frames).map(|t| t as f64 / frames as f64).collect()
             }
+            Model::VlmCl | Model::VlmRm { .. } => {
+                unreachable!("the training-free methods always stream")
+            }
+        })
+    }
+
+    /// Whether [`Method::score_embeddings`] scores frame by frame ([`Method::step_episode`]):
+    /// on the CPU for every method and mode that can (not the clock, not `trajectory` mode);
+    /// on a GPU the batched libtorch path is faster.
+    fn streams(&self, mode: Mode) -> bool {
+        match &self.model {
+            Model::Vita { head, .. } => {
+                head.device_kind().0 == Device::Cpu && mode != Mode::Trajectory
+            }
+            Model::Learned { model, .. } => model.var_store().device() == Device::Cpu,
+            Model::VlmCl | Model::VlmRm { .. } => true,
+            Model::Clock => false,
+        }
+    }
+
+    /// The VITA head's parameters on the CPU, for a VITA checkpoint.
+    pub(crate) fn plain_head(&self) -> Option<&PlainHead> {
+        match &self.model {
+            Model::Vita { plain, .. } => Some(plain),
+            _ => None,
+        }
+    }
+
+    /// A learned baseline's parameters on the CPU.
+    pub(crate) fn plain_learned(&self) -> Option<&PlainLearned> {
+        match &self.model {
+            Model::Learned { plain, .. } => Some(plain),
+            _ => None,
+        }
+    }
+
+    /// VLM-CL's or VLM-RM's value of one frame.
+    pub(crate) fn training_free_value(&self, image: &[f32], text: &[f32]) -> Result<f64> {
+        if image.len() != text.len() {
+            return Err(Error::invalid(
+                "features",
+                format!(
+                    "the image embedding is {} wide, the task's {}",
+                    image.len(),
+                    text.len()
+                ),
+            ));
+        }
+        Ok(match &self.model {
+            Model::VlmCl => vita_baselines::vlm_cl(image, text)[0],
             Model::VlmRm {
                 config, baseline, ..
-            } => vita_baselines::vlm_rm(image, text, baseline, config.alpha),
+            } => vita_baselines::vlm_rm(image, text, baseline, config.alpha)[0],
+            _ => unreachable!("called for the training-free methods"),
         })
     }
 
