@@ -12,3 +12,4 @@ mod metrics;
 mod overlay;
 mod pretrain;
 mod relabel;
+mod serve;

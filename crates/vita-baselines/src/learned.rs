@@ -599,8 +599,7 @@ mod plain_tests {
             gru_hidden: 7,
         };
         for method in [LearnedMethod::ClipFt, LearnedMethod::ClipGru] {
-            let model =
-                LearnedModel::new(method, config, Device::Cpu, Kind::Float, 3).unwrap();
+            let model = LearnedModel::new(method, config, Device::Cpu, Kind::Float, 3).unwrap();
             let plain = PlainLearned::new(&model).unwrap();
             let (image, text) = (draws(12 * 20, 1), draws(20, 2));
             let torch = model.score_features(&image, &text).unwrap();

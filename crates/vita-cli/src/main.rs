@@ -34,6 +34,8 @@ enum Command {
     Train(Box<commands::train::Args>),
     /// Per-frame values of one trajectory from a checkpoint or a training-free baseline.
     Score(Box<commands::score::Args>),
+    /// Values over HTTP for closed-loop control: episodes, one frame at a time, many at once.
+    Serve(Box<commands::serve::Args>),
     /// Rewards for offline RL: an .npz dataset relabelled with a method's per-step values.
     Relabel(Box<commands::relabel::Args>),
     /// The paper's evaluation: VOC table, BinVOC, TTT ablation, sweep and plots.
@@ -97,6 +99,7 @@ fn main() -> ExitCode {
         Command::Synth(args) => commands::synth::run(args),
         Command::Score(args) => commands::score::run(*args),
         Command::Relabel(args) => commands::relabel::run(*args),
+        Command::Serve(args) => commands::serve::run(*args),
         Command::Demo(args) => commands::demo::run(*args),
         Command::Eval(args) => commands::eval::run(*args),
         Command::Experiment(ExperimentCommand::Samplers(args)) => {

@@ -9,6 +9,7 @@ pub mod metrics_iqm;
 pub mod metrics_voc;
 pub mod relabel;
 pub mod score;
+pub mod serve;
 pub mod store_check;
 pub mod store_merge;
 pub mod synth;
