@@ -111,26 +111,23 @@ fn value(body: &Value) -> f64 {
         .unwrap_or_else(|| panic!("no value in {body}"))
 }
 
-/// `vita score --store --id` values of `id` with `ckpt`.
-fn scored(ckpt: &Path, store: &Path, id: &str) -> Vec<f64> {
-    let out = ok(vita(&[
-        "score",
-        "--checkpoint",
-        s(ckpt),
-        "--store",
-        s(store),
-        "--id",
-        id,
-        "--format",
-        "json",
-    ]));
-    let report: Value = serde_json::from_slice(&out.stdout).unwrap();
+/// `vita score --store --id` values of `id` with the method of `method` (flags).
+fn scored_by(method: &[&str], store: &Path, id: &str) -> Vec<f64> {
+    let mut args = vec!["score"];
+    args.extend(method);
+    args.extend(["--store", s(store), "--id", id, "--format", "json"]);
+    let report: Value = serde_json::from_slice(&ok(vita(&args)).stdout).unwrap();
     report["values"]
         .as_array()
         .unwrap()
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect()
+}
+
+/// `vita score --store --id` values of `id` with the checkpoint `ckpt`.
+fn scored(ckpt: &Path, store: &Path, id: &str) -> Vec<f64> {
+    scored_by(&["--checkpoint", s(ckpt)], store, id)
 }
 
 /// The first `n` trajectories of the shared store: id, image rows, text.
@@ -150,14 +147,25 @@ fn trajectories(n: usize) -> Vec<(String, Vec<Vec<f32>>, Vec<f32>)> {
 #[allow(clippy::needless_range_loop)] // t is the frame index of three episodes at once
 fn served_values_equal_vita_score_bit_for_bit_alone_interleaved_and_batched() {
     let sh = shared();
-    for method in ["vita", "clip-gru"] {
-        let ckpt = shared_checkpoint(method);
-        let served = serve(&["--checkpoint", s(&ckpt), "--encoder", s(&sh.encoder)]);
+    let ckpts: Vec<(String, PathBuf)> = ["vita", "clip-gru", "clip-ft"]
+        .into_iter()
+        .map(|m| (m.to_string(), shared_checkpoint(m)))
+        .collect();
+    let mut methods: Vec<Vec<&str>> = ckpts
+        .iter()
+        .map(|(_, dir)| vec!["--checkpoint", s(dir)])
+        .collect();
+    methods.push(vec!["--method", "vlm-cl"]);
+    methods.push(vec!["--method", "vlm-rm"]);
+    for method in &methods {
+        let mut args = method.clone();
+        args.extend(["--encoder", s(&sh.encoder)]);
+        let served = serve(&args);
         let addr = served.addr;
         let trajs = trajectories(3);
         let want: Vec<Vec<f64>> = trajs
             .iter()
-            .map(|(id, _, _)| scored(&ckpt, &sh.store, id))
+            .map(|(id, _, _)| scored_by(&args, &sh.store, id))
             .collect();
         // One frame per request, the three episodes interleaved.
         let ids: Vec<u64> = trajs
@@ -175,7 +183,7 @@ fn served_values_equal_vita_score_bit_for_bit_alone_interleaved_and_batched() {
                 assert_eq!(
                     value(&body).to_bits(),
                     want[e][t].to_bits(),
-                    "{method} {e} {t}"
+                    "{method:?} {e} {t}"
                 );
             }
         }
@@ -199,7 +207,7 @@ fn served_values_equal_vita_score_bit_for_bit_alone_interleaved_and_batched() {
                 assert_eq!(
                     value(r).to_bits(),
                     want[e][t].to_bits(),
-                    "{method} batch {e} {t}"
+                    "{method:?} batch {e} {t}"
                 );
             }
         }
@@ -715,5 +723,81 @@ fn a_small_load_test_reports_throughput_and_latency_and_keeps_every_episode_exac
             .unwrap()
             .contains("deleted"),
         "{body}"
+    );
+}
+
+#[test]
+fn the_python_client_and_the_gymnasium_wrapper_run_against_a_live_server() {
+    let sh = shared();
+    let ckpt = shared_checkpoint("vita");
+    let served = serve(&[
+        "--checkpoint",
+        s(&ckpt),
+        "--encoder",
+        s(&sh.encoder),
+        "--token",
+        "tok",
+    ]);
+    let url = format!("http://{}", served.addr);
+    let scripts = vita_tests::root().join("scripts/serve");
+    // The client: an array frame and its PNG bytes score alike, alone and in a batch;
+    // errors carry the server's status and message.
+    let code = r#"
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from vita_client import VitaClient, VitaError, png_bytes
+client = VitaClient(sys.argv[2], token="tok")
+assert client.health()["method"] == "vita"
+rgb = bytes((i * 7) % 256 for i in range(32 * 24 * 3))
+a, b = client.episode("put the block in the bowl"), client.episode("put the block in the bowl")
+first = a.frame(png_bytes(rgb, 24, 32))
+both = client.batch([(b, png_bytes(rgb, 24, 32)), (a, png_bytes(rgb, 24, 32))])
+assert both[0]["value"] == first["value"] and both[0]["t"] == 0, both
+assert both[1]["t"] == 1, both
+a.close()
+b.close()
+try:
+    a.frame(png_bytes(rgb, 24, 32))
+    raise SystemExit("a closed episode answered")
+except VitaError as e:
+    assert e.status == 404 and "deleted" in e.message, e
+try:
+    VitaClient(sys.argv[2]).episode("x")
+    raise SystemExit("no token, yet an answer")
+except VitaError as e:
+    assert e.status == 401, e
+print(json.dumps({"value": first["value"]}))
+"#;
+    let out = vita_tests::python_ok(["-c", code, s(&scripts), &url]);
+    let told: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(told["value"].as_f64().unwrap() > 0.0);
+    if let Err(why) = vita_tests::python_probe("import gymnasium, numpy") {
+        eprintln!("skipping the gymnasium wrapper: {why}");
+        return;
+    }
+    let out = vita_tests::python_ok([
+        s(&scripts.join("gym_vita_reward.py")),
+        "--url",
+        &url,
+        "--token",
+        "tok",
+        "--steps",
+        "6",
+    ]);
+    let steps: Vec<Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(steps.len(), 7, "{steps:?}");
+    for (t, pair) in steps.windows(2).enumerate() {
+        assert_eq!(pair[1]["t"], t + 1);
+        let delta = pair[1]["value"].as_f64().unwrap() - pair[0]["value"].as_f64().unwrap();
+        assert_eq!(pair[1]["reward"].as_f64().unwrap(), delta, "step {}", t + 1);
+        assert!(pair[1]["env_reward"].is_number());
+    }
+    let (_, health) = http(served.addr, "GET", "/healthz", "text/plain", b"");
+    assert_eq!(
+        health["episodes"], 0,
+        "the wrapper's close() deletes its episode: {health}"
     );
 }
