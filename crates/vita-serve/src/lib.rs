@@ -94,7 +94,7 @@ impl Default for ServeConfig {
             idle_timeout: Duration::from_secs(300),
             request_timeout: Duration::from_secs(30),
             queue_depth: 256,
-            max_batch: 64,
+            max_batch: 16,
             max_wait: Duration::from_millis(5),
             token: None,
         }

@@ -1,8 +1,9 @@
 //! The model thread: it owns the method, the encoder and every episode, and takes jobs from
 //! one bounded queue in order. Frames that arrive close together (within `max_wait`, up to
-//! `max_batch`) are encoded in one encoder call and then stepped episode by episode in
-//! arrival order; any other job ends the gathering first, so an episode's frames, resets and
-//! deletion apply in the order they were queued.
+//! `max_batch`, and no longer than until every open episode has a frame in the batch) are
+//! encoded in one encoder call and then stepped episode by episode in arrival order; any
+//! other job ends the gathering first, so an episode's frames, resets and deletion apply in
+//! the order they were queued.
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::Ordering;
@@ -170,8 +171,19 @@ impl Worker {
                 })
                 .sum::<usize>()
         };
+        // Once every open episode has a frame in the batch, nobody else is coming: a client
+        // waits for its answer before it sends the next frame.
+        let senders = |b: &[Job]| {
+            b.iter()
+                .flat_map(|j| match j {
+                    Job::Frames { frames, .. } => frames.iter().map(|f| f.episode).collect(),
+                    _ => Vec::new(),
+                })
+                .collect::<std::collections::HashSet<u64>>()
+                .len()
+        };
         let mut leftover = None;
-        while count(&batch) < self.config.max_batch {
+        while count(&batch) < self.config.max_batch && senders(&batch) < self.open.len() {
             let now = Instant::now();
             if now >= until {
                 break;

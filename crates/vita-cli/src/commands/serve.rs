@@ -44,8 +44,9 @@ pub struct Args {
     /// Requests waiting for the model at most (429 beyond).
     #[arg(long, default_value_t = 256, value_parser = args::count)]
     queue_depth: usize,
-    /// Frames encoded together at most.
-    #[arg(long, default_value_t = 64, value_parser = args::count)]
+    /// Frames encoded together at most (16: on CPUs larger batches cost more per frame; on a
+    /// GPU raise it).
+    #[arg(long, default_value_t = 16, value_parser = args::count)]
     max_batch: usize,
     /// Milliseconds the model waits for more frames before it runs a batch.
     #[arg(long, default_value_t = 5.0, value_parser = nonnegative)]
