@@ -18,12 +18,23 @@ use crate::config::{InnerConfig, Mode, SelfLossReduction};
 use crate::error::{Error, Result};
 use crate::model::ValueHead;
 
-/// `Σ a_i b_i` in a fixed order: sixteen running sums over the aligned part (which the
-/// compiler turns into vector instructions), added pairwise, then the tail.
+/// `Σ a_i b_i` in a fixed order that depends only on the length: with AVX2 and FMA (checked
+/// once at run time) four 8-wide fused multiply-add accumulators, else sixteen running sums
+/// (which the compiler turns into vector instructions); then the lanes added pairwise, then
+/// the tail. The same inputs give the same bits on the same machine, whatever the caller
+/// batches; machines without AVX2 round differently (as libtorch does).
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
-    const LANES: usize = 16;
     let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the features are present (checked above).
+        return unsafe { dot_avx2(&a[..n], &b[..n]) };
+    }
+    dot_portable(&a[..n], &b[..n])
+}
+
+fn dot_portable(a: &[f32], b: &[f32]) -> f32 {
+    const LANES: usize = 16;
     let mut acc = [0f32; LANES];
     let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
     let (ta, tb) = (ca.remainder(), cb.remainder());
@@ -40,6 +51,58 @@ pub fn dot(a: &[f32], b: &[f32]) -> f32 {
         }
     }
     acc[0] + ta.iter().zip(tb).map(|(x, y)| x * y).sum::<f32>()
+}
+
+/// # Safety
+/// The CPU must have AVX2 and FMA; `a` and `b` of the same length.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    use std::arch::x86_64::*;
+    let n = a.len();
+    let (pa, pb) = (a.as_ptr(), b.as_ptr());
+    // Four independent chains in registers (an array here would go through memory).
+    let (mut s0, mut s1, mut s2, mut s3) = (
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+    );
+    let mut i = 0;
+    while i + 32 <= n {
+        s0 = _mm256_fmadd_ps(_mm256_loadu_ps(pa.add(i)), _mm256_loadu_ps(pb.add(i)), s0);
+        s1 = _mm256_fmadd_ps(
+            _mm256_loadu_ps(pa.add(i + 8)),
+            _mm256_loadu_ps(pb.add(i + 8)),
+            s1,
+        );
+        s2 = _mm256_fmadd_ps(
+            _mm256_loadu_ps(pa.add(i + 16)),
+            _mm256_loadu_ps(pb.add(i + 16)),
+            s2,
+        );
+        s3 = _mm256_fmadd_ps(
+            _mm256_loadu_ps(pa.add(i + 24)),
+            _mm256_loadu_ps(pb.add(i + 24)),
+            s3,
+        );
+        i += 32;
+    }
+    while i + 8 <= n {
+        s0 = _mm256_fmadd_ps(_mm256_loadu_ps(pa.add(i)), _mm256_loadu_ps(pb.add(i)), s0);
+        i += 8;
+    }
+    let sum = _mm256_add_ps(_mm256_add_ps(s0, s1), _mm256_add_ps(s2, s3));
+    let mut lanes = [0f32; 8];
+    _mm256_storeu_ps(lanes.as_mut_ptr(), sum);
+    let mut width = 8;
+    while width > 1 {
+        width /= 2;
+        for j in 0..width {
+            lanes[j] += lanes[j + width];
+        }
+    }
+    lanes[0] + a[i..].iter().zip(&b[i..]).map(|(x, y)| x * y).sum::<f32>()
 }
 
 /// Row-major dense matrix-vector product `y = W x + b`, `W [rows, cols]`.
@@ -165,6 +228,29 @@ impl PlainHead {
         }
     }
 
+    /// [`PlainHead::half`] for many inputs at once, `[N, d]` row-major per projection: the
+    /// same dot product for every (output, input) pair, so every value is bit for bit the
+    /// one input's alone, but each weight row is read once for all inputs instead of once
+    /// per input (a matrix-vector product per frame is bound by memory, not arithmetic).
+    fn halves(&self, xs: &[&[f32]], offset: usize) -> [Vec<f32>; 3] {
+        let (two_d, d) = (2 * self.embed, self.d);
+        let mut out = [
+            vec![0f32; xs.len() * d],
+            vec![0f32; xs.len() * d],
+            vec![0f32; xs.len() * d],
+        ];
+        for (which, o) in out.iter_mut().enumerate() {
+            let w = &self.proj[which];
+            for r in 0..d {
+                let row = &w[r * two_d + offset..r * two_d + offset + self.embed];
+                for (n, x) in xs.iter().enumerate() {
+                    o[n * d + r] = dot(row, x);
+                }
+            }
+        }
+        out
+    }
+
     fn check_width(&self, what: &'static str, x: &[f32]) -> Result<()> {
         if x.len() == self.embed {
             return Ok(());
@@ -227,10 +313,24 @@ impl PlainHead {
         inner: &InnerConfig,
     ) -> Result<Vec<f64>> {
         let mut stream = self.start(text, mode, inner)?;
-        image
-            .chunks(self.embed)
-            .map(|row| self.step(&mut stream, row).map(f64::from))
-            .collect()
+        let rows: Vec<&[f32]> = image.chunks(self.embed).collect();
+        if let Some(row) = rows.iter().find(|r| r.len() != self.embed) {
+            self.check_width("image embedding", row)?;
+        }
+        // What `step` computes frame by frame, all frames' projections first.
+        let img = self.halves(&rows, 0);
+        let d = self.d;
+        let values = (0..rows.len()).map(|t| {
+            let [k, v, q] = [0, 1, 2].map(|w| {
+                let (part, text) = (&img[w][t * d..(t + 1) * d], &stream.text_terms[w]);
+                part.iter()
+                    .zip(text)
+                    .map(|(a, b)| a + b)
+                    .collect::<Vec<f32>>()
+            });
+            f64::from(self.step_projected(&mut stream, k, v, &q))
+        });
+        Ok(values.collect())
     }
 
     /// The step from projections `k, v, q: [d]`.
@@ -381,23 +481,28 @@ impl PlainHead {
         mode: Mode,
         inner: &InnerConfig,
     ) -> Result<Vec<f32>> {
-        let two_d = 2 * self.embed;
+        let (two_d, d) = (2 * self.embed, self.d);
         let mut values = vec![0f32; valid.len() * frames];
         for (b, &n) in valid.iter().enumerate() {
+            let n = n.min(frames);
             let mut stream =
                 self.start(&z[b * frames * two_d..][self.embed..two_d], mode, inner)?;
-            for t in 0..n.min(frames) {
-                let row = &z[(b * frames + t) * two_d..(b * frames + t + 1) * two_d];
-                let mut kvq = [vec![0f32; self.d], vec![0f32; self.d], vec![0f32; self.d]];
-                for (which, out) in kvq.iter_mut().enumerate() {
-                    self.half(which, &row[..self.embed], 0, out);
-                    let mut text = vec![0f32; self.d];
-                    self.half(which, &row[self.embed..], self.embed, &mut text);
-                    for (o, t) in out.iter_mut().zip(&text) {
-                        *o += t;
-                    }
-                }
-                let [k, v, q] = kvq;
+            let rows: Vec<&[f32]> = (0..n)
+                .map(|t| &z[(b * frames + t) * two_d..(b * frames + t + 1) * two_d])
+                .collect();
+            let img = self.halves(
+                &rows.iter().map(|r| &r[..self.embed]).collect::<Vec<_>>(),
+                0,
+            );
+            let txt = self.halves(
+                &rows.iter().map(|r| &r[self.embed..]).collect::<Vec<_>>(),
+                self.embed,
+            );
+            for t in 0..n {
+                let [k, v, q] = [0, 1, 2].map(|w| {
+                    let (a, b) = (&img[w][t * d..(t + 1) * d], &txt[w][t * d..(t + 1) * d]);
+                    a.iter().zip(b).map(|(a, b)| a + b).collect::<Vec<f32>>()
+                });
                 values[b * frames + t] = self.step_projected(&mut stream, k, v, &q);
             }
         }
