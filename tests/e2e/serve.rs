@@ -431,12 +431,13 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
                 .into_bytes(),
             "the method needs",
         ),
+        // JSON has no NaN; a number past f32's range is refused as it is parsed.
         (
-            422,
+            400,
             &frame_path,
             "application/json".into(),
             format!("{{\"embedding\": [1e40{}]}}", ", 0.0".repeat(d - 1)).into_bytes(),
-            "not a finite number",
+            "out of range",
         ),
         (
             400,
@@ -537,22 +538,14 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
     );
     assert_eq!(status, 201, "{body}");
     let flood_path = format!("/v1/episodes/{}/frames", body["id"]);
+    // Images, so that each batch keeps the model busy (the encoder) while the rest queue.
+    let frames_dir = tempfile::tempdir().unwrap();
+    let (_, images) = frames_folder(frames_dir.path());
     let statuses: Vec<u16> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..24)
-            .map(|_| {
-                let (path, row) = (&flood_path, &rows[0]);
-                scope.spawn(move || {
-                    let body = json!({"embedding": row}).to_string();
-                    http_with(
-                        addr,
-                        "POST",
-                        path,
-                        "application/json",
-                        body.as_bytes(),
-                        auth,
-                    )
-                    .0
-                })
+        let handles: Vec<_> = (0..48)
+            .map(|i| {
+                let (path, image) = (&flood_path, &images[i % images.len()]);
+                scope.spawn(move || http_with(addr, "POST", path, "image/jpeg", image, auth).0)
             })
             .collect();
         handles.into_iter().map(|h| h.join().unwrap()).collect()
@@ -599,7 +592,7 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
 }
 
 #[test]
-fn a_small_load_test_reports_throughput_and_latency_and_keeps_every_episode_exact() {
+fn a_small_load_test_reports_throughput_and_latency_and_episodes_agree() {
     let sh = shared();
     let ckpt = shared_checkpoint("vita");
     let served = serve(&["--checkpoint", s(&ckpt), "--encoder", s(&sh.encoder)]);
@@ -645,17 +638,23 @@ fn a_small_load_test_reports_throughput_and_latency_and_keeps_every_episode_exac
         handles.into_iter().map(|h| h.join().unwrap()).collect()
     });
     let wall = start.elapsed();
+    // The encoder rounds a frame by the batch it lands in (libtorch's matrix products), so
+    // episodes whose frames were batched differently agree to a few ulps, not bit for bit.
+    let mut gap = 0f64;
     for (values, _) in &results[1..] {
-        assert_eq!(
-            values, &results[0].0,
-            "concurrent episodes of the same frames differ"
-        );
+        for (a, b) in values.iter().zip(&results[0].0) {
+            gap = gap.max((a - b).abs());
+        }
     }
+    assert!(
+        gap < 1e-5,
+        "concurrent episodes of the same frames differ by {gap}"
+    );
     let mut latencies: Vec<Duration> = results.iter().flat_map(|r| r.1.clone()).collect();
     latencies.sort();
     let pct = |p: f64| latencies[((latencies.len() - 1) as f64 * p) as usize];
     eprintln!(
-        "load test (tiny encoder, {episodes} episodes x {frames} frames, debug build): {:.0} frames/s, p50 {:?}, p99 {:?}",
+        "load test (tiny encoder, {episodes} episodes x {frames} frames, debug build): {:.0} frames/s, p50 {:?}, p99 {:?}; episodes differ by at most {gap:e}",
         (episodes * frames) as f64 / wall.as_secs_f64(),
         pct(0.5),
         pct(0.99)

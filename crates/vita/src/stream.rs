@@ -139,16 +139,6 @@ impl Method {
         self.step_values(episode, image)
     }
 
-    /// Steps many episodes, each by its own frame, in order: what a server does with the
-    /// frames of concurrent episodes after one encoder call. An error concerns its episode
-    /// alone.
-    pub fn step_episodes(&self, steps: &mut [(&mut Episode, &[f32])]) -> Vec<Result<StepValue>> {
-        steps
-            .iter_mut()
-            .map(|(episode, image)| self.step_episode(episode, image))
-            .collect()
-    }
-
     /// [`Method::step_episode`] without the NaN check (the callers of
     /// [`Method::score_embeddings`] check the whole trajectory once).
     pub(crate) fn step_values(&self, episode: &mut Episode, image: &[f32]) -> Result<StepValue> {

@@ -49,19 +49,12 @@ pub struct Args {
     #[arg(long, default_value_t = 16, value_parser = args::count)]
     max_batch: usize,
     /// Milliseconds the model waits for more frames before it runs a batch.
-    #[arg(long, default_value_t = 5.0, value_parser = nonnegative)]
-    max_wait_ms: f64,
+    #[arg(long, default_value_t = 5)]
+    max_wait_ms: u64,
     /// Require `Authorization: Bearer TOKEN` on every request but /healthz (or set
     /// VITA_SERVE_TOKEN, which keeps it out of the process list).
     #[arg(long)]
     token: Option<String>,
-}
-
-fn nonnegative(text: &str) -> Result<f64, String> {
-    match text.parse::<f64>() {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
-        _ => Err(format!("'{text}' is not a number >= 0")),
-    }
 }
 
 /// Runs `vita serve` until Ctrl-C.
@@ -98,7 +91,7 @@ pub fn run(args: Args) -> Result<()> {
         request_timeout: Duration::from_secs_f64(args.request_timeout),
         queue_depth: args.queue_depth,
         max_batch: args.max_batch,
-        max_wait: Duration::from_secs_f64(args.max_wait_ms / 1000.0),
+        max_wait: Duration::from_millis(args.max_wait_ms),
         token,
     };
     let server = vita_serve::start(method, encoder, args.method.score_options(), config)?;
