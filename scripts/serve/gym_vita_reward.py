@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from vita_client import VitaClient  # noqa: E402
+from vita_client import VitaClient, VitaError  # noqa: E402
 
 
 class VitaReward(gym.Wrapper):
@@ -40,10 +40,15 @@ class VitaReward(gym.Wrapper):
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
+        if self.episode is not None:
+            try:
+                self.episode.reset()
+            except VitaError as e:
+                if e.status != 404:  # evicted after --idle-timeout: start a new one
+                    raise
+                self.episode = None
         if self.episode is None:
             self.episode = self.client.episode(self.task)
-        else:
-            self.episode.reset()
         out = self.episode.frame(self.frame(self.env, obs))
         info["vita_value"] = out["value"]
         return obs, info
@@ -55,10 +60,14 @@ class VitaReward(gym.Wrapper):
         return obs, out[self.reward], terminated, truncated, info
 
     def close(self):
-        if self.episode is not None:
-            self.episode.close()
+        try:
+            if self.episode is not None:
+                self.episode.close()
+        except VitaError:
+            pass  # already gone (evicted, or the server stopped)
+        finally:
             self.episode = None
-        super().close()
+            super().close()
 
 
 class SlidingBlock(gym.Env):

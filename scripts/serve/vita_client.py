@@ -27,7 +27,9 @@ __all__ = ["VitaClient", "Episode", "VitaError", "png_bytes"]
 
 
 class VitaError(Exception):
-    """An error answer of the server: `status` (HTTP) and `message` (what is wrong)."""
+    """An error answer of the server: `status` (HTTP) and `message` (what is wrong); `status`
+    is None when no answer came (server unreachable, connection lost, timeout): then a frame
+    may or may not have been applied, and the next answer's `t` tells."""
 
     def __init__(self, status, message):
         super().__init__(f"{status}: {message}")
@@ -50,7 +52,7 @@ def png_bytes(rgb, height, width):
 
 
 def _image_bytes(image):
-    """JPEG/PNG bytes as they are; an H x W x 3 uint8 array (NumPy or nested) as a PNG."""
+    """JPEG/PNG bytes as they are; an H x W x 3 uint8 array (NumPy) as a PNG."""
     if isinstance(image, (bytes, bytearray, memoryview)):
         return bytes(image)
     shape = getattr(image, "shape", None)
@@ -88,10 +90,13 @@ class VitaClient:
                     message = json.loads(text)["error"]["message"]
                 except (ValueError, KeyError, TypeError):
                     message = text
-                if e.code == 429 and attempt < self.retries:
+                # A full queue passes; the episode limit does not.
+                if e.code == 429 and "queue is full" in message and attempt < self.retries:
                     time.sleep(0.05 * 2 ** attempt)
                     continue
                 raise VitaError(e.code, message) from None
+            except (urllib.error.URLError, OSError) as e:
+                raise VitaError(None, f"no answer from {self.url}: {getattr(e, 'reason', e)}") from None
 
     def health(self):
         """`GET /healthz`: the method, mode, encoder, limits and counts."""

@@ -407,6 +407,15 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
     let frame_path = format!("/v1/episodes/{id}/frames");
     let d = text.len();
     // Between every good frame of the episode, something wrong: each gets a 4xx naming it.
+    // A 1 x 200 strip: small, within every pixel limit, but resizing its short side to the
+    // encoder's input would make it 200 times the input's area.
+    let strip_png = {
+        let mut out = std::io::Cursor::new(Vec::new());
+        image::RgbImage::new(200, 1)
+            .write_to(&mut out, image::ImageFormat::Png)
+            .unwrap();
+        out.into_inner()
+    };
     let bad: Vec<(u16, &str, String, Vec<u8>, &str)> = vec![
         (
             404,
@@ -495,19 +504,41 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
             b"{}".to_vec(),
             "no such route",
         ),
+        (
+            422,
+            &frame_path,
+            "image/png".into(),
+            strip_png.clone(),
+            "aspect ratio",
+        ),
+        (
+            400,
+            &frame_path,
+            "application/json".into(),
+            json!({"episode": 999, "embedding": rows[0]})
+                .to_string()
+                .into_bytes(),
+            "in the path",
+        ),
+        (
+            400,
+            "/v1/episodes",
+            "application/json".into(),
+            json!({"task": "x".repeat(5000)}).to_string().into_bytes(),
+            "more than 4096",
+        ),
     ];
+    // Every bad request, spread between the episode's good frames.
     for (t, row) in rows.iter().enumerate() {
-        let (status, want_text, path, body_bytes, kind) = {
-            let b = &bad[t % bad.len()];
-            (b.0, b.4, b.1, b.3.clone(), b.2.clone())
-        };
-        let (got, body) = http_with(addr, "POST", path, &kind, &body_bytes, auth);
-        let message = body["error"]["message"]
-            .as_str()
-            .unwrap_or_default()
-            .to_string();
-        assert_eq!(got, status, "{path}: {body}");
-        assert!(message.contains(want_text), "{path}: {message}");
+        for (status, path, kind, body_bytes, want_text) in bad.iter().skip(t).step_by(rows.len()) {
+            let (got, body) = http_with(addr, "POST", path, kind, body_bytes, auth);
+            let message = body["error"]["message"]
+                .as_str()
+                .unwrap_or_default()
+                .to_string();
+            assert_eq!(got, *status, "{path}: {body}");
+            assert!(message.contains(want_text), "{path}: {message}");
+        }
         let (status, body) = call("POST", &frame_path, &json!({"embedding": row}));
         assert_eq!(status, 200, "{body}");
         assert_eq!(
@@ -516,6 +547,19 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
             "frame {t} after a bad request"
         );
     }
+
+    // A method a route does not take is JSON too; a batch's refused frames keep their episode.
+    let (status, body) = http_with(addr, "GET", "/v1/episodes", "text/plain", b"", auth);
+    assert_eq!(status, 405, "{body}");
+    assert!(body["error"]["message"].is_string(), "{body}");
+    let (status, body) = call(
+        "POST",
+        "/v1/frames:batch",
+        &json!({"frames": [{"episode": 999, "embedding": rows[0]}]}),
+    );
+    assert_eq!(status, 200, "{body}");
+    assert_eq!(body["results"][0]["episode"], 999, "{body}");
+    assert_eq!(body["results"][0]["error"]["status"], 404, "{body}");
 
     // A client that sends half a body and goes away, one that sends headers only.
     for cut in [40usize, 0] {

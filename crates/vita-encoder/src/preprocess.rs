@@ -67,8 +67,11 @@ pub fn image_dimensions(data: &[u8]) -> std::result::Result<(u32, u32), String> 
         .map_err(|e| e.to_string())
 }
 
+/// The longest side an image may have, in units of its shortest.
+const MAX_ASPECT: u64 = 100;
+
 /// Decodes the bytes of a JPEG or PNG image whose header says it has at most `max_pixels`
-/// pixels; the error says why it cannot.
+/// pixels and an aspect ratio within 100:1; the error says why it cannot.
 pub fn decode_image_within(
     data: &[u8],
     max_pixels: u64,
@@ -77,6 +80,15 @@ pub fn decode_image_within(
         return Err("the file is empty (0 bytes)".to_string());
     }
     let (w, h) = image_dimensions(data)?;
+    // The short side is resized to the encoder's input: a 1 × 16,000,000 strip (a few KB as
+    // a PNG) would become terabytes.
+    let (short, long) = (w.min(h).max(1), w.max(h));
+    if u64::from(long) > MAX_ASPECT * u64::from(short) {
+        return Err(format!(
+            "its header says {w} × {h} pixels, an aspect ratio beyond {MAX_ASPECT}:1; resizing \
+             its short side to the encoder's input would make it enormous"
+        ));
+    }
     let pixels = u64::from(w) * u64::from(h);
     if pixels > max_pixels {
         return Err(format!(

@@ -49,6 +49,8 @@ pub(crate) struct State {
     pixels: Option<Pixels>,
     embed_dim: Option<usize>,
     health: Arc<serde_json::Value>,
+    /// Image decoding at once at most (each may hold a large decoded image).
+    decoders: Arc<tokio::sync::Semaphore>,
 }
 
 impl State {
@@ -88,6 +90,9 @@ impl State {
             pixels,
             embed_dim,
             health: Arc::new(health),
+            decoders: Arc::new(tokio::sync::Semaphore::new(
+                std::thread::available_parallelism().map_or(2, |n| n.get()) * 2,
+            )),
         }
     }
 
@@ -165,8 +170,10 @@ pub(crate) fn run(
 fn router(state: State) -> Router {
     let c = &state.config;
     // Base64 makes an image 4/3 larger; JSON embeddings are small.
-    let frame_limit = c.max_frame_bytes / 3 * 4 + (64 << 10);
-    let batch_limit = frame_limit.saturating_mul(c.max_request_frames);
+    let frame_limit = (c.max_frame_bytes / 3)
+        .saturating_mul(4)
+        .saturating_add(64 << 10);
+    let batch_limit = c.max_request_bytes;
     Router::new()
         .route("/healthz", get(health))
         .route("/metrics", get(metrics))
@@ -186,6 +193,12 @@ fn router(state: State) -> Router {
         )
         .fallback(|| async {
             ApiError::not_found("no such route (see GET /healthz and docs/SERVE.md)")
+        })
+        .method_not_allowed_fallback(|| async {
+            ApiError::new(
+                405,
+                "this route does not take that method (see docs/SERVE.md)",
+            )
         })
         .layer(axum::middleware::from_fn_with_state(state.clone(), guard))
         .with_state(state)
@@ -277,6 +290,9 @@ fn episode_id(text: &str) -> Result<u64, ApiError> {
         .map_err(|_| ApiError::not_found(format!("'{text}' is not an episode id (a number)")))
 }
 
+/// The longest task text taken.
+const MAX_TASK_BYTES: usize = 4096;
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct CreateBody {
@@ -293,6 +309,12 @@ async fn create(
         &body(raw, "the 1 MiB limit of this route")?,
         "POST /v1/episodes",
     )?;
+    if request.task.len() > MAX_TASK_BYTES {
+        return Err(ApiError::bad_request(format!(
+            "task: {} bytes, more than {MAX_TASK_BYTES} (an instruction, not a document)",
+            request.task.len()
+        )));
+    }
     if request.task.trim().is_empty() && request.text_embedding.is_none() {
         return Err(ApiError::bad_request(
             "task: must not be empty (the episode's instruction)",
@@ -407,11 +429,18 @@ fn json_input(state: &State, frame: FrameJson) -> Result<FrameInput, ApiError> {
     }
 }
 
-fn is_json(headers: &HeaderMap) -> bool {
-    headers
+/// A JSON body: said so by its content type (any case), or one that starts with `{` (what
+/// `curl -d` sends as a form): no JPEG or PNG does.
+fn is_json(headers: &HeaderMap, body: &[u8]) -> bool {
+    let said = headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| v.starts_with("application/json"))
+        .is_some_and(|v| {
+            v.trim()
+                .to_ascii_lowercase()
+                .starts_with("application/json")
+        });
+    said || body.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'{')
 }
 
 async fn frame(
@@ -422,11 +451,17 @@ async fn frame(
 ) -> Result<Json<FrameValue>, ApiError> {
     let episode = episode_id(&id)?;
     let bytes = body(raw, "--max-frame-bytes")?;
-    let json_body = is_json(&headers);
+    let json_body = is_json(&headers, &bytes);
     let decode_state = state.clone();
+    let _permit = state.decoders.acquire().await.expect("never closed");
     let input = tokio::task::spawn_blocking(move || {
         if json_body {
             let frame: FrameJson = json(&bytes, "the frame")?;
+            if let Some(other) = frame.episode.filter(|e| *e != episode) {
+                return Err(ApiError::bad_request(format!(
+                    "episode: {other} in the body, {episode} in the path"
+                )));
+            }
             json_input(&decode_state, frame)
         } else {
             image_input(&decode_state, &bytes)
@@ -454,7 +489,7 @@ async fn batch(
     axum::extract::State(state): axum::extract::State<State>,
     raw: Result<Bytes, BytesRejection>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    let bytes = body(raw, "--max-request-frames × --max-frame-bytes")?;
+    let bytes = body(raw, "--max-request-bytes")?;
     let request: BatchBody = json(&bytes, "POST /v1/frames:batch")?;
     let n = request.frames.len();
     if n == 0 || n > state.config.max_request_frames {
@@ -464,6 +499,7 @@ async fn batch(
         )));
     }
     let decode_state = state.clone();
+    let _permit = state.decoders.acquire().await.expect("never closed");
     // Per frame: its episode and input, or the error that is its answer.
     let decoded: Vec<Result<Frame, (Option<u64>, ApiError)>> =
         tokio::task::spawn_blocking(move || {
@@ -487,10 +523,10 @@ async fn batch(
     for d in decoded {
         match d {
             Ok(frame) => {
-                slots.push(None);
+                slots.push(Err(frame.episode));
                 good.push(frame);
             }
-            Err(e) => slots.push(Some(e)),
+            Err(e) => slots.push(Ok(e)),
         }
     }
     let mut answers = if good.is_empty() {
@@ -507,12 +543,13 @@ async fn batch(
     let results: Vec<serde_json::Value> = slots
         .into_iter()
         .map(|slot| {
+            // Ok: refused before the queue; Err(episode): queued, answered by the model.
             let result = match slot {
-                Some((episode, e)) => Err((episode, e)),
-                None => answers
+                Ok((episode, e)) => Err((episode, e)),
+                Err(episode) => answers
                     .next()
                     .expect("one answer per frame")
-                    .map_err(|e| (None, e)),
+                    .map_err(|e| (Some(episode), e)),
             };
             match result {
                 Ok(v) => serde_json::to_value(v).expect("plain numbers"),

@@ -56,6 +56,8 @@ pub struct ServeConfig {
     pub max_pixels: u64,
     /// Frames of one `frames:batch` request at most.
     pub max_request_frames: usize,
+    /// Bytes of one `frames:batch` request body at most (413 above).
+    pub max_request_bytes: usize,
     /// An episode without a frame, reset or create for this long is evicted (then 404).
     #[serde(with = "secs")]
     pub idle_timeout: Duration,
@@ -91,6 +93,7 @@ impl Default for ServeConfig {
             max_frame_bytes: 8 << 20,
             max_pixels: 16_000_000,
             max_request_frames: 256,
+            max_request_bytes: 64 << 20,
             idle_timeout: Duration::from_secs(300),
             request_timeout: Duration::from_secs(30),
             queue_depth: 256,
@@ -117,6 +120,33 @@ impl ServeConfig {
                     reason: "must be at least 1".to_string(),
                 });
             }
+        }
+        let year = Duration::from_secs(365 * 24 * 3600);
+        for (flag, d, least) in [
+            (
+                "--idle-timeout",
+                self.idle_timeout,
+                Duration::from_millis(1),
+            ),
+            (
+                "--request-timeout",
+                self.request_timeout,
+                Duration::from_millis(1),
+            ),
+            ("--max-wait-ms", self.max_wait, Duration::ZERO),
+        ] {
+            if d > year || d < least {
+                return Err(Error::Config {
+                    flag,
+                    reason: format!("must be from {least:?} to a year"),
+                });
+            }
+        }
+        if self.max_request_bytes == 0 {
+            return Err(Error::Config {
+                flag: "--max-request-bytes",
+                reason: "must be at least 1".to_string(),
+            });
         }
         if self.max_pixels == 0 {
             return Err(Error::Config {
@@ -166,7 +196,7 @@ pub(crate) struct ApiError {
 }
 
 impl ApiError {
-    fn new(status: u16, message: impl Into<String>) -> ApiError {
+    pub(crate) fn new(status: u16, message: impl Into<String>) -> ApiError {
         ApiError {
             status,
             message: message.into(),

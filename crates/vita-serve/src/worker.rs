@@ -315,11 +315,11 @@ impl Worker {
         Err(ApiError::not_found(match self.closed.get(&id) {
             Some(Closed::Deleted) => format!("episode {id} was deleted"),
             Some(Closed::Evicted(idle)) => format!(
-                "episode {id} was evicted after {} s without a frame (--idle-timeout); start \
+                "episode {id} was evicted after {:.1} s without a frame (--idle-timeout); start \
                  a new one",
-                idle.as_secs()
+                idle.as_secs_f64()
             ),
-            None if id < self.next_id => format!("episode {id} is closed"),
+            None if id > 0 && id < self.next_id => format!("episode {id} is closed"),
             None => format!("no episode {id}: create one with POST /v1/episodes"),
         }))
     }
@@ -367,6 +367,10 @@ impl Worker {
             else {
                 unreachable!("only frame jobs are gathered")
             };
+            if reply.is_closed() {
+                // The client went away (disconnected or timed out): not applied.
+                continue;
+            }
             if now > deadline {
                 let error = ApiError::timeout(format!(
                     "waited in the queue past --request-timeout ({} ms); the frame was not \
@@ -390,8 +394,18 @@ impl Worker {
         let frames_in_batch = live.iter().map(|(f, _)| f.len()).sum::<usize>();
         self.metrics.batch(frames_in_batch, pixels.len());
         let encoded = self.encode(&pixels);
+        let encoded = match encoded {
+            Ok(e) if !pixels.is_empty() && e.len() % pixels.len() != 0 => {
+                Err(ApiError::internal(format!(
+                    "the encoder gave {} values for {} images",
+                    e.len(),
+                    pixels.len()
+                )))
+            }
+            other => other,
+        };
         let width = match &encoded {
-            Ok(e) if !pixels.is_empty() => e.len() / pixels.len(),
+            Ok(e) if !pixels.is_empty() => (e.len() / pixels.len()).max(1),
             _ => 1,
         };
         let mut embeds = match &encoded {
@@ -429,24 +443,28 @@ impl Worker {
         })?;
         let flat = pixels.concat();
         encoder
-            .encode_preprocessed(&flat, pixels.len())
+            .encode_preprocessed(&flat, self.config.max_batch)
             .map_err(|e| ApiError::internal(format!("the encoder failed: {e}")))
     }
 
     fn step(&mut self, id: u64, embedding: &[f32]) -> Result<FrameValue, ApiError> {
         let open = self.open.get_mut(&id).expect("looked up");
         open.used = Instant::now();
+        // Stepped on a copy (a few tens of KB of fast weights), kept only when the value is
+        // finite: a refused frame leaves the episode as it was.
+        let mut next = open.episode.clone();
         let step = self
             .method
-            .step_episode(&mut open.episode, embedding)
+            .step_episode(&mut next, embedding)
             .map_err(|e| ApiError::unprocessable(e.to_string()))?;
         if !step.value.is_finite() {
             return Err(ApiError::unprocessable(format!(
-                "the value of frame {} is not finite (the fast weights diverged); reset the \
-                 episode, or serve with a lower --inner-lr",
+                "the value of frame {} is not finite (the fast weights diverged); the frame was \
+                 not applied: serve with a lower --inner-lr",
                 step.t
             )));
         }
+        open.episode = next;
         self.metrics.frames.fetch_add(1, Ordering::Relaxed);
         Ok(FrameValue { episode: id, step })
     }

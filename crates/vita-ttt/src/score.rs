@@ -103,6 +103,9 @@ impl ValueHead {
     ) -> Result<Tensor> {
         let size = z.size();
         let (b, t) = (size[0], size[1]);
+        if b == 0 || t == 0 {
+            return Ok(Tensor::zeros([b, t], (tch::Kind::Float, tch::Device::Cpu)));
+        }
         let joint = Vec::<f32>::try_from(z.detach().to_kind(tch::Kind::Float).flatten(0, -1))?;
         let mask = Vec::<f32>::try_from(mask.to_kind(tch::Kind::Float).flatten(0, -1))?;
         let valid: Vec<usize> = mask

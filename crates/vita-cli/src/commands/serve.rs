@@ -35,6 +35,9 @@ pub struct Args {
     /// Frames of one `POST /v1/frames:batch` at most.
     #[arg(long, default_value_t = 256, value_parser = args::count)]
     max_request_frames: usize,
+    /// Bytes of one `POST /v1/frames:batch` body at most.
+    #[arg(long, default_value_t = 64 << 20, value_parser = args::count)]
+    max_request_bytes: usize,
     /// Seconds without a frame after which an episode is evicted (then 404).
     #[arg(long, default_value_t = 300.0, value_parser = args::positive)]
     idle_timeout: f64,
@@ -55,6 +58,11 @@ pub struct Args {
     /// VITA_SERVE_TOKEN, which keeps it out of the process list).
     #[arg(long)]
     token: Option<String>,
+}
+
+/// Seconds as a duration (too many for one: more than the year the server allows).
+fn secs(s: f64) -> Duration {
+    Duration::try_from_secs_f64(s).unwrap_or(Duration::MAX)
 }
 
 /// Runs `vita serve` until Ctrl-C.
@@ -87,8 +95,9 @@ pub fn run(args: Args) -> Result<()> {
         max_frame_bytes: args.max_frame_bytes,
         max_pixels: args.max_pixels,
         max_request_frames: args.max_request_frames,
-        idle_timeout: Duration::from_secs_f64(args.idle_timeout),
-        request_timeout: Duration::from_secs_f64(args.request_timeout),
+        max_request_bytes: args.max_request_bytes,
+        idle_timeout: secs(args.idle_timeout),
+        request_timeout: secs(args.request_timeout),
         queue_depth: args.queue_depth,
         max_batch: args.max_batch,
         max_wait: Duration::from_millis(args.max_wait_ms),
