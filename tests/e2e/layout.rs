@@ -2,7 +2,7 @@
 //! (at most 1,700 lines of non-test code besides doc comments, no command file over 250
 //! lines, no function over 80 lines), and only the binary knows clap. Doc comments are not
 //! counted in the total: a flag's doc comment is its `--help` text, which should not have to
-//! compete with code for room. (The total was 1,600 until `vita serve`, whose thirteen flags
+//! compete with code for room. (The total was 1,600 until `vita serve`, whose fourteen flags
 //! and their mapping onto `vita_serve::ServeConfig` took the CLI from ~1,560 to ~1,650.)
 
 use std::path::{Path, PathBuf};
