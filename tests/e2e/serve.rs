@@ -50,6 +50,15 @@ fn serve(args: &[&str]) -> Served {
     Served { child, addr }
 }
 
+/// `vita serve` of the shared VITA checkpoint with the tiny encoder and `extra` flags; also
+/// the checkpoint's folder.
+fn serve_vita(extra: &[&str]) -> (Served, PathBuf) {
+    let ckpt = shared_checkpoint("vita");
+    let mut args = vec!["--checkpoint", s(&ckpt), "--encoder", s(&shared().encoder)];
+    args.extend(extra);
+    (serve(&args), ckpt)
+}
+
 /// One HTTP/1.1 request; returns the status and the body (JSON when it parses).
 fn http(addr: SocketAddr, method: &str, path: &str, kind: &str, body: &[u8]) -> (u16, Value) {
     http_with(addr, method, path, kind, body, None)
@@ -147,13 +156,13 @@ fn trajectories(n: usize) -> Vec<(String, Vec<Vec<f32>>, Vec<f32>)> {
 #[allow(clippy::needless_range_loop)] // t is the frame index of three episodes at once
 fn served_values_equal_vita_score_bit_for_bit_alone_interleaved_and_batched() {
     let sh = shared();
-    let ckpts: Vec<(String, PathBuf)> = ["vita", "clip-gru", "clip-ft"]
+    let ckpts: Vec<PathBuf> = ["vita", "clip-gru", "clip-ft"]
         .into_iter()
-        .map(|m| (m.to_string(), shared_checkpoint(m)))
+        .map(shared_checkpoint)
         .collect();
     let mut methods: Vec<Vec<&str>> = ckpts
         .iter()
-        .map(|(_, dir)| vec!["--checkpoint", s(dir)])
+        .map(|dir| vec!["--checkpoint", s(dir)])
         .collect();
     methods.push(vec!["--method", "vlm-cl"]);
     methods.push(vec!["--method", "vlm-rm"]);
@@ -262,7 +271,7 @@ fn served_images_are_encoded_as_vita_score_encodes_them() {
     // One at a time (a batch of one image), and again as base64 in one batch request
     // with another episode's frames (a batch of many): libtorch's encoder rounds a frame's
     // embedding by the batch it is in, in the last bits only.
-    let served = serve(&["--checkpoint", s(&ckpt), "--encoder", s(&sh.encoder)]);
+    let (served, _) = serve_vita(&[]);
     let addr = served.addr;
     let (status, body) = post(addr, "/v1/episodes", &json!({ "task": task }));
     assert_eq!(status, 201, "{body}");
@@ -347,12 +356,7 @@ fn rss_kib(pid: u32) -> u64 {
 #[test]
 fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched() {
     let sh = shared();
-    let ckpt = shared_checkpoint("vita");
-    let served = serve(&[
-        "--checkpoint",
-        s(&ckpt),
-        "--encoder",
-        s(&sh.encoder),
+    let (served, ckpt) = serve_vita(&[
         "--queue-depth",
         "2",
         "--max-wait-ms",
@@ -637,9 +641,7 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
 
 #[test]
 fn a_small_load_test_reports_throughput_and_latency_and_episodes_agree() {
-    let sh = shared();
-    let ckpt = shared_checkpoint("vita");
-    let served = serve(&["--checkpoint", s(&ckpt), "--encoder", s(&sh.encoder)]);
+    let (served, _) = serve_vita(&[]);
     let addr = served.addr;
     let (dir, (episodes, frames)) = (tempfile::tempdir().unwrap(), (8usize, 12usize));
     let (_, images) = frames_folder(dir.path());
@@ -771,16 +773,7 @@ fn a_small_load_test_reports_throughput_and_latency_and_episodes_agree() {
 
 #[test]
 fn the_python_client_and_the_gymnasium_wrapper_run_against_a_live_server() {
-    let sh = shared();
-    let ckpt = shared_checkpoint("vita");
-    let served = serve(&[
-        "--checkpoint",
-        s(&ckpt),
-        "--encoder",
-        s(&sh.encoder),
-        "--token",
-        "tok",
-    ]);
+    let (served, _) = serve_vita(&["--token", "tok"]);
     let url = format!("http://{}", served.addr);
     let scripts = vita_tests::root().join("scripts/serve");
     // The client: an array frame and its PNG bytes score alike, alone and in a batch;

@@ -510,14 +510,7 @@ impl PlainLearned {
     }
 
     fn check_width(&self, what: &'static str, x: &[f32]) -> Result<()> {
-        if x.len() == self.embed {
-            return Ok(());
-        }
-        Err(Error::Shape {
-            what,
-            expected: format!("[{}] (D of the model)", self.embed),
-            got: vec![x.len() as i64],
-        })
+        vita_ttt::check_embedding_width(what, x.len(), self.embed, "model")
     }
 
     /// A new trajectory for the task `text` (`[D]`), CLIP-GRU from a zero hidden state.

@@ -97,15 +97,10 @@ fn served(addr: SocketAddr, images: &[Vec<u8>], episodes: usize, per: usize) -> 
                 scope.spawn(move || {
                     let body = format!("{{\"task\": \"put the block in the bowl {e}\"}}");
                     let raw = request(addr, "/v1/episodes", "application/json", body.as_bytes());
-                    let id: u64 = raw
-                        .split("\"id\":")
-                        .nth(1)
-                        .unwrap()
-                        .split(',')
-                        .next()
-                        .unwrap()
-                        .parse()
-                        .unwrap();
+                    let body = raw.split_once("\r\n\r\n").expect("a body").1;
+                    let id = serde_json::from_str::<serde_json::Value>(body).unwrap()["id"]
+                        .as_u64()
+                        .expect("an episode id");
                     let path = format!("/v1/episodes/{id}/frames");
                     (0..per)
                         .map(|t| {
@@ -329,22 +324,15 @@ fn main() {
             }
         }
     }
-    let flags = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|c| {
-            c.lines()
-                .find(|l| l.starts_with("flags"))
-                .map(str::to_string)
-        })
-        .unwrap_or_default();
-    let model = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|c| {
-            c.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(str::to_string)
-        })
-        .unwrap_or_default();
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let line = |key: &str| {
+        cpuinfo
+            .lines()
+            .find(|l| l.starts_with(key))
+            .unwrap_or_default()
+            .to_string()
+    };
+    let (flags, model) = (line("flags"), line("model name"));
     println!(
         "{model}; {} threads",
         std::thread::available_parallelism().map_or(0, |n| n.get())

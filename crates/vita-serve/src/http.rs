@@ -21,7 +21,7 @@ use tokio::sync::oneshot;
 use vita::{Encoder, Method, ScoreOptions};
 
 use crate::metrics::Metrics;
-use crate::worker::{EpisodeInfo, Frame, FrameInput, FrameValue, Job};
+use crate::worker::{EpisodeInfo, Frame, FrameInput, FrameValue, Job, Reply};
 use crate::{ApiError, Error, ServeConfig};
 
 impl IntoResponse for ApiError {
@@ -337,23 +337,24 @@ async fn reset(
     axum::extract::State(state): axum::extract::State<State>,
     Path(id): Path<String>,
 ) -> Result<Json<EpisodeInfo>, ApiError> {
-    let (reply, rx) = oneshot::channel();
-    state.submit(Job::Reset {
-        episode: episode_id(&id)?,
-        reply,
-    })?;
-    Ok(Json(state.answer(rx).await??))
+    episode_job(&state, &id, |episode, reply| Job::Reset { episode, reply }).await
 }
 
 async fn close(
     axum::extract::State(state): axum::extract::State<State>,
     Path(id): Path<String>,
 ) -> Result<Json<EpisodeInfo>, ApiError> {
+    episode_job(&state, &id, |episode, reply| Job::Delete { episode, reply }).await
+}
+
+/// A job on the episode `id` (of the path), queued and answered.
+async fn episode_job(
+    state: &State,
+    id: &str,
+    job: impl FnOnce(u64, Reply<EpisodeInfo>) -> Job,
+) -> Result<Json<EpisodeInfo>, ApiError> {
     let (reply, rx) = oneshot::channel();
-    state.submit(Job::Delete {
-        episode: episode_id(&id)?,
-        reply,
-    })?;
+    state.submit(job(episode_id(id)?, reply))?;
     Ok(Json(state.answer(rx).await??))
 }
 

@@ -162,28 +162,21 @@ impl Worker {
     /// as one batch, and returns the job that ended the gathering early, if one did.
     fn gather_and_run(&mut self, first: Job, jobs: &Receiver<Job>) -> Option<Job> {
         let until = Instant::now() + self.config.max_wait;
+        // Frames gathered, and the episodes they are for: once every open episode has a frame
+        // in the batch, nobody else is coming (a client waits for its answer before it sends
+        // the next frame).
+        let (mut frames, mut senders) = (0, std::collections::HashSet::new());
+        let mut take = |job: &Job| {
+            if let Job::Frames { frames: f, .. } = job {
+                frames += f.len();
+                senders.extend(f.iter().map(|f| f.episode));
+            }
+            (frames, senders.len())
+        };
+        let (mut count, mut distinct) = take(&first);
         let mut batch = vec![first];
-        let count = |b: &[Job]| {
-            b.iter()
-                .map(|j| match j {
-                    Job::Frames { frames, .. } => frames.len(),
-                    _ => 0,
-                })
-                .sum::<usize>()
-        };
-        // Once every open episode has a frame in the batch, nobody else is coming: a client
-        // waits for its answer before it sends the next frame.
-        let senders = |b: &[Job]| {
-            b.iter()
-                .flat_map(|j| match j {
-                    Job::Frames { frames, .. } => frames.iter().map(|f| f.episode).collect(),
-                    _ => Vec::new(),
-                })
-                .collect::<std::collections::HashSet<u64>>()
-                .len()
-        };
         let mut leftover = None;
-        while count(&batch) < self.config.max_batch && senders(&batch) < self.open.len() {
+        while count < self.config.max_batch && distinct < self.open.len() {
             let now = Instant::now();
             if now >= until {
                 break;
@@ -192,6 +185,7 @@ impl Worker {
                 Ok(job) => {
                     self.metrics.queued.fetch_sub(1, Ordering::Relaxed);
                     if matches!(job, Job::Frames { .. }) {
+                        (count, distinct) = take(&job);
                         batch.push(job);
                     } else {
                         leftover = Some(job);

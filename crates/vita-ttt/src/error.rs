@@ -78,5 +78,18 @@ pub enum Error {
     Torch(#[from] tch::TchError),
 }
 
+/// An embedding `what` of `len` values where the model (`of`: "head", "model") takes `want`:
+/// the frame-by-frame scorers' width check ([`crate::PlainHead`], and the learned baselines').
+pub fn check_embedding_width(what: &'static str, len: usize, want: usize, of: &str) -> Result<()> {
+    if len == want {
+        return Ok(());
+    }
+    Err(Error::Shape {
+        what,
+        expected: format!("[{want}] (D of the {of})"),
+        got: vec![len as i64],
+    })
+}
+
 /// `Result` with this crate's [`Error`].
 pub type Result<T> = std::result::Result<T, Error>;

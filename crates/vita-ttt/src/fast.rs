@@ -220,18 +220,11 @@ impl PlainHead {
         self.embed
     }
 
-    /// `P [img; txt]` for one projection, as the image's share plus the text's.
-    fn half(&self, which: usize, x: &[f32], offset: usize, out: &mut [f32]) {
-        let (w, two_d) = (&self.proj[which], 2 * self.embed);
-        for (r, o) in out.iter_mut().enumerate() {
-            *o = dot(&w[r * two_d + offset..r * two_d + offset + self.embed], x);
-        }
-    }
-
-    /// [`PlainHead::half`] for many inputs at once, `[N, d]` row-major per projection: the
-    /// same dot product for every (output, input) pair, so every value is bit for bit the
-    /// one input's alone, but each weight row is read once for all inputs instead of once
-    /// per input (a matrix-vector product per frame is bound by memory, not arithmetic).
+    /// One share of `P_K, P_V, P_Q [img; txt]` (the image's at `offset` 0, the text's at
+    /// `D`) for many inputs, `[N, d]` row-major per projection: the same dot product for
+    /// every (output, input) pair, so every value is bit for bit the one input's alone, but
+    /// each weight row is read once for all inputs instead of once per input (a
+    /// matrix-vector product per frame is bound by memory, not arithmetic).
     fn halves(&self, xs: &[&[f32]], offset: usize) -> [Vec<f32>; 3] {
         let (two_d, d) = (2 * self.embed, self.d);
         let mut out = [
@@ -251,15 +244,24 @@ impl PlainHead {
         out
     }
 
-    fn check_width(&self, what: &'static str, x: &[f32]) -> Result<()> {
-        if x.len() == self.embed {
-            return Ok(());
-        }
-        Err(Error::Shape {
-            what,
-            expected: format!("[{}] (D of the head)", self.embed),
-            got: vec![x.len() as i64],
+    /// `k, v, q` of input `i` of `a` plus input `j` of `b` (two shares from
+    /// [`PlainHead::halves`]).
+    fn add_shares(
+        &self,
+        a: &[Vec<f32>; 3],
+        i: usize,
+        b: &[Vec<f32>; 3],
+        j: usize,
+    ) -> [Vec<f32>; 3] {
+        let d = self.d;
+        [0, 1, 2].map(|w| {
+            let (x, y) = (&a[w][i * d..(i + 1) * d], &b[w][j * d..(j + 1) * d]);
+            x.iter().zip(y).map(|(x, y)| x + y).collect()
         })
+    }
+
+    fn check_width(&self, what: &'static str, x: &[f32]) -> Result<()> {
+        crate::check_embedding_width(what, x.len(), self.embed, "head")
     }
 
     /// A new trajectory for the task `text` (`[D]`): θ = θ₀. `trajectory` mode needs every
@@ -275,15 +277,11 @@ impl PlainHead {
                     .to_string(),
             });
         }
-        let mut text_terms = [vec![0f32; self.d], vec![0f32; self.d], vec![0f32; self.d]];
-        for (which, out) in text_terms.iter_mut().enumerate() {
-            self.half(which, text, self.embed, out);
-        }
         Ok(HeadStream {
             mode,
             inner: *inner,
             theta: self.theta0.clone(),
-            text_terms,
+            text_terms: self.halves(&[text], self.embed),
             recent: VecDeque::new(),
             frames: 0,
         })
@@ -292,14 +290,7 @@ impl PlainHead {
     /// The value of the next frame `image` (`[D]`) given every frame before it.
     pub fn step(&self, stream: &mut HeadStream, image: &[f32]) -> Result<f32> {
         self.check_width("image embedding", image)?;
-        let mut kvq = [vec![0f32; self.d], vec![0f32; self.d], vec![0f32; self.d]];
-        for (which, out) in kvq.iter_mut().enumerate() {
-            self.half(which, image, 0, out);
-            for (o, t) in out.iter_mut().zip(&stream.text_terms[which]) {
-                *o += t;
-            }
-        }
-        let [k, v, q] = kvq;
+        let [k, v, q] = self.add_shares(&self.halves(&[image], 0), 0, &stream.text_terms, 0);
         Ok(self.step_projected(stream, k, v, &q))
     }
 
@@ -319,15 +310,8 @@ impl PlainHead {
         }
         // What `step` computes frame by frame, all frames' projections first.
         let img = self.halves(&rows, 0);
-        let d = self.d;
         let values = (0..rows.len()).map(|t| {
-            let [k, v, q] = [0, 1, 2].map(|w| {
-                let (part, text) = (&img[w][t * d..(t + 1) * d], &stream.text_terms[w]);
-                part.iter()
-                    .zip(text)
-                    .map(|(a, b)| a + b)
-                    .collect::<Vec<f32>>()
-            });
+            let [k, v, q] = self.add_shares(&img, t, &stream.text_terms, 0);
             f64::from(self.step_projected(&mut stream, k, v, &q))
         });
         Ok(values.collect())
@@ -481,7 +465,7 @@ impl PlainHead {
         mode: Mode,
         inner: &InnerConfig,
     ) -> Result<Vec<f32>> {
-        let (two_d, d) = (2 * self.embed, self.d);
+        let two_d = 2 * self.embed;
         let mut values = vec![0f32; valid.len() * frames];
         for (b, &n) in valid.iter().enumerate() {
             let n = n.min(frames);
@@ -499,10 +483,7 @@ impl PlainHead {
                 self.embed,
             );
             for t in 0..n {
-                let [k, v, q] = [0, 1, 2].map(|w| {
-                    let (a, b) = (&img[w][t * d..(t + 1) * d], &txt[w][t * d..(t + 1) * d]);
-                    a.iter().zip(b).map(|(a, b)| a + b).collect::<Vec<f32>>()
-                });
+                let [k, v, q] = self.add_shares(&img, t, &txt, t);
                 values[b * frames + t] = self.step_projected(&mut stream, k, v, &q);
             }
         }

@@ -45,7 +45,7 @@ pub use checkpoint::{
     save_checkpoint, save_variables, CheckpointMeta,
 };
 pub use config::{HeadConfig, InnerConfig, Mode, SelfLossReduction, MAX_PARAMETERS, MAX_WIDTH};
-pub use error::{Error, Result};
+pub use error::{check_embedding_width, Error, Result};
 pub use fast::{dot, gelu, sigmoid, HeadStream, PlainHead};
 pub use meta::MetaLoss;
 pub use model::{FastWeights, LinearInit, ValueHead};

@@ -437,14 +437,7 @@ impl Method {
         inner: &InnerConfig,
     ) -> Result<Vec<f64>> {
         let d = text.len();
-        if let Some(want) = self.embed_dim() {
-            if d != want {
-                return Err(Error::invalid(
-                    "features",
-                    format!("embeddings are {d} wide, {} needs {want} (the same encoder as its training stores)", self.kind()),
-                ));
-            }
-        }
+        self.check_embed_width(d)?;
         if image.is_empty() || d == 0 || !image.len().is_multiple_of(d) {
             return Err(Error::invalid("features", "the trajectory has no frames"));
         }
@@ -481,6 +474,20 @@ impl Method {
             Model::Learned { model, .. } => model.var_store().device() == Device::Cpu,
             Model::VlmCl | Model::VlmRm { .. } => true,
             Model::Clock => false,
+        }
+    }
+
+    /// Embeddings `width` wide are an error unless the method takes that width.
+    pub(crate) fn check_embed_width(&self, width: usize) -> Result<()> {
+        match self.embed_dim() {
+            Some(want) if width != want => Err(Error::invalid(
+                "features",
+                format!(
+                    "embeddings are {width} wide, {} needs {want} (the same encoder as its training stores)",
+                    self.kind()
+                ),
+            )),
+            _ => Ok(()),
         }
     }
 

@@ -168,17 +168,10 @@ impl Method {
     }
 
     fn check_width(&self, x: &[f32]) -> Result<()> {
-        match self.embed_dim() {
-            Some(want) if x.len() != want => Err(Error::invalid(
-                "features",
-                format!(
-                    "embeddings are {} wide, {} needs {want} (the same encoder as its training stores)",
-                    x.len(),
-                    self.kind()
-                ),
-            )),
-            _ if x.is_empty() => Err(Error::invalid("features", "an empty embedding")),
-            _ => Ok(()),
+        self.check_embed_width(x.len())?;
+        if x.is_empty() {
+            return Err(Error::invalid("features", "an empty embedding"));
         }
+        Ok(())
     }
 }
