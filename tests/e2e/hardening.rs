@@ -107,6 +107,7 @@ fn library_store(dir: &Path, encoder_json: &[u8], n: usize, bad: Option<f32>) {
             frames,
             source: format!("in.jsonl:{}", i + 1),
             shard: String::new(),
+            lerobot: None,
         };
         let features = TrajectoryFeatures {
             image_embeds: image,

@@ -6,6 +6,7 @@ mod encode;
 mod eval;
 mod hardening;
 mod layout;
+mod lerobot;
 mod library;
 mod metaworld;
 mod metrics;

@@ -53,5 +53,5 @@ pub use preprocess::{
     resize_crop, to_chw, DEFAULT_MAX_PIXELS,
 };
 pub use tokenizer::{ClipTokenizer, EOT_TOKEN, PAD_TOKEN, SOT_TOKEN};
-pub use video::{decode_video, ffmpeg_command};
+pub use video::{decode_video, decode_video_at, ffmpeg_command, TIMESTAMP_TOLERANCE_S};
 pub use vita_artifacts::{EncoderConfig, EncoderFiles, Weights, ENCODER_SCHEMA_VERSION};

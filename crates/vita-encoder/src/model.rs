@@ -11,7 +11,7 @@ use crate::config::read_config;
 use crate::error::{Error, Result};
 use crate::preprocess::{load_image_within, preprocess, DEFAULT_MAX_PIXELS};
 use crate::tokenizer::ClipTokenizer;
-use crate::video::decode_video;
+use crate::video::{decode_video, decode_video_at};
 
 /// A loaded encoder folder (see `scripts/export_openclip.py`).
 #[derive(Debug)]
@@ -221,6 +221,20 @@ impl Encoder {
             Ok(())
         })?;
         Ok((pixels, frames))
+    }
+
+    /// Decodes the frames of `video` shown at `times` (seconds, increasing; each the frame
+    /// with the nearest presentation time, [`crate::decode_video_at`]) and preprocesses them.
+    ///
+    /// # Shapes
+    /// → `times.len() · 3 · S · S` f32 as [`Encoder::preprocess_files`].
+    pub fn preprocess_video_at(&self, video: &Path, times: &[f64]) -> Result<Vec<f32>> {
+        let mut pixels = Vec::new();
+        decode_video_at(video, times, |frame| {
+            pixels.extend(self.preprocess(&DynamicImage::ImageRgb8(frame)));
+            Ok(())
+        })?;
+        Ok(pixels)
     }
 
     /// Embeds preprocessed frames `batch` at a time.

@@ -96,6 +96,274 @@ pub fn decode_video(
     Ok(kept)
 }
 
+/// How far from a requested time a frame's presentation time may be (seconds): LeRobot's
+/// default `tolerance_s`.
+pub const TIMESTAMP_TOLERANCE_S: f64 = 1e-4;
+
+/// Decodes the frames of `video` shown at `times` (seconds on the file's own clock, in
+/// increasing order), calling `on_frame` once per time with the frame whose presentation time
+/// is nearest, as LeRobot looks frames up; returns how many were passed on.
+///
+/// ffmpeg seeks to just before the first time and decodes from there (a span of a long file
+/// holding many episodes costs only its own frames), reporting each frame's presentation time
+/// (its `showinfo` filter) beside the frames; it stops once the last time is served.
+///
+/// Errors, naming the file: ffmpeg missing, a codec this ffmpeg cannot decode (named, with
+/// where to get one that can), a time with no frame within [`TIMESTAMP_TOLERANCE_S`] (the
+/// nearest one given), a time past the video's last frame, times out of order.
+pub fn decode_video_at(
+    video: &Path,
+    times: &[f64],
+    on_frame: impl FnMut(RgbImage) -> Result<()>,
+) -> Result<usize> {
+    match decode_at(video, times, "-fps_mode", on_frame) {
+        // ffmpeg before 5.1 knows the option by its old name (removed in ffmpeg 8).
+        Err(Retry::OldFfmpeg(on_frame)) => match decode_at(video, times, "-vsync", on_frame) {
+            Err(Retry::OldFfmpeg(_)) => Err(Error::Video {
+                path: video.to_path_buf(),
+                reason: "this ffmpeg knows neither -fps_mode nor -vsync".to_string(),
+            }),
+            Err(Retry::Failed(e)) => Err(e),
+            Ok(n) => Ok(n),
+        },
+        Err(Retry::Failed(e)) => Err(e),
+        Ok(n) => Ok(n),
+    }
+}
+
+/// Why [`decode_at`] stopped: an ffmpeg too old for the option (try the other), or an error.
+enum Retry<F> {
+    OldFfmpeg(F),
+    Failed(Error),
+}
+
+/// What ffmpeg's messages say, line by line: a frame's presentation time, or a message.
+enum Said {
+    Pts(Option<f64>),
+    Message(String),
+}
+
+/// Reads ffmpeg's stderr: `showinfo`'s time base and frame lines become [`Said::Pts`] (exact
+/// integer pts × time base; its rounded `pts_time` only when no time base was given), the
+/// rest [`Said::Message`].
+fn read_messages(stderr: impl Read, tx: std::sync::mpsc::Sender<Said>) {
+    let mut time_base: Option<f64> = None;
+    for line in BufReader::new(stderr).lines() {
+        let Ok(line) = line else { break };
+        let said = if line.contains("showinfo") && line.contains("config in time_base:") {
+            let field = line.split("time_base:").nth(1).unwrap_or("");
+            let tb = field.split(',').next().unwrap_or("").trim();
+            time_base = tb.split_once('/').and_then(|(a, b)| {
+                let (a, b) = (a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?);
+                (b > 0.0).then_some(a / b)
+            });
+            continue;
+        } else if line.contains("showinfo") && line.contains(" n:") && line.contains(" pts:") {
+            let token = |key: &str| {
+                line.split(key)
+                    .nth(1)
+                    .and_then(|rest| rest.split_whitespace().next())
+                    .map(str::to_string)
+            };
+            let exact =
+                time_base.and_then(|tb| Some(token(" pts:")?.parse::<i64>().ok()? as f64 * tb));
+            Said::Pts(exact.or_else(|| token("pts_time:")?.parse().ok()))
+        } else {
+            Said::Message(line)
+        };
+        if tx.send(said).is_err() {
+            break;
+        }
+    }
+}
+
+/// One try of [`decode_video_at`] with `fps_option` (`-fps_mode` or `-vsync`) set to
+/// passthrough, so that every decoded frame is written once, in the order `showinfo` saw it.
+fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
+    video: &Path,
+    times: &[f64],
+    fps_option: &str,
+    mut on_frame: F,
+) -> std::result::Result<usize, Retry<F>> {
+    let bad = |reason: String| {
+        Retry::Failed(Error::Video {
+            path: video.to_path_buf(),
+            reason,
+        })
+    };
+    if times.is_empty() {
+        return Ok(0);
+    }
+    let increasing =
+        |i: usize| times[i].partial_cmp(&times[i - 1]) == Some(std::cmp::Ordering::Greater);
+    if let Some(i) = (1..times.len()).find(|&i| !increasing(i)) {
+        return Err(bad(format!(
+            "frame times out of order: {} s then {} s (frame {i})",
+            times[i - 1],
+            times[i]
+        )));
+    }
+    if !times[0].is_finite() || times[0] < 0.0 || !times[times.len() - 1].is_finite() {
+        return Err(bad(format!(
+            "frame time {} s is not a time in the video",
+            times[0]
+        )));
+    }
+    // A little before the first time, so that a frame shown just before it can be the nearest.
+    let start = (times[0] - 0.25).max(0.0);
+    let ffmpeg = ffmpeg_command();
+    let mut child = Command::new(&ffmpeg)
+        .args(["-hide_banner", "-nostdin", "-v", "info", "-copyts"])
+        .args(["-ss", &format!("{start:.6}"), "-i"])
+        .arg(video)
+        .args(["-map", "0:v:0", "-vf", "showinfo", fps_option, "passthrough"])
+        .args(["-f", "image2pipe", "-c:v", "ppm", "-"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| {
+            bad(format!(
+                "cannot run {} ({e}); install ffmpeg (e.g. apt-get install ffmpeg) or set VITA_FFMPEG",
+                ffmpeg.display()
+            ))
+        })?;
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stderr = child.stderr.take().expect("piped stderr");
+    let reader = std::thread::spawn(move || read_messages(stderr, tx));
+    let mut out = BufReader::new(child.stdout.take().expect("piped stdout"));
+    let mut messages: Vec<String> = Vec::new();
+    // The next frame's presentation time, from the messages (None: the stream has ended).
+    let next_pts = |messages: &mut Vec<String>| loop {
+        match rx.recv() {
+            Ok(Said::Pts(pts)) => return Some(pts),
+            Ok(Said::Message(m)) => messages.push(m),
+            Err(_) => return None,
+        }
+    };
+    let mut want = 0;
+    let mut previous: Option<(f64, RgbImage)> = None;
+    let mut failure: Option<String> = None;
+    let tol = TIMESTAMP_TOLERANCE_S;
+    'frames: while want < times.len() {
+        let frame = match read_ppm(&mut out) {
+            Ok(Some(frame)) => frame,
+            Ok(None) => break,
+            Err(reason) => {
+                failure = Some(reason);
+                break;
+            }
+        };
+        let pts = match next_pts(&mut messages) {
+            Some(Some(pts)) => pts,
+            Some(None) => {
+                failure = Some("a frame has no presentation time".to_string());
+                break;
+            }
+            None => {
+                failure = Some("ffmpeg wrote a frame without its showinfo line".to_string());
+                break;
+            }
+        };
+        while want < times.len() && pts >= times[want] {
+            let t = times[want];
+            let (at, image) = match &previous {
+                Some((p, image)) if t - p <= pts - t => (*p, image),
+                _ => (pts, &frame),
+            };
+            if (at - t).abs() > tol {
+                failure = Some(format!(
+                    "no frame within {tol} s of {t:.6} s (frame {want} asked for; the nearest is at {at:.6} s): the timestamps do not match the video"
+                ));
+                break 'frames;
+            }
+            if let Err(e) = on_frame(image.clone()) {
+                let _ = child.kill();
+                let _ = child.wait();
+                return Err(Retry::Failed(e));
+            }
+            want += 1;
+        }
+        previous = Some((pts, frame));
+    }
+    // A last time a hair after the last frame is that frame.
+    if failure.is_none() && want < times.len() {
+        if let Some((p, image)) = &previous {
+            if (times[want] - p).abs() <= tol
+                && (want + 1 == times.len() || times[want + 1] > p + tol)
+            {
+                if let Err(e) = on_frame(image.clone()) {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    return Err(Retry::Failed(e));
+                }
+                want += 1;
+            }
+        }
+    }
+    let done = want == times.len();
+    drop(out);
+    if done || failure.is_some() {
+        let _ = child.kill();
+    }
+    let status = child.wait();
+    drop(rx);
+    let _ = reader.join();
+    // What was left in the pipe after the frames (the messages thread has finished).
+    if let Some(reason) = failure {
+        return Err(bad(reason));
+    }
+    if done {
+        return Ok(want);
+    }
+    let failed = status.map(|s| !s.success()).unwrap_or(true);
+    let first_error = messages
+        .iter()
+        .find(|l| {
+            let l = l.to_ascii_lowercase();
+            l.contains("error")
+                || l.contains("not found")
+                || l.contains("unrecognized")
+                || l.contains("invalid")
+        })
+        .cloned();
+    if let Some(line) = &first_error {
+        if line.contains("Unrecognized option") && line.contains(&fps_option[1..]) {
+            return Err(Retry::OldFfmpeg(on_frame));
+        }
+        let lower = line.to_ascii_lowercase();
+        if lower.contains("decoder")
+            && (lower.contains("not found") || lower.contains("no decoder"))
+        {
+            return Err(bad(format!(
+                "this ffmpeg cannot decode the video's codec ({line}); LeRobot records AV1 by default: use an ffmpeg built with libdav1d or libaom (e.g. `pip install imageio-ffmpeg` and set VITA_FFMPEG to the path `python -c 'import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())'` prints)"
+            )));
+        }
+    }
+    if failed && previous.is_none() {
+        let line = first_error.unwrap_or_else(|| {
+            messages
+                .iter()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .cloned()
+                .unwrap_or_else(|| "no message".to_string())
+        });
+        return Err(bad(format!("ffmpeg cannot decode it: {line}")));
+    }
+    match &previous {
+        None => Err(bad(format!(
+            "no frames at or after {start:.3} s: the video ends before frame time {:.6} s",
+            times[0]
+        ))),
+        Some((last, _)) => Err(bad(format!(
+            "frame time {:.6} s (frame {want} of {} asked for) is past the end of the video: its last frame is at {last:.6} s",
+            times[want],
+            times.len()
+        ))),
+    }
+}
+
 /// Reads one binary PPM (`P6 W H 255\n` + RGB bytes); `None` at the end of the stream.
 fn read_ppm(r: &mut impl BufRead) -> std::result::Result<Option<RgbImage>, String> {
     let mut fields = Vec::with_capacity(4);

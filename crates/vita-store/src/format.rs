@@ -82,11 +82,13 @@ impl StoreMeta {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SourceSpec {
-    /// `bridge` (BridgeData V2 raw layout) or `manifest` (JSONL).
+    /// `bridge` (BridgeData V2 raw layout), `manifest` (JSONL) or `lerobot` (a LeRobot
+    /// dataset).
     pub kind: String,
     /// The folder or manifest file, as given.
     pub path: String,
-    /// Camera folder of BridgeData (`images0`, ...).
+    /// Camera folder of BridgeData (`images0`, ...), or a LeRobot dataset's video key
+    /// (`observation.images.top`).
     pub camera: String,
     /// Every `stride`-th frame.
     pub stride: usize,
@@ -144,6 +146,10 @@ pub struct ManifestEntry {
     pub source: String,
     /// File name of the shard under `shards/`.
     pub shard: String,
+    /// For an episode of a LeRobot dataset: its `episode_index`, `task_index`, the global
+    /// `index` of its first frame and the frame stride (absent for other datasets).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lerobot: Option<crate::lerobot::LeRobotFrames>,
 }
 
 impl ManifestEntry {

@@ -1,7 +1,8 @@
 //! VITA's feature store: researchers encode their robot videos once and train and evaluate on
 //! the cached CLIP embeddings many times.
 //!
-//! - [`list_trajectories`]: the dataset readers (BridgeData V2 raw layout, JSONL manifest).
+//! - [`list_trajectories`]: the dataset readers (BridgeData V2 raw layout, JSONL manifest,
+//!   [LeRobot](lerobot) v2 / v3).
 //! - [`StoreWriter`]: writes a store folder, resumably and crash-safely (atomic shards that
 //!   carry their own manifest entries).
 //! - [`Store`]: reads it ([`Store::features`], [`Store::load_all`]), validates it
@@ -33,6 +34,7 @@
 mod atomic;
 mod error;
 mod format;
+pub mod lerobot;
 pub mod npz;
 mod shard;
 mod sources;

@@ -21,16 +21,25 @@ use crate::error::{io, Error, Result};
 use crate::format::{ErrorRecord, SourceSpec};
 
 /// Where a trajectory's frames are.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum FrameSource {
     /// Image files in time order (stride and frame limit already applied).
     Files(Vec<PathBuf>),
     /// A video file; the decoder applies the stride and frame limit ([`select_frames`]).
     Video(PathBuf),
+    /// The frames of a video shown at these times (seconds on the file's clock, increasing;
+    /// stride and frame limit already applied): a LeRobot episode, maybe one of many in the
+    /// file.
+    Clip {
+        /// The video file.
+        video: PathBuf,
+        /// When each frame is shown.
+        times: Vec<f64>,
+    },
 }
 
 /// One trajectory to encode.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct TrajectorySource {
     /// Unique id.
     pub id: String,
@@ -46,20 +55,24 @@ pub struct TrajectorySource {
     pub frames: FrameSource,
     /// The trajectory's folder, video or manifest line, for the manifest's `source`.
     pub source: String,
+    /// Where it sits in the LeRobot dataset it came from (`None` for other readers).
+    pub lerobot: Option<crate::lerobot::LeRobotFrames>,
 }
 
 /// A listed trajectory, or why it cannot be encoded.
 pub type Listed = std::result::Result<TrajectorySource, ErrorRecord>;
 
-/// Lists the trajectories of `spec` (`kind` = `bridge` or `manifest`) in a fixed order.
+/// Lists the trajectories of `spec` (`kind` = `bridge`, `manifest` or `lerobot`) in a fixed
+/// order.
 pub fn list_trajectories(spec: &SourceSpec) -> Result<Vec<Listed>> {
     match spec.kind.as_str() {
         "bridge" => list_bridge(spec),
         "manifest" => list_manifest(spec),
+        "lerobot" => crate::lerobot::list_lerobot(spec),
         other => Err(Error::Malformed {
             path: PathBuf::from(&spec.path),
             line: None,
-            reason: format!("unknown input kind '{other}' (bridge or manifest)"),
+            reason: format!("unknown input kind '{other}' (bridge, manifest or lerobot)"),
         }),
     }
 }
@@ -254,6 +267,7 @@ fn bridge_trajectory(root: &Path, traj: &Path, spec: &SourceSpec) -> Listed {
         split: spec.split.clone(),
         frames: FrameSource::Files(frames),
         source: traj.display().to_string(),
+        lerobot: None,
     })
 }
 
@@ -400,6 +414,7 @@ pub fn list_manifest(spec: &SourceSpec) -> Result<Vec<Listed>> {
             split: spec.split.clone().or(line.split),
             frames,
             source: format!("{}:{}", path.display(), i + 1),
+            lerobot: None,
         }));
     }
     if out.is_empty() {

@@ -51,6 +51,7 @@ fn entry(i: usize) -> ManifestEntry {
         frames: 2 + i % 3,
         source: format!("in.jsonl:{}", i + 1),
         shard: String::new(),
+        lerobot: None,
     }
 }
 

@@ -137,6 +137,10 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
         .context(what)
     })?;
     source.path = input.display().to_string();
+    if source.kind == "lerobot" {
+        // The store records the video key itself (`--camera top` or none given).
+        source.camera = vita_store::lerobot::resolve_camera(&input, &source.camera)?;
+    }
     let encoder = Encoder::load(&plan.encoder, plan.device)?.with_max_pixels(plan.max_pixels);
     let json_path = plan.encoder.join("encoder.json");
     let json = std::fs::read(&json_path).map_err(io(&json_path))?;
@@ -207,6 +211,10 @@ pub fn encode_dataset(
                 frames: FrameSource::Files(f),
                 ..
             }) => f.len(),
+            Ok(TrajectorySource {
+                frames: FrameSource::Clip { times, .. },
+                ..
+            }) => times.len(),
             _ => 1,
         })
         .sum();
@@ -316,7 +324,7 @@ impl Run<'_> {
             }
         };
         let counted = match t.frames {
-            FrameSource::Files(_) => frames,
+            FrameSource::Files(_) | FrameSource::Clip { .. } => frames,
             FrameSource::Video(_) => 1,
         };
         let entry = ManifestEntry {
@@ -328,6 +336,7 @@ impl Run<'_> {
             frames,
             source: t.source,
             shard: String::new(),
+            lerobot: t.lerobot,
         };
         let dim = self.encoder.embed_dim();
         let features = TrajectoryFeatures {
@@ -353,6 +362,9 @@ fn prepare(encoder: &Encoder, t: TrajectorySource, source: &SourceSpec) -> Prepa
         FrameSource::Video(video) => {
             encoder.preprocess_video(video, source.stride, source.max_frames)
         }
+        FrameSource::Clip { video, times } => encoder
+            .preprocess_video_at(video, times)
+            .map(|p| (p, times.len())),
     };
     match result {
         Ok((pixels, frames)) => Ok((t, pixels, frames)),
@@ -366,7 +378,10 @@ fn prepare(encoder: &Encoder, t: TrajectorySource, source: &SourceSpec) -> Prepa
             Err(ErrorRecord {
                 id: t.id.clone(),
                 path,
-                message: crate::error_chain(&e),
+                message: match &t.lerobot {
+                    Some(l) => format!("episode {}: {}", l.episode_index, crate::error_chain(&e)),
+                    None => crate::error_chain(&e),
+                },
             })
         }
     }

@@ -62,6 +62,7 @@ mod eval;
 mod event;
 mod experiment;
 mod features;
+pub mod lerobot;
 mod method;
 #[cfg(feature = "plot")]
 pub mod overlay;

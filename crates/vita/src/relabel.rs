@@ -190,7 +190,7 @@ fn episodes_of(ends: &[bool]) -> Vec<(usize, usize)> {
 }
 
 /// sha256 of a file, streamed.
-fn file_sha256(path: &Path) -> Result<String> {
+pub(crate) fn file_sha256(path: &Path) -> Result<String> {
     use sha2::Digest;
     let mut file = std::fs::File::open(path).map_err(crate::error::io(path))?;
     let mut hasher = sha2::Sha256::new();

@@ -10,6 +10,7 @@ use crate::progress::Printer;
 
 /// Flags of `vita encode`.
 #[derive(Debug, clap::Args)]
+#[command(group(clap::ArgGroup::new("input").required(true)))]
 pub struct Args {
     /// Encoder folder (made by scripts/export_openclip.py).
     #[arg(long, value_name = "DIR")]
@@ -18,20 +19,20 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// A BridgeData V2 raw download: …/raw/traj_group*/traj*/images0/im_<t>.jpg.
-    #[arg(
-        long,
-        value_name = "DIR",
-        conflicts_with = "manifest",
-        required_unless_present = "manifest"
-    )]
+    #[arg(long, value_name = "DIR", group = "input")]
     bridge: Option<PathBuf>,
     /// A JSONL manifest: one {"id", "task", "frames" | "video", "dataset"?, "split"?, "expert"?}
     /// per line.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", group = "input")]
     manifest: Option<PathBuf>,
-    /// BridgeData camera folder.
-    #[arg(long, default_value = "images0")]
-    camera: String,
+    /// A LeRobot dataset (v2.0, v2.1 or v3.0: meta/info.json, Parquet tables, MP4 videos);
+    /// one trajectory per episode, its frames from --camera's video.
+    #[arg(long, value_name = "DIR", group = "input")]
+    lerobot: Option<PathBuf>,
+    /// The camera: a BridgeData camera folder (default images0), or a LeRobot video key
+    /// (observation.images.<name>, or <name>; default: the dataset's only camera).
+    #[arg(long)]
+    camera: Option<String>,
     /// Keep every N-th frame.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     stride: u64,
@@ -88,10 +89,16 @@ pub fn run(args: Args) -> Result<()> {
                 .ok_or_else(|| anyhow!("--shard {text}: expected I/N with 0 <= I < N, e.g. 0/4"))?,
         ),
     };
-    let (kind, input) = match (&args.bridge, &args.manifest) {
-        (Some(b), None) => ("bridge", b),
-        (None, Some(m)) => ("manifest", m),
-        _ => bail!("give one of --bridge DIR or --manifest FILE"),
+    let (kind, input) = match (&args.bridge, &args.manifest, &args.lerobot) {
+        (Some(b), None, None) => ("bridge", b),
+        (None, Some(m), None) => ("manifest", m),
+        (None, None, Some(l)) => ("lerobot", l),
+        _ => bail!("give one of --bridge DIR, --manifest FILE or --lerobot DIR"),
+    };
+    let camera = match (kind, args.camera) {
+        (_, Some(camera)) => camera,
+        ("bridge", None) => "images0".to_string(),
+        (_, None) => String::new(),
     };
     let plan = EncodePlan {
         encoder: args.encoder,
@@ -99,7 +106,7 @@ pub fn run(args: Args) -> Result<()> {
         source: SourceSpec {
             kind: kind.to_string(),
             path: input.display().to_string(),
-            camera: args.camera,
+            camera,
             stride: args.stride as usize,
             max_frames: args.max_frames,
             dataset: args.dataset,

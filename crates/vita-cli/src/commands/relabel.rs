@@ -14,12 +14,18 @@ use crate::progress::Printer;
 pub struct Args {
     /// The dataset: an .npz with rewards, terminals and/or timeouts, frames [N, H, W, 3] uint8
     /// or frame_paths [N], and tasks [N] (or --task); every other array is copied through.
-    #[arg(long, value_name = "FILE.npz")]
-    input: PathBuf,
+    #[arg(long, value_name = "FILE.npz", required_if_eq("format", "npz"))]
+    input: Option<PathBuf>,
     /// Where the relabelled .npz goes (rewards replaced, the original kept as rewards_env,
-    /// the values and the provenance added); a rerun after a crash resumes it.
-    #[arg(long, value_name = "FILE.npz")]
+    /// the values and the provenance added), or with --format lerobot the Parquet table; a
+    /// rerun after a crash resumes it.
+    #[arg(long, value_name = "FILE")]
     out: PathBuf,
+    /// npz (a D4RL-style .npz, --input) or lerobot (the episodes of a --store encoded with
+    /// `vita encode --lerobot`, as a Parquet table of episode_index, frame_index, index,
+    /// reward, value that joins onto the dataset's own tables).
+    #[arg(long, value_enum, default_value = "npz")]
+    format: RelabelFormat,
     #[command(flatten)]
     method: MethodArgs,
     /// The encoder folder the method's features come from: it embeds the dataset's frames
@@ -48,6 +54,15 @@ pub struct Args {
     device: vita::Device,
 }
 
+/// `--format`.
+#[derive(Debug, Clone, Copy, PartialEq, clap::ValueEnum)]
+enum RelabelFormat {
+    /// A D4RL-style .npz.
+    Npz,
+    /// A Parquet table for a LeRobot dataset.
+    Lerobot,
+}
+
 /// `--reward`.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum Reward {
@@ -60,6 +75,24 @@ enum Reward {
 /// Runs `vita relabel`.
 pub fn run(args: Args) -> Result<()> {
     let method = args.method.open(args.device, args.encoder.clone())?;
+    let reward = match args.reward {
+        Reward::Value => RewardKind::Value,
+        Reward::Delta => RewardKind::Delta,
+    };
+    if args.format == RelabelFormat::Lerobot {
+        if args.task.is_some() || !args.drop.is_empty() {
+            bail!("--task and --drop are for .npz datasets; --format lerobot takes each episode's task from the store");
+        }
+        let (Some(store), None) = (&args.store, &args.input) else {
+            bail!("--format lerobot relabels the episodes of --store DIR (encoded with `vita encode --lerobot`); it takes no --input");
+        };
+        let columns = vita::lerobot::Columns::Rewards(reward);
+        let options = args.method.score_options();
+        return super::score::write_lerobot(&method, store, &[], &args.out, columns, options);
+    }
+    let Some(input) = args.input else {
+        bail!("give --input FILE.npz");
+    };
     let encoder = match (&args.encoder, &args.store) {
         (Some(dir), None) => Some(vita::Encoder::load(dir, args.device)?),
         _ => None,
@@ -70,13 +103,10 @@ pub fn run(args: Args) -> Result<()> {
         _ => bail!("give --encoder DIR (frames in the dataset) or --store DIR (their features)"),
     };
     let plan = RelabelPlan {
-        input: args.input,
+        input,
         output: args.out,
         task: args.task,
-        reward: match args.reward {
-            Reward::Value => RewardKind::Value,
-            Reward::Delta => RewardKind::Delta,
-        },
+        reward,
         options: args.method.score_options(),
         batch: args.batch,
         drop: args.drop,

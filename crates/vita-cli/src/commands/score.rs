@@ -18,8 +18,8 @@ pub struct Args {
     /// A safetensors file with `image_embeds [T, D]` and `text_embeds [D]`.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["store", "frames", "video"])]
     features: Option<PathBuf>,
-    /// A feature store (with --id).
-    #[arg(long, value_name = "DIR", requires = "id", conflicts_with_all = ["frames", "video"])]
+    /// A feature store (with --id; with --format lerobot every episode, or those of --id).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["frames", "video"])]
     store: Option<PathBuf>,
     /// The trajectory of --store; repeat it to score several in one call (a table of their
     /// VOCs; `--format json` an array, `csv` rows of id,frame,value).
@@ -46,6 +46,9 @@ pub struct Args {
     /// Output format.
     #[arg(long, value_enum, default_value = "text")]
     format: ScoreFormat,
+    /// The Parquet file of --format lerobot (written atomically; a rerun resumes it).
+    #[arg(long, value_name = "FILE.parquet", required_if_eq("format", "lerobot"))]
+    out: Option<PathBuf>,
     /// Also draw the value curve (values vs frame, VOC in the title) into this PNG.
     #[arg(long, value_name = "FILE.png")]
     plot: Option<PathBuf>,
@@ -69,6 +72,9 @@ pub enum ScoreFormat {
     Json,
     /// `frame,value` lines.
     Csv,
+    /// A Parquet table of a store encoded with `vita encode --lerobot`: episode_index,
+    /// frame_index, index, value, delta per frame (--out).
+    Lerobot,
 }
 
 #[derive(Debug, Serialize)]
@@ -118,6 +124,19 @@ fn source(args: &Args) -> Result<FeatureSource> {
 pub fn run(args: Args) -> Result<()> {
     let method = args.method.open(args.device, args.encoder.clone())?;
     let settings = args.method.score_options();
+    if let (ScoreFormat::Lerobot, Some(out)) = (args.format, &args.out) {
+        let Some(store) = &args.store else {
+            bail!("--format lerobot scores a store: give --store DIR (encoded with `vita encode --lerobot`)");
+        };
+        let columns = vita::lerobot::Columns::Values;
+        return write_lerobot(&method, store, &args.id, out, columns, settings);
+    }
+    if args.out.is_some() {
+        bail!("--out is the file of --format lerobot; other formats print to stdout");
+    }
+    if args.store.is_some() && args.id.is_empty() {
+        bail!("--store needs --id ID (or --format lerobot --out FILE for every episode)");
+    }
     if args.id.len() > 1 {
         return many(&args, &method, &settings);
     }
@@ -145,6 +164,7 @@ pub fn run(args: Args) -> Result<()> {
     let report = report(scored);
     let values = &report.scored.values;
     match args.format {
+        ScoreFormat::Lerobot => unreachable!("written above"),
         ScoreFormat::Json => print_json(&report),
         ScoreFormat::Csv => {
             let lines: String = values
@@ -182,6 +202,7 @@ fn many(args: &Args, method: &Method, settings: &ScoreOptions) -> Result<()> {
     let scored = vita::score_store(method, dir, &args.id, settings, args.device)?;
     let voc = |s: &ScoredTrajectory| s.voc.map_or("n/a".to_string(), fixed4);
     match args.format {
+        ScoreFormat::Lerobot => unreachable!("written in run"),
         ScoreFormat::Json => print_json(&scored.into_iter().map(report).collect::<Vec<_>>()),
         ScoreFormat::Csv => {
             let mut text = "id,frame,value\n".to_string();
@@ -207,4 +228,36 @@ fn many(args: &Args, method: &Method, settings: &ScoreOptions) -> Result<()> {
             ))
         }
     }
+}
+
+/// The LeRobot table of `store` (`vita score` and `vita relabel --format lerobot`).
+pub(crate) fn write_lerobot(
+    method: &Method,
+    store: &std::path::Path,
+    ids: &[String],
+    out: &std::path::Path,
+    columns: vita::lerobot::Columns,
+    options: ScoreOptions,
+) -> Result<()> {
+    let plan = vita::lerobot::LeRobotPlan {
+        store: store.to_path_buf(),
+        ids: ids.to_vec(),
+        out: out.to_path_buf(),
+        columns,
+        options,
+    };
+    let mut printer = crate::progress::Printer::default();
+    let done = vita::lerobot::write_lerobot_table(method, &plan, &mut |e| printer.show(e))?;
+    let resumed = match done.resumed {
+        0 => String::new(),
+        n => format!(" ({n} from the interrupted run)"),
+    };
+    eprintln!(
+        "wrote {}: {} episodes, {} rows{resumed}; mean value {:.4}",
+        out.display(),
+        done.episodes,
+        done.rows,
+        done.mean_value
+    );
+    Ok(())
 }

@@ -1,0 +1,746 @@
+//! LeRobot datasets (v2.0, v2.1, v3.0): each episode listed as a trajectory whose frames are
+//! read from one camera's video at the times the dataset's own tables give.
+//!
+//! - `meta/info.json`: `codebase_version` (major 2 or 3), `fps`, `features` (the camera is a
+//!   `dtype: "video"` feature), `data_path` / `video_path` templates, `chunks_size`, `splits`.
+//! - Tasks: v3 `meta/tasks.parquet` (`task_index`, `task`), v2 `meta/tasks.jsonl`.
+//! - Episodes: v3 `meta/episodes/chunk-*/file-*.parquet` (`episode_index`, `tasks`, `length`,
+//!   `data/chunk_index`, `data/file_index`, `dataset_from_index`, `dataset_to_index`, and per
+//!   camera `videos/<key>/chunk_index`, `file_index`, `from_timestamp`); v2
+//!   `meta/episodes.jsonl` (`episode_index`, `tasks`, `length`).
+//! - Frames: the data tables' `episode_index`, `frame_index`, `index`, `timestamp` and
+//!   `task_index` columns (v3: many episodes per file; v2: one file per episode). Frame `k`
+//!   of an episode is the video frame shown at `from_timestamp + timestamp_k` (v3; v2 without
+//!   the offset), the nearest one within 10⁻⁴ s, as LeRobot's own loader picks it.
+//!
+//! Checked per episode, each problem recorded as an [`ErrorRecord`] naming the file and the
+//! episode (the rest are still encoded): the data rows' count against `length`, `frame_index`
+//! running 0, 1, …, `index` consecutive (and equal to `dataset_from_index..dataset_to_index`
+//! in v3), a known `task_index`, the video file present, a data table that reads. A missing
+//! or malformed `info.json`, task table or episode table is an error of the whole input.
+//!
+//! The trajectory id is `<dataset>/episode_<index:06>`; its task is the text of its first
+//! frame's `task_index`; `split` comes from `info.json`'s `splits` (`"train": "0:40"`); every
+//! episode is expert unless the command line says otherwise.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use arrow_array::cast::AsArray;
+use arrow_array::types::{Float32Type, Float64Type, Int32Type, Int64Type};
+use arrow_array::{Array, RecordBatch};
+use arrow_schema::DataType;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::ProjectionMask;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::error::{io, Error, Result};
+use crate::format::{ErrorRecord, SourceSpec};
+use crate::sources::{select_frames, FrameSource, Listed, TrajectorySource};
+
+/// Where a stored trajectory sits in the LeRobot dataset it was read from (kept in the store's
+/// manifest, so that values can be written back keyed the dataset's way).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeRobotFrames {
+    /// The episode's `episode_index`.
+    pub episode_index: i64,
+    /// The `task_index` of its first frame.
+    pub task_index: i64,
+    /// The global `index` of its first frame.
+    pub index: i64,
+    /// Stored frame `k` is the episode's frame `k · frame_stride` (`vita encode --stride`).
+    pub frame_stride: usize,
+}
+
+impl LeRobotFrames {
+    /// `(frame_index, index)` of stored frame `k`.
+    pub fn frame(&self, k: usize) -> (i64, i64) {
+        let f = (k * self.frame_stride) as i64;
+        (f, self.index + f)
+    }
+}
+
+/// A Parquet file's columns `names` (those it has), as record batches; the file named in errors.
+fn read_columns(path: &Path, names: &[&str]) -> std::result::Result<Vec<RecordBatch>, String> {
+    let file = File::open(path).map_err(|e| e.to_string())?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| {
+        format!("{e} (the file is damaged or cut short: copy or download it again)")
+    })?;
+    let schema = builder.schema().clone();
+    let roots: Vec<usize> = names
+        .iter()
+        .filter_map(|n| schema.index_of(n).ok())
+        .collect();
+    let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
+    let reader = builder
+        .with_projection(mask)
+        .build()
+        .map_err(|e| e.to_string())?;
+    reader
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(|e| e.to_string())
+}
+
+/// Column `name` of every batch as integers.
+fn ints(batches: &[RecordBatch], name: &str) -> std::result::Result<Vec<i64>, String> {
+    let mut out = Vec::new();
+    for b in batches {
+        let col = b
+            .column_by_name(name)
+            .ok_or_else(|| format!("no column '{name}'"))?;
+        if col.null_count() > 0 {
+            return Err(format!("column '{name}' has empty (null) cells"));
+        }
+        match col.data_type() {
+            DataType::Int64 => out.extend(col.as_primitive::<Int64Type>().values().iter()),
+            DataType::Int32 => out.extend(
+                col.as_primitive::<Int32Type>()
+                    .values()
+                    .iter()
+                    .map(|&v| v as i64),
+            ),
+            other => return Err(format!("column '{name}' is {other}, expected int64")),
+        }
+    }
+    Ok(out)
+}
+
+/// Column `name` of every batch as floats.
+fn floats(batches: &[RecordBatch], name: &str) -> std::result::Result<Vec<f64>, String> {
+    let mut out = Vec::new();
+    for b in batches {
+        let col = b
+            .column_by_name(name)
+            .ok_or_else(|| format!("no column '{name}'"))?;
+        if col.null_count() > 0 {
+            return Err(format!("column '{name}' has empty (null) cells"));
+        }
+        match col.data_type() {
+            DataType::Float64 => out.extend(col.as_primitive::<Float64Type>().values().iter()),
+            DataType::Float32 => out.extend(
+                col.as_primitive::<Float32Type>()
+                    .values()
+                    .iter()
+                    .map(|&v| v as f64),
+            ),
+            other => return Err(format!("column '{name}' is {other}, expected a float")),
+        }
+    }
+    Ok(out)
+}
+
+/// Column `name` of every batch as text (Utf8 or LargeUtf8).
+fn strings(batches: &[RecordBatch], name: &str) -> std::result::Result<Vec<String>, String> {
+    let mut out = Vec::new();
+    for b in batches {
+        let col = b
+            .column_by_name(name)
+            .ok_or_else(|| format!("no column '{name}'"))?;
+        match col.data_type() {
+            DataType::Utf8 => out.extend(
+                col.as_string::<i32>()
+                    .iter()
+                    .map(|s| s.unwrap_or("").to_string()),
+            ),
+            DataType::LargeUtf8 => out.extend(
+                col.as_string::<i64>()
+                    .iter()
+                    .map(|s| s.unwrap_or("").to_string()),
+            ),
+            other => return Err(format!("column '{name}' is {other}, expected text")),
+        }
+    }
+    Ok(out)
+}
+
+/// Fills a LeRobot path template (`data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet`):
+/// `{name}` and `{name:0Nd}` fields from `values`.
+fn fill(template: &str, values: &[(&str, Field<'_>)]) -> std::result::Result<String, String> {
+    let mut out = String::new();
+    let mut rest = template;
+    while let Some(open) = rest.find('{') {
+        out.push_str(&rest[..open]);
+        let close = rest[open..]
+            .find('}')
+            .ok_or_else(|| format!("unclosed '{{' in path template '{template}'"))?
+            + open;
+        let field = &rest[open + 1..close];
+        let (name, spec) = field.split_once(':').unwrap_or((field, ""));
+        let value = values
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, v)| v)
+            .ok_or_else(|| format!("unknown field '{{{name}}}' in path template '{template}'"))?;
+        match value {
+            Field::Text(t) => out.push_str(t),
+            Field::Int(i) => {
+                let width: usize = spec
+                    .trim_start_matches('0')
+                    .trim_end_matches('d')
+                    .parse()
+                    .unwrap_or(0);
+                out.push_str(&format!("{i:0width$}"));
+            }
+        }
+        rest = &rest[close + 1..];
+    }
+    out.push_str(rest);
+    Ok(out)
+}
+
+/// A template field's value.
+enum Field<'a> {
+    Text(&'a str),
+    Int(i64),
+}
+
+/// What `info.json` says (the fields the reader uses).
+struct Info {
+    major: u32,
+    data_path: String,
+    video_path: String,
+    chunks_size: i64,
+    /// `(name, from, to)` episode ranges.
+    splits: Vec<(String, i64, i64)>,
+}
+
+fn malformed(path: &Path, reason: impl Into<String>) -> Error {
+    Error::Malformed {
+        path: path.to_path_buf(),
+        line: None,
+        reason: reason.into(),
+    }
+}
+
+/// Reads `meta/info.json` and resolves the camera (`observation.images.<name>`, or `<name>`
+/// alone; empty: the dataset's only video camera).
+fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
+    let path = root.join("meta/info.json");
+    let bytes = match std::fs::read(&path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(malformed(&path, "no meta/info.json: --lerobot takes the folder of a LeRobot dataset (the one holding meta/, data/ and videos/)"))
+        }
+        other => other.map_err(io(&path))?,
+    };
+    let info: Value = serde_json::from_slice(&bytes).map_err(|source| Error::Json {
+        path: path.clone(),
+        line: None,
+        source,
+    })?;
+    let version = info["codebase_version"].as_str().unwrap_or("");
+    let major = version
+        .trim_start_matches('v')
+        .split('.')
+        .next()
+        .and_then(|m| m.parse::<u32>().ok());
+    let major = match major {
+        Some(m @ (2 | 3)) => m,
+        _ => {
+            return Err(malformed(
+                &path,
+                format!("field `codebase_version` is '{version}': vita reads LeRobot datasets v2.0, v2.1 and v3.0"),
+            ))
+        }
+    };
+    info["fps"]
+        .as_f64()
+        .filter(|f| *f > 0.0)
+        .ok_or_else(|| malformed(&path, "field `fps` is missing or not a positive number"))?;
+    let features = info["features"]
+        .as_object()
+        .ok_or_else(|| malformed(&path, "field `features` is missing or not an object"))?;
+    let videos: Vec<&String> = features
+        .iter()
+        .filter(|(_, f)| f["dtype"] == "video")
+        .map(|(k, _)| k)
+        .collect();
+    let listed = || {
+        videos
+            .iter()
+            .map(|k| k.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let key = if camera.is_empty() {
+        match videos[..] {
+            [one] => one.clone(),
+            [] => String::new(),
+            _ => {
+                return Err(malformed(
+                    &path,
+                    format!(
+                        "the dataset has {} cameras: choose one with --camera ({})",
+                        videos.len(),
+                        listed()
+                    ),
+                ))
+            }
+        }
+    } else if features.contains_key(camera) {
+        camera.to_string()
+    } else {
+        format!("observation.images.{camera}")
+    };
+    match features.get(&key).map(|f| f["dtype"].as_str().unwrap_or("")) {
+        Some("video") => {}
+        Some("image") => {
+            return Err(malformed(&path, format!("camera '{key}' is stored as images inside the Parquet tables (dtype image); vita reads video cameras ({})", if videos.is_empty() { "this dataset has none".to_string() } else { listed() })))
+        }
+        _ if videos.is_empty() => {
+            return Err(malformed(&path, "the dataset has no video camera (no feature with dtype \"video\")"))
+        }
+        _ => {
+            return Err(malformed(
+                &path,
+                format!("no video camera '{camera}' (the dataset's: {})", listed()),
+            ))
+        }
+    }
+    let text = |field: &str, default: &str| {
+        info[field]
+            .as_str()
+            .filter(|s| !s.is_empty())
+            .unwrap_or(default)
+            .to_string()
+    };
+    let (data_default, video_default) = if major == 3 {
+        (
+            "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+            "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
+        )
+    } else {
+        (
+            "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+            "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
+        )
+    };
+    let mut splits = Vec::new();
+    if let Some(map) = info["splits"].as_object() {
+        for (name, range) in map {
+            let parsed = range.as_str().and_then(|r| {
+                let (a, b) = r.split_once(':')?;
+                Some((a.trim().parse().ok()?, b.trim().parse().ok()?))
+            });
+            match parsed {
+                Some((a, b)) => splits.push((name.clone(), a, b)),
+                None => {
+                    return Err(malformed(
+                        &path,
+                        format!(
+                        "field `splits.{name}` is {range}, expected \"FROM:TO\" (episode indices)"
+                    ),
+                    ))
+                }
+            }
+        }
+    }
+    Ok((
+        Info {
+            major,
+            data_path: text("data_path", data_default),
+            video_path: text("video_path", video_default),
+            chunks_size: info["chunks_size"]
+                .as_i64()
+                .filter(|c| *c > 0)
+                .unwrap_or(1000),
+            splits,
+        },
+        key,
+    ))
+}
+
+/// `task_index` → task text.
+fn read_tasks(root: &Path, major: u32) -> Result<HashMap<i64, String>> {
+    if major == 3 {
+        let path = root.join("meta/tasks.parquet");
+        let batches = read_columns(&path, &["task_index", "task", "__index_level_0__"])
+            .map_err(|e| malformed(&path, format!("cannot read the task table: {e}")))?;
+        let index = ints(&batches, "task_index").map_err(|e| malformed(&path, e))?;
+        let texts = strings(&batches, "task")
+            .or_else(|_| strings(&batches, "__index_level_0__"))
+            .map_err(|e| malformed(&path, e))?;
+        return Ok(index.into_iter().zip(texts).collect());
+    }
+    #[derive(Deserialize)]
+    struct Line {
+        task_index: i64,
+        task: String,
+    }
+    let path = root.join("meta/tasks.jsonl");
+    Ok(read_jsonl::<Line>(&path)?
+        .into_iter()
+        .map(|l| (l.task_index, l.task))
+        .collect())
+}
+
+/// One JSON object per non-blank line.
+fn read_jsonl<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>> {
+    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l).map_err(|source| Error::Json {
+                path: path.to_path_buf(),
+                line: Some(i + 1),
+                source,
+            })
+        })
+        .collect()
+}
+
+/// One episode as the episodes table describes it.
+struct EpisodeMeta {
+    index: i64,
+    length: usize,
+    data_file: PathBuf,
+    video: PathBuf,
+    /// v3: where the episode starts in its video file (seconds).
+    from_timestamp: f64,
+    /// v3: the global index range `[from, to)`.
+    range: Option<(i64, i64)>,
+}
+
+/// The episodes of the dataset, sorted by `episode_index`.
+fn read_episodes(root: &Path, info: &Info, camera: &str) -> Result<Vec<EpisodeMeta>> {
+    let mut out = Vec::new();
+    if info.major == 3 {
+        let dir = root.join("meta/episodes");
+        let mut files = Vec::new();
+        for chunk in sorted_entries(&dir)? {
+            if chunk.is_dir() {
+                files.extend(
+                    sorted_entries(&chunk)?
+                        .into_iter()
+                        .filter(|p| p.extension().is_some_and(|e| e == "parquet")),
+                );
+            }
+        }
+        if files.is_empty() {
+            return Err(malformed(
+                &dir,
+                "no episode tables (meta/episodes/chunk-*/file-*.parquet)",
+            ));
+        }
+        let v = |c: &str| format!("videos/{camera}/{c}");
+        let names = [
+            "episode_index".to_string(),
+            "length".to_string(),
+            "data/chunk_index".to_string(),
+            "data/file_index".to_string(),
+            "dataset_from_index".to_string(),
+            "dataset_to_index".to_string(),
+            v("chunk_index"),
+            v("file_index"),
+            v("from_timestamp"),
+        ];
+        let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+        for path in files {
+            let bad = |e: String| malformed(&path, format!("cannot read the episode table: {e}"));
+            let batches = read_columns(&path, &refs).map_err(bad)?;
+            let col = |n: &str| ints(&batches, n).map_err(bad);
+            let (episode, length) = (col(&names[0])?, col(&names[1])?);
+            let (data_chunk, data_file) = (col(&names[2])?, col(&names[3])?);
+            let (from, to) = (col(&names[4])?, col(&names[5])?);
+            let (video_chunk, video_file) = (col(&names[6])?, col(&names[7])?);
+            let from_ts = floats(&batches, &names[8]).map_err(bad)?;
+            for i in 0..episode.len() {
+                let data = fill(
+                    &info.data_path,
+                    &[
+                        ("chunk_index", Field::Int(data_chunk[i])),
+                        ("file_index", Field::Int(data_file[i])),
+                    ],
+                )
+                .map_err(|e| malformed(&root.join("meta/info.json"), e))?;
+                let video = fill(
+                    &info.video_path,
+                    &[
+                        ("video_key", Field::Text(camera)),
+                        ("chunk_index", Field::Int(video_chunk[i])),
+                        ("file_index", Field::Int(video_file[i])),
+                    ],
+                )
+                .map_err(|e| malformed(&root.join("meta/info.json"), e))?;
+                out.push(EpisodeMeta {
+                    index: episode[i],
+                    length: length[i].max(0) as usize,
+                    data_file: root.join(data),
+                    video: root.join(video),
+                    from_timestamp: from_ts[i],
+                    range: Some((from[i], to[i])),
+                });
+            }
+        }
+    } else {
+        #[derive(Deserialize)]
+        struct Line {
+            episode_index: i64,
+            length: usize,
+        }
+        for line in read_jsonl::<Line>(&root.join("meta/episodes.jsonl"))? {
+            let e = line.episode_index;
+            let fields = [
+                ("episode_chunk", Field::Int(e / info.chunks_size)),
+                ("episode_index", Field::Int(e)),
+                ("video_key", Field::Text(camera)),
+            ];
+            let bad = |e: String| malformed(&root.join("meta/info.json"), e);
+            out.push(EpisodeMeta {
+                index: e,
+                length: line.length,
+                data_file: root.join(fill(&info.data_path, &fields).map_err(bad)?),
+                video: root.join(fill(&info.video_path, &fields).map_err(bad)?),
+                from_timestamp: 0.0,
+                range: None,
+            });
+        }
+    }
+    out.sort_by_key(|e| e.index);
+    if let Some(w) = out.windows(2).find(|w| w[0].index == w[1].index) {
+        return Err(malformed(
+            &root.join("meta"),
+            format!(
+                "episode {} is listed twice in the episode tables",
+                w[0].index
+            ),
+        ));
+    }
+    Ok(out)
+}
+
+fn sorted_entries(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(io(dir))?
+        .map(|e| e.map(|e| e.path()).map_err(io(dir)))
+        .collect::<Result<_>>()?;
+    paths.sort();
+    Ok(paths)
+}
+
+/// The per-frame rows of the data tables: `episode_index → [(frame_index, index, timestamp,
+/// task_index)]` in file order.
+type Rows = BTreeMap<i64, Vec<(i64, i64, f64, i64)>>;
+
+fn read_rows(path: &Path) -> std::result::Result<Rows, String> {
+    let names = [
+        "episode_index",
+        "frame_index",
+        "index",
+        "timestamp",
+        "task_index",
+    ];
+    let batches = read_columns(path, &names)?;
+    let episode = ints(&batches, names[0])?;
+    let frame = ints(&batches, names[1])?;
+    let index = ints(&batches, names[2])?;
+    let time = floats(&batches, names[3])?;
+    let task = ints(&batches, names[4])?;
+    let mut rows = Rows::new();
+    for i in 0..episode.len() {
+        rows.entry(episode[i])
+            .or_default()
+            .push((frame[i], index[i], time[i], task[i]));
+    }
+    Ok(rows)
+}
+
+/// The video key `camera` names in the dataset at `root` (`observation.images.top` for
+/// `top` too; empty: the dataset's only video camera), or why there is none.
+pub fn resolve_camera(root: &Path, camera: &str) -> Result<String> {
+    read_info(root, camera).map(|(_, key)| key)
+}
+
+/// Lists a LeRobot dataset (see the module doc); `spec.camera` is the video key (or empty
+/// for the only one).
+pub fn list_lerobot(spec: &SourceSpec) -> Result<Vec<Listed>> {
+    let root = Path::new(&spec.path);
+    if !root.is_dir() {
+        return Err(Error::Io {
+            path: root.to_path_buf(),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such folder"),
+        });
+    }
+    let (info, camera) = read_info(root, &spec.camera)?;
+    let tasks = read_tasks(root, info.major)?;
+    let episodes = read_episodes(root, &info, &camera)?;
+    let dataset = spec.dataset.clone().unwrap_or_else(|| {
+        root.file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("lerobot")
+            .to_string()
+    });
+    // Each data table read once, however many episodes it holds.
+    let mut tables: HashMap<PathBuf, std::result::Result<Rows, String>> = HashMap::new();
+    let mut out = Vec::with_capacity(episodes.len());
+    for ep in &episodes {
+        let id = format!("{dataset}/episode_{:06}", ep.index);
+        let record = |path: &Path, message: String| ErrorRecord {
+            id: id.clone(),
+            path: path.display().to_string(),
+            message: format!("episode {}: {message}", ep.index),
+        };
+        let rows = tables.entry(ep.data_file.clone()).or_insert_with(|| {
+            if ep.data_file.is_file() {
+                read_rows(&ep.data_file)
+            } else {
+                Err("the data table is missing".to_string())
+            }
+        });
+        let rows = match rows {
+            Err(e) => {
+                out.push(Err(record(
+                    &ep.data_file,
+                    format!("cannot read the data table: {e}"),
+                )));
+                continue;
+            }
+            Ok(rows) => rows.get(&ep.index).cloned().unwrap_or_default(),
+        };
+        if let Err(message) = check_rows(ep, &rows) {
+            out.push(Err(record(&ep.data_file, message)));
+            continue;
+        }
+        let task_index = rows[0].3;
+        let Some(task) = tasks.get(&task_index).map(|t| t.trim().to_string()) else {
+            out.push(Err(record(
+                &ep.data_file,
+                format!("task_index {task_index} of its first frame is not in the task table"),
+            )));
+            continue;
+        };
+        if task.is_empty() {
+            out.push(Err(record(
+                &ep.data_file,
+                format!("task {task_index} has no text"),
+            )));
+            continue;
+        }
+        if !ep.video.is_file() {
+            out.push(Err(record(
+                &ep.video,
+                format!("the video of camera {camera} is missing"),
+            )));
+            continue;
+        }
+        let times: Vec<f64> = rows.iter().map(|r| ep.from_timestamp + r.2).collect();
+        let times = select_frames(times, spec.stride, spec.max_frames);
+        let split = spec.split.clone().or_else(|| {
+            info.splits
+                .iter()
+                .find(|(_, a, b)| (*a..*b).contains(&ep.index))
+                .map(|(name, _, _)| name.clone())
+        });
+        out.push(Ok(TrajectorySource {
+            id,
+            dataset: dataset.clone(),
+            task,
+            expert: spec.expert.unwrap_or(true),
+            split,
+            frames: FrameSource::Clip {
+                video: ep.video.clone(),
+                times,
+            },
+            source: format!("{}#episode_{}", root.display(), ep.index),
+            lerobot: Some(LeRobotFrames {
+                episode_index: ep.index,
+                task_index,
+                index: rows[0].1,
+                frame_stride: spec.stride.max(1),
+            }),
+        }));
+    }
+    if out.is_empty() {
+        return Err(malformed(root, "the episode tables list no episodes"));
+    }
+    Ok(out)
+}
+
+/// Checks the episode's rows (in the data table's order) against its metadata.
+fn check_rows(ep: &EpisodeMeta, rows: &[(i64, i64, f64, i64)]) -> std::result::Result<(), String> {
+    if rows.is_empty() {
+        return Err("the data table has no rows of this episode".to_string());
+    }
+    if rows.len() != ep.length {
+        return Err(format!(
+            "the data table has {} rows of this episode, the episode table says length {}",
+            rows.len(),
+            ep.length
+        ));
+    }
+    for (k, row) in rows.iter().enumerate() {
+        if row.0 != k as i64 {
+            return Err(format!(
+                "row {k} of the episode has frame_index {}, expected {k} (frames 0, 1, … in order)",
+                row.0
+            ));
+        }
+        if row.1 != rows[0].1 + k as i64 {
+            return Err(format!(
+                "frame {k} has index {}, expected {} (consecutive global indices)",
+                row.1,
+                rows[0].1 + k as i64
+            ));
+        }
+        if !row.2.is_finite() || row.2 < 0.0 {
+            return Err(format!("frame {k} has timestamp {}", row.2));
+        }
+    }
+    if let Some((from, to)) = ep.range {
+        let (first, end) = (rows[0].1, rows[0].1 + rows.len() as i64);
+        if (first, end) != (from, to) {
+            return Err(format!("its rows have index {first}..{end}, the episode table says dataset_from_index..dataset_to_index = {from}..{to}"));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fills_lerobot_path_templates() {
+        let v3 = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4";
+        let filled = fill(
+            v3,
+            &[
+                ("video_key", Field::Text("observation.images.top")),
+                ("chunk_index", Field::Int(1)),
+                ("file_index", Field::Int(12)),
+            ],
+        )
+        .unwrap();
+        assert_eq!(
+            filled,
+            "videos/observation.images.top/chunk-001/file-012.mp4"
+        );
+        let v2 = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet";
+        let filled = fill(
+            v2,
+            &[
+                ("episode_chunk", Field::Int(0)),
+                ("episode_index", Field::Int(42)),
+            ],
+        )
+        .unwrap();
+        assert_eq!(filled, "data/chunk-000/episode_000042.parquet");
+        assert!(fill("{nope}", &[]).unwrap_err().contains("unknown field"));
+        assert!(fill("a{b", &[]).unwrap_err().contains("unclosed"));
+    }
+
+    #[test]
+    fn stored_frames_map_back_to_the_dataset() {
+        let frames = LeRobotFrames {
+            episode_index: 3,
+            task_index: 1,
+            index: 100,
+            frame_stride: 2,
+        };
+        assert_eq!(frames.frame(0), (0, 100));
+        assert_eq!(frames.frame(3), (6, 106));
+    }
+}
