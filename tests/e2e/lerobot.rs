@@ -636,6 +636,41 @@ fn damaged_lerobot_datasets_name_the_file_and_the_episode() {
         let store = dir.path().join(format!("{version}-{kind}-store"));
         fails(encode("--lerobot", &dataset, &store, &[]), names);
     }
+    // An ffmpeg without an AV1 decoder (a stand-in that answers as ffmpeg 6+ does): named.
+    let dataset = dir.path().join("av1");
+    make(&dataset, &["--version", "v3.0", "--cameras", "top"]);
+    let stub = dir.path().join("ffmpeg-without-av1");
+    std::fs::write(
+        &stub,
+        "#!/bin/sh\necho '[vist#0:0/av1 @ 0x1] Decoding requested, but no decoder found for: av1' >&2\nexit 8\n",
+    )
+    .unwrap();
+    std::fs::set_permissions(&stub, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let encoder = common::encoder_dir("tiny");
+    let store = dir.path().join("av1-store");
+    let out = std::process::Command::new(common::vita_exe())
+        .args([
+            "encode",
+            "--encoder",
+            s(&encoder),
+            "--lerobot",
+            s(&dataset),
+            "--out",
+            s(&store),
+        ])
+        .env("VITA_FFMPEG", &stub)
+        .output()
+        .unwrap();
+    ok(out);
+    let errors = std::fs::read_to_string(store.join("errors.jsonl")).unwrap();
+    assert_eq!(errors.lines().count(), 3, "{errors}");
+    assert!(
+        errors.contains("cannot decode the video's codec")
+            && errors.contains("no decoder found for: av1")
+            && errors.contains("libdav1d"),
+        "{errors}"
+    );
+
     // Not a LeRobot dataset; a camera it does not have; a version it is not.
     let empty = dir.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();

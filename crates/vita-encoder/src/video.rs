@@ -307,9 +307,12 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
         let _ = child.kill();
     }
     let status = child.wait();
-    drop(rx);
+    // ffmpeg has ended: the rest of its messages (why it stopped, when it did).
+    messages.extend(rx.iter().filter_map(|said| match said {
+        Said::Message(m) => Some(m),
+        Said::Pts(_) => None,
+    }));
     let _ = reader.join();
-    // What was left in the pipe after the frames (the messages thread has finished).
     if let Some(reason) = failure {
         return Err(bad(reason));
     }
@@ -323,6 +326,7 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
             let l = l.to_ascii_lowercase();
             l.contains("error")
                 || l.contains("not found")
+                || l.contains("no decoder")
                 || l.contains("unrecognized")
                 || l.contains("invalid")
         })

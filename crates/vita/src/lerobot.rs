@@ -247,6 +247,20 @@ pub fn write_lerobot_table(
     })?;
     drop(journal);
     let _ = std::fs::remove_file(&resume);
+    let earlier = match resumed {
+        0 => String::new(),
+        n => format!(" ({n} from the interrupted run)"),
+    };
+    log(
+        on_event,
+        &format!(
+            "wrote {}: {} episodes, {} rows{earlier}; mean value {:.4}",
+            plan.out.display(),
+            chosen.len(),
+            table.rows,
+            table.mean_value
+        ),
+    );
     Ok(LeRobotSummary {
         episodes: chosen.len(),
         rows: table.rows,

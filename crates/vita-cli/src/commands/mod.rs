@@ -5,6 +5,7 @@ pub mod encode;
 pub mod eval;
 pub mod experiment_samplers;
 pub mod info;
+pub mod lerobot;
 pub mod metrics_iqm;
 pub mod metrics_voc;
 pub mod relabel;

@@ -80,15 +80,14 @@ pub fn run(args: Args) -> Result<()> {
         Reward::Delta => RewardKind::Delta,
     };
     if args.format == RelabelFormat::Lerobot {
-        if args.task.is_some() || !args.drop.is_empty() {
-            bail!("--task and --drop are for .npz datasets; --format lerobot takes each episode's task from the store");
-        }
-        let (Some(store), None) = (&args.store, &args.input) else {
-            bail!("--format lerobot relabels the episodes of --store DIR (encoded with `vita encode --lerobot`); it takes no --input");
+        let (Some(store), None, None, true) =
+            (&args.store, &args.input, &args.task, args.drop.is_empty())
+        else {
+            bail!("--format lerobot relabels the episodes of --store DIR (encoded with `vita encode --lerobot`), each with its stored task: it takes no --input, --task or --drop");
         };
         let columns = vita::lerobot::Columns::Rewards(reward);
         let options = args.method.score_options();
-        return super::score::write_lerobot(&method, store, &[], &args.out, columns, options);
+        return super::lerobot::write(&method, store, &[], &args.out, columns, options);
     }
     let Some(input) = args.input else {
         bail!("give --input FILE.npz");

@@ -19,7 +19,7 @@ pub struct Args {
     #[arg(long, value_name = "FILE", conflicts_with_all = ["store", "frames", "video"])]
     features: Option<PathBuf>,
     /// A feature store (with --id; with --format lerobot every episode, or those of --id).
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["frames", "video"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["frames", "video"], required_if_eq("format", "lerobot"))]
     store: Option<PathBuf>,
     /// The trajectory of --store; repeat it to score several in one call (a table of their
     /// VOCs; `--format json` an array, `csv` rows of id,frame,value).
@@ -125,11 +125,12 @@ pub fn run(args: Args) -> Result<()> {
     let method = args.method.open(args.device, args.encoder.clone())?;
     let settings = args.method.score_options();
     if let (ScoreFormat::Lerobot, Some(out)) = (args.format, &args.out) {
-        let Some(store) = &args.store else {
-            bail!("--format lerobot scores a store: give --store DIR (encoded with `vita encode --lerobot`)");
-        };
+        let store = args
+            .store
+            .as_ref()
+            .expect("clap: --format lerobot requires --store");
         let columns = vita::lerobot::Columns::Values;
-        return write_lerobot(&method, store, &args.id, out, columns, settings);
+        return super::lerobot::write(&method, store, &args.id, out, columns, settings);
     }
     if args.out.is_some() {
         bail!("--out is the file of --format lerobot; other formats print to stdout");
@@ -228,36 +229,4 @@ fn many(args: &Args, method: &Method, settings: &ScoreOptions) -> Result<()> {
             ))
         }
     }
-}
-
-/// The LeRobot table of `store` (`vita score` and `vita relabel --format lerobot`).
-pub(crate) fn write_lerobot(
-    method: &Method,
-    store: &std::path::Path,
-    ids: &[String],
-    out: &std::path::Path,
-    columns: vita::lerobot::Columns,
-    options: ScoreOptions,
-) -> Result<()> {
-    let plan = vita::lerobot::LeRobotPlan {
-        store: store.to_path_buf(),
-        ids: ids.to_vec(),
-        out: out.to_path_buf(),
-        columns,
-        options,
-    };
-    let mut printer = crate::progress::Printer::default();
-    let done = vita::lerobot::write_lerobot_table(method, &plan, &mut |e| printer.show(e))?;
-    let resumed = match done.resumed {
-        0 => String::new(),
-        n => format!(" ({n} from the interrupted run)"),
-    };
-    eprintln!(
-        "wrote {}: {} episodes, {} rows{resumed}; mean value {:.4}",
-        out.display(),
-        done.episodes,
-        done.rows,
-        done.mean_value
-    );
-    Ok(())
 }
