@@ -22,10 +22,13 @@ are written, outside the LeRobot folders, as
                                frames' PNG paths (relative to expected/), where each episode's data and
                                video live (v3: + from_timestamp), and "broken" when --break was given
   DIR/expected/manifest.jsonl  one line per episode, first camera only: {"id", "task", "frames"}
+--image-cameras NAMES adds cameras of dtype "image": PNG bytes inside the data tables (the HF Image struct
+{bytes, path}), as LeRobot stores image features; they come after the video cameras.
 --break KIND damages the dataset afterwards for error tests: truncated-data, missing-video, short-video,
 truncated-episodes (v3.0) or bad-episodes-jsonl (v2.1); expected.json's "broken" says what it hit.
 """
 import argparse
+import io
 import json
 import os
 import shutil
@@ -61,7 +64,7 @@ def run(cmd, stdin=None):
 
 def make_frame(cam, gidx, k, h, w):
     """Background hue from (camera, global index), brightness from camera, square from frame_index."""
-    rgb = (0.5 + (gidx * len(CAMERAS) + cam) * R3) % 1.0  # low-discrepancy walk through the RGB cube
+    rgb = (0.5 + (gidx * len(ALL_CAMERAS) + cam) * R3) % 1.0  # low-discrepancy walk through the RGB cube
     img = np.empty((h, w, 3), np.uint8)
     img[:] = np.round(40 + 150 * rgb).astype(np.uint8)  # stays within [40, 190], away from yuv extremes
     sq = max(4, (min(h, w) // 3) // 4 * 4)
@@ -124,6 +127,12 @@ def stats(a):
             "std": a.std(0).tolist(), "count": [len(a)]}
 
 
+def png_bytes(img):
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="PNG")
+    return buf.getvalue()
+
+
 def data_table(e, n, start, task_index):
     g = np.arange(start, start + n)
     state = np.stack([g * 0.1, np.sin(g), np.full(n, float(e))], 1).astype(np.float32)
@@ -133,6 +142,11 @@ def data_table(e, n, start, task_index):
             "timestamp": pa.array((np.arange(n) / FPS).astype(np.float32), pa.float32()),
             "frame_index": pa.array(np.arange(n), pa.int64()), "episode_index": pa.array(np.full(n, e), pa.int64()),
             "index": pa.array(g, pa.int64()), "task_index": pa.array(np.full(n, task_index), pa.int64())}
+    # dtype "image" cameras: the HF Image struct {bytes, path}, PNG bytes embedded (as on the Hub)
+    image = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+    for c in IMAGE_CAMERAS:
+        cols[f"observation.images.{c}"] = pa.array(
+            [{"bytes": png_bytes(f), "path": None} for f in frames[c][e]], image)
     return pa.table(cols), state, action
 
 
@@ -145,6 +159,9 @@ def features(h, w):
             "info": {"video.height": h, "video.width": w, "video.codec": CODEC_NAME[args.codec],
                      "video.pix_fmt": "yuv420p", "video.is_depth_map": False, "video.fps": FPS,
                      "video.channels": 3, "has_audio": False}}
+    for cam in IMAGE_CAMERAS:
+        feats[f"observation.images.{cam}"] = {"dtype": "image", "shape": [h, w, 3],
+                                              "names": ["height", "width", "channels"]}
     feats["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
     for k in ["frame_index", "episode_index", "index", "task_index"]:
         feats[k] = {"dtype": "int64", "shape": [1], "names": None}
@@ -174,6 +191,7 @@ ap.add_argument("--lengths", default="5,4,6")
 ap.add_argument("--fps", type=int, default=10)
 ap.add_argument("--size", default="48x64", help="HxW, both even (yuv420p)")
 ap.add_argument("--cameras", default="top,wrist")
+ap.add_argument("--image-cameras", default="", help="cameras stored as PNG bytes in the data tables (dtype image)")
 ap.add_argument("--codec", default="libsvtav1", choices=sorted(CODEC_NAME))
 ap.add_argument("--episodes-per-file", type=int, default=2, help="v3.0 only")
 ap.add_argument("--tasks", default="put the red block on the plate|open the drawer")
@@ -184,6 +202,8 @@ FFMPEG, FPS = ffmpeg_exe(), args.fps
 LENGTHS = [int(x) for x in args.lengths.split(",")]
 H, W = (int(x) for x in args.size.lower().split("x"))
 CAMERAS = [c for c in args.cameras.split(",") if c]
+IMAGE_CAMERAS = [c for c in args.image_cameras.split(",") if c]
+ALL_CAMERAS = CAMERAS + IMAGE_CAMERAS
 TASKS = args.tasks.split("|")
 KEYS = [f"observation.images.{c}" for c in CAMERAS]
 if H % 2 or W % 2 or min(LENGTHS) < 1 or FPS < 1 or args.episodes_per_file < 1 or not TASKS:
@@ -206,7 +226,7 @@ task_of = [e % len(TASKS) for e in range(N_EP)]
 file_of = [e // K for e in range(N_EP)]  # data and video file index (v3), all in chunk-000
 groups = [list(range(f * K, min(N_EP, (f + 1) * K))) for f in range((N_EP + K - 1) // K)]
 frames = {c: [np.stack([make_frame(ci, starts[e] + k, k, H, W) for k in range(LENGTHS[e])]) for e in range(N_EP)]
-          for ci, c in enumerate(CAMERAS)}
+          for ci, c in enumerate(ALL_CAMERAS)}
 
 
 def data_path(e):
@@ -304,8 +324,8 @@ else:
 # expected/: source frames and what a reader should find
 exp_eps, manifest = [], []
 for e in range(N_EP):
-    paths = {c: [f"{c}/episode_{e:06d}/frame_{k:06d}.png" for k in range(LENGTHS[e])] for c in CAMERAS}
-    for c in CAMERAS:
+    paths = {c: [f"{c}/episode_{e:06d}/frame_{k:06d}.png" for k in range(LENGTHS[e])] for c in ALL_CAMERAS}
+    for c in ALL_CAMERAS:
         os.makedirs(os.path.join(OUT, "expected", c, f"episode_{e:06d}"), exist_ok=True)
         for k, p in enumerate(paths[c]):
             Image.fromarray(frames[c][e][k]).save(os.path.join(OUT, "expected", p))
@@ -313,10 +333,10 @@ for e in range(N_EP):
                     "from_index": starts[e], "data_file": data_path(e),
                     "videos": {c: {"file": video_path(c, e), "from_timestamp": from_ts(e)} for c in CAMERAS},
                     "frames": paths})
-    if CAMERAS:
-        manifest.append({"id": f"episode_{e:06d}", "task": TASKS[task_of[e]], "frames": paths[CAMERAS[0]]})
+    if ALL_CAMERAS:
+        manifest.append({"id": f"episode_{e:06d}", "task": TASKS[task_of[e]], "frames": paths[ALL_CAMERAS[0]]})
 expected = {"version": args.version, "fps": FPS, "height": H, "width": W, "codec": args.codec,
-            "cameras": CAMERAS, "tasks": TASKS, "total_frames": TOTAL, "episodes": exp_eps}
+            "cameras": CAMERAS, "image_cameras": IMAGE_CAMERAS, "tasks": TASKS, "total_frames": TOTAL, "episodes": exp_eps}
 
 # --break: damage after building
 if args.brk:

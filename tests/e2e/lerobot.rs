@@ -1,5 +1,6 @@
 //! LeRobot datasets end to end: datasets of both layouts (v3.0: many episodes per Parquet and
-//! MP4 file, AV1; v2.1: one of each per episode, H.264) built here by
+//! MP4 file, AV1; v2.1: one of each per episode, H.264; and cameras stored as pictures in the
+//! tables) built here by
 //! scripts/lerobot/make_dataset.py, encoded with `vita encode --lerobot`, scored and relabelled
 //! into Parquet tables keyed like the dataset, the README's join example run on the result,
 //! an interrupted run resumed, and damaged datasets named.
@@ -203,6 +204,34 @@ fn lerobot_datasets_of_both_versions_encode_episode_by_episode() {
     let store = dir.path().join("v2-store");
     ok(encode("--lerobot", &v2, &store, &[]));
     check_store(&v2, &want, &store);
+
+    // Cameras of dtype image: PNG bytes inside the data tables, read by row; lossless, so
+    // each frame's embedding is its source PNG's.
+    for version in ["v3.0", "v2.1"] {
+        let dataset = dir.path().join(format!("images-{version}"));
+        let want = make(
+            &dataset,
+            &[
+                "--version",
+                version,
+                "--lengths",
+                "4,6,3",
+                "--cameras",
+                "",
+                "--image-cameras",
+                "hand",
+            ],
+        );
+        let store = dir.path().join(format!("images-{version}-store"));
+        ok(encode("--lerobot", &dataset, &store, &["--camera", "hand"]));
+        check_store(&dataset, &want, &store);
+        let pngs = dir.path().join(format!("images-{version}-png"));
+        for ((_, rows), (_, sources)) in embeddings(&store).iter().zip(embeddings(&pngs)) {
+            for (row, source) in rows.iter().zip(&sources) {
+                assert!(dot(row, source) > 1.0 - 1e-5, "{version}");
+            }
+        }
+    }
 }
 
 /// Reads a Parquet file with pyarrow: `{"columns": {name: [values]}, "types": {name: type},
@@ -686,7 +715,7 @@ fn damaged_lerobot_datasets_name_the_file_and_the_episode() {
             &dir.path().join("y"),
             &["--camera", "side"],
         ),
-        "no video camera 'side' (the dataset's: observation.images.top)",
+        "no camera 'side' (the dataset's: observation.images.top)",
     );
     let info = dataset.join("meta/info.json");
     let text = std::fs::read_to_string(&info)

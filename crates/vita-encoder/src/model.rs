@@ -189,6 +189,29 @@ impl Encoder {
         out.concat()
     }
 
+    /// Decodes encoded pictures (PNG, JPEG bytes: a LeRobot camera of dtype `image`) in
+    /// parallel and preprocesses them, in order; `source` names them in errors, with the
+    /// picture's position (a damaged picture, or one over [`Encoder::with_max_pixels`]).
+    ///
+    /// # Shapes
+    /// `images: T` → `T · 3 · S · S` f32 as [`Encoder::preprocess_files`].
+    pub fn preprocess_encoded(&self, images: &[Vec<u8>], source: &Path) -> Result<Vec<f32>> {
+        use rayon::prelude::*;
+        let frames: Vec<Vec<f32>> = images
+            .par_iter()
+            .enumerate()
+            .map(|(k, bytes)| {
+                crate::preprocess::decode_image_within(bytes, self.max_pixels)
+                    .map(|image| self.preprocess(&image))
+                    .map_err(|reason| Error::Image {
+                        path: source.to_path_buf(),
+                        reason: format!("picture {k} of the episode: {reason}"),
+                    })
+            })
+            .collect::<Result<_>>()?;
+        Ok(frames.concat())
+    }
+
     /// Loads and preprocesses image files in parallel (rayon), in order; the error names the
     /// first file that cannot be decoded or has more pixels than [`Encoder::with_max_pixels`]
     /// allows.

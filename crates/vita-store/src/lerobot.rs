@@ -1,5 +1,6 @@
 //! LeRobot datasets (v2.0, v2.1, v3.0): each episode listed as a trajectory whose frames are
-//! read from one camera's video at the times the dataset's own tables give.
+//! read from one camera's video at the times the dataset's own tables give, or, for a camera
+//! of dtype `image`, from the pictures inside the data tables (the HF Image struct).
 //!
 //! - `meta/info.json`: `codebase_version` (major 2 or 3), `fps`, `features` (the camera is a
 //!   `dtype: "video"` feature), `data_path` / `video_path` templates, `chunks_size`, `splits`.
@@ -11,7 +12,9 @@
 //! - Frames: the data tables' `episode_index`, `frame_index`, `index`, `timestamp` and
 //!   `task_index` columns (v3: many episodes per file; v2: one file per episode). Frame `k`
 //!   of an episode is the video frame shown at `from_timestamp + timestamp_k` (v3; v2 without
-//!   the offset), the nearest one within 10⁻⁴ s, as LeRobot's own loader picks it.
+//!   the offset), the nearest one within 10⁻⁴ s, as LeRobot's own loader picks it; for an
+//!   image camera, the picture in the episode's `k`-th row (its bytes, or the file its path
+//!   names, relative to the dataset).
 //!
 //! Checked per episode, each problem recorded as an [`ErrorRecord`] naming the file and the
 //! episode (the rest are still encoded): the data rows' count against `length`, `frame_index`
@@ -156,6 +159,101 @@ fn strings(batches: &[RecordBatch], name: &str) -> std::result::Result<Vec<Strin
     Ok(out)
 }
 
+/// The encoded pictures (PNG, JPEG) of column `column` of the data table `table` at the row
+/// positions `rows` (increasing): the HF Image struct's `bytes`, or where it has none its
+/// `path` (relative to the dataset's `root`). The error says which row and why.
+pub fn read_images(
+    table: &Path,
+    column: &str,
+    rows: &[usize],
+    root: &Path,
+) -> std::result::Result<Vec<Vec<u8>>, String> {
+    use arrow_array::{BinaryArray, LargeBinaryArray};
+    use parquet::arrow::arrow_reader::{RowSelection, RowSelector};
+    let file = File::open(table).map_err(|e| e.to_string())?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| {
+        format!("{e} (the file is damaged or cut short: copy or download it again)")
+    })?;
+    let root_index = builder
+        .schema()
+        .index_of(column)
+        .map_err(|_| format!("no column '{column}' in the data table"))?;
+    let mask = ProjectionMask::roots(builder.parquet_schema(), [root_index]);
+    // Runs of wanted rows between skipped ones.
+    let mut selectors = Vec::new();
+    let mut next = 0;
+    for &r in rows {
+        if r < next {
+            return Err("image rows out of order".to_string());
+        }
+        if r > next {
+            selectors.push(RowSelector::skip(r - next));
+        }
+        selectors.push(RowSelector::select(1));
+        next = r + 1;
+    }
+    let reader = builder
+        .with_projection(mask)
+        .with_row_selection(RowSelection::from(selectors))
+        .build()
+        .map_err(|e| e.to_string())?;
+    let mut out = Vec::with_capacity(rows.len());
+    for batch in reader {
+        let batch = batch.map_err(|e| e.to_string())?;
+        let col = batch.column(0);
+        let DataType::Struct(_) = col.data_type() else {
+            return Err(format!(
+                "column '{column}' is {}, expected the image struct {{bytes, path}}",
+                col.data_type()
+            ));
+        };
+        let image = col.as_struct();
+        let bytes = image.column_by_name("bytes");
+        let paths = image.column_by_name("path");
+        for i in 0..image.len() {
+            let k = out.len();
+            let at = rows.get(k).copied().unwrap_or(0);
+            let data = bytes.and_then(|b| {
+                if b.is_null(i) {
+                    return None;
+                }
+                if let Some(b) = b.as_any().downcast_ref::<BinaryArray>() {
+                    return Some(b.value(i).to_vec());
+                }
+                b.as_any()
+                    .downcast_ref::<LargeBinaryArray>()
+                    .map(|b| b.value(i).to_vec())
+            });
+            let data = match data {
+                Some(d) => d,
+                None => {
+                    let path = paths
+                        .filter(|p| !p.is_null(i))
+                        .and_then(|p| match p.data_type() {
+                            DataType::Utf8 => Some(p.as_string::<i32>().value(i).to_string()),
+                            DataType::LargeUtf8 => Some(p.as_string::<i64>().value(i).to_string()),
+                            _ => None,
+                        })
+                        .ok_or_else(|| format!("row {at} of column '{column}' holds no image (neither bytes nor a path)"))?;
+                    let file = root.join(&path);
+                    std::fs::read(&file).map_err(|e| {
+                        format!("row {at} of column '{column}': {}: {e}", file.display())
+                    })?
+                }
+            };
+            out.push(data);
+        }
+    }
+    if out.len() != rows.len() {
+        return Err(format!(
+            "the data table has {} of the {} image rows asked for",
+            out.len(),
+            rows.len()
+        ));
+    }
+    Ok(out)
+}
+
 /// Fills a LeRobot path template (`data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet`):
 /// `{name}` and `{name:0Nd}` fields from `values`.
 fn fill(template: &str, values: &[(&str, Field<'_>)]) -> std::result::Result<String, String> {
@@ -200,6 +298,8 @@ enum Field<'a> {
 /// What `info.json` says (the fields the reader uses).
 struct Info {
     major: u32,
+    /// The camera is stored as pictures in the data tables (dtype `image`), not as video.
+    images: bool,
     data_path: String,
     video_path: String,
     chunks_size: i64,
@@ -252,28 +352,34 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
     let features = info["features"]
         .as_object()
         .ok_or_else(|| malformed(&path, "field `features` is missing or not an object"))?;
-    let videos: Vec<&String> = features
+    // Cameras: video features (MP4s) and image features (pictures inside the data tables).
+    let cameras: Vec<&String> = features
         .iter()
-        .filter(|(_, f)| f["dtype"] == "video")
+        .filter(|(_, f)| f["dtype"] == "video" || f["dtype"] == "image")
         .map(|(k, _)| k)
         .collect();
     let listed = || {
-        videos
+        cameras
             .iter()
             .map(|k| k.as_str())
             .collect::<Vec<_>>()
             .join(", ")
     };
+    if cameras.is_empty() {
+        return Err(malformed(
+            &path,
+            "the dataset has no camera (no feature with dtype \"video\" or \"image\")",
+        ));
+    }
     let key = if camera.is_empty() {
-        match videos[..] {
+        match cameras[..] {
             [one] => one.clone(),
-            [] => String::new(),
             _ => {
                 return Err(malformed(
                     &path,
                     format!(
                         "the dataset has {} cameras: choose one with --camera ({})",
-                        videos.len(),
+                        cameras.len(),
                         listed()
                     ),
                 ))
@@ -284,21 +390,19 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
     } else {
         format!("observation.images.{camera}")
     };
-    match features.get(&key).map(|f| f["dtype"].as_str().unwrap_or("")) {
-        Some("video") => {}
-        Some("image") => {
-            return Err(malformed(&path, format!("camera '{key}' is stored as images inside the Parquet tables (dtype image); vita reads video cameras ({})", if videos.is_empty() { "this dataset has none".to_string() } else { listed() })))
-        }
-        _ if videos.is_empty() => {
-            return Err(malformed(&path, "the dataset has no video camera (no feature with dtype \"video\")"))
-        }
+    let images = match features
+        .get(&key)
+        .map(|f| f["dtype"].as_str().unwrap_or(""))
+    {
+        Some("video") => false,
+        Some("image") => true,
         _ => {
             return Err(malformed(
                 &path,
-                format!("no video camera '{camera}' (the dataset's: {})", listed()),
+                format!("no camera '{camera}' (the dataset's: {})", listed()),
             ))
         }
-    }
+    };
     let text = |field: &str, default: &str| {
         info[field]
             .as_str()
@@ -340,6 +444,7 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
     Ok((
         Info {
             major,
+            images,
             data_path: text("data_path", data_default),
             video_path: text("video_path", video_default),
             chunks_size: info["chunks_size"]
@@ -445,8 +550,14 @@ fn read_episodes(root: &Path, info: &Info, camera: &str) -> Result<Vec<EpisodeMe
             let (episode, length) = (col(&names[0])?, col(&names[1])?);
             let (data_chunk, data_file) = (col(&names[2])?, col(&names[3])?);
             let (from, to) = (col(&names[4])?, col(&names[5])?);
-            let (video_chunk, video_file) = (col(&names[6])?, col(&names[7])?);
-            let from_ts = floats(&batches, &names[8]).map_err(bad)?;
+            // An image camera has no video columns (its frames are in the data tables).
+            let (video_chunk, video_file, from_ts) = if info.images {
+                let n = episode.len();
+                (vec![0; n], vec![0; n], vec![0.0; n])
+            } else {
+                let ts = floats(&batches, &names[8]).map_err(bad)?;
+                (col(&names[6])?, col(&names[7])?, ts)
+            };
             for i in 0..episode.len() {
                 let data = fill(
                     &info.data_path,
@@ -456,15 +567,19 @@ fn read_episodes(root: &Path, info: &Info, camera: &str) -> Result<Vec<EpisodeMe
                     ],
                 )
                 .map_err(|e| malformed(&root.join("meta/info.json"), e))?;
-                let video = fill(
-                    &info.video_path,
-                    &[
-                        ("video_key", Field::Text(camera)),
-                        ("chunk_index", Field::Int(video_chunk[i])),
-                        ("file_index", Field::Int(video_file[i])),
-                    ],
-                )
-                .map_err(|e| malformed(&root.join("meta/info.json"), e))?;
+                let video = if info.images {
+                    String::new()
+                } else {
+                    fill(
+                        &info.video_path,
+                        &[
+                            ("video_key", Field::Text(camera)),
+                            ("chunk_index", Field::Int(video_chunk[i])),
+                            ("file_index", Field::Int(video_file[i])),
+                        ],
+                    )
+                    .map_err(|e| malformed(&root.join("meta/info.json"), e))?
+                };
                 out.push(EpisodeMeta {
                     index: episode[i],
                     length: length[i].max(0) as usize,
@@ -521,9 +636,19 @@ fn sorted_entries(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(paths)
 }
 
-/// The per-frame rows of the data tables: `episode_index → [(frame_index, index, timestamp,
-/// task_index)]` in file order.
-type Rows = BTreeMap<i64, Vec<(i64, i64, f64, i64)>>;
+/// One frame's row of a data table.
+#[derive(Debug, Clone, Copy)]
+struct Row {
+    frame_index: i64,
+    index: i64,
+    timestamp: f64,
+    task_index: i64,
+    /// Its position in the file.
+    position: usize,
+}
+
+/// The rows of a data table by `episode_index`, in file order.
+type Rows = BTreeMap<i64, Vec<Row>>;
 
 fn read_rows(path: &Path) -> std::result::Result<Rows, String> {
     let names = [
@@ -541,9 +666,13 @@ fn read_rows(path: &Path) -> std::result::Result<Rows, String> {
     let task = ints(&batches, names[4])?;
     let mut rows = Rows::new();
     for i in 0..episode.len() {
-        rows.entry(episode[i])
-            .or_default()
-            .push((frame[i], index[i], time[i], task[i]));
+        rows.entry(episode[i]).or_default().push(Row {
+            frame_index: frame[i],
+            index: index[i],
+            timestamp: time[i],
+            task_index: task[i],
+            position: i,
+        });
     }
     Ok(rows)
 }
@@ -604,7 +733,7 @@ pub fn list_lerobot(spec: &SourceSpec) -> Result<Vec<Listed>> {
             out.push(Err(record(&ep.data_file, message)));
             continue;
         }
-        let task_index = rows[0].3;
+        let task_index = rows[0].task_index;
         let Some(task) = tasks.get(&task_index).map(|t| t.trim().to_string()) else {
             out.push(Err(record(
                 &ep.data_file,
@@ -619,15 +748,31 @@ pub fn list_lerobot(spec: &SourceSpec) -> Result<Vec<Listed>> {
             )));
             continue;
         }
-        if !ep.video.is_file() {
+        let frames = if info.images {
+            // Pictures in the data table: the episode's rows by position in the file.
+            let positions = rows.iter().map(|r| r.position).collect();
+            FrameSource::TableImages {
+                table: ep.data_file.clone(),
+                column: camera.clone(),
+                rows: select_frames(positions, spec.stride, spec.max_frames),
+                root: root.to_path_buf(),
+            }
+        } else if !ep.video.is_file() {
             out.push(Err(record(
                 &ep.video,
                 format!("the video of camera {camera} is missing"),
             )));
             continue;
-        }
-        let times: Vec<f64> = rows.iter().map(|r| ep.from_timestamp + r.2).collect();
-        let times = select_frames(times, spec.stride, spec.max_frames);
+        } else {
+            let times = rows
+                .iter()
+                .map(|r| ep.from_timestamp + r.timestamp)
+                .collect();
+            FrameSource::Clip {
+                video: ep.video.clone(),
+                times: select_frames(times, spec.stride, spec.max_frames),
+            }
+        };
         let split = spec.split.clone().or_else(|| {
             info.splits
                 .iter()
@@ -640,15 +785,12 @@ pub fn list_lerobot(spec: &SourceSpec) -> Result<Vec<Listed>> {
             task,
             expert: spec.expert.unwrap_or(true),
             split,
-            frames: FrameSource::Clip {
-                video: ep.video.clone(),
-                times,
-            },
+            frames,
             source: format!("{}#episode_{}", root.display(), ep.index),
             lerobot: Some(LeRobotFrames {
                 episode_index: ep.index,
                 task_index,
-                index: rows[0].1,
+                index: rows[0].index,
                 frame_stride: spec.stride.max(1),
             }),
         }));
@@ -660,7 +802,7 @@ pub fn list_lerobot(spec: &SourceSpec) -> Result<Vec<Listed>> {
 }
 
 /// Checks the episode's rows (in the data table's order) against its metadata.
-fn check_rows(ep: &EpisodeMeta, rows: &[(i64, i64, f64, i64)]) -> std::result::Result<(), String> {
+fn check_rows(ep: &EpisodeMeta, rows: &[Row]) -> std::result::Result<(), String> {
     if rows.is_empty() {
         return Err("the data table has no rows of this episode".to_string());
     }
@@ -672,25 +814,26 @@ fn check_rows(ep: &EpisodeMeta, rows: &[(i64, i64, f64, i64)]) -> std::result::R
         ));
     }
     for (k, row) in rows.iter().enumerate() {
-        if row.0 != k as i64 {
+        if row.frame_index != k as i64 {
             return Err(format!(
                 "row {k} of the episode has frame_index {}, expected {k} (frames 0, 1, … in order)",
-                row.0
+                row.frame_index
             ));
         }
-        if row.1 != rows[0].1 + k as i64 {
+        let index = rows[0].index.checked_add(k as i64);
+        if Some(row.index) != index {
             return Err(format!(
                 "frame {k} has index {}, expected {} (consecutive global indices)",
-                row.1,
-                rows[0].1 + k as i64
+                row.index,
+                rows[0].index.saturating_add(k as i64)
             ));
         }
-        if !row.2.is_finite() || row.2 < 0.0 {
-            return Err(format!("frame {k} has timestamp {}", row.2));
+        if !row.timestamp.is_finite() || row.timestamp < 0.0 {
+            return Err(format!("frame {k} has timestamp {}", row.timestamp));
         }
     }
     if let Some((from, to)) = ep.range {
-        let (first, end) = (rows[0].1, rows[0].1 + rows.len() as i64);
+        let (first, end) = (rows[0].index, rows[0].index + rows.len() as i64);
         if (first, end) != (from, to) {
             return Err(format!("its rows have index {first}..{end}, the episode table says dataset_from_index..dataset_to_index = {from}..{to}"));
         }

@@ -36,6 +36,19 @@ pub enum FrameSource {
         /// When each frame is shown.
         times: Vec<f64>,
     },
+    /// Pictures inside a LeRobot data table (a camera of dtype `image`): column `column` of
+    /// the Parquet file `table` at these row positions (stride and limit applied), read with
+    /// [`crate::lerobot::read_images`]; a picture stored by path is relative to `root`.
+    TableImages {
+        /// The data table.
+        table: PathBuf,
+        /// The camera's column.
+        column: String,
+        /// Row positions in the file, increasing.
+        rows: Vec<usize>,
+        /// The dataset's folder.
+        root: PathBuf,
+    },
 }
 
 /// One trajectory to encode.

@@ -215,6 +215,10 @@ pub fn encode_dataset(
                 frames: FrameSource::Clip { times, .. },
                 ..
             }) => times.len(),
+            Ok(TrajectorySource {
+                frames: FrameSource::TableImages { rows, .. },
+                ..
+            }) => rows.len(),
             _ => 1,
         })
         .sum();
@@ -324,7 +328,9 @@ impl Run<'_> {
             }
         };
         let counted = match t.frames {
-            FrameSource::Files(_) | FrameSource::Clip { .. } => frames,
+            FrameSource::Files(_) | FrameSource::Clip { .. } | FrameSource::TableImages { .. } => {
+                frames
+            }
             FrameSource::Video(_) => 1,
         };
         let entry = ManifestEntry {
@@ -365,6 +371,20 @@ fn prepare(encoder: &Encoder, t: TrajectorySource, source: &SourceSpec) -> Prepa
         FrameSource::Clip { video, times } => encoder
             .preprocess_video_at(video, times)
             .map(|p| (p, times.len())),
+        FrameSource::TableImages {
+            table,
+            column,
+            rows,
+            root,
+        } => match vita_store::lerobot::read_images(table, column, rows, root) {
+            Err(reason) => Err(vita_encoder::Error::Image {
+                path: table.clone(),
+                reason,
+            }),
+            Ok(images) => encoder
+                .preprocess_encoded(&images, table)
+                .map(|p| (p, rows.len())),
+        },
     };
     match result {
         Ok((pixels, frames)) => Ok((t, pixels, frames)),
