@@ -449,6 +449,21 @@ fn lerobot_values_and_rewards_are_parquet_tables_that_join_onto_the_dataset() {
     ));
 }
 
+/// `vita CMD --format lerobot --method vlm-cl --store STORE` with `extra`.
+fn vlm_cl(cmd: &str, store: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        cmd,
+        "--format",
+        "lerobot",
+        "--method",
+        "vlm-cl",
+        "--store",
+        s(store),
+    ];
+    args.extend(extra);
+    vita(&args)
+}
+
 #[test]
 fn an_interrupted_lerobot_table_resumes_and_bad_requests_are_named() {
     let dir = tempfile::tempdir().unwrap();
@@ -526,53 +541,28 @@ fn an_interrupted_lerobot_table_resumes_and_bad_requests_are_named() {
         read_parquet(&fresh)["columns"]
     );
 
+    // Rewards need every frame: a strided store is refused, naming the trajectory.
+    let strided = dir.path().join("strided");
+    ok(encode("--lerobot", &dataset, &strided, &["--stride", "2"]));
+    let r = dir.path().join("r.parquet");
+    fails(
+        vlm_cl("relabel", &strided, &["--out", s(&r)]),
+        "holds 2 of its episode's 3 frames (stride 2): rewards need every frame",
+    );
+
     // A store of another kind of dataset, --format lerobot without --out, relabel with --input.
     let other = dir.path().join("manifest-store");
-    ok(encode(
-        "--manifest",
-        &dataset.join("expected/manifest.jsonl"),
-        &other,
-        &[],
-    ));
+    let manifest = dataset.join("expected/manifest.jsonl");
+    ok(encode("--manifest", &manifest, &other, &[]));
     fails(
-        vita(&[
-            "score",
-            "--method",
-            "vlm-cl",
-            "--store",
-            s(&other),
-            "--format",
-            "lerobot",
-            "--out",
-            s(&out),
-        ]),
+        vlm_cl("score", &other, &["--out", s(&out)]),
         "encode the dataset with `vita encode --lerobot DIR`",
     );
-    let no_out = vita(&[
-        "score",
-        "--method",
-        "vlm-cl",
-        "--store",
-        s(&store),
-        "--format",
-        "lerobot",
-    ]);
+    let no_out = vlm_cl("score", &store, &[]);
     let err = String::from_utf8_lossy(&no_out.stderr);
     assert!(!no_out.status.success() && err.contains("--out"), "{err}");
     fails(
-        vita(&[
-            "relabel",
-            "--format",
-            "lerobot",
-            "--method",
-            "vlm-cl",
-            "--store",
-            s(&store),
-            "--input",
-            s(&out),
-            "--out",
-            s(&out),
-        ]),
+        vlm_cl("relabel", &store, &["--input", s(&out), "--out", s(&out)]),
         "it takes no --input",
     );
 }
@@ -665,40 +655,42 @@ fn damaged_lerobot_datasets_name_the_file_and_the_episode() {
         let store = dir.path().join(format!("{version}-{kind}-store"));
         fails(encode("--lerobot", &dataset, &store, &[]), names);
     }
-    // An ffmpeg without an AV1 decoder (a stand-in that answers as ffmpeg 6+ does): named.
+    // An ffmpeg that cannot decode AV1 (stand-ins that answer as such builds do: no decoder
+    // at all, or only the native one, which needs a GPU): named, with where to get one.
     let dataset = dir.path().join("av1");
     make(&dataset, &["--version", "v3.0", "--cameras", "top"]);
-    let stub = dir.path().join("ffmpeg-without-av1");
-    std::fs::write(
-        &stub,
-        "#!/bin/sh\necho '[vist#0:0/av1 @ 0x1] Decoding requested, but no decoder found for: av1' >&2\nexit 8\n",
-    )
-    .unwrap();
-    std::fs::set_permissions(&stub, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
-    let encoder = common::encoder_dir("tiny");
-    let store = dir.path().join("av1-store");
-    let out = std::process::Command::new(common::vita_exe())
-        .args([
-            "encode",
-            "--encoder",
-            s(&encoder),
-            "--lerobot",
-            s(&dataset),
-            "--out",
-            s(&store),
-        ])
-        .env("VITA_FFMPEG", &stub)
-        .output()
-        .unwrap();
-    ok(out);
-    let errors = std::fs::read_to_string(store.join("errors.jsonl")).unwrap();
-    assert_eq!(errors.lines().count(), 3, "{errors}");
-    assert!(
-        errors.contains("cannot decode the video's codec")
-            && errors.contains("no decoder found for: av1")
-            && errors.contains("libdav1d"),
-        "{errors}"
-    );
+    let answers = [
+        ("none", "echo '[vist#0:0/av1 @ 0x1] Decoding requested, but no decoder found for: av1' >&2; exit 8"),
+        ("native", "echo \"[av1 @ 0x1] Your platform doesn't support hardware accelerated AV1 decoding.\" >&2; echo '[av1 @ 0x1] Failed to get pixel format.' >&2; echo '[vist#0:0/av1 @ 0x2] Error submitting packet to decoder: Function not implemented' >&2; exit 0"),
+    ];
+    for (name, answer) in answers {
+        let stub = dir.path().join(format!("ffmpeg-{name}"));
+        std::fs::write(&stub, format!("#!/bin/sh\n{answer}\n")).unwrap();
+        std::fs::set_permissions(&stub, std::os::unix::fs::PermissionsExt::from_mode(0o755))
+            .unwrap();
+        let encoder = common::encoder_dir("tiny");
+        let store = dir.path().join(format!("av1-{name}-store"));
+        let out = std::process::Command::new(common::vita_exe())
+            .args([
+                "encode",
+                "--encoder",
+                s(&encoder),
+                "--lerobot",
+                s(&dataset),
+                "--out",
+                s(&store),
+            ])
+            .env("VITA_FFMPEG", &stub)
+            .output()
+            .unwrap();
+        ok(out);
+        let errors = std::fs::read_to_string(store.join("errors.jsonl")).unwrap();
+        assert_eq!(errors.lines().count(), 3, "{name}: {errors}");
+        assert!(
+            errors.contains("cannot decode the video's codec") && errors.contains("libdav1d"),
+            "{name}: {errors}"
+        );
+    }
 
     // Not a LeRobot dataset; a camera it does not have; a version it is not.
     let empty = dir.path().join("empty");

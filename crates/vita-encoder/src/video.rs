@@ -148,8 +148,16 @@ enum Said {
 /// rest [`Said::Message`].
 fn read_messages(stderr: impl Read, tx: std::sync::mpsc::Sender<Said>) {
     let mut time_base: Option<f64> = None;
-    for line in BufReader::new(stderr).lines() {
-        let Ok(line) = line else { break };
+    let mut stderr = BufReader::new(stderr);
+    let mut raw = Vec::new();
+    loop {
+        raw.clear();
+        match stderr.read_until(b'\n', &mut raw) {
+            Ok(0) | Err(_) => break,
+            Ok(_) => {}
+        }
+        // Messages may quote a path or metadata that is not UTF-8.
+        let line = String::from_utf8_lossy(&raw).trim_end().to_string();
         let said = if line.contains("showinfo") && line.contains("config in time_base:") {
             let field = line.split("time_base:").nth(1).unwrap_or("");
             let tb = field.split(',').next().unwrap_or("").trim();
@@ -213,7 +221,7 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
     let start = (times[0] - 0.25).max(0.0);
     let ffmpeg = ffmpeg_command();
     let mut child = Command::new(&ffmpeg)
-        .args(["-hide_banner", "-nostdin", "-v", "info", "-copyts"])
+        .args(["-hide_banner", "-nostdin", "-nostats", "-v", "info", "-copyts"])
         .args(["-ss", &format!("{start:.6}"), "-i"])
         .arg(video)
         .args(["-map", "0:v:0", "-vf", "showinfo", fps_option, "passthrough"])
@@ -335,10 +343,15 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
         if line.contains("Unrecognized option") && line.contains(&fps_option[1..]) {
             return Err(Retry::OldFfmpeg(on_frame));
         }
-        let lower = line.to_ascii_lowercase();
-        if lower.contains("decoder")
-            && (lower.contains("not found") || lower.contains("no decoder"))
-        {
+    }
+    // No decoder for the codec, or only ffmpeg's native AV1 decoder, which needs a GPU.
+    let no_decoder = messages.iter().find(|m| {
+        let l = m.to_ascii_lowercase();
+        l.contains("decoder") && (l.contains("not found") || l.contains("no decoder"))
+            || m.contains("hardware accelerated AV1")
+    });
+    if previous.is_none() {
+        if let Some(line) = no_decoder {
             return Err(bad(format!(
                 "this ffmpeg cannot decode the video's codec ({line}); LeRobot records AV1 by default: use an ffmpeg built with libdav1d or libaom (e.g. `pip install imageio-ffmpeg` and set VITA_FFMPEG to the path `python -c 'import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())'` prints)"
             )));

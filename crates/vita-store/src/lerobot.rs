@@ -56,13 +56,22 @@ pub struct LeRobotFrames {
     pub index: i64,
     /// Stored frame `k` is the episode's frame `k · frame_stride` (`vita encode --stride`).
     pub frame_stride: usize,
+    /// The episode's frames in the dataset (more than are stored with a stride or
+    /// `--max-frames`).
+    pub length: usize,
 }
 
 impl LeRobotFrames {
-    /// `(frame_index, index)` of stored frame `k`.
+    /// `(frame_index, index)` of stored frame `k` (the reader checked that the episode's
+    /// indices fit in an `i64`).
     pub fn frame(&self, k: usize) -> (i64, i64) {
         let f = (k * self.frame_stride) as i64;
-        (f, self.index + f)
+        (f, self.index.saturating_add(f))
+    }
+
+    /// Whether every frame of the episode is stored (no stride, no cut).
+    pub fn is_whole(&self, stored: usize) -> bool {
+        self.frame_stride == 1 && stored == self.length
     }
 }
 
@@ -515,10 +524,10 @@ fn read_episodes(root: &Path, info: &Info, camera: &str) -> Result<Vec<EpisodeMe
     if info.major == 3 {
         let dir = root.join("meta/episodes");
         let mut files = Vec::new();
-        for chunk in sorted_entries(&dir)? {
+        for chunk in crate::sources::read_dir_sorted(&dir)? {
             if chunk.is_dir() {
                 files.extend(
-                    sorted_entries(&chunk)?
+                    crate::sources::read_dir_sorted(&chunk)?
                         .into_iter()
                         .filter(|p| p.extension().is_some_and(|e| e == "parquet")),
                 );
@@ -625,15 +634,6 @@ fn read_episodes(root: &Path, info: &Info, camera: &str) -> Result<Vec<EpisodeMe
         ));
     }
     Ok(out)
-}
-
-fn sorted_entries(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(io(dir))?
-        .map(|e| e.map(|e| e.path()).map_err(io(dir)))
-        .collect::<Result<_>>()?;
-    paths.sort();
-    Ok(paths)
 }
 
 /// One frame's row of a data table.
@@ -792,6 +792,7 @@ pub fn list_lerobot(spec: &SourceSpec) -> Result<Vec<Listed>> {
                 task_index,
                 index: rows[0].index,
                 frame_stride: spec.stride.max(1),
+                length: rows.len(),
             }),
         }));
     }
@@ -831,9 +832,20 @@ fn check_rows(ep: &EpisodeMeta, rows: &[Row]) -> std::result::Result<(), String>
         if !row.timestamp.is_finite() || row.timestamp < 0.0 {
             return Err(format!("frame {k} has timestamp {}", row.timestamp));
         }
+        if k > 0 && row.timestamp <= rows[k - 1].timestamp {
+            return Err(format!(
+                "frame {k} has timestamp {} s, frame {} {} s: timestamps must increase",
+                row.timestamp,
+                k - 1,
+                rows[k - 1].timestamp
+            ));
+        }
     }
     if let Some((from, to)) = ep.range {
-        let (first, end) = (rows[0].index, rows[0].index + rows.len() as i64);
+        let (first, end) = (
+            rows[0].index,
+            rows[0].index.saturating_add(rows.len() as i64),
+        );
         if (first, end) != (from, to) {
             return Err(format!("its rows have index {first}..{end}, the episode table says dataset_from_index..dataset_to_index = {from}..{to}"));
         }
@@ -882,8 +894,15 @@ mod tests {
             task_index: 1,
             index: 100,
             frame_stride: 2,
+            length: 8,
         };
         assert_eq!(frames.frame(0), (0, 100));
         assert_eq!(frames.frame(3), (6, 106));
+        assert!(!frames.is_whole(4));
+        let whole = LeRobotFrames {
+            frame_stride: 1,
+            ..frames
+        };
+        assert!(whole.is_whole(8) && !whole.is_whole(7));
     }
 }

@@ -108,7 +108,7 @@ fn record(id: &str, path: &Path, message: impl Into<String>) -> ErrorRecord {
 }
 
 /// Sorted entries of a folder.
-fn read_dir_sorted(dir: &Path) -> Result<Vec<PathBuf>> {
+pub(crate) fn read_dir_sorted(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(io(dir))?
         .map(|e| e.map(|e| e.path()).map_err(io(dir)))

@@ -19,7 +19,6 @@
 //! the file is removed once the table is written.
 
 use std::collections::HashMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -32,8 +31,9 @@ use parquet::file::properties::WriterProperties;
 use serde::{Deserialize, Serialize};
 use vita_store::{ManifestEntry, Store};
 
-use crate::error::{io, Error, Result};
+use crate::error::{Error, Result};
 use crate::event::{log, OnEvent};
+use crate::journal::Journal;
 use crate::method::{Method, ScoreOptions};
 use crate::relabel::RewardKind;
 use crate::Event;
@@ -79,22 +79,15 @@ pub struct LeRobotSummary {
 
 /// The resume file of `out`: `.<name>.lerobot.jsonl` beside it.
 pub fn resume_file(out: &Path) -> PathBuf {
-    let name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    out.with_file_name(format!(".{name}.lerobot.jsonl"))
-}
-
-#[derive(Serialize, Deserialize, PartialEq)]
-struct Header {
-    settings: serde_json::Value,
+    crate::journal::resume_file(out, "lerobot")
 }
 
 #[derive(Serialize, Deserialize)]
 struct Done {
     id: String,
     values: Vec<f64>,
+    /// Its shard's size and modification time when it was scored.
+    shard: serde_json::Value,
 }
 
 /// The store's entries to write, each from a LeRobot dataset, in `episode_index` order.
@@ -151,6 +144,16 @@ pub fn write_lerobot_table(
     method.check_encoder(&store.meta().encoder_hash)?;
     let (mode, inner) = method.resolve(&plan.options)?;
     let chosen = entries(&store, plan)?;
+    if let Columns::Rewards(_) = plan.columns {
+        // A reward is for the step to the next frame: every frame must be there.
+        if let Some(e) = chosen
+            .iter()
+            .find(|e| !e.lerobot.as_ref().expect("checked").is_whole(e.frames))
+        {
+            let l = e.lerobot.as_ref().expect("checked");
+            return Err(Error::invalid(plan.store.display(), format!("trajectory '{}' holds {} of its episode's {} frames (stride {}): rewards need every frame; encode the dataset without --stride and --max-frames", e.id, e.frames, l.length, l.frame_stride)));
+        }
+    }
     if let Some(dir) = plan.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         if !dir.is_dir() {
             return Err(Error::setting(
@@ -180,8 +183,20 @@ pub fn write_lerobot_table(
         },
         "ids": chosen.iter().map(|e| e.id.as_str()).collect::<Vec<_>>(),
     });
+    // The shards as they are now: an episode whose shard has changed since (a store encoded
+    // again in place) is scored again.
+    let stamps = shard_stamps(&plan.store, &chosen);
     let resume = resume_file(&plan.out);
-    let (mut journal, mut done) = open_journal(&resume, &settings, &chosen, on_event)?;
+    let frames: HashMap<&str, (usize, &serde_json::Value)> = chosen
+        .iter()
+        .map(|e| (e.id.as_str(), (e.frames, &stamps[&e.shard])))
+        .collect();
+    // A line counts if its episode is asked for, whole, and its shard unchanged.
+    let keep = |d: &Done| frames.get(d.id.as_str()) == Some(&(d.values.len(), &d.shard));
+    let total = (chosen.len(), "episodes");
+    let (mut journal, earlier) = Journal::open(&resume, &settings, keep, total, on_event)?;
+    let mut done: HashMap<String, Vec<f64>> =
+        earlier.into_iter().map(|d| (d.id, d.values)).collect();
     let resumed = done.len();
     let todo: u64 = chosen
         .iter()
@@ -204,14 +219,11 @@ pub fn write_lerobot_table(
         if let Some(t) = values.iter().position(|v| !v.is_finite()) {
             return Err(Error::invalid(plan.store.display(), format!("trajectory '{}': the value of frame {t} is not finite; check the checkpoint and the features", entry.id)));
         }
-        let line = serde_json::to_string(&Done {
+        journal.append(&Done {
             id: entry.id.clone(),
             values: values.clone(),
-        })
-        .expect("serializable");
-        writeln!(journal, "{line}")
-            .and_then(|()| journal.flush())
-            .map_err(io(&resume))?;
+            shard: stamps[&entry.shard].clone(),
+        })?;
         done.insert(entry.id.clone(), values);
         on_event(Event::Advance {
             n: entry.frames as u64,
@@ -245,8 +257,7 @@ pub fn write_lerobot_table(
         writer.close().map_err(std::io::Error::other)?;
         Ok(())
     })?;
-    drop(journal);
-    let _ = std::fs::remove_file(&resume);
+    journal.finish();
     let earlier = match resumed {
         0 => String::new(),
         n => format!(" ({n} from the interrupted run)"),
@@ -268,6 +279,25 @@ pub fn write_lerobot_table(
         mean_value: table.mean_value,
         provenance,
     })
+}
+
+/// Size and modification time of every shard `chosen` lives in.
+fn shard_stamps(store: &Path, chosen: &[&ManifestEntry]) -> HashMap<String, serde_json::Value> {
+    let mut stamps = HashMap::new();
+    for e in chosen {
+        if stamps.contains_key(&e.shard) {
+            continue;
+        }
+        let meta = std::fs::metadata(store.join("shards").join(&e.shard)).ok();
+        let modified = meta
+            .as_ref()
+            .and_then(|m| m.modified().ok())
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map(|d| d.as_nanos().to_string());
+        let stamp = serde_json::json!([meta.map(|m| m.len()), modified]);
+        stamps.insert(e.shard.clone(), stamp);
+    }
+    stamps
 }
 
 /// The columns assembled.
@@ -349,69 +379,4 @@ impl Table {
             mean_value,
         }
     }
-}
-
-/// Reads what an interrupted run with the same settings finished and rewrites the resume file
-/// with just that (a line cut by a crash is dropped), open for appending.
-fn open_journal(
-    path: &Path,
-    settings: &serde_json::Value,
-    chosen: &[&ManifestEntry],
-    on_event: OnEvent<'_>,
-) -> Result<(std::fs::File, HashMap<String, Vec<f64>>)> {
-    let mut done = HashMap::new();
-    if let Ok(text) = std::fs::read_to_string(path) {
-        let mut lines = text.lines();
-        let header: Option<Header> = lines.next().and_then(|l| serde_json::from_str(l).ok());
-        if header.is_some_and(|h| h.settings == *settings) {
-            let frames: HashMap<&str, usize> =
-                chosen.iter().map(|e| (e.id.as_str(), e.frames)).collect();
-            for line in lines {
-                let Ok(d) = serde_json::from_str::<Done>(line) else {
-                    break;
-                };
-                if frames.get(d.id.as_str()) == Some(&d.values.len()) {
-                    done.insert(d.id, d.values);
-                }
-            }
-            log(
-                on_event,
-                &format!(
-                    "resuming: {} of {} episodes done earlier ({})",
-                    done.len(),
-                    chosen.len(),
-                    path.display()
-                ),
-            );
-        } else {
-            log(
-                on_event,
-                &format!(
-                    "note: {} was made with other settings; starting over",
-                    path.display()
-                ),
-            );
-        }
-    }
-    let mut text = serde_json::to_string(&Header {
-        settings: settings.clone(),
-    })
-    .expect("json")
-        + "\n";
-    for entry in chosen {
-        if let Some(values) = done.get(&entry.id) {
-            let line = Done {
-                id: entry.id.clone(),
-                values: values.clone(),
-            };
-            text.push_str(&serde_json::to_string(&line).expect("json"));
-            text.push('\n');
-        }
-    }
-    vita_artifacts::write_atomic(path, text.as_bytes())?;
-    let file = std::fs::OpenOptions::new()
-        .append(true)
-        .open(path)
-        .map_err(io(path))?;
-    Ok((file, done))
 }

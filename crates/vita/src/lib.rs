@@ -62,6 +62,7 @@ mod eval;
 mod event;
 mod experiment;
 mod features;
+mod journal;
 pub mod lerobot;
 mod method;
 #[cfg(feature = "plot")]

@@ -24,7 +24,6 @@
 //! beside the output; a rerun with the same settings skips them, and the file is removed
 //! once the output is written (atomically).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -33,7 +32,8 @@ use vita_store::npz::{Dtype, Npy, NpzReader, NpzWriter};
 use vita_store::Store;
 
 use crate::error::{Error, Result};
-use crate::event::{log, OnEvent};
+use crate::event::OnEvent;
+use crate::journal::Journal;
 use crate::method::{Method, ScoreOptions};
 use crate::Event;
 
@@ -154,12 +154,6 @@ struct Episode {
     task: String,
 }
 
-/// The resume file's first line.
-#[derive(Debug, Serialize, Deserialize, PartialEq)]
-struct ResumeHeader {
-    settings: serde_json::Value,
-}
-
 /// One finished episode in the resume file.
 #[derive(Debug, Serialize, Deserialize)]
 struct ResumeLine {
@@ -204,11 +198,7 @@ pub(crate) fn file_sha256(path: &Path) -> Result<String> {
 
 /// The resume file of `output`: `.<name>.relabel.jsonl` beside it.
 pub fn resume_file(output: &Path) -> PathBuf {
-    let name = output
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    output.with_file_name(format!(".{name}.relabel.jsonl"))
+    crate::journal::resume_file(output, "relabel")
 }
 
 /// The arrays of the D4RL layout (and of this module) that have one row per step.
@@ -453,43 +443,19 @@ pub fn relabel(
     // Values of episodes an interrupted run finished.
     let resume = resume_file(&plan.output);
     let mut values: Vec<Option<Vec<f64>>> = vec![None; episodes.len()];
-    let mut resumed = 0;
-    if let Ok(text) = std::fs::read_to_string(&resume) {
-        let mut lines = text.lines();
-        let header: Option<ResumeHeader> = lines.next().and_then(|l| serde_json::from_str(l).ok());
-        if header.as_ref().is_some_and(|h| h.settings == settings) {
-            for line in lines {
-                // A line cut by a crash is the last one; it is done again.
-                let Ok(done) = serde_json::from_str::<ResumeLine>(line) else {
-                    break;
-                };
-                let fits = episodes
-                    .get(done.episode)
-                    .is_some_and(|e| e.start == done.start && e.end - e.start == done.values.len());
-                if fits && values[done.episode].is_none() {
-                    values[done.episode] = Some(done.values);
-                    resumed += 1;
-                }
-            }
-            log(
-                on_event,
-                &format!(
-                    "resuming: {resumed} of {} episodes done earlier ({})",
-                    episodes.len(),
-                    resume.display()
-                ),
-            );
-        } else {
-            log(
-                on_event,
-                &format!(
-                    "note: {} was made with other settings or input; starting over",
-                    resume.display()
-                ),
-            );
-        }
+    let mut seen = vec![false; episodes.len()];
+    let keep = |done: &ResumeLine| {
+        let fits = episodes
+            .get(done.episode)
+            .is_some_and(|e| e.start == done.start && e.end - e.start == done.values.len());
+        fits && !std::mem::replace(&mut seen[done.episode], true)
+    };
+    let total = (episodes.len(), "episodes");
+    let (mut journal, earlier) = Journal::open(&resume, &settings, keep, total, on_event)?;
+    let resumed = earlier.len();
+    for done in earlier {
+        values[done.episode] = Some(done.values);
     }
-    let mut journal = open_journal(&resume, &settings, &episodes, &values)?;
     let todo: u64 = episodes
         .iter()
         .zip(&values)
@@ -533,15 +499,11 @@ pub fn relabel(
         if let Some(t) = v.iter().position(|x| !x.is_finite()) {
             return Err(invalid(&plan.input, format!("episode {e}: the value at row {} is not finite; check the checkpoint and the frames", episode.start + t)));
         }
-        let line = serde_json::to_string(&ResumeLine {
+        journal.append(&ResumeLine {
             episode: e,
             start: episode.start,
             values: v.clone(),
-        })
-        .expect("serializable");
-        writeln!(journal, "{line}")
-            .and_then(|()| journal.flush())
-            .map_err(crate::error::io(&resume))?;
+        })?;
         values[e] = Some(v);
         on_event(Event::Advance {
             n: len as u64,
@@ -587,8 +549,7 @@ pub fn relabel(
         Npy::text(&serde_json::to_string(&provenance).expect("json")),
     );
     out.write(&plan.output, Some(&mut npz))?;
-    drop(journal);
-    let _ = std::fs::remove_file(&resume);
+    journal.finish();
     let mean_reward = rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / n as f64;
     Ok(RelabelSummary {
         episodes: episodes.len(),
@@ -649,36 +610,6 @@ fn embed_episode(
             Ok((image, text))
         }
     }
-}
-
-/// The resume file, rewritten with the header and the episodes already done (so that a
-/// file of other settings starts over, and a line cut by a crash is dropped).
-fn open_journal(
-    path: &Path,
-    settings: &serde_json::Value,
-    episodes: &[Episode],
-    values: &[Option<Vec<f64>>],
-) -> Result<std::fs::File> {
-    let header = ResumeHeader {
-        settings: settings.clone(),
-    };
-    let mut text = serde_json::to_string(&header).expect("json") + "\n";
-    for (e, (episode, v)) in episodes.iter().zip(values).enumerate() {
-        if let Some(v) = v {
-            let line = ResumeLine {
-                episode: e,
-                start: episode.start,
-                values: v.clone(),
-            };
-            text.push_str(&serde_json::to_string(&line).expect("json"));
-            text.push('\n');
-        }
-    }
-    vita_artifacts::write_atomic(path, text.as_bytes())?;
-    std::fs::OpenOptions::new()
-        .append(true)
-        .open(path)
-        .map_err(crate::error::io(path))
 }
 
 /// The image files of one episode, checked to exist and to share the first frame's size.

@@ -95,10 +95,11 @@ pub fn run(args: Args) -> Result<()> {
         (None, None, Some(l)) => ("lerobot", l),
         _ => bail!("give one of --bridge DIR, --manifest FILE or --lerobot DIR"),
     };
+    // BridgeData's camera folder (recorded for manifests too, as before); LeRobot's choice.
     let camera = match (kind, args.camera) {
         (_, Some(camera)) => camera,
-        ("bridge", None) => "images0".to_string(),
-        (_, None) => String::new(),
+        ("lerobot", None) => String::new(),
+        (_, None) => "images0".to_string(),
     };
     let plan = EncodePlan {
         encoder: args.encoder,
