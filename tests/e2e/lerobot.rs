@@ -204,6 +204,29 @@ fn lerobot_datasets_of_both_versions_encode_episode_by_episode() {
     let store = dir.path().join("v2-store");
     ok(encode("--lerobot", &v2, &store, &[]));
     check_store(&v2, &want, &store);
+    // The parts of a job array merge into the same store, episode places included.
+    let parts: Vec<PathBuf> = (0..2)
+        .map(|i| {
+            let part = dir.path().join(format!("v2-part{i}"));
+            ok(encode(
+                "--lerobot",
+                &v2,
+                &part,
+                &["--shard", &format!("{i}/2")],
+            ));
+            part
+        })
+        .collect();
+    let merged = dir.path().join("v2-merged");
+    let mut args = vec!["store", "merge", "--out", s(&merged)];
+    args.extend(parts.iter().map(|p| s(p)));
+    ok(vita(&args));
+    let (whole, joined) = (embeddings(&store), embeddings(&merged));
+    assert_eq!(whole.len(), joined.len());
+    for ((a, rows_a), (b, rows_b)) in whole.iter().zip(&joined) {
+        assert_eq!((&a.id, &a.lerobot, &a.task), (&b.id, &b.lerobot, &b.task));
+        assert_eq!(rows_a, rows_b, "{}", a.id);
+    }
 
     // Cameras of dtype image: PNG bytes inside the data tables, read by row; lossless, so
     // each frame's embedding is its source PNG's.
