@@ -28,7 +28,7 @@ enum Command {
     /// Evaluation metrics (VOC, IQM with bootstrap CIs) on values or scores you already have.
     #[command(subcommand)]
     Metrics(MetricsCommand),
-    /// Encode a dataset (BridgeData V2 or a JSONL manifest) into a feature store.
+    /// Encode a dataset (BridgeData V2, a LeRobot dataset or a JSONL manifest) into a feature store.
     Encode(Box<commands::encode::Args>),
     /// Meta-train the VITA value head (or a learned baseline) on feature stores.
     Train(Box<commands::train::Args>),

@@ -26,10 +26,11 @@ pub struct Args {
     #[arg(long, value_name = "FILE", group = "input")]
     manifest: Option<PathBuf>,
     /// A LeRobot dataset (v2.0, v2.1 or v3.0: meta/info.json, Parquet tables, MP4 videos);
-    /// one trajectory per episode, its frames from --camera's video.
+    /// one trajectory per episode, its frames from --camera's video (or its pictures in the
+    /// tables, for a camera of dtype image).
     #[arg(long, value_name = "DIR", group = "input")]
     lerobot: Option<PathBuf>,
-    /// The camera: a BridgeData camera folder (default images0), or a LeRobot video key
+    /// The camera: a BridgeData camera folder (default images0), or a LeRobot camera
     /// (observation.images.<name>, or <name>; default: the dataset's only camera).
     #[arg(long)]
     camera: Option<String>,
