@@ -361,6 +361,8 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
         "2",
         "--max-wait-ms",
         "40",
+        "--max-batch",
+        "4",
         "--idle-timeout",
         "2",
         "--max-frame-bytes",
@@ -586,14 +588,43 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
     );
     assert_eq!(status, 201, "{body}");
     let flood_path = format!("/v1/episodes/{}/frames", body["id"]);
-    // Images, so that each batch keeps the model busy (the encoder) while the rest queue.
+    // An episode with no frames keeps every gathering open for its whole --max-wait-ms, and
+    // --max-batch 4 ends it at 4 frames: at most 4 + 2 (the queue) are taken per 40 ms.
+    let (status, body) = call(
+        "POST",
+        "/v1/episodes",
+        &json!({"task": "idle", "text_embedding": text}),
+    );
+    assert_eq!(status, 201, "{body}");
+    // Images (the model encodes them while the rest queue), all 48 sent at once: each client
+    // connects and writes its request but the last byte, then all write that byte together
+    // (a loaded machine would otherwise spread them out until the queue never fills).
     let frames_dir = tempfile::tempdir().unwrap();
     let (_, images) = frames_folder(frames_dir.path());
+    let together = std::sync::Barrier::new(48);
     let statuses: Vec<u16> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..48)
             .map(|i| {
-                let (path, image) = (&flood_path, &images[i % images.len()]);
-                scope.spawn(move || http_with(addr, "POST", path, "image/jpeg", image, auth).0)
+                let (path, image, together) = (&flood_path, &images[i % images.len()], &together);
+                scope.spawn(move || {
+                    let mut request = format!(
+                        "POST {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer sesame\r\n\
+                         Content-Type: image/jpeg\r\nContent-Length: {}\r\n\
+                         Connection: close\r\n\r\n",
+                        image.len()
+                    )
+                    .into_bytes();
+                    request.extend_from_slice(image);
+                    let mut stream = TcpStream::connect(addr).unwrap();
+                    let (head, last) = request.split_at(request.len() - 1);
+                    stream.write_all(head).unwrap();
+                    together.wait();
+                    stream.write_all(last).unwrap();
+                    let mut answer = String::new();
+                    let _ = stream.read_to_string(&mut answer);
+                    let code = answer.split_whitespace().nth(1).unwrap_or("0");
+                    code.parse::<u16>().unwrap_or(0)
+                })
             })
             .collect();
         handles.into_iter().map(|h| h.join().unwrap()).collect()
