@@ -361,8 +361,6 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
         "2",
         "--max-wait-ms",
         "40",
-        "--max-batch",
-        "4",
         "--idle-timeout",
         "2",
         "--max-frame-bytes",
@@ -580,28 +578,38 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
     }
 
     // A flood past the queue depth: some get 429, none an error of another kind, and the
-    // server answers afterwards.
-    let (status, body) = call(
+    // server answers afterwards. Against a server whose model is much slower than the
+    // decoding of a request (ViT-B/32 frames through VLM-CL): with the tiny encoder the model
+    // can keep up with the handlers on a loaded machine, and the queue never fills.
+    let vit = vita_tests::encoder_dir("vit-b-32-random");
+    let slow = serve(&[
+        "--method",
+        "vlm-cl",
+        "--encoder",
+        s(&vit),
+        "--queue-depth",
+        "2",
+        "--max-batch",
+        "4",
+        "--token",
+        "sesame",
+    ]);
+    let (status, body) = http_with(
+        slow.addr,
         "POST",
         "/v1/episodes",
-        &json!({"task": "flood", "text_embedding": text}),
+        "application/json",
+        json!({"task": "flood"}).to_string().as_bytes(),
+        auth,
     );
     assert_eq!(status, 201, "{body}");
     let flood_path = format!("/v1/episodes/{}/frames", body["id"]);
-    // An episode with no frames keeps every gathering open for its whole --max-wait-ms, and
-    // --max-batch 4 ends it at 4 frames: at most 4 + 2 (the queue) are taken per 40 ms.
-    let (status, body) = call(
-        "POST",
-        "/v1/episodes",
-        &json!({"task": "idle", "text_embedding": text}),
-    );
-    assert_eq!(status, 201, "{body}");
-    // Images (the model encodes them while the rest queue), all 48 sent at once: each client
-    // connects and writes its request but the last byte, then all write that byte together
-    // (a loaded machine would otherwise spread them out until the queue never fills).
+    // Images, all 48 sent at once: each client connects and writes its request but the last
+    // byte, then all write that byte together.
     let frames_dir = tempfile::tempdir().unwrap();
     let (_, images) = frames_folder(frames_dir.path());
     let together = std::sync::Barrier::new(48);
+    let flood_addr = slow.addr;
     let statuses: Vec<u16> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..48)
             .map(|i| {
@@ -615,7 +623,7 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
                     )
                     .into_bytes();
                     request.extend_from_slice(image);
-                    let mut stream = TcpStream::connect(addr).unwrap();
+                    let mut stream = TcpStream::connect(flood_addr).unwrap();
                     let (head, last) = request.split_at(request.len() - 1);
                     stream.write_all(head).unwrap();
                     together.wait();
@@ -633,11 +641,13 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
         statuses.iter().all(|s| *s == 200 || *s == 429),
         "{statuses:?}"
     );
-    assert!(
-        statuses.contains(&429),
-        "no 429 with queue depth 2: {statuses:?}"
+    let refused = statuses.iter().filter(|s| **s == 429).count();
+    eprintln!(
+        "flood: {} of 48 served, {refused} refused (429)",
+        48 - refused
     );
-    let (status, metrics) = http_with(addr, "GET", "/metrics", "text/plain", b"", auth);
+    assert!(refused > 0, "no 429 with queue depth 2: {statuses:?}");
+    let (status, metrics) = http_with(flood_addr, "GET", "/metrics", "text/plain", b"", auth);
     let metrics = metrics.as_str().unwrap().to_string();
     assert_eq!(status, 200);
     for want in [
