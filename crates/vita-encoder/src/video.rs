@@ -25,25 +25,11 @@ pub fn decode_video(
     max_frames: Option<usize>,
     mut on_frame: impl FnMut(RgbImage) -> Result<()>,
 ) -> Result<usize> {
-    let ffmpeg = ffmpeg_command();
     let bad = |reason: String| Error::Video {
         path: video.to_path_buf(),
         reason,
     };
-    let mut child = Command::new(&ffmpeg)
-        .args(["-v", "error", "-nostdin", "-i"])
-        .arg(video)
-        .args(["-f", "image2pipe", "-c:v", "ppm", "-"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .map_err(|e| {
-            bad(format!(
-                "cannot run {} ({e}); install ffmpeg (e.g. apt-get install ffmpeg) or set VITA_FFMPEG",
-                ffmpeg.display()
-            ))
-        })?;
+    let mut child = spawn_ppm_decoder(&["-v", "error", "-nostdin"], video, &[]).map_err(bad)?;
     let mut out = BufReader::new(child.stdout.take().expect("piped stdout"));
     let (mut index, mut kept) = (0usize, 0usize);
     let limit = max_frames.unwrap_or(usize::MAX);
@@ -94,6 +80,33 @@ pub fn decode_video(
         return Err(bad("no frames decoded".to_string()));
     }
     Ok(kept)
+}
+
+/// Starts ffmpeg decoding `video` (with `input` options before `-i` and `output` options
+/// after it) into a stream of PPM frames on its stdout, stderr piped; the error says how to
+/// get an ffmpeg when there is none.
+fn spawn_ppm_decoder(
+    input: &[&str],
+    video: &Path,
+    output: &[&str],
+) -> std::result::Result<std::process::Child, String> {
+    let ffmpeg = ffmpeg_command();
+    Command::new(&ffmpeg)
+        .args(input)
+        .arg("-i")
+        .arg(video)
+        .args(output)
+        .args(["-f", "image2pipe", "-c:v", "ppm", "-"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| {
+            format!(
+                "cannot run {} ({e}); install ffmpeg (e.g. apt-get install ffmpeg) or set VITA_FFMPEG",
+                ffmpeg.display()
+            )
+        })
 }
 
 /// How far from a requested time a frame's presentation time may be (seconds): LeRobot's
@@ -219,23 +232,26 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
     }
     // A little before the first time, so that a frame shown just before it can be the nearest.
     let start = (times[0] - 0.25).max(0.0);
-    let ffmpeg = ffmpeg_command();
-    let mut child = Command::new(&ffmpeg)
-        .args(["-hide_banner", "-nostdin", "-nostats", "-v", "info", "-copyts"])
-        .args(["-ss", &format!("{start:.6}"), "-i"])
-        .arg(video)
-        .args(["-map", "0:v:0", "-vf", "showinfo", fps_option, "passthrough"])
-        .args(["-f", "image2pipe", "-c:v", "ppm", "-"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .map_err(|e| {
-            bad(format!(
-                "cannot run {} ({e}); install ffmpeg (e.g. apt-get install ffmpeg) or set VITA_FFMPEG",
-                ffmpeg.display()
-            ))
-        })?;
+    let seek = format!("{start:.6}");
+    let input = [
+        "-hide_banner",
+        "-nostdin",
+        "-nostats",
+        "-v",
+        "info",
+        "-copyts",
+        "-ss",
+        &seek,
+    ];
+    let output = [
+        "-map",
+        "0:v:0",
+        "-vf",
+        "showinfo",
+        fps_option,
+        "passthrough",
+    ];
+    let mut child = spawn_ppm_decoder(&input, video, &output).map_err(bad)?;
     let (tx, rx) = std::sync::mpsc::channel();
     let stderr = child.stderr.take().expect("piped stderr");
     let reader = std::thread::spawn(move || read_messages(stderr, tx));

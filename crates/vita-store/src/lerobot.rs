@@ -75,12 +75,30 @@ impl LeRobotFrames {
     }
 }
 
+/// A Parquet file opened for reading (its footer read); a damaged file is said so.
+fn open_parquet(path: &Path) -> std::result::Result<ParquetRecordBatchReaderBuilder<File>, String> {
+    let file = File::open(path).map_err(|e| e.to_string())?;
+    ParquetRecordBatchReaderBuilder::try_new(file)
+        .map_err(|e| format!("{e} (the file is damaged or cut short: copy or download it again)"))
+}
+
+/// Column `name` of a batch, which must have a value in every row.
+fn full_column<'a>(
+    batch: &'a RecordBatch,
+    name: &str,
+) -> std::result::Result<&'a arrow_array::ArrayRef, String> {
+    let col = batch
+        .column_by_name(name)
+        .ok_or_else(|| format!("no column '{name}'"))?;
+    if col.null_count() > 0 {
+        return Err(format!("column '{name}' has empty (null) cells"));
+    }
+    Ok(col)
+}
+
 /// A Parquet file's columns `names` (those it has), as record batches; the file named in errors.
 fn read_columns(path: &Path, names: &[&str]) -> std::result::Result<Vec<RecordBatch>, String> {
-    let file = File::open(path).map_err(|e| e.to_string())?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| {
-        format!("{e} (the file is damaged or cut short: copy or download it again)")
-    })?;
+    let builder = open_parquet(path)?;
     let schema = builder.schema().clone();
     let roots: Vec<usize> = names
         .iter()
@@ -100,12 +118,7 @@ fn read_columns(path: &Path, names: &[&str]) -> std::result::Result<Vec<RecordBa
 fn ints(batches: &[RecordBatch], name: &str) -> std::result::Result<Vec<i64>, String> {
     let mut out = Vec::new();
     for b in batches {
-        let col = b
-            .column_by_name(name)
-            .ok_or_else(|| format!("no column '{name}'"))?;
-        if col.null_count() > 0 {
-            return Err(format!("column '{name}' has empty (null) cells"));
-        }
+        let col = full_column(b, name)?;
         match col.data_type() {
             DataType::Int64 => out.extend(col.as_primitive::<Int64Type>().values().iter()),
             DataType::Int32 => out.extend(
@@ -124,12 +137,7 @@ fn ints(batches: &[RecordBatch], name: &str) -> std::result::Result<Vec<i64>, St
 fn floats(batches: &[RecordBatch], name: &str) -> std::result::Result<Vec<f64>, String> {
     let mut out = Vec::new();
     for b in batches {
-        let col = b
-            .column_by_name(name)
-            .ok_or_else(|| format!("no column '{name}'"))?;
-        if col.null_count() > 0 {
-            return Err(format!("column '{name}' has empty (null) cells"));
-        }
+        let col = full_column(b, name)?;
         match col.data_type() {
             DataType::Float64 => out.extend(col.as_primitive::<Float64Type>().values().iter()),
             DataType::Float32 => out.extend(
@@ -179,10 +187,7 @@ pub fn read_images(
 ) -> std::result::Result<Vec<Vec<u8>>, String> {
     use arrow_array::{BinaryArray, LargeBinaryArray};
     use parquet::arrow::arrow_reader::{RowSelection, RowSelector};
-    let file = File::open(table).map_err(|e| e.to_string())?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| {
-        format!("{e} (the file is damaged or cut short: copy or download it again)")
-    })?;
+    let builder = open_parquet(table)?;
     let root_index = builder
         .schema()
         .index_of(column)
