@@ -8,7 +8,8 @@
 //! - [`PlainHead`]: the causal modes frame by frame ([`PlainHead::start`],
 //!   [`PlainHead::step`]) for streaming, bit for bit equal to scoring the trajectory whole.
 //! - [`ValueHead::meta_loss`]: the meta-training objective through every inner step
-//!   (second-order).
+//!   (second-order), for autograd; [`ValueHead::meta_gradient`]: the same loss with its
+//!   gradient written out by hand (no graph; the default of [`train`] on the CPU).
 //!
 //! Features in, values out: the head never sees images or the encoder.
 //!
@@ -32,6 +33,7 @@ mod checkpoint;
 mod config;
 mod error;
 mod fast;
+mod fused;
 mod inner;
 mod meta;
 mod model;
@@ -47,11 +49,11 @@ pub use checkpoint::{
 pub use config::{HeadConfig, InnerConfig, Mode, SelfLossReduction, MAX_PARAMETERS, MAX_WIDTH};
 pub use error::{check_embedding_width, Error, Result};
 pub use fast::{dot, gelu, sigmoid, HeadStream, PlainHead};
-pub use meta::MetaLoss;
+pub use meta::{Gradients, MetaLoss};
 pub use model::{FastWeights, LinearInit, ValueHead};
 pub use optim::AdamW;
 pub use sequence::{batch_values, Sequence};
 pub use train::{
-    scheduled_lr, train, train_with, warmup_steps, Batching, Objective, OrderAugment, StepReport,
-    TrainConfig, WindowBatch,
+    scheduled_lr, train, train_with, warmup_steps, Batching, MetaGradient, Objective, OrderAugment,
+    StepReport, TrainConfig, WindowBatch,
 };

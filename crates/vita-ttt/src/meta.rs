@@ -8,6 +8,9 @@ use crate::error::Result;
 use crate::inner::{self_loss, self_loss_grad_autograd};
 use crate::model::ValueHead;
 
+/// Gradients named as the model's variables ([`ValueHead::var_store`]'s names).
+pub type Gradients = Vec<(String, Tensor)>;
+
 /// The outer losses of a batch of windows.
 #[derive(Debug)]
 pub struct MetaLoss {

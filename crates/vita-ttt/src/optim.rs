@@ -47,6 +47,37 @@ impl AdamW {
             }
         }
         loss.backward();
+        self.update(vs, lr, |_, p| {
+            let g = p.grad();
+            g.defined().then_some(g)
+        });
+        Ok(())
+    }
+
+    /// Updates the variables of `vs` named in `grads` with those gradients (computed
+    /// elsewhere, e.g. by [`crate::ValueHead::meta_gradient`]) and rate `lr`: the same
+    /// update as [`AdamW::step`]. A name that is not a variable of `vs` is an error.
+    pub fn step_with(&mut self, vs: &VarStore, grads: &[(String, Tensor)], lr: f64) -> Result<()> {
+        let vars = vs.variables();
+        if let Some((name, _)) = grads.iter().find(|(n, _)| !vars.contains_key(n)) {
+            return Err(crate::Error::InvalidConfig {
+                field: "gradients",
+                reason: format!("'{name}' is not a variable of the model"),
+            });
+        }
+        let grads: BTreeMap<&str, &Tensor> = grads.iter().map(|(n, g)| (n.as_str(), g)).collect();
+        self.update(vs, lr, |name, _| grads.get(name).map(|g| g.shallow_clone()));
+        Ok(())
+    }
+
+    /// One AdamW update of every variable `grad_of` gives a gradient for, in name order.
+    fn update(
+        &mut self,
+        vs: &VarStore,
+        lr: f64,
+        grad_of: impl Fn(&str, &Tensor) -> Option<Tensor>,
+    ) {
+        let vars = vs.variables();
         self.step += 1;
         let (b1, b2) = self.betas;
         let bc1 = 1.0 - b1.powi(self.step as i32);
@@ -56,10 +87,9 @@ impl AdamW {
             names.sort();
             for name in names {
                 let mut p = vars[name].shallow_clone();
-                let g = p.grad();
-                if !g.defined() {
+                let Some(g) = grad_of(name, &p) else {
                     continue;
-                }
+                };
                 let (m, v) = self
                     .moments
                     .entry(name.clone())
@@ -71,7 +101,6 @@ impl AdamW {
                 let _ = p.f_sub_(&(update * lr));
             }
         });
-        Ok(())
     }
 
     /// The state as named tensors (`<var>.m`, `<var>.v`, `step`), for a checkpoint.

@@ -9,7 +9,7 @@ use tch::{nn, Device, Kind, Tensor};
 use vita_sampling::{select_windows, SamplerConfig};
 
 use crate::error::{Error, Result};
-use crate::meta::MetaLoss;
+use crate::meta::{Gradients, MetaLoss};
 use crate::model::ValueHead;
 use crate::optim::AdamW;
 use crate::sequence::Sequence;
@@ -25,6 +25,16 @@ pub trait Objective {
     fn embed_dim(&self) -> usize;
     /// The loss of one batch of windows, differentiable w.r.t. the variables.
     fn window_loss(&self, batch: &WindowBatch, config: &TrainConfig) -> Result<MetaLoss>;
+    /// The loss of one batch of windows with its gradients already computed (named as the
+    /// variables), for a model that computes them itself; `None` (the default): the loop
+    /// back-propagates [`Objective::window_loss`].
+    fn window_gradients(
+        &self,
+        _batch: &WindowBatch,
+        _config: &TrainConfig,
+    ) -> Option<Result<(MetaLoss, Gradients)>> {
+        None
+    }
 }
 
 impl Objective for ValueHead {
@@ -49,6 +59,28 @@ impl Objective for ValueHead {
             config.inner_steps,
             config.self_weight,
         )
+    }
+
+    fn window_gradients(
+        &self,
+        batch: &WindowBatch,
+        config: &TrainConfig,
+    ) -> Option<Result<(MetaLoss, Gradients)>> {
+        let (device, kind) = self.device_kind();
+        let fused = config.meta_gradient == MetaGradient::Fused
+            && device == Device::Cpu
+            && matches!(kind, Kind::Float | Kind::Double);
+        fused.then(|| {
+            self.meta_gradient(
+                &batch.z,
+                &batch.mask,
+                &batch.labels,
+                config.inner_lr,
+                config.inner_steps,
+                config.self_weight,
+                tch::get_num_threads().max(1) as usize,
+            )
+        })
     }
 }
 
@@ -110,6 +142,48 @@ impl std::str::FromStr for OrderAugment {
     }
 }
 
+/// How the VITA head's meta-gradient is computed: the same gradient either way, up to
+/// rounding (the tests hold them within 1e-6 of each other in f64).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MetaGradient {
+    /// Written out by hand ([`ValueHead::meta_gradient`]): no autograd graph, the windows'
+    /// inner steps in plain Rust across libtorch's threads. On the CPU; a head on another
+    /// device uses autograd.
+    #[default]
+    Fused,
+    /// Autograd through [`ValueHead::meta_loss`] with the inner gradients' graph kept (the
+    /// reference).
+    Autograd,
+}
+
+impl MetaGradient {
+    /// `fused` or `autograd`.
+    pub fn name(self) -> &'static str {
+        match self {
+            MetaGradient::Fused => "fused",
+            MetaGradient::Autograd => "autograd",
+        }
+    }
+}
+
+impl std::fmt::Display for MetaGradient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for MetaGradient {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        [MetaGradient::Fused, MetaGradient::Autograd]
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| format!("unknown meta-gradient '{s}' (fused, autograd)"))
+    }
+}
+
 /// Meta-training settings; the defaults are the paper's (appendix D).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -142,6 +216,8 @@ pub struct TrainConfig {
     pub order_augment: OrderAugment,
     /// The fraction of the windows [`Self::order_augment`] changes (0.5).
     pub order_augment_frac: f64,
+    /// How the VITA head's meta-gradient is computed ([`MetaGradient`]; `fused` by default).
+    pub meta_gradient: MetaGradient,
 }
 
 impl Default for TrainConfig {
@@ -160,6 +236,7 @@ impl Default for TrainConfig {
             frame_batch: 2048,
             order_augment: OrderAugment::None,
             order_augment_frac: 0.5,
+            meta_gradient: MetaGradient::Fused,
         }
     }
 }
@@ -360,13 +437,22 @@ pub fn train_with<M: Objective>(
                     head.device_kind(),
                 ),
             };
-            let out = head.window_loss(&batch, config)?;
+            let (out, grads) = match head.window_gradients(&batch, config) {
+                Some(fused) => {
+                    let (out, grads) = fused?;
+                    (out, Some(grads))
+                }
+                None => (head.window_loss(&batch, config)?, None),
+            };
             let loss = out.loss.double_value(&[]);
             if !loss.is_finite() {
                 return Err(diverged(epoch, step, format!("the loss is {loss}")));
             }
             let lr = scheduled_lr(config.lr, step - 1, total_steps, config.warmup_frac);
-            optimizer.step(head.var_store(), &out.loss, lr)?;
+            match grads {
+                Some(grads) => optimizer.step_with(head.var_store(), &grads, lr)?,
+                None => optimizer.step(head.var_store(), &out.loss, lr)?,
+            }
             on_step(&StepReport {
                 epoch,
                 step,

@@ -116,7 +116,8 @@ pub use vita_store::{
 };
 pub use vita_synth::{CorpusConfig, SynthConfig};
 pub use vita_ttt::{
-    CheckpointMeta, HeadConfig, InnerConfig, Mode, OrderAugment, TrainConfig, ValueHead,
+    CheckpointMeta, HeadConfig, InnerConfig, MetaGradient, Mode, OrderAugment, TrainConfig,
+    ValueHead,
 };
 
 /// The workspace's crates, for what the list above leaves out.

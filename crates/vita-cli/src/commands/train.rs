@@ -42,6 +42,11 @@ pub struct Args {
     /// The fraction of the windows --order-augment changes [default: 0.5].
     #[arg(long, value_name = "F", value_parser = crate::args::share)]
     order_augment_frac: Option<f64>,
+    /// How VITA's meta-gradient is computed: fused (by hand, no autograd graph; the default
+    /// on the CPU) or autograd (the reference; always on a GPU). The same gradient up to
+    /// rounding (overrides the config).
+    #[arg(long, value_name = "HOW")]
+    meta_gradient: Option<vita::MetaGradient>,
     /// A store whose expert trajectories give the validation VOC after every epoch.
     #[arg(long, value_name = "DIR")]
     val_store: Option<PathBuf>,
@@ -67,6 +72,9 @@ pub fn run(args: Args) -> Result<()> {
     }
     if let Some(frac) = args.order_augment_frac {
         config.train.order_augment_frac = frac;
+    }
+    if let Some(how) = args.meta_gradient {
+        config.train.meta_gradient = how;
     }
     let plan = TrainPlan {
         method: args.method,

@@ -1,5 +1,6 @@
 //! The integration tests of `vita-ttt`, one binary.
 
+mod fused;
 mod head;
 mod optim;
 mod training;
