@@ -3,7 +3,8 @@
 threads, the same math (docs/METHOD.md) and sizes (D = 512, d' = 64, h = 64):
 
   (1) meta-training throughput: one AdamW step on 32 trajectories x 8 windows x 8 frames,
-      the inner step through torch.autograd.grad(create_graph=True), 2 threads;
+      the inner step through torch.autograd.grad(create_graph=True), 2 threads (the Rust
+      side both with its fused, hand-written meta-gradient and with autograd);
   (2) vita-mode scoring latency per frame, one 120-frame trajectory at a time, the inner
       gradient by torch.autograd.grad, 1 thread.
 
@@ -71,6 +72,15 @@ def score(p, z, lr=0.1):
     return torch.stack(out, 1)
 
 
+def cpu():
+    """The CPU's model and the vector/matrix flags that decide its speed."""
+    info = open("/proc/cpuinfo").read() if os.path.exists("/proc/cpuinfo") else ""
+    model = next((l.split(":", 1)[1].strip() for l in info.splitlines() if l.startswith("model name")), "unknown CPU")
+    flags = set(next((l.split(":", 1)[1].split() for l in info.splitlines() if l.startswith("flags")), []))
+    shown = [f for f in ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_int8", "amx_tile") if f in flags]
+    return f"{model}; {os.cpu_count()} CPUs; flags: {' '.join(shown) or 'none of avx2/avx512/amx'}"
+
+
 def best(fn, reps):
     times = []
     for _ in range(reps):
@@ -84,7 +94,9 @@ def main():
     torch.manual_seed(0)
     p = params()
     torch.set_num_threads(2)
-    z = torch.randn(256, 8, D2) * 0.03
+    # As the sampler builds them: [img_t; txt] with one text per window (the same work for
+    # PyTorch whatever the numbers; the Rust side projects the text once per window).
+    z = torch.cat([torch.randn(256, 8, D2 // 2), torch.randn(256, 1, D2 // 2).expand(256, 8, D2 // 2)], 2) * 0.03
     labels = torch.rand(256, 8)
     opt = torch.optim.AdamW(list(p.values()), lr=1e-4, weight_decay=1e-4)
 
@@ -103,11 +115,13 @@ def main():
     out = subprocess.run(["cargo", "bench", "-q", "-p", "vita-ttt", "--bench", "ttt", "--", "--json"],
                          cwd=ROOT, check=True, capture_output=True, text=True)
     rs = json.loads(out.stdout.strip().splitlines()[-1])
-    print(f"torch {torch.__version__}, D=512 d'=64 h=64")
+    print(f"torch {torch.__version__}, D=512 d'=64 h=64; {cpu()}")
     print("| work | PyTorch eager | Rust (tch) | ratio |")
     print("|---|---:|---:|---:|")
-    print(f"| meta-training, windows/s (2 threads) | {py['train_windows_per_s']:.0f} | {rs['train_windows_per_s']:.0f} | "
-          f"{rs['train_windows_per_s'] / py['train_windows_per_s']:.2f}x |")
+    for key, what in (("train_windows_per_s", "fused meta-gradient"),
+                      ("train_autograd_windows_per_s", "autograd")):
+        print(f"| meta-training, windows/s (2 threads), Rust {what} | {py['train_windows_per_s']:.0f} | "
+              f"{rs[key]:.0f} | {rs[key] / py['train_windows_per_s']:.2f}x |")
     print(f"| vita-mode scoring, us/frame, 120 frames (1 thread) | {py['score_us_per_frame']:.0f} | "
           f"{rs['score_us_per_frame']:.0f} | {py['score_us_per_frame'] / rs['score_us_per_frame']:.2f}x faster |")
 

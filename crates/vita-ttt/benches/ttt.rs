@@ -1,7 +1,9 @@
 //! VITA head throughput at the paper's sizes (D = 512, d' = 64, h = 64):
-//! (1) meta-training: one optimizer step on 32 trajectories × 8 windows × 8 frames (forward
-//!     through every inner step with the graph kept, backward, AdamW), 2 threads;
-//! (2) scoring: `vita` mode on one 120-frame trajectory at a time, 1 thread.
+//! (1) meta-training: one optimizer step on 32 trajectories × 8 windows × 8 frames, 2 threads,
+//!     with the fused (hand-written) meta-gradient and with autograd (forward through every
+//!     inner step with the graph kept, backward), then AdamW;
+//! (2) scoring: `vita` mode on one 120-frame trajectory at a time, 1 thread, by the head's
+//!     plain-Rust copy (`PlainHead`, made once, as `vita score` and `vita serve` use it).
 //! Prints a table, or one JSON object with `--json` (read by scripts/bench_ttt.py, which
 //! runs the PyTorch reference beside it).
 //!
@@ -10,7 +12,7 @@
 use std::time::Instant;
 
 use tch::{Device, Kind, Tensor};
-use vita_ttt::{AdamW, HeadConfig, InnerConfig, Mode, ValueHead};
+use vita_ttt::{AdamW, HeadConfig, InnerConfig, Mode, PlainHead, ValueHead};
 
 fn best<F: FnMut()>(reps: usize, mut f: F) -> f64 {
     (0..reps)
@@ -22,6 +24,14 @@ fn best<F: FnMut()>(reps: usize, mut f: F) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// One 120-frame trajectory: image embeddings `[120, 512]` and the task's text `[512]`.
+fn trajectory() -> (Vec<f32>, Vec<f32>) {
+    let draw = |n: i64| {
+        Vec::<f32>::try_from(Tensor::randn([n], (Kind::Float, Device::Cpu)) * 0.03).unwrap()
+    };
+    (draw(120 * 512), draw(512))
+}
+
 fn main() {
     let json = std::env::args().any(|a| a == "--json");
     let head = ValueHead::new(HeadConfig::default(), Device::Cpu, Kind::Float, 0).unwrap();
@@ -29,31 +39,65 @@ fn main() {
 
     tch::set_num_threads(2);
     let windows = 32 * 8;
-    let z = Tensor::randn([windows, 8, 1024], (Kind::Float, Device::Cpu)) * 0.03;
+    // As the sampler builds them: `[img_t; txt]` with one text per window.
+    let image = Tensor::randn([windows, 8, 512], (Kind::Float, Device::Cpu)) * 0.03;
+    let text = (Tensor::randn([windows, 1, 512], (Kind::Float, Device::Cpu)) * 0.03)
+        .expand([windows, 8, 512], false);
+    let z = Tensor::cat(&[image, text], 2);
     let mask = Tensor::ones([windows, 8], (Kind::Float, Device::Cpu));
     let labels = Tensor::rand([windows, 8], (Kind::Float, Device::Cpu));
     let mut opt = AdamW::new(1e-4);
-    let train_step_s = best(5, || {
+    if std::env::args().any(|a| a == "--score-only") {
+        // For profilers: vita-mode scoring alone.
+        tch::set_num_threads(1);
+        let plain = PlainHead::new(&head).unwrap();
+        let (image, text) = trajectory();
+        for _ in 0..2000 {
+            let _ = plain
+                .score(&image, &text, Mode::Vita, &InnerConfig::default())
+                .unwrap();
+        }
+        return;
+    }
+    if std::env::args().any(|a| a == "--fused-only") {
+        // For profilers: the fused meta-gradient alone.
+        for _ in 0..20 {
+            let _ = head
+                .meta_gradient(&z, &mask, &labels, 0.1, 1, 0.5, 2)
+                .unwrap();
+        }
+        return;
+    }
+    let autograd_step_s = best(5, || {
         let out = head.meta_loss(&z, &mask, &labels, 0.1, 1, 0.5).unwrap();
         opt.step(head.var_store(), &out.loss, 1e-4).unwrap();
     });
+    let train_step_s = best(5, || {
+        let (_, grads) = head
+            .meta_gradient(&z, &mask, &labels, 0.1, 1, 0.5, 2)
+            .unwrap();
+        opt.step_with(head.var_store(), &grads, 1e-4).unwrap();
+    });
 
     tch::set_num_threads(1);
-    let traj = Tensor::randn([1, 120, 1024], (Kind::Float, Device::Cpu)) * 0.03;
-    let ones = Tensor::ones([1, 120], (Kind::Float, Device::Cpu));
+    // As `vita score` and `vita serve` run it: the head copied to plain Rust once.
+    let plain = PlainHead::new(&head).unwrap();
+    let (image, text) = trajectory();
     let inner = InnerConfig::default();
     let score_s = best(10, || {
-        let _ = head.score(&traj, &ones, Mode::Vita, &inner).unwrap();
+        let _ = plain.score(&image, &text, Mode::Vita, &inner).unwrap();
     });
     let per_frame_us = score_s / 120.0 * 1e6;
     let windows_per_s = windows as f64 / train_step_s;
+    let autograd_windows_per_s = windows as f64 / autograd_step_s;
     if json {
         println!(
-            "{{\"train_windows_per_s\": {windows_per_s}, \"score_us_per_frame\": {per_frame_us}}}"
+            "{{\"train_windows_per_s\": {windows_per_s}, \"train_autograd_windows_per_s\": {autograd_windows_per_s}, \"score_us_per_frame\": {per_frame_us}}}"
         );
     } else {
         println!("vita-ttt, D = 512, d' = 64, h = 64");
-        println!("meta-training (2 threads): {windows_per_s:.1} windows/s ({:.1} ms per step of {windows} windows)", train_step_s * 1e3);
+        println!("meta-training, fused (2 threads): {windows_per_s:.1} windows/s ({:.1} ms per step of {windows} windows)", train_step_s * 1e3);
+        println!("meta-training, autograd (2 threads): {autograd_windows_per_s:.1} windows/s ({:.1} ms per step)", autograd_step_s * 1e3);
         println!(
             "vita-mode scoring (1 thread): {per_frame_us:.1} us per frame (120-frame trajectory)"
         );

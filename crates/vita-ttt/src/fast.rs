@@ -34,23 +34,7 @@ pub fn dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 fn dot_portable(a: &[f32], b: &[f32]) -> f32 {
-    const LANES: usize = 16;
-    let mut acc = [0f32; LANES];
-    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
-    let (ta, tb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for i in 0..LANES {
-            acc[i] += x[i] * y[i];
-        }
-    }
-    let mut width = LANES;
-    while width > 1 {
-        width /= 2;
-        for i in 0..width {
-            acc[i] += acc[i + width];
-        }
-    }
-    acc[0] + ta.iter().zip(tb).map(|(x, y)| x * y).sum::<f32>()
+    crate::fused::dot(a, b)
 }
 
 /// # Safety
@@ -92,7 +76,20 @@ unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
         s0 = _mm256_fmadd_ps(_mm256_loadu_ps(pa.add(i)), _mm256_loadu_ps(pb.add(i)), s0);
         i += 8;
     }
-    let sum = _mm256_add_ps(_mm256_add_ps(s0, s1), _mm256_add_ps(s2, s3));
+    let tail: f32 = a[i..].iter().zip(&b[i..]).map(|(x, y)| x * y).sum();
+    reduce_chains([s0, s1, s2, s3], tail)
+}
+
+/// `dot_avx2`'s last steps: the four chains added, their lanes added pairwise, then `tail`.
+///
+/// # Safety
+/// AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn reduce_chains(c: [std::arch::x86_64::__m256; 4], tail: f32) -> f32 {
+    use std::arch::x86_64::*;
+    let sum = _mm256_add_ps(_mm256_add_ps(c[0], c[1]), _mm256_add_ps(c[2], c[3]));
     let mut lanes = [0f32; 8];
     _mm256_storeu_ps(lanes.as_mut_ptr(), sum);
     let mut width = 8;
@@ -102,14 +99,218 @@ unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
             lanes[j] += lanes[j + width];
         }
     }
-    lanes[0] + a[i..].iter().zip(&b[i..]).map(|(x, y)| x * y).sum::<f32>()
+    lanes[0] + tail
+}
+
+#[cfg(target_arch = "x86_64")]
+fn has_avx2_fma() -> bool {
+    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+}
+
+/// `out[n, :] = xs[n] · Wᵀ` for `wt = Wᵀ [len, cols]` row-major (`xs` all of one length
+/// `len`): every output is the sum over the input's elements in their order, one multiply-add
+/// at a time (fused on CPUs with AVX2 and FMA, checked at run time), so an output's bits do not
+/// depend on how many inputs are projected together. With AVX2 the work goes in tiles of 5
+/// inputs × 16 outputs (one input: 1 × 64), each weight row loaded once per tile (the
+/// accumulators, weights and broadcast input fit the 16 vector registers).
+pub(crate) fn project_rows(xs: &[&[f32]], wt: &[f32], cols: usize, out: &mut [f32]) {
+    let len = xs.first().map_or(0, |x| x.len());
+    assert!(
+        xs.iter().all(|x| x.len() == len) && wt.len() >= len * cols && out.len() >= xs.len() * cols,
+        "project_rows: inconsistent sizes"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the features are present (checked above), the sizes checked.
+        unsafe { project_rows_avx2(xs, wt, cols, out) };
+        return;
+    }
+    for (n, x) in xs.iter().enumerate() {
+        let o = &mut out[n * cols..(n + 1) * cols];
+        o.fill(0.0);
+        for (c, &xc) in x.iter().enumerate() {
+            for (o, &w) in o.iter_mut().zip(&wt[c * cols..(c + 1) * cols]) {
+                *o += xc * w;
+            }
+        }
+    }
+}
+
+/// # Safety
+/// AVX2 and FMA; sizes as [`project_rows`] checks them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn project_rows_avx2(xs: &[&[f32]], wt: &[f32], cols: usize, out: &mut [f32]) {
+    if xs.len() == 1 {
+        let mut o = 0;
+        while o + 64 <= cols {
+            tile_t::<1, 8>(&xs[0..1], wt, cols, o, &mut out[..cols]);
+            o += 64;
+        }
+        while o + 16 <= cols {
+            tile_t::<1, 2>(&xs[0..1], wt, cols, o, &mut out[..cols]);
+            o += 16;
+        }
+        tail_t(&xs[0..1], wt, cols, o, &mut out[..cols]);
+        return;
+    }
+    // Column blocks outside, inputs inside: a block of weights (`len × 16`) stays in the
+    // cache while every input passes it.
+    let mut o = 0;
+    while o + 16 <= cols {
+        column_block::<2>(xs, wt, cols, o, out);
+        o += 16;
+    }
+    while o + 8 <= cols {
+        column_block::<1>(xs, wt, cols, o, out);
+        o += 8;
+    }
+    tail_t(xs, wt, cols, o, out);
+}
+
+/// Outputs `o..o + 8·CB` of every input, the inputs five at a time (the last tile shorter):
+/// ten accumulators of 16 outputs hide the multiply-add's latency.
+///
+/// # Safety
+/// AVX2 and FMA; `o + 8·CB <= cols`, sizes as [`project_rows`] checks them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn column_block<const CB: usize>(
+    xs: &[&[f32]],
+    wt: &[f32],
+    cols: usize,
+    o: usize,
+    out: &mut [f32],
+) {
+    let mut i = 0;
+    while i < xs.len() {
+        let rows = (xs.len() - i).min(5);
+        let (block, dst) = (&xs[i..i + rows], &mut out[i * cols..(i + rows) * cols]);
+        match rows {
+            5 => tile_t::<5, CB>(block, wt, cols, o, dst),
+            4 => tile_t::<4, CB>(block, wt, cols, o, dst),
+            3 => tile_t::<3, CB>(block, wt, cols, o, dst),
+            2 => tile_t::<2, CB>(block, wt, cols, o, dst),
+            _ => tile_t::<1, CB>(block, wt, cols, o, dst),
+        }
+        i += rows;
+    }
+}
+
+/// Outputs `o..o + 8·CB` of `F` inputs: `F · CB` accumulators of 8, one FMA per input
+/// element, in the element order.
+///
+/// # Safety
+/// AVX2 and FMA; `xs.len() == F`, `o + 8·CB <= cols`, sizes as [`project_rows`] checks them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn tile_t<const F: usize, const CB: usize>(
+    xs: &[&[f32]],
+    wt: &[f32],
+    cols: usize,
+    o: usize,
+    out: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let len = xs[0].len();
+    let mut acc = [[_mm256_setzero_ps(); CB]; F];
+    let w = wt.as_ptr();
+    for c in 0..len {
+        let row = w.add(c * cols + o);
+        let mut ws = [_mm256_setzero_ps(); CB];
+        for (b, wb) in ws.iter_mut().enumerate() {
+            *wb = _mm256_loadu_ps(row.add(8 * b));
+        }
+        for f in 0..F {
+            let x = _mm256_set1_ps(*xs[f].get_unchecked(c));
+            for b in 0..CB {
+                acc[f][b] = _mm256_fmadd_ps(x, ws[b], acc[f][b]);
+            }
+        }
+    }
+    for f in 0..F {
+        for b in 0..CB {
+            _mm256_storeu_ps(out.as_mut_ptr().add(f * cols + o + 8 * b), acc[f][b]);
+        }
+    }
+}
+
+/// Outputs `o..cols` (fewer than 16) one at a time, in the same order with the same fused
+/// multiply-add as [`tile_t`].
+///
+/// # Safety
+/// AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn tail_t(xs: &[&[f32]], wt: &[f32], cols: usize, o: usize, out: &mut [f32]) {
+    for (f, x) in xs.iter().enumerate() {
+        for j in o..cols {
+            let mut acc = 0f32;
+            for (c, &xc) in x.iter().enumerate() {
+                acc = xc.mul_add(wt[c * cols + j], acc);
+            }
+            out[f * cols + j] = acc;
+        }
+    }
 }
 
 /// Row-major dense matrix-vector product `y = W x + b`, `W [rows, cols]`.
 fn affine(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
     let cols = x.len();
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() && w.len() >= y.len() * cols && b.len() >= y.len() {
+        // SAFETY: the features are present (checked above), the sizes checked.
+        unsafe { affine_avx2(w, b, x, y) };
+        return;
+    }
     for (r, yr) in y.iter_mut().enumerate() {
         *yr = b[r] + dot(&w[r * cols..(r + 1) * cols], x);
+    }
+}
+
+/// [`affine`] four rows at a time, each row's sum in [`dot`]'s order (so the same bits as
+/// one row at a time), `x` loaded once per four rows.
+///
+/// # Safety
+/// AVX2 and FMA; `w [y.len(), x.len()]`, `b [y.len()]`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn affine_avx2(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let (rows, cols) = (y.len(), x.len());
+    let mut r = 0;
+    while r + 4 <= rows {
+        // Four chains of 8 per row over blocks of 32, as `dot_avx2`.
+        let mut acc = [[_mm256_setzero_ps(); 4]; 4];
+        let mut i = 0;
+        while i + 32 <= cols {
+            let xs = [0, 8, 16, 24].map(|o| _mm256_loadu_ps(x.as_ptr().add(i + o)));
+            for (k, a) in acc.iter_mut().enumerate() {
+                let row = w.as_ptr().add((r + k) * cols + i);
+                for (c, xc) in xs.iter().enumerate() {
+                    a[c] = _mm256_fmadd_ps(_mm256_loadu_ps(row.add(8 * c)), *xc, a[c]);
+                }
+            }
+            i += 32;
+        }
+        while i + 8 <= cols {
+            let xc = _mm256_loadu_ps(x.as_ptr().add(i));
+            for (k, a) in acc.iter_mut().enumerate() {
+                let row = w.as_ptr().add((r + k) * cols + i);
+                a[0] = _mm256_fmadd_ps(_mm256_loadu_ps(row), xc, a[0]);
+            }
+            i += 8;
+        }
+        for (k, a) in acc.iter().enumerate() {
+            let row = &w[(r + k) * cols..(r + k + 1) * cols];
+            let tail: f32 = row[i..].iter().zip(&x[i..]).map(|(a, b)| a * b).sum();
+            y[r + k] = b[r + k] + reduce_chains(*a, tail);
+        }
+        r += 4;
+    }
+    for r in r..rows {
+        y[r] = b[r] + dot_avx2(&w[r * cols..(r + 1) * cols], x);
     }
 }
 
@@ -118,10 +319,28 @@ pub fn gelu(x: f32) -> f32 {
     0.5 * x * (1.0 + libm::erff(x * std::f32::consts::FRAC_1_SQRT_2))
 }
 
-fn gelu_grad(x: f32) -> f32 {
+/// GELU and its derivative `Φ(x) + x φ(x)` from one `erf`.
+fn gelu_and_grad(x: f32) -> (f32, f32) {
     let cdf = 0.5 * (1.0 + libm::erff(x * std::f32::consts::FRAC_1_SQRT_2));
     let pdf = (-0.5 * x * x).exp() * 0.398_942_3; // 1/sqrt(2 pi)
-    cdf + x * pdf
+    (x * cdf, cdf + x * pdf)
+}
+
+/// `y += α x`: elementwise, so the compiler vectorizes it without reordering a sum.
+fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += alpha * *x;
+    }
+}
+
+/// `y = Wᵀ s`, `W [s.len(), y.len()]` row-major, as a sum of scaled rows (vectorized; the
+/// order of each element's sum is the rows' order).
+fn matvec_t(w: &[f32], s: &[f32], y: &mut [f32]) {
+    let cols = y.len();
+    y.fill(0.0);
+    for (r, &sr) in s.iter().enumerate() {
+        axpy(sr, &w[r * cols..(r + 1) * cols], y);
+    }
 }
 
 /// The logistic function.
@@ -133,8 +352,9 @@ pub fn sigmoid(x: f32) -> f32 {
 /// lives), for scoring frame by frame: see the module docs.
 #[derive(Debug, Clone)]
 pub struct PlainHead {
-    /// `P_K, P_V, P_Q`, each `[d, 2D]` row-major.
-    proj: [Vec<f32>; 3],
+    /// `[P_K; P_V; P_Q]` transposed, per share: `proj_t[0]` the image's `[D, 3d]`, `proj_t[1]`
+    /// the text's, row-major (column `w·d + r` is row `r` of projection `w`).
+    proj_t: [Vec<f32>; 2],
     /// θ₀: `w1 [h, d]`, `b1 [h]`, `w2 [d, h]`, `b2 [d]`.
     theta0: Theta,
     h_w1: Vec<f32>,
@@ -196,7 +416,14 @@ impl PlainHead {
         let c = head.config();
         let [hw1, hb1, hw2, hb2] = &head.head;
         Ok(PlainHead {
-            proj: [vec(&head.p_k)?, vec(&head.p_v)?, vec(&head.p_q)?],
+            proj_t: {
+                let all = tch::Tensor::cat(&[&head.p_k, &head.p_v, &head.p_q], 0); // [3d, 2D]
+                let e = c.embed_dim as i64;
+                [
+                    vec(&all.narrow(1, 0, e).tr().contiguous())?,
+                    vec(&all.narrow(1, e, e).tr().contiguous())?,
+                ]
+            },
             theta0: Theta {
                 w1: vec(&head.adapt.w1)?,
                 b1: vec(&head.adapt.b1)?,
@@ -221,24 +448,18 @@ impl PlainHead {
     }
 
     /// One share of `P_K, P_V, P_Q [img; txt]` (the image's at `offset` 0, the text's at
-    /// `D`) for many inputs, `[N, d]` row-major per projection: the same dot product for
-    /// every (output, input) pair, so every value is bit for bit the one input's alone, but
-    /// each weight row is read once for all inputs instead of once per input (a
-    /// matrix-vector product per frame is bound by memory, not arithmetic).
+    /// `D`) for many inputs, `[N, d]` row-major per projection, by [`project_rows`]: every
+    /// value is bit for bit the one input's alone.
     fn halves(&self, xs: &[&[f32]], offset: usize) -> [Vec<f32>; 3] {
-        let (two_d, d) = (2 * self.embed, self.d);
-        let mut out = [
-            vec![0f32; xs.len() * d],
-            vec![0f32; xs.len() * d],
-            vec![0f32; xs.len() * d],
-        ];
+        let (d, n) = (self.d, xs.len());
+        let wt = &self.proj_t[usize::from(offset > 0)];
+        let mut all = vec![0f32; n * 3 * d];
+        project_rows(xs, wt, 3 * d, &mut all);
+        let mut out = [vec![0f32; n * d], vec![0f32; n * d], vec![0f32; n * d]];
         for (which, o) in out.iter_mut().enumerate() {
-            let w = &self.proj[which];
-            for r in 0..d {
-                let row = &w[r * two_d + offset..r * two_d + offset + self.embed];
-                for (n, x) in xs.iter().enumerate() {
-                    o[n * d + r] = dot(row, x);
-                }
+            for i in 0..n {
+                o[i * d..(i + 1) * d]
+                    .copy_from_slice(&all[i * 3 * d + which * d..i * 3 * d + (which + 1) * d]);
             }
         }
         out
@@ -357,29 +578,28 @@ impl PlainHead {
     fn frame_step(&self, th: &mut Theta, k: &[f32], v: &[f32], lr: f32, scale: f32) {
         let (d, h) = (self.d, self.h);
         let (mut pre, mut act, mut out) = (vec![0f32; h], vec![0f32; h], vec![0f32; d]);
+        let mut slope = vec![0f32; h];
         affine(&th.w1, &th.b1, k, &mut pre);
-        for (a, &x) in act.iter_mut().zip(&pre) {
-            *a = gelu(x);
+        for j in 0..h {
+            (act[j], slope[j]) = gelu_and_grad(pre[j]);
         }
         affine(&th.w2, &th.b2, &act, &mut out);
         let g: Vec<f32> = (0..d).map(|i| scale * (k[i] + out[i] - v[i])).collect();
         // dpre = (W2ᵀ g) ⊙ gelu'(pre), with W2 before its update.
-        let dpre: Vec<f32> = (0..h)
-            .map(|j| (0..d).map(|i| th.w2[i * h + j] * g[i]).sum::<f32>() * gelu_grad(pre[j]))
-            .collect();
+        let mut dpre = vec![0f32; h];
+        matvec_t(&th.w2, &g, &mut dpre);
+        for j in 0..h {
+            dpre[j] *= slope[j];
+        }
         for i in 0..d {
             let gi = lr * g[i];
             th.b2[i] -= gi;
-            for (w, &a) in th.w2[i * h..(i + 1) * h].iter_mut().zip(&act) {
-                *w -= gi * a;
-            }
+            axpy(-gi, &act, &mut th.w2[i * h..(i + 1) * h]);
         }
         for j in 0..h {
             let dj = lr * dpre[j];
             th.b1[j] -= dj;
-            for (w, &x) in th.w1[j * d..(j + 1) * d].iter_mut().zip(k) {
-                *w -= dj * x;
-            }
+            axpy(-dj, k, &mut th.w1[j * d..(j + 1) * d]);
         }
     }
 
@@ -400,25 +620,23 @@ impl PlainHead {
             b2: vec![0f32; d],
         };
         let (mut pre, mut act, mut out) = (vec![0f32; h], vec![0f32; h], vec![0f32; d]);
+        let (mut slope, mut dpre) = (vec![0f32; h], vec![0f32; h]);
         for (k, v) in frames {
             affine(&th.w1, &th.b1, k, &mut pre);
-            for (a, &x) in act.iter_mut().zip(&pre) {
-                *a = gelu(x);
+            for j in 0..h {
+                (act[j], slope[j]) = gelu_and_grad(pre[j]);
             }
             affine(&th.w2, &th.b2, &act, &mut out);
             let g: Vec<f32> = (0..d).map(|i| weight * (k[i] + out[i] - v[i])).collect();
             for i in 0..d {
                 grad.b2[i] += g[i];
-                for (gw, &a) in grad.w2[i * h..(i + 1) * h].iter_mut().zip(&act) {
-                    *gw += g[i] * a;
-                }
+                axpy(g[i], &act, &mut grad.w2[i * h..(i + 1) * h]);
             }
+            matvec_t(&th.w2, &g, &mut dpre);
             for j in 0..h {
-                let dj = (0..d).map(|i| th.w2[i * h + j] * g[i]).sum::<f32>() * gelu_grad(pre[j]);
+                let dj = dpre[j] * slope[j];
                 grad.b1[j] += dj;
-                for (gw, &x) in grad.w1[j * d..(j + 1) * d].iter_mut().zip(k) {
-                    *gw += dj * x;
-                }
+                axpy(dj, k, &mut grad.w1[j * d..(j + 1) * d]);
             }
         }
         for (w, g) in [
@@ -478,12 +696,24 @@ impl PlainHead {
                 &rows.iter().map(|r| &r[..self.embed]).collect::<Vec<_>>(),
                 0,
             );
-            let txt = self.halves(
-                &rows.iter().map(|r| &r[self.embed..]).collect::<Vec<_>>(),
-                self.embed,
-            );
+            // One text per trajectory (as `[img_t; txt]` has it): its share once, from
+            // `start`; else every row's own.
+            let one_text = rows
+                .iter()
+                .all(|r| r[self.embed..] == rows[0][self.embed..]);
+            let txt = if one_text {
+                None
+            } else {
+                Some(self.halves(
+                    &rows.iter().map(|r| &r[self.embed..]).collect::<Vec<_>>(),
+                    self.embed,
+                ))
+            };
             for t in 0..n {
-                let [k, v, q] = self.add_shares(&img, t, &txt, t);
+                let [k, v, q] = match &txt {
+                    Some(txt) => self.add_shares(&img, t, txt, t),
+                    None => self.add_shares(&img, t, &stream.text_terms, 0),
+                };
                 values[b * frames + t] = self.step_projected(&mut stream, k, v, &q);
             }
         }
@@ -519,6 +749,32 @@ mod tests {
             let (a, b) = (draws(n, 1), draws(n, 2));
             let exact: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
             assert!((dot(&a, &b) as f64 - exact).abs() < 1e-4, "n = {n}");
+        }
+    }
+
+    #[test]
+    fn projecting_rows_together_gives_each_what_it_gets_alone_bit_for_bit() {
+        for (len, cols) in [(0, 16), (7, 5), (24, 16), (40, 24), (512, 192), (33, 70)] {
+            let wt = draws((len * cols) as i64, 1);
+            let data: Vec<Vec<f32>> = (0..9).map(|s| draws(len as i64, 10 + s)).collect();
+            let xs: Vec<&[f32]> = data.iter().map(Vec::as_slice).collect();
+            let mut together = vec![0f32; xs.len() * cols];
+            project_rows(&xs, &wt, cols, &mut together);
+            for (n, x) in xs.iter().enumerate() {
+                let mut alone = vec![0f32; cols];
+                project_rows(&[x], &wt, cols, &mut alone);
+                for j in 0..cols {
+                    assert_eq!(
+                        together[n * cols + j].to_bits(),
+                        alone[j].to_bits(),
+                        "{len} {cols}"
+                    );
+                    let exact: f64 = (0..len)
+                        .map(|c| x[c] as f64 * wt[c * cols + j] as f64)
+                        .sum();
+                    assert!((alone[j] as f64 - exact).abs() < 1e-4, "{len} {cols}");
+                }
+            }
         }
     }
 

@@ -451,6 +451,13 @@ impl Method {
                 .collect();
         }
         Ok(match &self.model {
+            // The causal modes by the head's plain-Rust copy made once at load (the same
+            // values bit for bit as `ValueHead::score`, which would copy the head per call).
+            Model::Vita { plain, .. }
+                if mode != Mode::Trajectory && plain.embed_dim() == text.len() =>
+            {
+                plain.score(image, text, mode, inner)?
+            }
             Model::Vita { head, .. } => head.score_features(image, text, mode, inner)?,
             Model::Learned { model, .. } => model.score_features(image, text)?,
             Model::Clock => {
