@@ -88,20 +88,38 @@ impl Store {
         Shard::read(&path)?.features(&path, entry, self.meta.embed_dim)
     }
 
-    /// The features of every trajectory, in manifest order, reading each shard once.
+    /// The features of every trajectory, in manifest order, reading each shard once and
+    /// holding one shard's bytes at a time (the result is the store's size in memory).
     pub fn load_all(&self) -> Result<Vec<(ManifestEntry, TrajectoryFeatures)>> {
-        let mut shards: HashMap<&str, Shard> = HashMap::new();
-        let mut out = Vec::with_capacity(self.entries.len());
-        for entry in &self.entries {
-            let path = self.dir.join(SHARDS_DIR).join(&entry.shard);
-            if !shards.contains_key(entry.shard.as_str()) {
-                shards.insert(&entry.shard, Shard::read(&path)?);
-            }
-            let features =
-                shards[entry.shard.as_str()].features(&path, entry, self.meta.embed_dim)?;
-            out.push((entry.clone(), features));
+        let mut by_shard: HashMap<&str, Vec<usize>> = HashMap::new();
+        let mut order: Vec<&str> = Vec::new();
+        for (i, entry) in self.entries.iter().enumerate() {
+            by_shard
+                .entry(entry.shard.as_str())
+                .or_insert_with(|| {
+                    order.push(entry.shard.as_str());
+                    Vec::new()
+                })
+                .push(i);
         }
-        Ok(out)
+        let mut out: Vec<Option<TrajectoryFeatures>> = Vec::new();
+        out.resize_with(self.entries.len(), || None);
+        for name in order {
+            let path = self.dir.join(SHARDS_DIR).join(name);
+            let shard = Shard::read(&path)?;
+            for &i in &by_shard[name] {
+                out[i] = Some(shard.features(&path, &self.entries[i], self.meta.embed_dim)?);
+            }
+        }
+        Ok(self
+            .entries
+            .iter()
+            .cloned()
+            .zip(
+                out.into_iter()
+                    .map(|f| f.expect("every entry's shard was read")),
+            )
+            .collect())
     }
 
     /// Validates the whole store: every shard parses; the manifest lists exactly the shards'
