@@ -5,7 +5,8 @@
 //!   [LeRobot](lerobot) v2 / v3).
 //! - [`StoreWriter`]: writes a store folder, resumably and crash-safely (atomic shards that
 //!   carry their own manifest entries).
-//! - [`Store`]: reads it ([`Store::features`], [`Store::load_all`]), validates it
+//! - [`Store`]: reads it ([`Store::features`], [`Store::load_all`], or a trajectory at a
+//!   time through [`Store::index`] for data larger than memory), validates it
 //!   ([`Store::check`]); [`merge_stores`] joins the parts of a job array.
 //!
 //! Formats in [`format`](StoreMeta): `store.json`, `manifest.jsonl`, `errors.jsonl`,
@@ -49,6 +50,6 @@ pub use shard::TrajectoryFeatures;
 pub use sources::{
     image_files, list_trajectories, select_frames, FrameSource, Listed, TrajectorySource,
 };
-pub use store::{merge_stores, CheckReport, Store};
+pub use store::{merge_stores, CheckReport, FeatureIndex, Store};
 pub use vita_artifacts::{encoder_hash, EncoderConfig};
 pub use writer::{FlushPolicy, StoreWriter, WriteSummary};

@@ -1,6 +1,7 @@
 //! One safetensors shard: several trajectories' embeddings plus their manifest entries.
 
 use std::collections::HashMap;
+use std::io::Read;
 use std::path::Path;
 
 use safetensors::tensor::{Dtype, TensorView};
@@ -69,9 +70,137 @@ pub(crate) fn write_shard(
     write_atomic(path, &bytes)
 }
 
-/// A shard read into memory.
+/// Where one tensor of a shard lies, as its header says.
+#[derive(Debug, serde::Deserialize)]
+struct TensorInfo {
+    dtype: String,
+    shape: Vec<usize>,
+    data_offsets: (u64, u64),
+}
+
+/// A shard's header, parsed once: where each tensor lies and the shard's manifest entries.
+pub(crate) struct Header {
+    /// Byte offset of the data section in the file.
+    data_start: u64,
+    tensors: HashMap<String, TensorInfo>,
+    pub(crate) entries: Vec<ManifestEntry>,
+}
+
+/// Bytes `start..end` of a shard file.
+pub(crate) type Span = std::ops::Range<u64>;
+
+impl Header {
+    /// Parses `header` (the JSON after the 8-byte length) of a shard whose data section is
+    /// `data_len` bytes long and starts at `data_start`; every tensor must lie inside it.
+    fn parse(path: &Path, header: &[u8], data_start: u64, data_len: u64) -> Result<Header> {
+        let bad = |reason: String| Error::Malformed {
+            path: path.to_path_buf(),
+            line: None,
+            reason,
+        };
+        let json = |source| Error::Json {
+            path: path.to_path_buf(),
+            line: None,
+            source,
+        };
+        let mut map: serde_json::Map<String, serde_json::Value> =
+            serde_json::from_slice(header).map_err(json)?;
+        let meta = map.remove("__metadata__");
+        let entries_json = meta
+            .as_ref()
+            .and_then(|m| m.get(ENTRIES_KEY))
+            .and_then(|v| v.as_str())
+            .ok_or_else(|| {
+                bad(format!(
+                    "no '{ENTRIES_KEY}' in the metadata; not a vita shard"
+                ))
+            })?;
+        let entries: Vec<ManifestEntry> = serde_json::from_str(entries_json).map_err(json)?;
+        let mut tensors = HashMap::with_capacity(map.len());
+        for (name, value) in map {
+            let info: TensorInfo = serde_json::from_value(value).map_err(json)?;
+            let (start, end) = info.data_offsets;
+            if start > end || end > data_len {
+                return Err(bad(format!(
+                    "tensor '{name}' lies at bytes {start}..{end} of a {data_len}-byte data                      section; the file is cut short or corrupt"
+                )));
+            }
+            tensors.insert(name, info);
+        }
+        Ok(Header {
+            data_start,
+            tensors,
+            entries,
+        })
+    }
+
+    /// Reads only the header of the shard file `path` (not its tensors).
+    pub(crate) fn read(path: &Path) -> Result<Header> {
+        let mut file = std::fs::File::open(path).map_err(io(path))?;
+        let file_len = file.metadata().map_err(io(path))?.len();
+        let mut n = [0u8; 8];
+        let cut = || Error::Malformed {
+            path: path.to_path_buf(),
+            line: None,
+            reason: "not a safetensors file (cut short?)".to_string(),
+        };
+        file.read_exact(&mut n).map_err(|_| cut())?;
+        let n = u64::from_le_bytes(n);
+        if n.saturating_add(8) > file_len {
+            return Err(cut());
+        }
+        let mut header = vec![0u8; n as usize];
+        file.read_exact(&mut header).map_err(io(path))?;
+        Header::parse(path, &header, 8 + n, file_len - 8 - n)
+    }
+
+    /// Where the image and text tensors of `entry` lie in the file, checked against `dim`
+    /// and the entry's frame count.
+    pub(crate) fn locate(
+        &self,
+        path: &Path,
+        entry: &ManifestEntry,
+        dim: usize,
+    ) -> Result<(Span, Span)> {
+        let find = |key: &str, shape: &[usize]| -> Result<Span> {
+            let info = self.tensors.get(key).ok_or_else(|| Error::Malformed {
+                path: path.to_path_buf(),
+                line: None,
+                reason: format!("missing tensor '{key}'"),
+            })?;
+            let bytes = shape.iter().product::<usize>() as u64 * 4;
+            let (start, end) = info.data_offsets;
+            if info.dtype != "F32" || info.shape != shape || end - start != bytes {
+                return Err(Error::Malformed {
+                    path: path.to_path_buf(),
+                    line: None,
+                    reason: format!(
+                        "tensor '{key}' is {} {:?}, expected F32 {shape:?}",
+                        info.dtype, info.shape
+                    ),
+                });
+            }
+            Ok(self.data_start + start..self.data_start + end)
+        };
+        Ok((
+            find(&entry.image_key(), &[entry.frames, dim])?,
+            find(&entry.text_key(), &[dim])?,
+        ))
+    }
+}
+
+/// Little-endian f32 values of `bytes`.
+pub(crate) fn f32s(bytes: &[u8]) -> Vec<f32> {
+    bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
+
+/// A shard read into memory and validated whole.
 pub(crate) struct Shard {
     bytes: Vec<u8>,
+    header: Header,
     pub(crate) entries: Vec<ManifestEntry>,
 }
 
@@ -79,37 +208,25 @@ impl Shard {
     /// Reads and parses a shard; errors name the file.
     pub(crate) fn read(path: &Path) -> Result<Shard> {
         let bytes = std::fs::read(path).map_err(io(path))?;
-        let bad = |reason: String| Error::Malformed {
-            path: path.to_path_buf(),
-            line: None,
-            reason,
-        };
-        let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|source| Error::Tensors {
+        // The safetensors crate's own checks first (offsets cover the data exactly, no overlap).
+        let (n, _) = SafeTensors::read_metadata(&bytes).map_err(|source| Error::Tensors {
             path: path.to_path_buf(),
             what: "not a safetensors file",
             source,
         })?;
-        let json = meta
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get(ENTRIES_KEY))
-            .ok_or_else(|| {
-                bad(format!(
-                    "no '{ENTRIES_KEY}' in the metadata; not a vita shard"
-                ))
-            })?;
-        let entries: Vec<ManifestEntry> =
-            serde_json::from_str(json).map_err(|source| Error::Json {
-                path: path.to_path_buf(),
-                line: None,
-                source,
-            })?;
-        SafeTensors::deserialize(&bytes).map_err(|source| Error::Tensors {
-            path: path.to_path_buf(),
-            what: "corrupt tensors",
-            source,
-        })?;
-        Ok(Shard { bytes, entries })
+        let data_start = 8 + n as u64;
+        let mut header = Header::parse(
+            path,
+            &bytes[8..8 + n],
+            data_start,
+            bytes.len() as u64 - data_start,
+        )?;
+        let entries = std::mem::take(&mut header.entries);
+        Ok(Shard {
+            bytes,
+            header,
+            entries,
+        })
     }
 
     /// The features of `entry`, checked against `dim` and the entry's frame count.
@@ -119,37 +236,11 @@ impl Shard {
         entry: &ManifestEntry,
         dim: usize,
     ) -> Result<TrajectoryFeatures> {
-        let tensors = SafeTensors::deserialize(&self.bytes).map_err(|source| Error::Tensors {
-            path: path.to_path_buf(),
-            what: "corrupt tensors",
-            source,
-        })?;
-        let read = |key: &str, shape: &[usize]| -> Result<Vec<f32>> {
-            let view = tensors.tensor(key).map_err(|_| Error::Malformed {
-                path: path.to_path_buf(),
-                line: None,
-                reason: format!("missing tensor '{key}'"),
-            })?;
-            if view.dtype() != Dtype::F32 || view.shape() != shape {
-                return Err(Error::Malformed {
-                    path: path.to_path_buf(),
-                    line: None,
-                    reason: format!(
-                        "tensor '{key}' is {:?} {:?}, expected F32 {shape:?}",
-                        view.dtype(),
-                        view.shape()
-                    ),
-                });
-            }
-            Ok(view
-                .data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect())
-        };
+        let (image, text) = self.header.locate(path, entry, dim)?;
+        let slice = |s: Span| &self.bytes[s.start as usize..s.end as usize];
         Ok(TrajectoryFeatures {
-            image_embeds: read(&entry.image_key(), &[entry.frames, dim])?,
-            text_embeds: read(&entry.text_key(), &[dim])?,
+            image_embeds: f32s(slice(image)),
+            text_embeds: f32s(slice(text)),
             frames: entry.frames,
             dim,
         })

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use crate::atomic::remove_temporaries;
 use crate::error::{io, Error, Result};
 use crate::format::{ManifestEntry, StoreMeta};
-use crate::shard::{write_shard, Shard, TrajectoryFeatures};
+use crate::shard::{f32s, write_shard, Header, Shard, Span, TrajectoryFeatures};
 use crate::writer::{read_meta, shard_files, write_manifest, write_meta, SHARDS_DIR};
 
 /// A store opened for reading.
@@ -15,6 +15,8 @@ pub struct Store {
     dir: PathBuf,
     meta: StoreMeta,
     entries: Vec<ManifestEntry>,
+    /// Position of each id in `entries`.
+    ids: HashMap<String, usize>,
 }
 
 /// What [`Store::check`] found in a valid store.
@@ -43,6 +45,7 @@ impl Store {
         let path = dir.join("manifest.jsonl");
         let text = std::fs::read_to_string(&path).map_err(io(&path))?;
         let mut entries = Vec::new();
+        let mut ids = HashMap::new();
         for (i, line) in text.lines().enumerate() {
             if line.trim().is_empty() {
                 continue;
@@ -53,12 +56,15 @@ impl Store {
                     line: Some(i + 1),
                     source,
                 })?;
+            // A repeated id keeps its first line; `check` reports the repetition.
+            ids.entry(entry.id.clone()).or_insert(entries.len());
             entries.push(entry);
         }
         Ok(Store {
             dir: dir.to_path_buf(),
             meta,
             entries,
+            ids,
         })
     }
 
@@ -79,7 +85,7 @@ impl Store {
 
     /// The entry with id `id`.
     pub fn entry(&self, id: &str) -> Option<&ManifestEntry> {
-        self.entries.iter().find(|e| e.id == id)
+        self.ids.get(id).map(|&i| &self.entries[i])
     }
 
     /// The features of one trajectory (reads its shard).
@@ -120,6 +126,40 @@ impl Store {
                     .map(|f| f.expect("every entry's shard was read")),
             )
             .collect())
+    }
+
+    /// Where every trajectory's features lie, from the shards' headers alone: a
+    /// [`FeatureIndex`] reads one trajectory with two positioned reads, so that data larger
+    /// than memory can be used a batch at a time (training reads this way). Checks each
+    /// entry's tensors' presence, type and shape, not their values ([`Store::check`] does).
+    pub fn index(&self) -> Result<FeatureIndex> {
+        let mut shards: Vec<String> = Vec::new();
+        let mut headers: HashMap<&str, (u32, Header)> = HashMap::new();
+        let mut spans = Vec::with_capacity(self.entries.len());
+        let dir = self.dir.join(SHARDS_DIR);
+        for entry in &self.entries {
+            let path = dir.join(&entry.shard);
+            let (k, header) = match headers.entry(entry.shard.as_str()) {
+                std::collections::hash_map::Entry::Occupied(o) => o.into_mut(),
+                std::collections::hash_map::Entry::Vacant(v) => {
+                    shards.push(entry.shard.clone());
+                    v.insert(((shards.len() - 1) as u32, Header::read(&path)?))
+                }
+            };
+            let (image, text) = header.locate(&path, entry, self.meta.embed_dim)?;
+            spans.push(Location {
+                shard: *k,
+                image,
+                text,
+                frames: entry.frames,
+            });
+        }
+        Ok(FeatureIndex {
+            dir,
+            dim: self.meta.embed_dim,
+            shards,
+            spans,
+        })
     }
 
     /// Validates the whole store: every shard parses; the manifest lists exactly the shards'
@@ -187,6 +227,102 @@ impl Store {
             datasets,
         })
     }
+}
+
+/// Where one trajectory's tensors lie.
+#[derive(Debug, Clone)]
+struct Location {
+    shard: u32,
+    image: Span,
+    text: Span,
+    frames: usize,
+}
+
+/// Where each trajectory of a store lies in its shard ([`Store::index`]): reads one
+/// trajectory, or one frame, without reading its shard. Holds a few dozen bytes per
+/// trajectory; opens the shard file for each read.
+#[derive(Debug, Clone)]
+pub struct FeatureIndex {
+    dir: PathBuf,
+    dim: usize,
+    shards: Vec<String>,
+    spans: Vec<Location>,
+}
+
+impl FeatureIndex {
+    /// Trajectories, in the store's manifest order.
+    pub fn len(&self) -> usize {
+        self.spans.len()
+    }
+
+    /// Whether the store holds no trajectory.
+    pub fn is_empty(&self) -> bool {
+        self.spans.is_empty()
+    }
+
+    /// Frames `T` of trajectory `i` (manifest order).
+    ///
+    /// # Panics
+    /// If `i >= self.len()`.
+    pub fn frames(&self, i: usize) -> usize {
+        self.spans[i].frames
+    }
+
+    /// The features of trajectory `i` (manifest order), read from its shard.
+    ///
+    /// # Panics
+    /// If `i >= self.len()`.
+    pub fn read(&self, i: usize) -> Result<TrajectoryFeatures> {
+        let at = &self.spans[i];
+        let (path, file) = self.open(at)?;
+        Ok(TrajectoryFeatures {
+            image_embeds: read_span(&path, &file, at.image.clone())?,
+            text_embeds: read_span(&path, &file, at.text.clone())?,
+            frames: at.frames,
+            dim: self.dim,
+        })
+    }
+
+    /// Frame `t` of trajectory `i`: its `[D]` image embedding and the `[D]` text embedding.
+    ///
+    /// # Panics
+    /// If `i >= self.len()` or `t >= self.frames(i)`.
+    pub fn read_frame(&self, i: usize, t: usize) -> Result<(Vec<f32>, Vec<f32>)> {
+        let at = &self.spans[i];
+        assert!(t < at.frames, "frame {t} of a {}-frame trajectory", at.frames);
+        let (path, file) = self.open(at)?;
+        let row = (self.dim * 4) as u64;
+        let start = at.image.start + t as u64 * row;
+        Ok((
+            read_span(&path, &file, start..start + row)?,
+            read_span(&path, &file, at.text.clone())?,
+        ))
+    }
+
+    fn open(&self, at: &Location) -> Result<(PathBuf, std::fs::File)> {
+        let path = self.dir.join(&self.shards[at.shard as usize]);
+        let file = std::fs::File::open(&path).map_err(io(&path))?;
+        Ok((path, file))
+    }
+}
+
+/// Bytes `span` of `file` as f32 values.
+fn read_span(path: &Path, file: &std::fs::File, span: Span) -> Result<Vec<f32>> {
+    let mut buf = vec![0u8; (span.end - span.start) as usize];
+    read_at(file, &mut buf, span.start).map_err(io(path))?;
+    Ok(f32s(&buf))
+}
+
+#[cfg(unix)]
+fn read_at(file: &std::fs::File, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
+    std::os::unix::fs::FileExt::read_exact_at(file, buf, offset)
+}
+
+#[cfg(not(unix))]
+fn read_at(mut file: &std::fs::File, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
+    use std::io::{Read, Seek};
+    file.seek(std::io::SeekFrom::Start(offset))?;
+    file.read_exact(buf)
 }
 
 /// Joins stores made with `--shard i/n` (or any stores of the same encoder and input

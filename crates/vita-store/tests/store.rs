@@ -103,6 +103,34 @@ fn round_trip_and_check() {
 }
 
 #[test]
+fn the_index_reads_trajectories_and_frames_as_the_shards_hold_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let store_dir = dir.path().join("s");
+    write(&store_dir, 0..8, None);
+    let store = Store::open(&store_dir).unwrap();
+    let index = store.index().unwrap();
+    assert_eq!(index.len(), 8);
+    for (i, (e, f)) in store.load_all().unwrap().into_iter().enumerate() {
+        assert_eq!(index.frames(i), e.frames);
+        assert_eq!(index.read(i).unwrap(), f);
+        for t in 0..e.frames {
+            let (image, text) = index.read_frame(i, t).unwrap();
+            assert_eq!(image, f.image_embeds[t * D..(t + 1) * D]);
+            assert_eq!(text, f.text_embeds);
+        }
+    }
+    // A shard cut short after indexing: the read names the file.
+    let shard = store_dir.join("shards").join(&store.entries()[7].shard);
+    let bytes = std::fs::read(&shard).unwrap();
+    std::fs::write(&shard, &bytes[..bytes.len() - 8]).unwrap();
+    let err = index.read(7).unwrap_err().to_string();
+    assert!(err.contains(&shard.display().to_string()), "{err}");
+    // Indexing again sees that the tensors no longer fit the file.
+    let err = store.index().unwrap_err().to_string();
+    assert!(err.contains("cut short or corrupt"), "{err}");
+}
+
+#[test]
 fn resume_skips_what_is_done_and_survives_a_lost_manifest_tail() {
     let dir = tempfile::tempdir().unwrap();
     let store_dir = dir.path().join("s");

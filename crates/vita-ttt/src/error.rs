@@ -70,6 +70,10 @@ pub enum Error {
         /// The likely cause and what to do.
         hint: &'static str,
     },
+    /// The training data could not be read ([`crate::Trajectories::get`] of a source that
+    /// reads on demand, such as a feature store).
+    #[error("reading the training data")]
+    Data(#[source] Box<dyn std::error::Error + Send + Sync + 'static>),
     /// A crash-safe write failed.
     #[error(transparent)]
     Artifact(#[from] vita_artifacts::Error),

@@ -52,7 +52,7 @@ pub use fast::{dot, gelu, sigmoid, HeadStream, PlainHead};
 pub use meta::{Gradients, MetaLoss};
 pub use model::{FastWeights, LinearInit, ValueHead};
 pub use optim::AdamW;
-pub use sequence::{batch_values, Sequence};
+pub use sequence::{batch_values, Sequence, Trajectories};
 pub use train::{
     scheduled_lr, train, train_with, warmup_steps, Batching, MetaGradient, Objective, OrderAugment,
     StepReport, TrainConfig, WindowBatch,

@@ -1,6 +1,8 @@
 //! The joint input of the value head: one trajectory's `z_t = [img_t ; txt]` (sec. 3.1.1),
 //! for training and for scoring.
 
+use std::borrow::Cow;
+
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{InnerConfig, Mode};
@@ -60,6 +62,62 @@ impl Sequence {
             .to_device(device);
         let mask = Tensor::ones([1, t], (Kind::Float, device));
         (z, mask)
+    }
+}
+
+/// Training trajectories, held in memory (`[Sequence]`, `Vec<Sequence>`) or read when a
+/// batch needs them (a feature store larger than memory). [`crate::train`] asks for a
+/// step's trajectories by index, never for all at once.
+pub trait Trajectories {
+    /// How many.
+    fn len(&self) -> usize;
+
+    /// Whether there are none.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Frames `T` of trajectory `i`, without reading it.
+    fn frames(&self, i: usize) -> usize;
+
+    /// Trajectory `i`.
+    fn get(&self, i: usize) -> Result<Cow<'_, Sequence>>;
+
+    /// Appends frame `t` of trajectory `i`, its `2D` values `[img_t; txt]`, to `out`
+    /// (frame-level training takes single frames of many trajectories).
+    fn push_row(&self, i: usize, t: usize, out: &mut Vec<f32>) -> Result<()> {
+        let s = self.get(i)?;
+        let w = s.width();
+        out.extend_from_slice(&s.joint[t * w..(t + 1) * w]);
+        Ok(())
+    }
+}
+
+impl Trajectories for [Sequence] {
+    fn len(&self) -> usize {
+        <[Sequence]>::len(self)
+    }
+
+    fn frames(&self, i: usize) -> usize {
+        self[i].frames
+    }
+
+    fn get(&self, i: usize) -> Result<Cow<'_, Sequence>> {
+        Ok(Cow::Borrowed(&self[i]))
+    }
+}
+
+impl Trajectories for Vec<Sequence> {
+    fn len(&self) -> usize {
+        self.as_slice().len()
+    }
+
+    fn frames(&self, i: usize) -> usize {
+        self[i].frames
+    }
+
+    fn get(&self, i: usize) -> Result<Cow<'_, Sequence>> {
+        Ok(Cow::Borrowed(&self[i]))
     }
 }
 

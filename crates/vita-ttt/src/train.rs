@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::meta::{Gradients, MetaLoss};
 use crate::model::ValueHead;
 use crate::optim::AdamW;
-use crate::sequence::Sequence;
+use crate::sequence::Trajectories;
 
 /// A model the outer loop can train on batches of windows: the VITA head, or a learned
 /// baseline (vita-baselines' CLIP-FT and CLIP-GRU) trained on the same windows.
@@ -358,10 +358,10 @@ impl Batching {
 /// windows of `train` for the epochs `start_epoch..config.epochs`, calling `on_step` after
 /// every optimizer step and `on_epoch` after every epoch (which may save a checkpoint with
 /// the optimizer's state). Deterministic for `config.seed` on the CPU.
-pub fn train<M: Objective>(
+pub fn train<M: Objective, D: Trajectories + ?Sized>(
     head: &M,
     optimizer: &mut AdamW,
-    train: &[Sequence],
+    train: &D,
     config: &TrainConfig,
     start_epoch: usize,
     on_step: impl FnMut(&StepReport),
@@ -382,10 +382,10 @@ pub fn train<M: Objective>(
 /// [`train`] with the data cut by `batching`. Every step's batch depends only on the seed
 /// and the step's index, so a run resumed after epoch e equals an uninterrupted one.
 #[allow(clippy::too_many_arguments)]
-pub fn train_with<M: Objective>(
+pub fn train_with<M: Objective, D: Trajectories + ?Sized>(
     head: &M,
     optimizer: &mut AdamW,
-    train: &[Sequence],
+    train: &D,
     config: &TrainConfig,
     batching: Batching,
     start_epoch: usize,
@@ -409,7 +409,11 @@ pub fn train_with<M: Objective>(
     let two_d = 2 * head.embed_dim();
     let per_epoch = batching.steps_per_epoch(train.len(), config);
     let total_steps = per_epoch * config.epochs;
-    let mut frames = FrameStream::new(train, seed);
+    // Every frame's position, for frame batching only (16 bytes a frame).
+    let mut frames = match batching {
+        Batching::Frames { .. } => FrameStream::new(train, seed),
+        Batching::Windows => FrameStream::empty(seed),
+    };
     if matches!(batching, Batching::Frames { .. }) && frames.frames.is_empty() {
         return Err(Error::InvalidConfig {
             field: "train",
@@ -435,7 +439,7 @@ pub fn train_with<M: Objective>(
                     config.frame_batch,
                     two_d,
                     head.device_kind(),
-                ),
+                )?,
             };
             let (out, grads) = match head.window_gradients(&batch, config) {
                 Some(fused) => {
@@ -515,14 +519,20 @@ struct FrameStream {
 }
 
 impl FrameStream {
-    fn new(train: &[Sequence], seed: u64) -> FrameStream {
-        let frames = train
-            .iter()
-            .enumerate()
-            .flat_map(|(i, s)| (0..s.frames).map(move |t| (i, t)))
+    fn new<D: Trajectories + ?Sized>(train: &D, seed: u64) -> FrameStream {
+        let frames = (0..train.len())
+            .flat_map(|i| (0..train.frames(i)).map(move |t| (i, t)))
             .collect();
         FrameStream {
             frames,
+            seed,
+            pass: None,
+        }
+    }
+
+    fn empty(seed: u64) -> FrameStream {
+        FrameStream {
+            frames: Vec::new(),
             seed,
             pass: None,
         }
@@ -544,20 +554,19 @@ impl FrameStream {
     }
 
     /// Step `g`'s batch: `[B, 1, 2D]` frames with their progress labels.
-    fn batch(
+    fn batch<D: Trajectories + ?Sized>(
         &mut self,
-        train: &[Sequence],
+        train: &D,
         g: usize,
         size: usize,
         two_d: usize,
         (device, kind): (Device, Kind),
-    ) -> WindowBatch {
+    ) -> Result<WindowBatch> {
         let (mut z, mut labels) = (Vec::with_capacity(size * two_d), Vec::with_capacity(size));
         for k in g * size..(g + 1) * size {
             let (i, t) = self.at(k);
-            let s = &train[i];
-            z.extend_from_slice(&s.joint[t * two_d..(t + 1) * two_d]);
-            labels.push((t + 1) as f32 / s.frames as f32);
+            train.push_row(i, t, &mut z)?;
+            labels.push((t + 1) as f32 / train.frames(i) as f32);
         }
         let to = |v: &[f32], shape: &[i64]| {
             Tensor::from_slice(v)
@@ -566,12 +575,12 @@ impl FrameStream {
                 .to_kind(kind)
         };
         let n = size as i64;
-        WindowBatch {
+        Ok(WindowBatch {
             z: to(&z, &[n, 1, two_d as i64]),
             mask: to(&vec![1f32; size], &[n, 1]),
             labels: to(&labels, &[n, 1]),
             windows: size,
-        }
+        })
     }
 }
 
@@ -610,8 +619,8 @@ fn window_order(config: &TrainConfig, len: usize, rng: &mut ChaCha8Rng) -> Vec<u
 
 /// The windows of a batch of trajectories as `[N, w_tr, 2D]` with masks and progress labels
 /// `y_t = t / T` of each frame's position in its whole trajectory.
-fn window_batch(
-    train: &[Sequence],
+fn window_batch<D: Trajectories + ?Sized>(
+    train: &D,
     chunk: &[usize],
     config: &TrainConfig,
     two_d: usize,
@@ -621,14 +630,15 @@ fn window_batch(
 ) -> Result<WindowBatch> {
     let (mut z, mut mask, mut labels) = (Vec::new(), Vec::new(), Vec::new());
     let mut n = 0;
-    let chosen: Vec<_> = chunk
+    let chosen = chunk
         .iter()
         .map(|&i| {
+            let s = train.get(i)?;
             let sampler_seed = seed ^ ((epoch as u64) << 32) ^ i as u64;
-            let windows = select_windows(&config.sampler, &train[i].joint, two_d, sampler_seed);
-            (i, sampler_seed, windows)
+            let windows = select_windows(&config.sampler, &s.joint, two_d, sampler_seed);
+            Ok((s, sampler_seed, windows))
         })
-        .collect();
+        .collect::<Result<Vec<_>>>()?;
     // Padded to the batch's longest window, not to window_len: a window_len far above the
     // trajectories' lengths would otherwise cost padding for the same result.
     let w = chosen
@@ -637,8 +647,7 @@ fn window_batch(
         .max()
         .unwrap_or(0)
         .min(config.sampler.window_len.max(1));
-    for (i, sampler_seed, windows) in chosen {
-        let s = &train[i];
+    for (s, sampler_seed, windows) in chosen {
         let mut rng = ChaCha8Rng::seed_from_u64(sampler_seed ^ 0x0DE5_0A06_2E17);
         for win in windows {
             let order = window_order(config, win.len, &mut rng);
@@ -674,6 +683,7 @@ fn window_batch(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sequence::Sequence;
 
     /// One trajectory of 20 frames whose image embedding is the frame index.
     fn counting() -> Vec<Sequence> {

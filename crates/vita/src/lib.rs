@@ -101,7 +101,8 @@ pub use scores::{
 pub use selection::{check_one_split, Selection, SplitCounts};
 pub use stream::{Episode, StepValue};
 pub use training::{
-    load_sequences, run_training, validation_voc, TrainPlan, TrainSummary, TrainingConfig,
+    load_sequences, run_training, select_trajectories, validation_voc, StoreTrajectories, TrainPlan,
+    TrainSummary, TrainingConfig,
 };
 
 pub use tch::Device;

@@ -2,6 +2,7 @@
 //! feature stores into a checkpoint folder, with validation VOC after every epoch, a
 //! checkpoint after every epoch, and `resume` that continues a crashed run bit-identically.
 
+use std::borrow::Cow;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -13,11 +14,11 @@ use vita_baselines::learned::{
     LearnedModel,
 };
 use vita_sampling::SamplerKind;
-use vita_store::Store;
+use vita_store::{FeatureIndex, Store};
 use vita_ttt::{
     load_checkpoint, load_optimizer, read_checkpoint_meta, save_checkpoint, AdamW, Batching,
     CheckpointMeta, HeadConfig, InnerConfig, Mode, Objective, Sequence, StepReport, TrainConfig,
-    ValueHead,
+    Trajectories, ValueHead,
 };
 
 use crate::error::{io, Error, Result};
@@ -149,17 +150,112 @@ pub struct TrainSummary {
     pub val_voc_reversed: Vec<f64>,
 }
 
-/// Expert trajectories of `stores` that `selection` takes, as joint sequences, their
-/// embedding width and the record of where they came from. `setting` names the flag of the
-/// split (`split`, `val_split`) in errors; trajectories of several splits with none named are
-/// an error, and so are training trajectories (`setting` = `split`) a store cut at its
-/// `--max-frames` (their labels would be wrong: the cut frame would get progress 1).
+/// The expert trajectories of feature stores that a selection takes, read from the shards
+/// when a training step asks for them ([`vita_ttt::Trajectories`]): it holds each store's
+/// [`FeatureIndex`] (a few dozen bytes a trajectory), not the features, so training on a
+/// store larger than memory needs memory for a batch. A trajectory's values are checked as
+/// they are read: a NaN or an infinity stops training with an error naming the trajectory.
+#[derive(Debug, Clone)]
+pub struct StoreTrajectories {
+    stores: Vec<(PathBuf, FeatureIndex)>,
+    /// `(store, position in its manifest, id)` of each trajectory taken, in store and
+    /// manifest order.
+    taken: Vec<(u32, u32, String)>,
+}
+
+impl StoreTrajectories {
+    fn read(&self, i: usize) -> Result<vita_store::TrajectoryFeatures> {
+        let (k, at, id) = &self.taken[i];
+        let (dir, index) = &self.stores[*k as usize];
+        let f = index.read(*at as usize)?;
+        check_finite(dir, id, &f.image_embeds, &f.text_embeds)?;
+        Ok(f)
+    }
+
+    /// Every trajectory, read into memory in order.
+    pub fn load(&self) -> Result<Vec<Sequence>> {
+        (0..self.taken.len())
+            .map(|i| {
+                let f = self.read(i)?;
+                Ok(Sequence::from_embeddings(&f.image_embeds, &f.text_embeds))
+            })
+            .collect()
+    }
+}
+
+impl vita_ttt::Trajectories for StoreTrajectories {
+    fn len(&self) -> usize {
+        self.taken.len()
+    }
+
+    fn frames(&self, i: usize) -> usize {
+        let (k, at, _) = &self.taken[i];
+        self.stores[*k as usize].1.frames(*at as usize)
+    }
+
+    fn get(&self, i: usize) -> vita_ttt::Result<Cow<'_, Sequence>> {
+        let f = self.read(i).map_err(|e| vita_ttt::Error::Data(Box::new(e)))?;
+        Ok(Cow::Owned(Sequence::from_embeddings(
+            &f.image_embeds,
+            &f.text_embeds,
+        )))
+    }
+
+    fn push_row(&self, i: usize, t: usize, out: &mut Vec<f32>) -> vita_ttt::Result<()> {
+        let (k, at, id) = &self.taken[i];
+        let (dir, index) = &self.stores[*k as usize];
+        let read = || -> Result<(Vec<f32>, Vec<f32>)> {
+            let (image, text) = index.read_frame(*at as usize, t)?;
+            check_finite(dir, id, &image, &text)?;
+            Ok((image, text))
+        };
+        let (image, text) = read().map_err(|e| vita_ttt::Error::Data(Box::new(e)))?;
+        out.extend_from_slice(&image);
+        out.extend_from_slice(&text);
+        Ok(())
+    }
+}
+
+/// The error for a trajectory `id` of the store `dir` with a NaN or infinite feature.
+fn check_finite(dir: &Path, id: &str, image: &[f32], text: &[f32]) -> Result<()> {
+    if image.iter().chain(text).all(|x| x.is_finite()) {
+        return Ok(());
+    }
+    Err(Error::invalid(
+        dir.display(),
+        format!(
+            "trajectory '{id}' has a NaN or infinite feature; re-encode it (or leave it out \
+             with --dataset / --split)"
+        ),
+    ))
+}
+
+/// Expert trajectories of `stores` that `selection` takes, as joint sequences in memory,
+/// their embedding width and the record of where they came from ([`select_trajectories`],
+/// read whole).
 pub fn load_sequences(
     stores: &[PathBuf],
     selection: &Selection,
     setting: &'static str,
 ) -> Result<(Vec<Sequence>, usize, Vec<TrainingData>)> {
-    let mut sequences = Vec::new();
+    let (taken, dim, record) = select_trajectories(stores, selection, setting)?;
+    Ok((taken.load()?, dim, record))
+}
+
+/// Expert trajectories of `stores` that `selection` takes, to be read on demand, their
+/// embedding width and the record of where they came from. `setting` names the flag of the
+/// split (`split`, `val_split`) in errors; trajectories of several splits with none named are
+/// an error, and so are training trajectories (`setting` = `split`) a store cut at its
+/// `--max-frames` (their labels would be wrong: the cut frame would get progress 1).
+pub fn select_trajectories(
+    stores: &[PathBuf],
+    selection: &Selection,
+    setting: &'static str,
+) -> Result<(StoreTrajectories, usize, Vec<TrainingData>)> {
+    let mut out = StoreTrajectories {
+        stores: Vec::new(),
+        taken: Vec::new(),
+    };
     let mut dim = None;
     let mut record = Vec::new();
     let mut splits = SplitCounts::default();
@@ -197,39 +293,26 @@ pub fn load_sequences(
             .source
             .max_frames
             .filter(|_| setting == "split");
-        let taken: Vec<&vita_store::ManifestEntry> = store
+        let taken: Vec<(usize, &vita_store::ManifestEntry)> = store
             .entries()
             .iter()
-            .filter(|e| e.expert && selection.matches_entry(e))
+            .enumerate()
+            .filter(|(_, e)| e.expert && selection.matches_entry(e))
             .collect();
         if let Some(max) = limit {
-            let cut = taken.iter().filter(|e| e.frames >= max).count();
+            let cut = taken.iter().filter(|(_, e)| e.frames >= max).count();
             if cut > 0 {
                 return Err(Error::invalid(dir.display(), format!(
                     "encoded with --max-frames {max}, and {cut} of the trajectories to train on have {max} frames: they may have been cut short, and progress labels t/T would give the cut frame 1; encode the training data without --max-frames (or with a larger one)"
                 )));
             }
         }
-        let mut n = 0;
-        for (entry, f) in store.load_all()? {
-            if !(entry.expert && selection.matches_entry(&entry)) {
-                continue;
-            }
-            let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
-            if !finite(&f.image_embeds) || !finite(&f.text_embeds) {
-                return Err(Error::invalid(
-                    dir.display(),
-                    format!(
-                        "trajectory '{}' has a NaN or infinite feature; re-encode it (or leave it \
-                         out with --dataset / --split)",
-                        entry.id
-                    ),
-                ));
-            }
+        let k = out.stores.len() as u32;
+        for (at, entry) in &taken {
             splits.add(entry.split.as_deref());
-            sequences.push(Sequence::from_embeddings(&f.image_embeds, &f.text_embeds));
-            n += 1;
+            out.taken.push((k, *at as u32, entry.id.clone()));
         }
+        out.stores.push((dir.clone(), store.index()?));
         // The absolute path, so that a resumed run matches from any working folder.
         let shown = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
         record.push(TrainingData {
@@ -238,7 +321,7 @@ pub fn load_sequences(
             encoder_model: store.meta().encoder.model.clone(),
             split: selection.split.clone(),
             store: shown.display().to_string(),
-            trajectories: n,
+            trajectories: taken.len(),
         });
     }
     if selection.split.is_none() {
@@ -248,7 +331,7 @@ pub fn load_sequences(
         };
         check_one_split(&splits, setting, purpose)?;
     }
-    Ok((sequences, dim.unwrap_or(0), record))
+    Ok((out, dim.unwrap_or(0), record))
 }
 
 /// How many expert trajectories of `stores` both selections take.
@@ -300,14 +383,14 @@ const FLAT_SPREAD: f64 = 0.02;
 
 /// The training data of a plan, checked: sequences, width, provenance and the validation set.
 struct Data {
-    sequences: Vec<Sequence>,
+    sequences: StoreTrajectories,
     dim: usize,
     record: Vec<TrainingData>,
     val: Option<Vec<Sequence>>,
 }
 
 fn load_data(plan: &TrainPlan) -> Result<Data> {
-    let (sequences, dim, record) = load_sequences(&plan.stores, &plan.data, "split")?;
+    let (sequences, dim, record) = select_trajectories(&plan.stores, &plan.data, "split")?;
     if sequences.is_empty() {
         return Err(match (&plan.data.split, plan.data.datasets.is_empty()) {
             (None, true) => {
@@ -546,7 +629,7 @@ fn train_learned(
 /// The training loop of one run with its log, validation and checkpoints, for any method.
 struct Fit<'a> {
     out: &'a Path,
-    sequences: &'a [Sequence],
+    sequences: &'a StoreTrajectories,
     config: &'a TrainConfig,
     batching: Batching,
     start: usize,
