@@ -39,12 +39,26 @@ def frame(seed):
     return img
 
 
+def cpu_flags():
+    for line in open("/proc/cpuinfo"):
+        if line.startswith("flags"):
+            return line.split(":", 1)[1].split()
+    return []
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--frames", type=int, default=64)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--precisions", default=None,
+                   help="vita encode --precision runs, comma-separated (default fp32,int8, and bf16 "
+                        "where the CPU has AMX: without it bf16 runs several times slower than fp32)")
     a = p.parse_args()
+    flags = cpu_flags()
+    if a.precisions is None:
+        a.precisions = "fp32,int8" + (",bf16" if "amx_bf16" in flags else "")
+    precisions = [x.strip() for x in a.precisions.split(",") if x.strip()]
     torch.set_num_threads(a.threads)
     work = tempfile.mkdtemp(prefix="vita-bench-")
     try:
@@ -62,7 +76,7 @@ def main():
                 paths.append(path)
         args = ["--model", "ViT-B-32-quickgelu", "--random-init", "--seed", "0"]
         enc_dir = os.path.join(work, "encoder")
-        export_openclip.main(args + ["--out", enc_dir])
+        export_openclip.main(args + ["--out", enc_dir, "--precision", "bf16,int8"])
 
         # Python: open_clip's pipeline.
         model, _, _ = export_openclip.build_model(export_openclip.parse_args(args + ["--out", "x"]), open_clip, torch)
@@ -75,22 +89,29 @@ def main():
                 model.encode_image(batch)
         py_fps = len(paths) / (time.perf_counter() - start)
 
-        # Rust: vita encode.
+        # Rust: vita encode, in each precision.
         env = dict(os.environ, OMP_NUM_THREADS=str(a.threads), RAYON_NUM_THREADS=str(a.threads))
-        out = subprocess.run(
-            [os.path.join(ROOT, "target/release/vita"), "encode", "--encoder", enc_dir,
-             "--bridge", os.path.join(work, "bridge"), "--out", os.path.join(work, "store"),
-             "--batch", str(a.batch), "--threads", str(a.threads)],
-            check=True, capture_output=True, text=True, env=env)
-        m = re.search(r"([0-9.]+) frames/s", out.stderr)
-        rust_fps = float(m.group(1))
+        target = os.environ.get("CARGO_TARGET_DIR", os.path.join(ROOT, "target"))
+        rust = {}
+        for precision in precisions:
+            out = subprocess.run(
+                [os.path.join(target, "release/vita"), "encode", "--encoder", enc_dir,
+                 "--bridge", os.path.join(work, "bridge"), "--out", os.path.join(work, f"store-{precision}"),
+                 "--batch", str(a.batch), "--threads", str(a.threads), "--precision", precision],
+                check=True, capture_output=True, text=True, env=env)
+            m = re.search(r"([0-9.]+) frames/s", out.stderr)
+            rust[precision] = float(m.group(1))
+        cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
+        shown = [f for f in flags if f in ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_int8", "amx_tile")]
+        print(f"CPU: {cpu} ({os.cpu_count()} CPUs; flags: {' '.join(shown) or 'none of avx2/avx512/amx'})")
         print(f"frames: {len(paths)} (640x480 JPEG), batch {a.batch}, {a.threads} threads, "
               f"random-init ViT-B-32-quickgelu, torch {torch.__version__}, open_clip {open_clip.__version__}")
-        print("| pipeline | frames/s |")
-        print("|---|---:|")
-        print(f"| open_clip (PIL + transform + encode_image, eager) | {py_fps:.2f} |")
-        print(f"| vita encode (libjpeg-turbo + PIL-exact resize + TorchScript) | {rust_fps:.2f} |")
-        print(f"ratio (Rust / Python): {rust_fps / py_fps:.2f}x")
+        print("| pipeline | frames/s | × open_clip fp32 |")
+        print("|---|---:|---:|")
+        print(f"| open_clip (PIL + transform + encode_image, eager, fp32) | {py_fps:.2f} | 1.00 |")
+        for precision, fps in rust.items():
+            print(f"| vita encode --precision {precision} (libjpeg-turbo + PIL-exact resize + TorchScript) "
+                  f"| {fps:.2f} | {fps / py_fps:.2f} |")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

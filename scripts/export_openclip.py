@@ -14,6 +14,9 @@ Needs `scripts/bootstrap.sh --export` (open_clip, pinned so it cannot upgrade to
 The folder:
   image.pt        TorchScript (traced) `forward(images [B,3,S,S] f32) -> [B,D]` = encode_image
   text.pt         TorchScript (traced) `forward(tokens [B,77] i64) -> [B,D]` = encode_text
+  image-bf16.pt, image-int8.pt
+                  with --precision: the image tower in bfloat16 (whole tower; f32 in and out) or
+                  with its Linear layers dynamically quantized to int8 (CPU only)
   tokenizer.json  the CLIP BPE in Hugging Face tokenizers format, from open_clip's own vocabulary
   encoder.json    what the Rust side needs (widths, preprocessing) and where the weights came from
 Embeddings are not normalized here; VITA normalizes them. Traced graphs pin the device they were
@@ -30,6 +33,7 @@ import sys
 import tempfile
 
 SCHEMA_VERSION = 1
+PRECISIONS = ("fp32", "bf16", "int8")
 TINY_CONFIG = {
     # CLIP architecture at toy size: same interfaces, image size and tokenizer as ViT-B/32.
     "embed_dim": 64,
@@ -51,7 +55,19 @@ def parse_args(argv):
     w.add_argument("--random-init", action="store_true", help="untrained weights from --seed")
     p.add_argument("--seed", type=int, default=0, help="seed of --random-init / --preset (default 0)")
     p.add_argument("--device", default="cpu", help="device to trace on: cpu or cuda (default cpu)")
+    p.add_argument("--precision", default="fp32",
+                   help="image towers to write, comma-separated from fp32,bf16,int8 (default fp32; "
+                        "fp32 is always written, and the text tower is always fp32). "
+                        "`vita encode --precision` chooses among them")
     a = p.parse_args(argv)
+    a.precision = [x.strip() for x in a.precision.split(",") if x.strip()]
+    unknown = [x for x in a.precision if x not in PRECISIONS]
+    if unknown:
+        p.error(f"--precision {','.join(unknown)}: not one of {','.join(PRECISIONS)}")
+    if "int8" in a.precision and a.device != "cpu":
+        p.error("--precision int8 is for the CPU (dynamic quantization has no CUDA kernels); "
+                "export it with --device cpu")
+    a.precision = [x for x in PRECISIONS if x == "fp32" or x in a.precision]
     if bool(a.model) == bool(a.preset):
         p.error("give exactly one of --model NAME or --preset tiny")
     if a.preset and (a.pretrained or a.weights):
@@ -127,10 +143,74 @@ def write_tokenizer(open_clip, folder):
     return len(simple.encoder)
 
 
-def export(model, name, weights, out, device="cpu", extra_files=None):
+def linear_attention(visual, torch):
+    """`visual` with each self-attention's fused input projection (open_clip's `Attention`
+    applies `in_proj_weight` with F.linear) moved into an nn.Linear, the same arithmetic, so
+    that dynamic quantization reaches it too. Blocks of another shape are left as they are."""
+    import torch.nn.functional as F
+
+    class LinearAttention(torch.nn.Module):
+        def __init__(self, a):
+            super().__init__()
+            d = a.in_proj_weight.shape[1]
+            self.heads, self.head_dim, self.scale = a.num_heads, a.head_dim, a.scale
+            self.qkv = torch.nn.Linear(d, 3 * d, bias=a.in_proj_bias is not None)
+            self.qkv.weight.data.copy_(a.in_proj_weight.data)
+            if a.in_proj_bias is not None:
+                self.qkv.bias.data.copy_(a.in_proj_bias.data)
+            self.out_proj = a.out_proj
+
+        def forward(self, x, k_x=None, v_x=None, attn_mask=None):
+            n, length, c = x.shape
+            q, k, v = (t.reshape(n, length, self.heads, self.head_dim).transpose(1, 2)
+                       for t in self.qkv(x).chunk(3, dim=-1))
+            if attn_mask is not None and attn_mask.ndim == 3:
+                attn_mask = attn_mask.reshape(n, self.heads, length, length)
+            x = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask, scale=self.scale)
+            return self.out_proj(x.transpose(1, 2).reshape(n, length, c))
+
+    def plain(a):
+        return (getattr(a, "in_proj_weight", None) is not None and a.logit_scale is None
+                and a.head_scale is None and isinstance(a.ln_q, torch.nn.Identity)
+                and isinstance(a.ln_inner, torch.nn.Identity) and a.use_sdpa)
+
+    for block in getattr(getattr(visual, "transformer", None), "resblocks", []):
+        if plain(getattr(block, "attn", None)):
+            block.attn = LinearAttention(block.attn)
+    return visual
+
+
+def image_tower_of(model, precision, torch):
+    """The image tower module to trace for `precision`: f32 images in, f32 embeddings out."""
+    class ImageTower(torch.nn.Module):
+        def __init__(self, visual, dtype=None):
+            super().__init__()
+            self.visual = visual
+            self.dtype = dtype
+
+        def forward(self, images):
+            if self.dtype is None:
+                return self.visual(images)  # = CLIP.encode_image(images, normalize=False)
+            return self.visual(images.to(self.dtype)).float()
+
+    if precision == "fp32":
+        return ImageTower(model.visual)
+    visual = copy.deepcopy(model.visual)
+    if precision == "bf16":
+        return ImageTower(visual.to(torch.bfloat16), torch.bfloat16)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.ao.quantization's deprecation notice
+        quantized = torch.ao.quantization.quantize_dynamic(
+            linear_attention(visual, torch), {torch.nn.Linear}, dtype=torch.qint8)
+    return ImageTower(quantized)
+
+
+def export(model, name, weights, out, device="cpu", extra_files=None, precisions=("fp32",)):
     """Traces `model` (an open_clip CLIP) on `device` and writes the encoder folder `out`
     (replaced atomically). `weights` is the record encoder.json keeps; `extra_files` maps
-    further file names to text written into the folder before it replaces `out`.
+    further file names to text written into the folder before it replaces `out`;
+    `precisions` the image towers to write beside fp32's (`bf16`, `int8`).
     Returns encoder.json's content."""
     import torch
     import open_clip
@@ -143,18 +223,13 @@ def export(model, name, weights, out, device="cpu", extra_files=None):
 
     # Each file keeps only its own tower's weights: the image tower wraps `model.visual`, the
     # text tower a copy of the model whose visual tower is dropped.
-    class ImageTower(torch.nn.Module):
-        def __init__(self, visual):
-            super().__init__()
-            self.visual = visual
-
-        def forward(self, images):
-            return self.visual(images)  # = CLIP.encode_image(images, normalize=False)
-
     class TextTower(torch.nn.Module):
         def __init__(self, m):
             super().__init__()
             self.m = copy.copy(m)
+            # A shallow copy shares the submodule table: give it its own before dropping
+            # the visual tower, so that `m` keeps its image tower.
+            self.m._modules = dict(m._modules)
             self.m.visual = torch.nn.Identity()
 
         def forward(self, tokens):
@@ -169,11 +244,20 @@ def export(model, name, weights, out, device="cpu", extra_files=None):
             images = torch.rand(2, 3, size, size, device=device)
             tokens = torch.zeros(2, context_length, dtype=torch.long, device=device)
             tokens[:, 0], tokens[:, 1] = 49406, 49407
-            image_tower = torch.jit.trace(ImageTower(model.visual), images, check_trace=False)
+            image_tower = torch.jit.trace(image_tower_of(model, "fp32", torch), images,
+                                          check_trace=False)
             text_tower = torch.jit.trace(TextTower(model), tokens, check_trace=False)
             embed_dim = int(image_tower(images).shape[-1])
             image_tower.save(os.path.join(tmp, "image.pt"))
             text_tower.save(os.path.join(tmp, "text.pt"))
+            others = {}
+            for precision in precisions:
+                if precision == "fp32":
+                    continue
+                tower = torch.jit.trace(image_tower_of(model, precision, torch), images,
+                                        check_trace=False)
+                others[precision] = f"image-{precision}.pt"
+                tower.save(os.path.join(tmp, others[precision]))
         vocab_size = write_tokenizer(open_clip, tmp)
         meta = {
             "schema_version": SCHEMA_VERSION,
@@ -188,7 +272,8 @@ def export(model, name, weights, out, device="cpu", extra_files=None):
             "vocab_size": vocab_size,
             "weights": weights,
             "traced_device": str(torch.device(device).type),
-            "files": {"image": "image.pt", "text": "text.pt", "tokenizer": "tokenizer.json"},
+            "files": {"image": "image.pt", "text": "text.pt", "tokenizer": "tokenizer.json",
+                      **({"image_precisions": others} if others else {})},
             "versions": {"open_clip": open_clip.__version__, "torch": torch.__version__.split("+")[0]},
         }
         with open(os.path.join(tmp, "encoder.json"), "w") as f:
@@ -204,8 +289,8 @@ def export(model, name, weights, out, device="cpu", extra_files=None):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    print(f"export_openclip: wrote {out} ({name}, D={embed_dim}, weights: {weights['kind']})",
-          file=sys.stderr)
+    print(f"export_openclip: wrote {out} ({name}, D={embed_dim}, weights: {weights['kind']}, "
+          f"image tower: {', '.join(['fp32', *others])})", file=sys.stderr)
     return meta
 
 
@@ -215,7 +300,7 @@ def main(argv):
     import open_clip
 
     model, name, weights = build_model(a, open_clip, torch)
-    export(model, name, weights, a.out, device=a.device)
+    export(model, name, weights, a.out, device=a.device, precisions=a.precision)
 
 
 if __name__ == "__main__":

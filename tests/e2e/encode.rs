@@ -680,3 +680,103 @@ fn vita_synth_datasets() -> Vec<String> {
     .map(String::from)
     .to_vec()
 }
+
+#[test]
+fn encodes_in_the_precision_asked_records_it_and_keeps_a_store_to_one() {
+    let encoder = common::encoder_dir("tiny-precisions");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("bridge");
+    bridge(&root, 3);
+    let encode = |out: &Path, extra: &[&str]| {
+        let mut args = vec!["encode", "--encoder", s(&encoder), "--bridge", s(&root)];
+        args.extend(["--out", s(out)]);
+        args.extend(extra);
+        vita(&args)
+    };
+    let fp32 = dir.path().join("fp32");
+    let int8 = dir.path().join("int8");
+    ok(encode(&fp32, &[]));
+    ok(encode(&int8, &["--precision", "int8"]));
+    let compute = |store: &Path| Store::open(store).unwrap().meta().compute.clone().unwrap();
+    assert_eq!(compute(&fp32).precision, vita::Precision::Fp32);
+    assert_eq!(compute(&int8).precision, vita::Precision::Int8);
+    // fp32 stores keep the store.json of before (no precision field).
+    let json = std::fs::read_to_string(fp32.join("store.json")).unwrap();
+    assert!(!json.contains("\"precision\""), "{json}");
+    // The same frames: int8 within its bar of fp32, and not fp32 itself.
+    let (a, b) = (features_by_id(&fp32), features_by_id(&int8));
+    assert_eq!(a.len(), b.len());
+    let mut worst: f64 = 1.0;
+    for ((id, fa, ta), (_, fb, tb)) in a.iter().zip(&b) {
+        assert_eq!(ta, tb, "{id}: the text tower is fp32 in both");
+        for (x, y) in fa.chunks(64).zip(fb.chunks(64)) {
+            let dot: f64 = x
+                .iter()
+                .zip(y)
+                .map(|(p, q)| f64::from(*p) * f64::from(*q))
+                .sum();
+            worst = worst.min(dot); // both L2-normalized
+        }
+    }
+    assert!(
+        (0.995..1.0).contains(&worst),
+        "worst cosine int8 vs fp32: {worst}"
+    );
+    // A checkpoint trained on fp32 features says so when it scores int8 ones.
+    let ckpt = dir.path().join("ckpt");
+    ok(vita(&[
+        "train",
+        "--store",
+        s(&fp32),
+        "--out",
+        s(&ckpt),
+        "--epochs",
+        "1",
+    ]));
+    let score = |store: &Path| {
+        let out = ok(vita(&[
+            "score",
+            "--checkpoint",
+            s(&ckpt),
+            "--store",
+            s(store),
+            "--id",
+            &a[0].0,
+        ]));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let note = score(&int8);
+    assert!(
+        note.contains("trained on fp32 features") && note.contains("these are int8"),
+        "{note}"
+    );
+    assert!(!score(&fp32).contains("trained on"));
+    // A resume in another precision is refused, naming the first.
+    common::fails(encode(&int8, &[]), "begun with --precision int8");
+    // auto says what it chose and why.
+    let auto = dir.path().join("auto");
+    let out = ok(encode(&auto, &["--precision", "auto"]));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("precision ") && err.contains("auto: "),
+        "{err}"
+    );
+    // A folder without the tower asked for says how to export it.
+    let plain = common::encoder_dir("tiny");
+    let out = vita(&[
+        "encode",
+        "--encoder",
+        s(&plain),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&dir.path().join("none")),
+        "--precision",
+        "bf16",
+    ]);
+    common::fails(out, "no bf16 image tower");
+    common::fails(
+        encode(&dir.path().join("bad"), &["--precision", "fp16"]),
+        "expected fp32, bf16, int8 or auto",
+    );
+}

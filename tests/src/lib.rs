@@ -98,6 +98,24 @@ pub fn export_args(name: &str) -> &'static [&'static str] {
             "--seed",
             "0",
         ],
+        // The same models with their image towers also in bf16 and int8.
+        "tiny-precisions" => &[
+            "--preset",
+            "tiny",
+            "--seed",
+            "0",
+            "--precision",
+            "bf16,int8",
+        ],
+        "vit-b-32-random-precisions" => &[
+            "--model",
+            "ViT-B-32-quickgelu",
+            "--random-init",
+            "--seed",
+            "0",
+            "--precision",
+            "bf16,int8",
+        ],
         other => panic!("no test encoder {other}"),
     }
 }

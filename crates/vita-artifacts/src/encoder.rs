@@ -132,15 +132,82 @@ pub struct ExportVersions {
 /// File names of an encoder folder's parts.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct EncoderFiles {
-    /// TorchScript image tower.
+    /// TorchScript image tower (fp32).
     pub image: String,
-    /// TorchScript text tower.
+    /// TorchScript text tower (fp32).
     pub text: String,
     /// Hugging Face `tokenizer.json`.
     pub tokenizer: String,
+    /// Image towers in other precisions (`scripts/export_openclip.py --precision`), by
+    /// precision; absent in folders exported without.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub image_precisions: std::collections::BTreeMap<Precision, String>,
+}
+
+/// The arithmetic of an image tower: the exported graph's own (the text tower is always
+/// fp32). Embeddings of one precision differ from another's by float rounding (bf16: cosine
+/// ≥ 0.9999 to fp32; int8: ≥ 0.995, tested on the parity images).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// 32-bit floats, the reference.
+    #[default]
+    Fp32,
+    /// The whole tower in bfloat16 (fast where the CPU has AMX; slower than fp32 without).
+    Bf16,
+    /// The Linear layers dynamically quantized to int8 (CPU only).
+    Int8,
+}
+
+impl Precision {
+    /// Every precision, fp32 first.
+    pub const ALL: [Precision; 3] = [Precision::Fp32, Precision::Bf16, Precision::Int8];
+
+    /// `fp32`, `bf16` or `int8`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::Fp32 => "fp32",
+            Precision::Bf16 => "bf16",
+            Precision::Int8 => "int8",
+        }
+    }
+
+    /// Parses [`Precision::name`].
+    pub fn parse(text: &str) -> Option<Precision> {
+        Precision::ALL.into_iter().find(|p| p.name() == text)
+    }
+}
+
+/// Whether `p` is fp32 (serde's `skip_serializing_if` of optional precision fields).
+pub fn is_fp32(p: &Precision) -> bool {
+    *p == Precision::Fp32
+}
+
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 impl EncoderConfig {
+    /// The image tower's file of `precision`, if the folder has one.
+    pub fn image_file(&self, precision: Precision) -> Option<&str> {
+        match precision {
+            Precision::Fp32 => Some(&self.files.image),
+            p => self.files.image_precisions.get(&p).map(String::as_str),
+        }
+    }
+
+    /// The precisions the folder's image towers come in, fp32 first.
+    pub fn precisions(&self) -> Vec<Precision> {
+        Precision::ALL
+            .into_iter()
+            .filter(|&p| self.image_file(p).is_some())
+            .collect()
+    }
+
     /// Checks what the Rust side supports: the schema version, the preprocessing, positive
     /// widths and a positive std. The message says what is wrong.
     pub fn validate(&self) -> std::result::Result<(), String> {

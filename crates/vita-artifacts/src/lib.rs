@@ -35,8 +35,8 @@ pub use atomic::{
     build_dir_atomic, remove_temporaries, write_atomic, write_atomic_with, TMP_PREFIX,
 };
 pub use encoder::{
-    encoder_dir_hash, encoder_hash, EncoderConfig, EncoderFiles, ExportVersions, Weights,
-    ENCODER_SCHEMA_VERSION,
+    encoder_dir_hash, encoder_hash, is_fp32, EncoderConfig, EncoderFiles, ExportVersions,
+    Precision, Weights, ENCODER_SCHEMA_VERSION,
 };
 pub use error::{Error, Result};
 pub use lock::{FolderLock, LOCK_FILE};

@@ -18,6 +18,10 @@ pub struct TrainingData {
     pub encoder_hash: String,
     /// The encoder's model name.
     pub encoder_model: String,
+    /// The image tower's precision of the store's features (absent for fp32, and in
+    /// checkpoints of vita 0.2.0 and before).
+    #[serde(default, skip_serializing_if = "crate::encoder::is_fp32")]
+    pub precision: crate::Precision,
     /// The split the run took (`None`: the store's trajectories carry one split, or none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub split: Option<String>,

@@ -33,6 +33,11 @@ pub fn method(training_free: bool) -> impl TypedValueParser<Value = MethodKind> 
     names(kinds.map(MethodKind::name))
 }
 
+/// Parses `--precision`: `fp32`, `bf16`, `int8` or `auto`.
+pub fn precision(text: &str) -> Result<vita::PrecisionChoice, String> {
+    vita::PrecisionChoice::parse(text).ok_or_else(|| "expected fp32, bf16, int8 or auto".into())
+}
+
 /// Parses `--device`: `cpu`, `cuda` or `cuda:N`; CUDA must be available.
 pub fn device(text: &str) -> Result<vita::Device, String> {
     let device = match text {

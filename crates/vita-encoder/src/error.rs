@@ -28,6 +28,20 @@ pub enum Error {
         /// The file that is missing.
         missing: &'static str,
     },
+    /// The folder has no image tower of the precision asked for.
+    #[error(
+        "{} has no {precision} image tower (it has: {exported}); export one with \
+         `scripts/export_openclip.py ... --precision {precision}`, or encode with --precision fp32",
+        dir.display()
+    )]
+    MissingPrecision {
+        /// The encoder folder.
+        dir: PathBuf,
+        /// The precision asked for.
+        precision: vita_artifacts::Precision,
+        /// Those it has, comma-separated.
+        exported: String,
+    },
     /// `encoder.json` is malformed or from an unsupported version.
     #[error("{}: {reason}; re-export it with scripts/export_openclip.py", path.display())]
     BadConfig {

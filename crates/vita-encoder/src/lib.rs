@@ -39,6 +39,7 @@ mod clean;
 mod config;
 mod error;
 mod model;
+mod precision;
 mod preprocess;
 mod resample;
 mod tokenizer;
@@ -48,10 +49,11 @@ pub use clean::clean_text;
 pub use config::read_config;
 pub use error::{Error, Result};
 pub use model::Encoder;
+pub use precision::{choose_precision, cpu_flags, PrecisionChoice};
 pub use preprocess::{
     decode_image, decode_image_within, image_dimensions, load_image, load_image_within, preprocess,
     resize_crop, to_chw, DEFAULT_MAX_PIXELS,
 };
 pub use tokenizer::{ClipTokenizer, EOT_TOKEN, PAD_TOKEN, SOT_TOKEN};
 pub use video::{decode_video, decode_video_at, ffmpeg_command, TIMESTAMP_TOLERANCE_S};
-pub use vita_artifacts::{EncoderConfig, EncoderFiles, Weights, ENCODER_SCHEMA_VERSION};
+pub use vita_artifacts::{EncoderConfig, EncoderFiles, Precision, Weights, ENCODER_SCHEMA_VERSION};

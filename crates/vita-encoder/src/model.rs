@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use image::DynamicImage;
 use tch::{CModule, Device, Kind, Tensor};
 
-use vita_artifacts::EncoderConfig;
+use vita_artifacts::{EncoderConfig, Precision};
 
 use crate::config::read_config;
 use crate::error::{Error, Result};
@@ -18,6 +18,9 @@ use crate::video::{decode_video, decode_video_at};
 pub struct Encoder {
     config: EncoderConfig,
     dir: PathBuf,
+    precision: Precision,
+    /// The image tower's file name (of `precision`).
+    image_file: String,
     image_tower: CModule,
     text_tower: CModule,
     tokenizer: ClipTokenizer,
@@ -50,7 +53,27 @@ impl Encoder {
     /// schema version or a device other than the one traced on (re-export), a TorchScript
     /// file that does not load.
     pub fn load(dir: &Path, device: Device) -> Result<Self> {
+        Encoder::load_precision(dir, device, Precision::Fp32)
+    }
+
+    /// [`Encoder::load`] with the image tower of `precision` (exported with
+    /// `scripts/export_openclip.py --precision`); an error says how to export it when the
+    /// folder lacks it.
+    pub fn load_precision(dir: &Path, device: Device, precision: Precision) -> Result<Self> {
         let config = read_config(dir)?;
+        let image_file = config
+            .image_file(precision)
+            .ok_or_else(|| Error::MissingPrecision {
+                dir: dir.to_path_buf(),
+                precision,
+                exported: config
+                    .precisions()
+                    .iter()
+                    .map(|p| p.name())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })?
+            .to_string();
         if config.traced_device != device_name(device) {
             return Err(Error::Device {
                 dir: dir.to_path_buf(),
@@ -63,7 +86,7 @@ impl Encoder {
             if !path.is_file() {
                 return Err(Error::MissingEncoder {
                     dir: dir.to_path_buf(),
-                    missing: if name == config.files.image.as_str() {
+                    missing: if name == image_file.as_str() {
                         "the image tower"
                     } else {
                         "the text tower"
@@ -78,7 +101,7 @@ impl Encoder {
             module.set_eval();
             Ok(module)
         };
-        let image_tower = load(&config.files.image)?;
+        let image_tower = load(&image_file)?;
         let text_tower = load(&config.files.text)?;
         let tokenizer_path = dir.join(&config.files.tokenizer);
         if !tokenizer_path.is_file() {
@@ -91,6 +114,8 @@ impl Encoder {
         let encoder = Encoder {
             config,
             dir: dir.to_path_buf(),
+            precision,
+            image_file,
             image_tower,
             text_tower,
             tokenizer,
@@ -138,6 +163,11 @@ impl Encoder {
     /// Embedding width `D`.
     pub fn embed_dim(&self) -> usize {
         self.config.embed_dim
+    }
+
+    /// The image tower's precision.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// The device the towers run on.
@@ -299,7 +329,7 @@ impl Encoder {
             });
         }
         let input = pixels.to_device(self.device).to_kind(Kind::Float);
-        self.run(&self.image_tower, &input, &self.config.files.image)
+        self.run(&self.image_tower, &input, &self.image_file)
     }
 
     /// Embeds images: preprocessing, then the image tower, in one batch.

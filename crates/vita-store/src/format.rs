@@ -13,7 +13,7 @@
 //! ```
 
 use serde::{Deserialize, Serialize};
-use vita_artifacts::{encoder_hash, EncoderConfig};
+use vita_artifacts::{encoder_hash, EncoderConfig, Precision};
 
 /// The `store.json` schema this crate writes and reads.
 pub const STORE_SCHEMA_VERSION: u32 = 1;
@@ -53,6 +53,10 @@ pub struct Compute {
     pub batch: usize,
     /// The device, as `cpu` or `cuda:N`.
     pub device: String,
+    /// The image tower's precision (`vita encode --precision`; absent for fp32, and in
+    /// stores of vita 0.2.0 and before).
+    #[serde(default, skip_serializing_if = "vita_artifacts::is_fp32")]
+    pub precision: Precision,
 }
 
 impl StoreMeta {

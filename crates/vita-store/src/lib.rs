@@ -51,5 +51,5 @@ pub use sources::{
     image_files, list_trajectories, select_frames, FrameSource, Listed, TrajectorySource,
 };
 pub use store::{merge_stores, CheckReport, FeatureIndex, Store};
-pub use vita_artifacts::{encoder_hash, EncoderConfig};
+pub use vita_artifacts::{encoder_hash, EncoderConfig, Precision};
 pub use writer::{FlushPolicy, StoreWriter, WriteSummary};

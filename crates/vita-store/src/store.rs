@@ -289,7 +289,11 @@ impl FeatureIndex {
     /// If `i >= self.len()` or `t >= self.frames(i)`.
     pub fn read_frame(&self, i: usize, t: usize) -> Result<(Vec<f32>, Vec<f32>)> {
         let at = &self.spans[i];
-        assert!(t < at.frames, "frame {t} of a {}-frame trajectory", at.frames);
+        assert!(
+            t < at.frames,
+            "frame {t} of a {}-frame trajectory",
+            at.frames
+        );
         let (path, file) = self.open(at)?;
         let row = (self.dim * 4) as u64;
         let start = at.image.start + t as u64 * row;

@@ -587,6 +587,7 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
         shard: None,
         batch: 32,
         device: Device::Cpu,
+        precision: vita_encoder::PrecisionChoice::default(),
         flush: FlushPolicy::default(),
         threads: None,
         strict: true,

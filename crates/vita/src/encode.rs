@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use tch::Device;
-use vita_encoder::Encoder;
+use vita_encoder::{choose_precision, Encoder, Precision, PrecisionChoice};
 use vita_store::{
     list_trajectories, ErrorRecord, FlushPolicy, FrameSource, Listed, ManifestEntry, ShardSpec,
     SourceSpec, StoreMeta, StoreWriter, TrajectoryFeatures, TrajectorySource,
@@ -32,6 +32,10 @@ pub struct EncodePlan {
     pub batch: usize,
     /// Where the encoder runs.
     pub device: Device,
+    /// The image tower's precision, or `Auto` to choose by the machine
+    /// ([`vita_encoder::choose_precision`]). A store is encoded in one precision: a resume
+    /// with another is refused.
+    pub precision: PrecisionChoice,
     /// When shards are written.
     pub flush: FlushPolicy,
     /// CPU threads of libtorch and of image decoding (default: libtorch's and rayon's). Both
@@ -141,7 +145,16 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
         // The store records the video key itself (`--camera top` or none given).
         source.camera = vita_store::lerobot::resolve_camera(&input, &source.camera)?;
     }
-    let encoder = Encoder::load(&plan.encoder, plan.device)?.with_max_pixels(plan.max_pixels);
+    let precision = match plan.precision {
+        PrecisionChoice::Exactly(p) => p,
+        PrecisionChoice::Auto => {
+            let (p, why) = choose_precision(&plan.encoder, plan.device, plan.batch)?;
+            log(on_event, &format!("precision {p} ({why})"));
+            p
+        }
+    };
+    let encoder = Encoder::load_precision(&plan.encoder, plan.device, precision)?
+        .with_max_pixels(plan.max_pixels);
     let json_path = plan.encoder.join("encoder.json");
     let json = std::fs::read(&json_path).map_err(io(&json_path))?;
     let listed = list_trajectories(&source)?;
@@ -158,10 +171,29 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
             Device::Cuda(n) => format!("cuda:{n}"),
             _ => "cpu".to_string(),
         },
+        precision,
     };
     meta.compute = Some(compute.clone());
     let writer = StoreWriter::open(&plan.out, meta, plan.flush)?;
-    if let Some(first) = writer.first_compute().filter(|f| **f != compute) {
+    let first = writer
+        .first_compute()
+        .map_or(Precision::Fp32, |f| f.precision);
+    if first != precision {
+        return Err(Error::setting(
+            "precision",
+            precision,
+            format!(
+                "{} was begun with --precision {first}: a store holds one precision's embeddings \
+                 (they differ by more than rounding); resume with --precision {first}, or encode \
+                 into another --out",
+                plan.out.display()
+            ),
+        ));
+    }
+    if let Some(first) = writer
+        .first_compute()
+        .filter(|f| (f.batch, &f.device) != (compute.batch, &compute.device))
+    {
         log(on_event, &format!("note: {} was begun with --batch {} on {}, this run uses --batch {} on {}: the embeddings of the two runs may differ at the level of float rounding (up to ~1e-7); resume with the first run's flags for a store that is bit for bit one run's", plan.out.display(), first.batch, first.device, compute.batch, compute.device));
     }
     Ok(Opened {

@@ -63,6 +63,16 @@ impl FeatureSource {
         })
     }
 
+    /// The image tower's precision of the features, where it is known without loading them
+    /// (a store's record; `--encoder` encodes in fp32; `None` for a bare file).
+    pub fn precision(&self) -> Result<Option<vita_artifacts::Precision>> {
+        Ok(match self {
+            FeatureSource::File(_) => None,
+            FeatureSource::Store { dir, .. } => Some(store_precision(&Store::open(dir)?)),
+            FeatureSource::Encode { .. } => Some(vita_artifacts::Precision::Fp32),
+        })
+    }
+
     /// Loads (or encodes) the features on `device`.
     pub fn load(&self, device: Device) -> Result<LoadedFeatures> {
         crate::cuda::require(device)?;
@@ -375,4 +385,14 @@ fn score_features(
         values,
         voc,
     })
+}
+
+/// The precision a store's features were encoded in (fp32 where it recorded none).
+pub fn store_precision(store: &Store) -> vita_artifacts::Precision {
+    store
+        .meta()
+        .compute
+        .as_ref()
+        .map(|c| c.precision)
+        .unwrap_or_default()
 }

@@ -91,8 +91,8 @@ pub use experiment::{
     SAMPLER_VARIANTS,
 };
 pub use features::{
-    encode_frames, encode_video, read_features, score_store, score_trajectory, FeatureSource,
-    LoadedFeatures, ScoredTrajectory,
+    encode_frames, encode_video, read_features, score_store, score_trajectory, store_precision,
+    FeatureSource, LoadedFeatures, ScoredTrajectory,
 };
 pub use method::{Method, MethodKind, MethodOptions, ScoreOptions};
 pub use scores::{
@@ -101,15 +101,15 @@ pub use scores::{
 pub use selection::{check_one_split, Selection, SplitCounts};
 pub use stream::{Episode, StepValue};
 pub use training::{
-    load_sequences, run_training, select_trajectories, validation_voc, StoreTrajectories, TrainPlan,
-    TrainSummary, TrainingConfig,
+    load_sequences, run_training, select_trajectories, validation_voc, StoreTrajectories,
+    TrainPlan, TrainSummary, TrainingConfig,
 };
 
 pub use tch::Device;
 pub use vita_artifacts::{encoder_dir_hash, write_atomic, EncoderConfig, TrainingData, Weights};
 pub use vita_baselines::learned::{LearnedConfig, LearnedMethod};
 pub use vita_baselines::VlmRmConfig;
-pub use vita_encoder::{Encoder, DEFAULT_MAX_PIXELS};
+pub use vita_encoder::{Encoder, Precision, PrecisionChoice, DEFAULT_MAX_PIXELS};
 pub use vita_metrics::{BootstrapConfig, DatasetVoc, TrajectoryVoc};
 pub use vita_sampling::{SamplerConfig, SamplerKind};
 pub use vita_store::{

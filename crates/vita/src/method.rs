@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use tch::{Device, Kind};
-use vita_artifacts::TrainingData;
+use vita_artifacts::{Precision, TrainingData};
 use vita_baselines::learned::{
     load_learned, LearnedMeta, LearnedMethod, LearnedModel, PlainLearned,
 };
@@ -293,6 +293,27 @@ impl Method {
             Model::Learned { meta, .. } => Some(&meta.data),
             _ => None,
         }
+    }
+
+    /// A warning when the method was trained on features of another image-tower precision
+    /// than `precision` (the features of the store it is about to score): the encoder is the
+    /// same, the embeddings differ by more than rounding (int8: cosine ≈ 0.9998 to fp32).
+    pub fn precision_note(&self, precision: Precision) -> Option<String> {
+        let trained = self
+            .trained_on()?
+            .iter()
+            .find(|d| d.precision != precision)?;
+        Some(format!(
+            "note: {} was trained on {} features ({}), these are {precision}: the values may \
+             differ from those of {}-encoded features; encode with --precision {} to match",
+            self.checkpoint
+                .as_ref()
+                .map_or_else(|| "the method".to_string(), |d| d.display().to_string()),
+            trained.precision,
+            trained.store,
+            trained.precision,
+            trained.precision
+        ))
     }
 
     /// The training window `w_tr` of a checkpoint trained on windows (VITA, CLIP-GRU).

@@ -194,7 +194,9 @@ impl vita_ttt::Trajectories for StoreTrajectories {
     }
 
     fn get(&self, i: usize) -> vita_ttt::Result<Cow<'_, Sequence>> {
-        let f = self.read(i).map_err(|e| vita_ttt::Error::Data(Box::new(e)))?;
+        let f = self
+            .read(i)
+            .map_err(|e| vita_ttt::Error::Data(Box::new(e)))?;
         Ok(Cow::Owned(Sequence::from_embeddings(
             &f.image_embeds,
             &f.text_embeds,
@@ -319,6 +321,7 @@ pub fn select_trajectories(
             datasets: selection.datasets.clone(),
             encoder_hash: store.meta().encoder_hash.clone(),
             encoder_model: store.meta().encoder.model.clone(),
+            precision: crate::features::store_precision(&store),
             split: selection.split.clone(),
             store: shown.display().to_string(),
             trajectories: taken.len(),

@@ -61,6 +61,11 @@ pub struct Args {
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu", value_parser = args::device)]
     device: vita::Device,
+    /// The image tower's precision: fp32, bf16 or int8 (exported with
+    /// `scripts/export_openclip.py --precision`), or auto: bf16 on a CPU with AMX, else int8
+    /// where it measures faster here, else fp32 (it prints what it chose).
+    #[arg(long, default_value = "fp32", value_parser = args::precision)]
+    precision: vita::PrecisionChoice,
     /// Trajectories per shard file (a crash loses at most one shard's work, and at most 30 s).
     #[arg(long, default_value_t = FlushPolicy::default().max_trajectories as u64, value_parser = clap::value_parser!(u64).range(1..))]
     shard_trajectories: u64,
@@ -118,6 +123,7 @@ pub fn run(args: Args) -> Result<()> {
         shard,
         batch: args.batch,
         device: args.device,
+        precision: args.precision,
         flush: FlushPolicy {
             max_trajectories: args.shard_trajectories as usize,
             ..FlushPolicy::default()

@@ -142,6 +142,9 @@ pub fn run(args: Args) -> Result<()> {
         return many(&args, &method, &settings);
     }
     let input = source(&args)?;
+    if let Some(note) = input.precision()?.and_then(|p| method.precision_note(p)) {
+        eprintln!("{note}");
+    }
     let scored = vita::score_trajectory(&method, &input, &settings, args.device)?;
     if let Some(png) = &args.plot {
         let how = match scored.inner {
@@ -200,6 +203,10 @@ fn many(args: &Args, method: &Method, settings: &ScoreOptions) -> Result<()> {
         bail!("--plot draws one trajectory: give a single --id");
     }
     let dir = args.store.as_ref().expect("clap: --id requires --store");
+    let precision = vita::store_precision(&vita::Store::open(dir)?);
+    if let Some(note) = method.precision_note(precision) {
+        eprintln!("{note}");
+    }
     let scored = vita::score_store(method, dir, &args.id, settings, args.device)?;
     let voc = |s: &ScoredTrajectory| s.voc.map_or("n/a".to_string(), fixed4);
     match args.format {

@@ -9,7 +9,7 @@ use std::collections::HashMap;
 
 use serde_json::Value;
 use tch::{Device, Kind, Tensor};
-use vita_encoder::{load_image, resize_crop, ClipTokenizer, Encoder};
+use vita_encoder::{load_image, resize_crop, ClipTokenizer, Encoder, Precision};
 
 fn safetensors(name: &str) -> HashMap<String, Tensor> {
     Tensor::read_safetensors(common::fixture(name))
@@ -84,8 +84,17 @@ fn cosines(a: &Tensor, b: &Tensor) -> Vec<f64> {
 }
 
 fn check_embeddings(encoder_name: &str) {
-    let encoder = Encoder::load(&common::encoder_dir(encoder_name), Device::Cpu).unwrap();
-    let want = safetensors(&format!("embeddings-{encoder_name}.safetensors"));
+    check_embeddings_of(encoder_name, encoder_name, Precision::Fp32, 0.9999);
+}
+
+/// The image embeddings of `precision`'s tower of the export `encoder_name` against open_clip's
+/// fp32 ones of `model` (the fixture's name), each at cosine `bar` or above; the text tower
+/// (always fp32) at 0.9999.
+fn check_embeddings_of(encoder_name: &str, model: &str, precision: Precision, bar: f64) {
+    let dir = common::encoder_dir(encoder_name);
+    let encoder = Encoder::load_precision(&dir, Device::Cpu, precision).unwrap();
+    assert_eq!(encoder.precision(), precision);
+    let want = safetensors(&format!("embeddings-{model}.safetensors"));
     let images: Vec<_> = image_names()
         .iter()
         .map(|n| load_image(&common::fixture("images").join(n)).unwrap())
@@ -96,7 +105,10 @@ fn check_embeddings(encoder_name: &str) {
         [images.len() as i64, encoder.embed_dim() as i64]
     );
     for (name, cos) in image_names().iter().zip(cosines(&ours, &want["image"])) {
-        assert!(cos >= 0.9999, "{encoder_name} image {name}: cosine {cos}");
+        assert!(
+            cos >= bar,
+            "{encoder_name} ({precision}) image {name}: cosine {cos}"
+        );
     }
     // The texts of scripts/make_encoder_fixtures.py's EMBED_TEXTS, in order.
     let texts = [
@@ -128,4 +140,24 @@ fn tiny_embeddings_match_open_clip() {
 #[test]
 fn vit_b_32_random_init_embeddings_match_open_clip() {
     check_embeddings("vit-b-32-random");
+}
+
+#[test]
+fn bf16_and_int8_towers_stay_within_their_bars_of_open_clip_fp32() {
+    // The parity bars: bf16 cosine >= 0.9999, int8 >= 0.995, on the parity images.
+    for (export, model) in [
+        ("tiny-precisions", "tiny"),
+        ("vit-b-32-random-precisions", "vit-b-32-random"),
+    ] {
+        check_embeddings_of(export, model, Precision::Bf16, 0.9999);
+        check_embeddings_of(export, model, Precision::Int8, 0.995);
+    }
+    // A precision the folder lacks is named, with the export that makes it.
+    let err = Encoder::load_precision(&common::encoder_dir("tiny"), Device::Cpu, Precision::Int8)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("no int8 image tower") && err.contains("--precision int8"),
+        "{err}"
+    );
 }

@@ -113,6 +113,7 @@ fn meta(epochs_done: usize) -> vita_ttt::CheckpointMeta {
             datasets: Vec::new(),
             encoder_hash: "synthetic".into(),
             encoder_model: "none".into(),
+            precision: vita_artifacts::Precision::Fp32,
             split: Some("train".into()),
             store: "generated".into(),
             trajectories: 48,
