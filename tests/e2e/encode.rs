@@ -751,6 +751,18 @@ fn encodes_in_the_precision_asked_records_it_and_keeps_a_store_to_one() {
         "{note}"
     );
     assert!(!score(&fp32).contains("trained on"));
+    let eval = vita(&[
+        "eval",
+        "--method",
+        s(&ckpt),
+        "--store",
+        s(&int8),
+        "--out",
+        s(&dir.path().join("eval")),
+        "--no-ablation",
+    ]);
+    let err = String::from_utf8_lossy(&ok(eval).stderr).into_owned();
+    assert!(err.contains("trained on fp32 features"), "{err}");
     // A resume in another precision is refused, naming the first.
     common::fails(encode(&int8, &[]), "begun with --precision int8");
     // auto says what it chose and why.

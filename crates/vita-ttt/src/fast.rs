@@ -26,7 +26,7 @@ use crate::model::ValueHead;
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
     let n = a.len().min(b.len());
     #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+    if has_avx2_fma() {
         // SAFETY: the features are present (checked above).
         return unsafe { dot_avx2(&a[..n], &b[..n]) };
     }

@@ -50,6 +50,8 @@ pub(super) struct Loaded {
     /// The validation data (empty without a validation selection).
     pub(super) validation: Vec<Dataset>,
     pub(super) hash: String,
+    /// The image tower's precision of the stores' features (of each store, in order).
+    pub(super) precisions: Vec<vita_artifacts::Precision>,
     pub(super) stores: Vec<StoreRecord>,
 }
 
@@ -77,6 +79,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
     let mut validation: Vec<Dataset> = Vec::new();
     let (mut test_splits, mut val_splits) = (SplitCounts::default(), SplitCounts::default());
     let mut hash: Option<String> = None;
+    let mut precisions = Vec::new();
     let mut records = Vec::new();
     for spec in &plan.stores {
         let dir = &spec.dir;
@@ -89,6 +92,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             }
         }
         hash = Some(h.clone());
+        precisions.push(crate::features::store_precision(&store));
         let (mut n, mut n_val) = (0, 0);
         for (mut entry, f) in store.load_all()? {
             if let Some(name) = &spec.name {
@@ -180,6 +184,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
         datasets,
         validation,
         hash: hash.unwrap_or_default(),
+        precisions,
         stores: records,
     })
 }

@@ -211,6 +211,7 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         datasets,
         validation,
         hash,
+        precisions,
         stores,
     } = load_datasets(plan, on_event)?;
     if let Some(enc) = &plan.encoder {
@@ -220,6 +221,19 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         }
     }
     let columns = load_methods(plan, &hash)?;
+    let mut told = Vec::new();
+    for &p in &precisions {
+        for column in &columns {
+            if let Some(note) = column
+                .method
+                .precision_note(p)
+                .filter(|n| !told.contains(n))
+            {
+                log(on_event, &note);
+                told.push(note);
+            }
+        }
+    }
     let expert_dataset = expert_reference(plan, &datasets, on_event)?;
     // The rows of the VOC table, the ablation and the sweep: the expert datasets, or every
     // dataset when none is expert.
