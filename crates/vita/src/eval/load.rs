@@ -94,30 +94,33 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
         hash = Some(h.clone());
         precisions.push(crate::features::store_precision(&store));
         let (mut n, mut n_val) = (0, 0);
-        for (mut entry, f) in store.load_all()? {
-            if let Some(name) = &spec.name {
-                entry.dataset = name.clone();
-            }
+        // Only the trajectories taken are read (a split of a large store costs its own size).
+        let index = store.index()?;
+        for (i, entry) in store.entries().iter().enumerate() {
+            let dataset = spec.name.clone().unwrap_or_else(|| entry.dataset.clone());
             let split = entry.split.as_deref();
-            let t = Trajectory {
-                id: entry.id.clone(),
-                task: entry.task.clone(),
-                image: f.image_embeds,
-                text: f.text_embeds,
+            let read = || -> Result<Trajectory> {
+                let f = index.read(i)?;
+                Ok(Trajectory {
+                    id: entry.id.clone(),
+                    task: entry.task.clone(),
+                    image: f.image_embeds,
+                    text: f.text_embeds,
+                })
             };
-            if !plan.validation.is_empty() && plan.validation.matches(&entry.dataset, split) {
+            if !plan.validation.is_empty() && plan.validation.matches(&dataset, split) {
                 val_splits.add(split);
                 n_val += 1;
-                push(&mut validation, entry.dataset, entry.expert, t);
+                push(&mut validation, dataset, entry.expert, read()?);
                 continue;
             }
             let of_split = plan.split.as_deref().is_none_or(|s| split == Some(s));
-            if !of_split || (!plan.datasets.is_empty() && !plan.datasets.contains(&entry.dataset)) {
+            if !of_split || (!plan.datasets.is_empty() && !plan.datasets.contains(&dataset)) {
                 continue;
             }
             n += 1;
             test_splits.add(split);
-            push(&mut datasets, entry.dataset, entry.expert, t);
+            push(&mut datasets, dataset, entry.expert, read()?);
         }
         if n + n_val == 0 {
             let of = match (&plan.split, plan.datasets.is_empty()) {
