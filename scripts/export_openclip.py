@@ -161,6 +161,8 @@ def linear_attention(visual, torch):
             self.out_proj = a.out_proj
 
         def forward(self, x, k_x=None, v_x=None, attn_mask=None):
+            # Self-attention only (ResidualAttentionBlock passes its input as k_x and v_x).
+            assert (k_x is None or k_x is x) and (v_x is None or v_x is x), "cross-attention"
             n, length, c = x.shape
             q, k, v = (t.reshape(n, length, self.heads, self.head_dim).transpose(1, 2)
                        for t in self.qkv(x).chunk(3, dim=-1))
@@ -170,8 +172,12 @@ def linear_attention(visual, torch):
             return self.out_proj(x.transpose(1, 2).reshape(n, length, c))
 
     def plain(a):
-        return (getattr(a, "in_proj_weight", None) is not None and a.logit_scale is None
-                and a.head_scale is None and isinstance(a.ln_q, torch.nn.Identity)
+        # open_clip's own Attention, without the options the rewrite does not reproduce
+        # (an nn.MultiheadAttention of older open_clip versions is left as it is).
+        from open_clip.transformer import Attention
+        return (isinstance(a, Attention) and a.in_proj_weight is not None
+                and a.logit_scale is None and a.head_scale is None
+                and isinstance(a.ln_q, torch.nn.Identity) and isinstance(a.ln_k, torch.nn.Identity)
                 and isinstance(a.ln_inner, torch.nn.Identity) and a.use_sdpa)
 
     for block in getattr(getattr(visual, "transformer", None), "resblocks", []):

@@ -765,6 +765,13 @@ fn encodes_in_the_precision_asked_records_it_and_keeps_a_store_to_one() {
     assert!(err.contains("trained on fp32 features"), "{err}");
     // A resume in another precision is refused, naming the first.
     common::fails(encode(&int8, &[]), "begun with --precision int8");
+    // auto resumes a store in the precision it was begun with (a new measurement could differ).
+    let err =
+        String::from_utf8_lossy(&ok(encode(&int8, &["--precision", "auto"])).stderr).into_owned();
+    assert!(
+        err.contains("precision int8 (auto: the store was begun with it)"),
+        "{err}"
+    );
     // auto says what it chose and why.
     let auto = dir.path().join("auto");
     let out = ok(encode(&auto, &["--precision", "auto"]));

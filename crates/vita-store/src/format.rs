@@ -60,6 +60,14 @@ pub struct Compute {
 }
 
 impl StoreMeta {
+    /// The image tower's precision of the features (fp32 where the store recorded none).
+    pub fn precision(&self) -> Precision {
+        self.compute
+            .as_ref()
+            .map(|c| c.precision)
+            .unwrap_or_default()
+    }
+
     /// The metadata of a new store of embeddings from the encoder whose `encoder.json` is
     /// `encoder_json` (its bytes are hashed, its fields copied), reading `source`.
     pub fn new(

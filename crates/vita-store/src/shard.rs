@@ -11,6 +11,9 @@ use crate::atomic::write_atomic;
 use crate::error::{io, Error, Result};
 use crate::format::ManifestEntry;
 
+/// The largest header a shard may have (the safetensors crate's limit).
+const MAX_HEADER_BYTES: u64 = 100_000_000;
+
 /// Metadata key holding the shard's manifest entries as a JSON array.
 const ENTRIES_KEY: &str = "entries";
 
@@ -120,9 +123,23 @@ impl Header {
         for (name, value) in map {
             let info: TensorInfo = serde_json::from_value(value).map_err(json)?;
             let (start, end) = info.data_offsets;
+            // F32 tensors (the only kind a vita shard holds) must fill their bytes exactly;
+            // checked arithmetic, the shape being the file's word.
+            let f32_bytes = info
+                .shape
+                .iter()
+                .try_fold(4u64, |acc, &d| acc.checked_mul(d as u64));
+            if info.dtype == "F32" && f32_bytes != end.checked_sub(start) {
+                return Err(bad(format!(
+                    "tensor '{name}' of shape {:?} does not fill its bytes {start}..{end}; \
+                     the file is corrupt",
+                    info.shape
+                )));
+            }
             if start > end || end > data_len {
                 return Err(bad(format!(
-                    "tensor '{name}' lies at bytes {start}..{end} of a {data_len}-byte data                      section; the file is cut short or corrupt"
+                    "tensor '{name}' lies at bytes {start}..{end} of a {data_len}-byte data \
+                     section; the file is cut short or corrupt"
                 )));
             }
             tensors.insert(name, info);
@@ -146,10 +163,11 @@ impl Header {
         };
         file.read_exact(&mut n).map_err(|_| cut())?;
         let n = u64::from_le_bytes(n);
-        if n.saturating_add(8) > file_len {
+        // safetensors' own bound on a header (100 MB), so a corrupt length allocates nothing.
+        if n.saturating_add(8) > file_len || n > MAX_HEADER_BYTES {
             return Err(cut());
         }
-        let mut header = vec![0u8; n as usize];
+        let mut header = vec![0u8; usize::try_from(n).map_err(|_| cut())?];
         file.read_exact(&mut header).map_err(io(path))?;
         Header::parse(path, &header, 8 + n, file_len - 8 - n)
     }
@@ -168,9 +186,9 @@ impl Header {
                 line: None,
                 reason: format!("missing tensor '{key}'"),
             })?;
-            let bytes = shape.iter().product::<usize>() as u64 * 4;
+            // The shape first: `parse` checked that an F32 tensor's shape fills its bytes.
             let (start, end) = info.data_offsets;
-            if info.dtype != "F32" || info.shape != shape || end - start != bytes {
+            if info.dtype != "F32" || info.shape != shape {
                 return Err(Error::Malformed {
                     path: path.to_path_buf(),
                     line: None,

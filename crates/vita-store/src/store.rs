@@ -355,6 +355,18 @@ pub fn merge_stores(inputs: &[&Path], out: &Path) -> Result<CheckReport> {
                 reason: format!("encoded with another encoder than {}", first.dir.display()),
             });
         }
+        if s.meta.precision() != first.meta.precision() {
+            return Err(Error::Invalid {
+                dir: s.dir.clone(),
+                reason: format!(
+                    "encoded with --precision {}, {} with --precision {}: a store holds one \
+                     precision's embeddings; re-encode the part in the others' precision",
+                    s.meta.precision(),
+                    first.dir.display(),
+                    first.meta.precision()
+                ),
+            });
+        }
         if s.meta.source != first.meta.source {
             return Err(Error::Invalid {
                 dir: s.dir.clone(),

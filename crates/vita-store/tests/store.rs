@@ -3,8 +3,8 @@
 use std::path::Path;
 
 use vita_store::{
-    list_trajectories, merge_stores, FlushPolicy, FrameSource, ManifestEntry, ShardSpec,
-    SourceSpec, Store, StoreMeta, StoreWriter, TrajectoryFeatures,
+    list_trajectories, merge_stores, Compute, FlushPolicy, FrameSource, ManifestEntry, Precision,
+    ShardSpec, SourceSpec, Store, StoreMeta, StoreWriter, TrajectoryFeatures,
 };
 
 const D: usize = 4;
@@ -237,6 +237,24 @@ fn merge_joins_job_array_parts() {
         .to_string()
         .contains("earlier store"));
     assert!(!dir.path().join("dup").exists());
+    // A part encoded in another precision (same encoder, so the same hash) is refused.
+    let c = dir.path().join("c");
+    let mut m = meta(Some(ShardSpec { index: 1, count: 2 }));
+    m.compute = Some(Compute {
+        batch: 32,
+        device: "cpu".into(),
+        precision: Precision::Int8,
+    });
+    let mut w = StoreWriter::open(&c, m, small_shards()).unwrap();
+    w.add(entry(11), features(11, entry(11).frames)).unwrap();
+    w.finish().unwrap();
+    let err = merge_stores(&[&a, &c], &dir.path().join("mixed"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("--precision int8") && err.contains("--precision fp32"),
+        "{err}"
+    );
 }
 
 #[test]

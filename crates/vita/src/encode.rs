@@ -147,11 +147,21 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
     }
     let precision = match plan.precision {
         PrecisionChoice::Exactly(p) => p,
-        PrecisionChoice::Auto => {
-            let (p, why) = choose_precision(&plan.encoder, plan.device, plan.batch)?;
-            log(on_event, &format!("precision {p} ({why})"));
-            p
-        }
+        PrecisionChoice::Auto => match begun_precision(&plan.out) {
+            // A resume keeps the store's precision (a new measurement could choose another).
+            Some(p) => {
+                log(
+                    on_event,
+                    &format!("precision {p} (auto: the store was begun with it)"),
+                );
+                p
+            }
+            None => {
+                let (p, why) = choose_precision(&plan.encoder, plan.device, plan.batch)?;
+                log(on_event, &format!("precision {p} ({why})"));
+                p
+            }
+        },
     };
     let encoder = Encoder::load_precision(&plan.encoder, plan.device, precision)?
         .with_max_pixels(plan.max_pixels);
@@ -202,6 +212,13 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
         writer,
         listed,
     })
+}
+
+/// The precision a store folder `out` was begun with, if it holds one that says.
+fn begun_precision(out: &std::path::Path) -> Option<Precision> {
+    let text = std::fs::read(out.join("store.json")).ok()?;
+    let meta: vita_store::StoreMeta = serde_json::from_slice(&text).ok()?;
+    meta.compute.map(|c| c.precision)
 }
 
 /// Encodes what `plan` names into its store, reporting progress (frames) and every skipped

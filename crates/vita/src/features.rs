@@ -389,10 +389,5 @@ fn score_features(
 
 /// The precision a store's features were encoded in (fp32 where it recorded none).
 pub fn store_precision(store: &Store) -> vita_artifacts::Precision {
-    store
-        .meta()
-        .compute
-        .as_ref()
-        .map(|c| c.precision)
-        .unwrap_or_default()
+    store.meta().precision()
 }

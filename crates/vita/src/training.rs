@@ -262,6 +262,7 @@ pub fn select_trajectories(
     let mut record = Vec::new();
     let mut splits = SplitCounts::default();
     let mut encoder: Option<(&PathBuf, String)> = None;
+    let mut precision: Option<(&PathBuf, vita_store::Precision)> = None;
     for dir in stores {
         let store = Store::open(dir)?;
         let hash = &store.meta().encoder_hash;
@@ -281,6 +282,20 @@ pub fn select_trajectories(
             }
             Some(_) => {}
         }
+        let p = store.meta().precision();
+        if let Some((first, q)) = &precision {
+            if *q != p {
+                return Err(Error::invalid(
+                    dir.display(),
+                    format!(
+                        "encoded with --precision {p}, {} with --precision {q}: train on \
+                         features of one precision",
+                        first.display()
+                    ),
+                ));
+            }
+        }
+        precision.get_or_insert((dir, p));
         let d = store.meta().embed_dim;
         if *dim.get_or_insert(d) != d {
             let first = dim.unwrap_or(0);
@@ -460,6 +475,14 @@ fn load_data(plan: &TrainPlan) -> Result<Data> {
             setting,
             shown,
             format!("made with another encoder than the training stores (encoder_hash {v} vs {t})"),
+        ));
+    }
+    let (v, t) = (val_record[0].precision, record[0].precision);
+    if v != t {
+        return Err(Error::setting(
+            setting,
+            shown,
+            format!("encoded with --precision {v}, the training stores with --precision {t}; validate on features of the same precision"),
         ));
     }
     Ok(Data {
