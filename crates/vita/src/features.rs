@@ -68,7 +68,7 @@ impl FeatureSource {
     pub fn precision(&self) -> Result<Option<vita_artifacts::Precision>> {
         Ok(match self {
             FeatureSource::File(_) => None,
-            FeatureSource::Store { dir, .. } => Some(store_precision(&Store::open(dir)?)),
+            FeatureSource::Store { dir, .. } => Some(Store::open(dir)?.meta().precision()),
             FeatureSource::Encode { .. } => Some(vita_artifacts::Precision::Fp32),
         })
     }
@@ -385,9 +385,4 @@ fn score_features(
         values,
         voc,
     })
-}
-
-/// The precision a store's features were encoded in (fp32 where it recorded none).
-pub fn store_precision(store: &Store) -> vita_artifacts::Precision {
-    store.meta().precision()
 }

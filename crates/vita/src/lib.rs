@@ -91,8 +91,8 @@ pub use experiment::{
     SAMPLER_VARIANTS,
 };
 pub use features::{
-    encode_frames, encode_video, read_features, score_store, score_trajectory, store_precision,
-    FeatureSource, LoadedFeatures, ScoredTrajectory,
+    encode_frames, encode_video, read_features, score_store, score_trajectory, FeatureSource,
+    LoadedFeatures, ScoredTrajectory,
 };
 pub use method::{Method, MethodKind, MethodOptions, ScoreOptions};
 pub use scores::{

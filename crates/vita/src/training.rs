@@ -336,7 +336,7 @@ pub fn select_trajectories(
             datasets: selection.datasets.clone(),
             encoder_hash: store.meta().encoder_hash.clone(),
             encoder_model: store.meta().encoder.model.clone(),
-            precision: crate::features::store_precision(&store),
+            precision: store.meta().precision(),
             split: selection.split.clone(),
             store: shown.display().to_string(),
             trajectories: taken.len(),

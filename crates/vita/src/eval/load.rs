@@ -92,7 +92,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             }
         }
         hash = Some(h.clone());
-        precisions.push(crate::features::store_precision(&store));
+        precisions.push(store.meta().precision());
         let (mut n, mut n_val) = (0, 0);
         // Only the trajectories taken are read (a split of a large store costs its own size).
         let index = store.index()?;
