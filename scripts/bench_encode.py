@@ -9,6 +9,10 @@ machine, same thread count (--threads, default 2), batch 32:
   Python: PIL.Image.open + open_clip's transform + model.encode_image under torch.no_grad
   Rust:   target/release/vita encode on the same frames as a BridgeData tree
 Both time the frames/s of the pipeline after the model is loaded (`vita encode` prints it).
+`vita encode` runs once per precision and `--overlap` setting (decoding the next trajectory
+while the tower encodes: off, on). This machine's speed drifts between minutes, so with
+--rounds R every pipeline runs once per round, in turn, and the ratio to open_clip is taken
+within each round; the table shows the median over rounds (and the range).
 """
 import argparse
 import os
@@ -51,6 +55,8 @@ def main():
     p.add_argument("--frames", type=int, default=64)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--rounds", type=int, default=1, help="interleaved rounds of every pipeline (default 1)")
+    p.add_argument("--overlap", default="off,on", help="vita encode --overlap runs (default off,on)")
     p.add_argument("--precisions", default=None,
                    help="vita encode --precision runs, comma-separated (default fp32,int8, and bf16 "
                         "where the CPU has AMX: without it bf16 runs several times slower than fp32)")
@@ -78,40 +84,54 @@ def main():
         enc_dir = os.path.join(work, "encoder")
         export_openclip.main(args + ["--out", enc_dir, "--precision", "bf16,int8"])
 
-        # Python: open_clip's pipeline.
         model, _, _ = export_openclip.build_model(export_openclip.parse_args(args + ["--out", "x"]), open_clip, torch)
         model.eval()
         transform = open_clip.image_transform(224, is_train=False)
-        start = time.perf_counter()
-        with torch.no_grad():
-            for i in range(0, len(paths), a.batch):
-                batch = torch.stack([transform(Image.open(p)) for p in paths[i:i + a.batch]])
-                model.encode_image(batch)
-        py_fps = len(paths) / (time.perf_counter() - start)
 
-        # Rust: vita encode, in each precision.
+        def open_clip_fps():  # Python: open_clip's pipeline
+            start = time.perf_counter()
+            with torch.no_grad():
+                for i in range(0, len(paths), a.batch):
+                    batch = torch.stack([transform(Image.open(p)) for p in paths[i:i + a.batch]])
+                    model.encode_image(batch)
+            return len(paths) / (time.perf_counter() - start)
+
         env = dict(os.environ, OMP_NUM_THREADS=str(a.threads), RAYON_NUM_THREADS=str(a.threads))
         target = os.environ.get("CARGO_TARGET_DIR", os.path.join(ROOT, "target"))
-        rust = {}
-        for precision in precisions:
+
+        def vita_fps(precision, overlap):  # Rust: vita encode into a new store
+            store = os.path.join(work, f"store-{precision}-{overlap}")
+            shutil.rmtree(store, ignore_errors=True)
             out = subprocess.run(
                 [os.path.join(target, "release/vita"), "encode", "--encoder", enc_dir,
-                 "--bridge", os.path.join(work, "bridge"), "--out", os.path.join(work, f"store-{precision}"),
-                 "--batch", str(a.batch), "--threads", str(a.threads), "--precision", precision],
+                 "--bridge", os.path.join(work, "bridge"), "--out", store,
+                 "--batch", str(a.batch), "--threads", str(a.threads), "--precision", precision,
+                 "--overlap", overlap],
                 check=True, capture_output=True, text=True, env=env)
-            m = re.search(r"([0-9.]+) frames/s", out.stderr)
-            rust[precision] = float(m.group(1))
+            return float(re.search(r"([0-9.]+) frames/s", out.stderr).group(1))
+
+        overlaps = [x.strip() for x in a.overlap.split(",") if x.strip()]
+        runs = [(p, o) for p in precisions for o in overlaps]
+        py, rust = [], {r: [] for r in runs}
+        for k in range(a.rounds):
+            py.append(open_clip_fps())
+            for r in runs:
+                rust[r].append(vita_fps(*r))
+            print(f"round {k + 1}/{a.rounds}: open_clip {py[-1]:.2f} frames/s; "
+                  + ", ".join(f"{p}/{o} {v[-1]:.2f}" for (p, o), v in rust.items()), file=sys.stderr)
         cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
         shown = [f for f in flags if f in ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_int8", "amx_tile")]
         print(f"CPU: {cpu} ({os.cpu_count()} CPUs; flags: {' '.join(shown) or 'none of avx2/avx512/amx'})")
         print(f"frames: {len(paths)} (640x480 JPEG), batch {a.batch}, {a.threads} threads, "
               f"random-init ViT-B-32-quickgelu, torch {torch.__version__}, open_clip {open_clip.__version__}")
-        print("| pipeline | frames/s | × open_clip fp32 |")
+        print(f"{a.rounds} interleaved round(s); median over rounds [min-max]")
+        print("| pipeline | frames/s | × open_clip fp32 (same round) |")
         print("|---|---:|---:|")
-        print(f"| open_clip (PIL + transform + encode_image, eager, fp32) | {py_fps:.2f} | 1.00 |")
-        for precision, fps in rust.items():
-            print(f"| vita encode --precision {precision} (libjpeg-turbo + PIL-exact resize + TorchScript) "
-                  f"| {fps:.2f} | {fps / py_fps:.2f} |")
+        spread = lambda v: f"{np.median(v):.2f}" + (f" [{min(v):.2f}-{max(v):.2f}]" if len(v) > 1 else "")
+        print(f"| open_clip (PIL + transform + encode_image, eager, fp32) | {spread(py)} | 1.00 |")
+        for (precision, overlap), fps in rust.items():
+            ratios = [f / q for f, q in zip(fps, py)]
+            print(f"| vita encode --precision {precision} --overlap {overlap} | {spread(fps)} | {spread(ratios)} |")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

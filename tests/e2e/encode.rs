@@ -227,6 +227,57 @@ fn survives_kill_9_at_any_moment() {
 }
 
 #[test]
+fn overlapped_decoding_writes_the_same_store() {
+    let encoder = common::encoder_dir("tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("bridge");
+    bridge(&root, 12);
+    let encode = |overlap: &str| {
+        let out = dir.path().join(format!("store-{overlap}"));
+        let run = ok(vita(&[
+            "encode",
+            "--encoder",
+            s(&encoder),
+            "--bridge",
+            s(&root),
+            "--out",
+            s(&out),
+            "--shard-trajectories",
+            "2",
+            "--batch",
+            "2",
+            "--overlap",
+            overlap,
+        ]));
+        assert!(
+            String::from_utf8_lossy(&run.stderr)
+                .contains("14 trajectories (14 added now, 2 skipped"),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        out
+    };
+    let (off, on) = (encode("off"), encode("on"));
+    let read = |store: &Path, file: &str| std::fs::read_to_string(store.join(file)).unwrap();
+    // The same trajectories, in the same order and shards, with the same skips and bits.
+    assert_eq!(read(&on, "manifest.jsonl"), read(&off, "manifest.jsonl"));
+    assert_eq!(read(&on, "errors.jsonl"), read(&off, "errors.jsonl"));
+    assert_eq!(features_by_id(&on), features_by_id(&off));
+    let out = vita(&[
+        "encode",
+        "--encoder",
+        s(&encoder),
+        "--bridge",
+        s(&root),
+        "--out",
+        s(&on),
+        "--overlap",
+        "sometimes",
+    ]);
+    common::fails(out, "expected auto, on or off");
+}
+
+#[test]
 fn job_array_parts_merge_into_the_whole() {
     let encoder = common::encoder_dir("tiny");
     let dir = tempfile::tempdir().unwrap();

@@ -38,6 +38,11 @@ pub fn precision(text: &str) -> Result<vita::PrecisionChoice, String> {
     vita::PrecisionChoice::parse(text).ok_or_else(|| "expected fp32, bf16, int8 or auto".into())
 }
 
+/// Parses `--overlap`: `auto`, `on` or `off`.
+pub fn overlap(text: &str) -> Result<vita::Overlap, String> {
+    vita::Overlap::parse(text).ok_or_else(|| "expected auto, on or off".into())
+}
+
 /// Parses `--device`: `cpu`, `cuda` or `cuda:N`; CUDA must be available.
 pub fn device(text: &str) -> Result<vita::Device, String> {
     let device = match text {

@@ -588,6 +588,7 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
         batch: 32,
         device: Device::Cpu,
         precision: vita_encoder::PrecisionChoice::default(),
+        overlap: crate::Overlap::default(),
         flush: FlushPolicy::default(),
         threads: None,
         strict: true,

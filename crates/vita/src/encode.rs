@@ -36,6 +36,8 @@ pub struct EncodePlan {
     /// ([`vita_encoder::choose_precision`]). A store is encoded in one precision: a resume
     /// with another is refused.
     pub precision: PrecisionChoice,
+    /// Whether the next trajectory is decoded while the tower encodes the current one.
+    pub overlap: Overlap,
     /// When shards are written.
     pub flush: FlushPolicy,
     /// CPU threads of libtorch and of image decoding (default: libtorch's and rayon's). Both
@@ -48,6 +50,48 @@ pub struct EncodePlan {
     /// a larger frame is skipped and recorded in `errors.jsonl`. Default
     /// [`DEFAULT_MAX_PIXELS`](crate::DEFAULT_MAX_PIXELS).
     pub max_pixels: u64,
+}
+
+/// Whether `vita encode` decodes and preprocesses the next trajectory while the image tower
+/// encodes the current one. Either way the store is the same, bit for bit: only the order of
+/// the work in time changes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Overlap {
+    /// On for a GPU (the CPU's cores are free to decode), off for the CPU, where decoding
+    /// and the tower compete for the same cores (measured: docs/BENCHMARKS.md).
+    #[default]
+    Auto,
+    /// Always overlap.
+    On,
+    /// Decode, then encode, one trajectory at a time.
+    Off,
+}
+
+impl Overlap {
+    /// `auto`, `on` or `off`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Overlap::Auto => "auto",
+            Overlap::On => "on",
+            Overlap::Off => "off",
+        }
+    }
+
+    /// Parses `auto`, `on` or `off`.
+    pub fn parse(text: &str) -> Option<Overlap> {
+        [Overlap::Auto, Overlap::On, Overlap::Off]
+            .into_iter()
+            .find(|o| o.name() == text)
+    }
+
+    /// Whether to overlap when the tower runs on `device`.
+    pub fn resolve(self, device: Device) -> bool {
+        match self {
+            Overlap::Auto => device != Device::Cpu,
+            Overlap::On => true,
+            Overlap::Off => false,
+        }
+    }
 }
 
 impl EncodePlan {
@@ -283,14 +327,31 @@ pub fn encode_dataset(
         texts: HashMap::new(),
         frames: 0,
     };
-    // Decoding runs on all cores (rayon), then the model does (libtorch's threads); running
-    // both at once on the same cores makes libtorch's fork-join threads wait for each other.
-    for listed in todo {
-        run.one(
-            listed.and_then(|t| prepare(&encoder, t, &source)),
-            plan.batch,
-            on_event,
-        )?;
+    let decode = |listed: Listed| listed.and_then(|t| prepare(&encoder, t, &source));
+    if plan.overlap.resolve(plan.device) {
+        // One thread decodes (on rayon's pool) at most two trajectories ahead of the tower;
+        // the store gets them in the listed order. An error here drops the receiver, which
+        // stops the decoding thread at its next send.
+        std::thread::scope(|scope| {
+            let (sender, received) = std::sync::mpsc::sync_channel::<Prepared>(1);
+            scope.spawn(move || {
+                for listed in todo {
+                    if sender.send(decode(listed)).is_err() {
+                        break;
+                    }
+                }
+            });
+            received
+                .into_iter()
+                .try_for_each(|prepared| run.one(prepared, plan.batch, on_event))
+        })?;
+    } else {
+        // Decoding runs on all cores (rayon), then the model does (libtorch's threads);
+        // running both at once on a CPU's few cores makes libtorch's fork-join threads wait
+        // for each other.
+        for listed in todo {
+            run.one(decode(listed), plan.batch, on_event)?;
+        }
     }
     let frames = run.frames;
     on_event(Event::End);

@@ -75,7 +75,7 @@ mod training;
 
 pub use cuda::load_cuda;
 pub use demo::{date_utc, disclaimer, run_demo, DemoEncoder, DemoPlan, DemoReport, DemoStep};
-pub use encode::{encode_dataset, EncodePlan, EncodeSummary};
+pub use encode::{encode_dataset, EncodePlan, EncodeSummary, Overlap};
 pub use error::{Error, Result};
 #[cfg(feature = "plot")]
 pub use eval::plot;

@@ -66,6 +66,11 @@ pub struct Args {
     /// where it measures faster here, else fp32 (it prints what it chose).
     #[arg(long, default_value = "fp32", value_parser = args::precision)]
     precision: vita::PrecisionChoice,
+    /// Decode the next trajectory while the tower encodes the current one: auto (on for a
+    /// GPU, off for the CPU, where both compete for the same cores), on or off. The store is
+    /// the same either way.
+    #[arg(long, default_value = "auto", value_parser = args::overlap)]
+    overlap: vita::Overlap,
     /// Trajectories per shard file (a crash loses at most one shard's work, and at most 30 s).
     #[arg(long, default_value_t = FlushPolicy::default().max_trajectories as u64, value_parser = clap::value_parser!(u64).range(1..))]
     shard_trajectories: u64,
@@ -124,6 +129,7 @@ pub fn run(args: Args) -> Result<()> {
         batch: args.batch,
         device: args.device,
         precision: args.precision,
+        overlap: args.overlap,
         flush: FlushPolicy {
             max_trajectories: args.shard_trajectories as usize,
             ..FlushPolicy::default()
