@@ -43,6 +43,19 @@ TINY_CONFIG = {
 }
 
 
+def precision_list(parser, text, device):
+    """The image towers `--precision TEXT` asks for, in PRECISIONS order, fp32 always among them;
+    a bad name, or int8 off the CPU, is the parser's error."""
+    asked = [x.strip() for x in text.split(",") if x.strip()]
+    unknown = [x for x in asked if x not in PRECISIONS]
+    if unknown:
+        parser.error(f"--precision {','.join(unknown)}: not one of {','.join(PRECISIONS)}")
+    if "int8" in asked and device != "cpu":
+        parser.error("--precision int8 is for the CPU (dynamic quantization has no CUDA kernels); "
+                     "export it with --device cpu")
+    return [x for x in PRECISIONS if x == "fp32" or x in asked]
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -60,14 +73,7 @@ def parse_args(argv):
                         "fp32 is always written, and the text tower is always fp32). "
                         "`vita encode --precision` chooses among them")
     a = p.parse_args(argv)
-    a.precision = [x.strip() for x in a.precision.split(",") if x.strip()]
-    unknown = [x for x in a.precision if x not in PRECISIONS]
-    if unknown:
-        p.error(f"--precision {','.join(unknown)}: not one of {','.join(PRECISIONS)}")
-    if "int8" in a.precision and a.device != "cpu":
-        p.error("--precision int8 is for the CPU (dynamic quantization has no CUDA kernels); "
-                "export it with --device cpu")
-    a.precision = [x for x in PRECISIONS if x == "fp32" or x in a.precision]
+    a.precision = precision_list(p, a.precision, a.device)
     if bool(a.model) == bool(a.preset):
         p.error("give exactly one of --model NAME or --preset tiny")
     if a.preset and (a.pretrained or a.weights):

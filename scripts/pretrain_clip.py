@@ -83,7 +83,11 @@ def parse_args(argv):
                         "(default 0: batches drawn uniformly)")
     p.add_argument("--device", default="cpu", help="device to train on (default cpu; export traces on cpu)")
     p.add_argument("--report", help="report file (default: pretrain.json inside --out)")
+    p.add_argument("--precision", default="fp32",
+                   help="image towers to export, comma-separated from fp32,bf16,int8 (default fp32; "
+                        "as scripts/export_openclip.py --precision)")
     a = p.parse_args(argv)
+    a.precision = export_openclip.precision_list(p, a.precision, "cpu")  # export traces on the CPU
     preset = PRESETS[a.preset]
     a.steps = preset["steps"] if a.steps is None else a.steps
     a.batch = preset["batch"] if a.batch is None else a.batch
@@ -451,7 +455,8 @@ def main(argv):
     }
     text = json.dumps(report, indent=2) + "\n"
     export_openclip.export(model.cpu(), name, weights, a.out, device="cpu",
-                           extra_files=None if a.report else {"pretrain.json": text})
+                           extra_files=None if a.report else {"pretrain.json": text},
+                           precisions=a.precision)
     if a.report:  # atomically: a temporary file beside it, then renamed
         path = os.path.abspath(a.report)
         os.makedirs(os.path.dirname(path), exist_ok=True)

@@ -27,6 +27,14 @@ impl Default for PrecisionChoice {
 }
 
 impl PrecisionChoice {
+    /// `fp32`, `bf16`, `int8` or `auto`, as [`PrecisionChoice::parse`] reads it.
+    pub fn name(self) -> &'static str {
+        match self {
+            PrecisionChoice::Exactly(p) => p.name(),
+            PrecisionChoice::Auto => "auto",
+        }
+    }
+
     /// Parses `fp32`, `bf16`, `int8` or `auto`.
     pub fn parse(text: &str) -> Option<PrecisionChoice> {
         match text {

@@ -12,8 +12,9 @@ use std::process::{Command, Stdio};
 use std::time::Instant;
 
 use tch::Device;
-use vita_artifacts::{write_atomic, EncoderConfig, Weights};
+use vita_artifacts::{write_atomic, EncoderConfig, Precision, Weights};
 use vita_baselines::VlmRmConfig;
+use vita_encoder::PrecisionChoice;
 use vita_metrics::BootstrapConfig;
 use vita_store::{FlushPolicy, SourceSpec};
 use vita_synth::SynthConfig;
@@ -57,6 +58,10 @@ pub struct DemoPlan {
     /// ([`vita_ttt::OrderAugment`]; `checkpoints/vita-<kind>`, column `vita-<kind>`) and
     /// evaluate it beside the paper's VITA, whose windows all run forward.
     pub order_augment: Option<OrderAugment>,
+    /// The image tower's precision for the store (`vita encode --precision`). The demo's own
+    /// encoder is exported in fp32, bf16 and int8; a given `encoder` must hold the one asked.
+    /// Anything but fp32 is recorded in `demo.json`, so changing it starts over.
+    pub precision: PrecisionChoice,
 }
 
 impl Default for DemoPlan {
@@ -74,6 +79,7 @@ impl Default for DemoPlan {
             sweep: Sweep::default(),
             full: false,
             order_augment: None,
+            precision: PrecisionChoice::default(),
         }
     }
 }
@@ -269,6 +275,9 @@ fn python(root: &Path, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
     Ok(venv.join("bin/python"))
 }
 
+/// The image towers the demo's own encoder is exported in (`--precision` of the scripts).
+const DEMO_PRECISIONS: &str = "fp32,bf16,int8";
+
 /// The encoder folder: the plan's, the in-house CLIP pretrained into
 /// `out/encoder-synth-clip`, or the tiny one exported into `out/encoder-tiny`.
 fn encoder(plan: &DemoPlan, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
@@ -318,6 +327,8 @@ fn encoder(plan: &DemoPlan, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
             preset,
             "--seed",
             &plan.seed.to_string(),
+            "--precision",
+            DEMO_PRECISIONS,
             "--out",
             &s(&abs(&dir)?),
         ]);
@@ -339,6 +350,8 @@ fn encoder(plan: &DemoPlan, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
         "tiny",
         "--seed",
         "0",
+        "--precision",
+        DEMO_PRECISIONS,
         "--out",
         &s(&abs(&dir)?),
     ]);
@@ -390,6 +403,12 @@ fn made_by(dir: &Path, plan: &DemoPlan) -> bool {
     let Ok(config) = vita_encoder::read_config(dir) else {
         return false;
     };
+    // Folders of vita 0.2.0 hold only the fp32 tower.
+    if let PrecisionChoice::Exactly(p) = plan.precision {
+        if !config.precisions().contains(&p) {
+            return false;
+        }
+    }
     match (config.weights, &plan.make_encoder) {
         (
             Weights::PretrainedInHouse {
@@ -512,7 +531,7 @@ pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     let encoder = encoder(plan, &mut steps)?;
     let config = vita_encoder::read_config(&encoder)?;
     let disclaimer = disclaimer(&config);
-    let settings = serde_json::json!({
+    let mut settings = serde_json::json!({
         "vita_version": env!("CARGO_PKG_VERSION"),
         "encoder_hash": vita_artifacts::encoder_dir_hash(&encoder)?,
         "seed": plan.seed,
@@ -521,6 +540,10 @@ pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         "epochs": plan.epochs,
         "lr": plan.lr,
     });
+    // Absent for fp32, so fp32 runs of earlier versions are reused as they are.
+    if plan.precision != PrecisionChoice::default() {
+        settings["precision"] = plan.precision.name().into();
+    }
     start_over_if_changed(out, &settings, steps.on_event)?;
     let store = world_and_store(plan, &encoder, &mut steps)?;
     let checkpoints = train_methods(plan, &store, &mut steps)?;
@@ -587,14 +610,14 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
         shard: None,
         batch: 32,
         device: Device::Cpu,
-        precision: vita_encoder::PrecisionChoice::default(),
+        precision: plan.precision,
         overlap: crate::Overlap::default(),
         flush: FlushPolicy::default(),
         threads: None,
         strict: true,
         max_pixels: vita_encoder::DEFAULT_MAX_PIXELS,
     };
-    let args = strings(&[
+    let mut args = strings(&[
         "encode",
         "--encoder",
         &s(encoder),
@@ -604,6 +627,9 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
         &s(&store),
         "--strict",
     ]);
+    if plan.precision != PrecisionChoice::default() {
+        args.extend(["--precision".to_string(), plan.precision.name().to_string()]);
+    }
     steps.run(
         "encode every split (train, val, test) into one feature store",
         "vita",
@@ -980,11 +1006,17 @@ fn write_markdown(
     let tables_path = eval_dir.join("tables.md");
     let tables = std::fs::read_to_string(&tables_path).map_err(io(&tables_path))?;
     let mut md = format!("{}\n\n# VITA demo\n\n", report.disclaimer);
+    let store = plan.out.join("store");
+    let precision = vita_store::Store::open(&store)?.meta().precision();
     md.push_str(&format!(
-        "vita {}, seed {}, {}. Training on the train split: lr {} for {} epochs (VITA, CLIP-GRU: batch 32 trajectories x 8 windows; CLIP-FT: 10x the steps on batches of 2048 frames), the paper's other settings; the paper trains at lr 1e-4 for 5 epochs on far more data. Resolved configs: `eval/eval.json`, `checkpoints/*/config.json`.\n\n",
+        "vita {}, seed {}, {}. Features from the image tower in {precision}{}. Training on the train split: lr {} for {} epochs (VITA, CLIP-GRU: batch 32 trajectories x 8 windows; CLIP-FT: 10x the steps on batches of 2048 frames), the paper's other settings; the paper trains at lr 1e-4 for 5 epochs on far more data. Resolved configs: `eval/eval.json`, `checkpoints/*/config.json`.\n\n",
         env!("CARGO_PKG_VERSION"),
         plan.seed,
         date_utc(),
+        match precision {
+            Precision::Fp32 => "",
+            _ => " (`--precision`; the paper's CLIP runs in fp32)",
+        },
         plan.lr,
         plan.epochs
     ));

@@ -62,6 +62,11 @@ pub struct Args {
     /// `vita train --order-augment`) and evaluate it beside the paper's VITA as `vita-KIND`.
     #[arg(long, value_name = "KIND")]
     order_augment: Option<vita::OrderAugment>,
+    /// The image tower's precision for the store: fp32 (the paper's), bf16, int8 or auto (as
+    /// `vita encode --precision`). The demo's own encoder comes in all three; with
+    /// `--encoder`, export it with `--precision`. Give another `--out` to keep the fp32 run.
+    #[arg(long, default_value = "fp32", value_parser = crate::args::precision)]
+    precision: vita::PrecisionChoice,
 }
 
 /// Runs `vita demo`.
@@ -87,6 +92,7 @@ pub fn run(args: Args) -> Result<()> {
         sweep: args.sweep.sweep(),
         full: args.full,
         order_augment: args.order_augment,
+        precision: args.precision,
     };
     let mut printer = Printer::default();
     let report = vita::run_demo(&plan, &mut |e| printer.show(e))?;
