@@ -262,6 +262,51 @@ fn the_demo_protocol_end_to_end() {
     the_sampler_experiment(&out);
 }
 
+#[test]
+fn the_demo_encodes_its_store_in_the_precision_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let demo = |encoder: &Path, out: &Path, precision: &str| {
+        vita(&[
+            "demo",
+            "--encoder",
+            s(encoder),
+            "--out",
+            s(out),
+            "--train",
+            "6",
+            "--eval",
+            "2",
+            "--epochs",
+            "1",
+            "--bootstrap-reps",
+            "50",
+            "--sweep-lr",
+            "0.1",
+            "--sweep-steps",
+            "1",
+            "--precision",
+            precision,
+        ])
+    };
+    let out = dir.path().join("int8");
+    ok(demo(&common::encoder_dir("tiny-precisions"), &out, "int8"));
+    assert_eq!(json(&out.join("demo.json"))["precision"], "int8");
+    assert_eq!(
+        json(&out.join("store/store.json"))["compute"]["precision"],
+        "int8"
+    );
+    let cfg = json(&out.join("checkpoints/vita/config.json"));
+    assert_eq!(cfg["data"][0]["precision"], "int8");
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("image tower in int8"), "{report}");
+    // A folder without the tower asked for says how to export it.
+    let out = dir.path().join("bf16");
+    common::fails(
+        demo(&common::encoder_dir("tiny"), &out, "bf16"),
+        "no bf16 image tower",
+    );
+}
+
 /// `scripts/order_study.sh` on the demo's folder: VITA with each order augmentation at the
 /// demo's settings and at the paper's budget, every checkpoint through the probes.
 fn order_study(demo: &Path, encoder: &Path) {
