@@ -48,15 +48,19 @@ fn main() {
     let labels = Tensor::rand([windows, 8], (Kind::Float, Device::Cpu));
     let mut opt = AdamW::new(1e-4);
     if std::env::args().any(|a| a == "--score-only") {
-        // For profilers: vita-mode scoring alone.
+        // For profilers, and for comparing builds on a noisy host (run each several times,
+        // in turn): vita-mode scoring alone, its mean time per frame.
         tch::set_num_threads(1);
         let plain = PlainHead::new(&head).unwrap();
         let (image, text) = trajectory();
+        let start = std::time::Instant::now();
         for _ in 0..2000 {
             let _ = plain
                 .score(&image, &text, Mode::Vita, &InnerConfig::default())
                 .unwrap();
         }
+        let us = start.elapsed().as_secs_f64() / (2000.0 * 120.0) * 1e6;
+        println!("vita-mode scoring (1 thread), mean of 2000 trajectories: {us:.2} us per frame");
         return;
     }
     if std::env::args().any(|a| a == "--fused-only") {

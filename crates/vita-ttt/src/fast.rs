@@ -255,62 +255,83 @@ unsafe fn tail_t(xs: &[&[f32]], wt: &[f32], cols: usize, o: usize, out: &mut [f3
     }
 }
 
-/// Row-major dense matrix-vector product `y = W x + b`, `W [rows, cols]`.
-fn affine(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
-    let cols = x.len();
+/// `y = b + Σ_i x_i · wt[i, :]` for a weight matrix stored transposed, `wt [x.len(), y.len()]`
+/// row-major: every output summed over `i` in order (fused multiply-adds with AVX2 and FMA,
+/// the outputs held in vector registers, no horizontal sums), so its bits depend only on the
+/// inputs.
+fn affine_t(wt: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
+    let n = y.len();
+    assert!(
+        wt.len() >= x.len() * n && b.len() >= n,
+        "affine_t: inconsistent sizes"
+    );
     #[cfg(target_arch = "x86_64")]
-    if has_avx2_fma() && w.len() >= y.len() * cols && b.len() >= y.len() {
+    if has_avx2_fma() {
         // SAFETY: the features are present (checked above), the sizes checked.
-        unsafe { affine_avx2(w, b, x, y) };
+        unsafe { affine_t_avx2(wt, b, x, y) };
         return;
     }
-    for (r, yr) in y.iter_mut().enumerate() {
-        *yr = b[r] + dot(&w[r * cols..(r + 1) * cols], x);
+    y.copy_from_slice(&b[..n]);
+    for (i, &xi) in x.iter().enumerate() {
+        for (y, &w) in y.iter_mut().zip(&wt[i * n..(i + 1) * n]) {
+            *y += xi * w;
+        }
     }
 }
 
-/// [`affine`] four rows at a time, each row's sum in [`dot`]'s order (so the same bits as
-/// one row at a time), `x` loaded once per four rows.
-///
 /// # Safety
-/// AVX2 and FMA; `w [y.len(), x.len()]`, `b [y.len()]`.
+/// AVX2 and FMA; sizes as [`affine_t`] checks them.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn affine_avx2(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
-    use std::arch::x86_64::*;
-    let (rows, cols) = (y.len(), x.len());
-    let mut r = 0;
-    while r + 4 <= rows {
-        // Four chains of 8 per row over blocks of 32, as `dot_avx2`.
-        let mut acc = [[_mm256_setzero_ps(); 4]; 4];
-        let mut i = 0;
-        while i + 32 <= cols {
-            let xs = [0, 8, 16, 24].map(|o| _mm256_loadu_ps(x.as_ptr().add(i + o)));
-            for (k, a) in acc.iter_mut().enumerate() {
-                let row = w.as_ptr().add((r + k) * cols + i);
-                for (c, xc) in xs.iter().enumerate() {
-                    a[c] = _mm256_fmadd_ps(_mm256_loadu_ps(row.add(8 * c)), *xc, a[c]);
-                }
-            }
-            i += 32;
-        }
-        while i + 8 <= cols {
-            let xc = _mm256_loadu_ps(x.as_ptr().add(i));
-            for (k, a) in acc.iter_mut().enumerate() {
-                let row = w.as_ptr().add((r + k) * cols + i);
-                a[0] = _mm256_fmadd_ps(_mm256_loadu_ps(row), xc, a[0]);
-            }
-            i += 8;
-        }
-        for (k, a) in acc.iter().enumerate() {
-            let row = &w[(r + k) * cols..(r + k + 1) * cols];
-            let tail: f32 = row[i..].iter().zip(&x[i..]).map(|(a, b)| a * b).sum();
-            y[r + k] = b[r + k] + reduce_chains(*a, tail);
-        }
-        r += 4;
+unsafe fn affine_t_avx2(wt: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
+    let n = y.len();
+    let mut o = 0;
+    while o + 64 <= n {
+        affine_t_block::<8>(wt, b, x, o, y);
+        o += 64;
     }
-    for r in r..rows {
-        y[r] = b[r] + dot_avx2(&w[r * cols..(r + 1) * cols], x);
+    while o + 8 <= n {
+        affine_t_block::<1>(wt, b, x, o, y);
+        o += 8;
+    }
+    for j in o..n {
+        let mut acc = b[j];
+        for (i, &xi) in x.iter().enumerate() {
+            acc = xi.mul_add(wt[i * n + j], acc);
+        }
+        y[j] = acc;
+    }
+}
+
+/// Outputs `o..o + 8·B` of [`affine_t`].
+///
+/// # Safety
+/// AVX2 and FMA; `o + 8·B <= y.len()`, sizes as [`affine_t`] checks them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn affine_t_block<const B: usize>(
+    wt: &[f32],
+    b: &[f32],
+    x: &[f32],
+    o: usize,
+    y: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let n = y.len();
+    let mut acc = [_mm256_setzero_ps(); B];
+    for (k, a) in acc.iter_mut().enumerate() {
+        *a = _mm256_loadu_ps(b.as_ptr().add(o + 8 * k));
+    }
+    for (i, &xi) in x.iter().enumerate() {
+        let xv = _mm256_set1_ps(xi);
+        let row = wt.as_ptr().add(i * n + o);
+        for (k, a) in acc.iter_mut().enumerate() {
+            *a = _mm256_fmadd_ps(xv, _mm256_loadu_ps(row.add(8 * k)), *a);
+        }
+    }
+    for (k, a) in acc.iter().enumerate() {
+        _mm256_storeu_ps(y.as_mut_ptr().add(o + 8 * k), *a);
     }
 }
 
@@ -326,20 +347,163 @@ fn gelu_and_grad(x: f32) -> (f32, f32) {
     (x * cdf, cdf + x * pdf)
 }
 
-/// `y += α x`: elementwise, so the compiler vectorizes it without reordering a sum.
+/// `act = gelu(x)` elementwise, and `slope = gelu'(x)` when asked. With AVX2 and FMA eight
+/// at a time, erf by Abramowitz & Stegun 7.1.26 (absolute error ≤ 1.5e-7, the formula of
+/// libtorch's own vectorized CPU erf) and a Cephes-style `exp`; every element, the last ones
+/// too, through the same vector code. Elsewhere [`gelu`]'s libm erf.
+fn gelu_rows(x: &[f32], act: &mut [f32], slope: Option<&mut [f32]>) {
+    assert!(
+        act.len() == x.len() && slope.as_ref().is_none_or(|s| s.len() == x.len()),
+        "gelu_rows: inconsistent sizes"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the features are present (checked above), the sizes checked.
+        unsafe { gelu_rows_avx2(x, act, slope) };
+        return;
+    }
+    match slope {
+        Some(slope) => {
+            for ((a, s), &x) in act.iter_mut().zip(slope.iter_mut()).zip(x) {
+                (*a, *s) = gelu_and_grad(x);
+            }
+        }
+        None => {
+            for (a, &x) in act.iter_mut().zip(x) {
+                *a = gelu(x);
+            }
+        }
+    }
+}
+
+/// # Safety
+/// AVX2 and FMA; sizes as [`gelu_rows`] checks them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gelu_rows_avx2(x: &[f32], act: &mut [f32], mut slope: Option<&mut [f32]>) {
+    use std::arch::x86_64::*;
+    let mut i = 0;
+    while i < x.len() {
+        let m = (x.len() - i).min(8);
+        let mut lane = [0f32; 8];
+        lane[..m].copy_from_slice(&x[i..i + m]);
+        let (g, d) = gelu8(_mm256_loadu_ps(lane.as_ptr()));
+        _mm256_storeu_ps(lane.as_mut_ptr(), g);
+        act[i..i + m].copy_from_slice(&lane[..m]);
+        if let Some(slope) = slope.as_deref_mut() {
+            _mm256_storeu_ps(lane.as_mut_ptr(), d);
+            slope[i..i + m].copy_from_slice(&lane[..m]);
+        }
+        i += m;
+    }
+}
+
+/// `(gelu(x), gelu'(x))` of eight lanes: `z = x/√2`, `e = exp(-z²)`, `erf z = 1 − poly(t)·e`
+/// with `t = 1/(1 + p|z|)` (Abramowitz & Stegun 7.1.26), `gelu' = Φ(x) + x·e/√(2π)`.
+///
+/// # Safety
+/// AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn gelu8(
+    x: std::arch::x86_64::__m256,
+) -> (std::arch::x86_64::__m256, std::arch::x86_64::__m256) {
+    use std::arch::x86_64::*;
+    let c = _mm256_set1_ps;
+    let z = _mm256_mul_ps(x, c(std::f32::consts::FRAC_1_SQRT_2));
+    let sign = _mm256_and_ps(z, c(-0.0));
+    let az = _mm256_andnot_ps(c(-0.0), z);
+    let t = _mm256_div_ps(c(1.0), _mm256_fmadd_ps(c(0.327_591_1), az, c(1.0)));
+    let mut poly = c(1.061_405_4);
+    for a in [-1.453_152_1, 1.421_413_8, -0.284_496_73, 0.254_829_6] {
+        poly = _mm256_fmadd_ps(poly, t, c(a));
+    }
+    poly = _mm256_mul_ps(poly, t);
+    let e = exp8(_mm256_mul_ps(_mm256_xor_ps(z, c(-0.0)), z));
+    let erf = _mm256_or_ps(_mm256_fnmadd_ps(poly, e, c(1.0)), sign);
+    let cdf = _mm256_mul_ps(c(0.5), _mm256_add_ps(c(1.0), erf));
+    let pdf = _mm256_mul_ps(e, c(0.398_942_3)); // exp(-x²/2) / sqrt(2 pi)
+    (_mm256_mul_ps(x, cdf), _mm256_fmadd_ps(x, pdf, cdf))
+}
+
+/// `exp(x)` of eight lanes for `x <= 0` (below −87.3 it returns 2⁻¹²⁶·exp(…) ≈ 0): `2ⁿ ·
+/// exp(r)`, `r = x − n ln 2` in two parts, `exp(r)` by Cephes' degree-6 polynomial (≈ 1 ulp).
+///
+/// # Safety
+/// AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn exp8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let c = _mm256_set1_ps;
+    let x = _mm256_max_ps(x, c(-87.3));
+    let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_ps(
+        x,
+        c(std::f32::consts::LOG2_E),
+    ));
+    let r = _mm256_fnmadd_ps(n, c(0.693_359_4), x);
+    let r = _mm256_fnmadd_ps(n, c(-2.121_944_4e-4), r);
+    let mut y = c(1.987_569_1e-4);
+    for a in [1.398_2e-3, 8.333_452e-3, 4.166_579_6e-2, 0.166_666_65, 0.5] {
+        y = _mm256_fmadd_ps(y, r, c(a));
+    }
+    let y = _mm256_fmadd_ps(y, _mm256_mul_ps(r, r), _mm256_add_ps(r, c(1.0)));
+    let pow2 = _mm256_slli_epi32::<23>(_mm256_add_epi32(
+        _mm256_cvtps_epi32(n),
+        _mm256_set1_epi32(127),
+    ));
+    _mm256_mul_ps(y, _mm256_castsi256_ps(pow2))
+}
+
+/// `y += α x` elementwise, so the compiler vectorizes it without reordering a sum.
 fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
     for (y, x) in y.iter_mut().zip(x) {
         *y += alpha * *x;
     }
 }
 
-/// `y = Wᵀ s`, `W [s.len(), y.len()]` row-major, as a sum of scaled rows (vectorized; the
-/// order of each element's sum is the rows' order).
-fn matvec_t(w: &[f32], s: &[f32], y: &mut [f32]) {
-    let cols = y.len();
-    y.fill(0.0);
-    for (r, &sr) in s.iter().enumerate() {
-        axpy(sr, &w[r * cols..(r + 1) * cols], y);
+/// `W ← W − a xᵀ` for `w [a.len(), x.len()]` row-major: each element `w − a_r x_c` (one fused
+/// multiply-add with AVX2 and FMA), all rows in one call (a rank-one update of a small matrix
+/// is mostly stores; calling per row cost as much again).
+fn sub_outer(w: &mut [f32], a: &[f32], x: &[f32]) {
+    let cols = x.len();
+    assert!(w.len() >= a.len() * cols, "sub_outer: inconsistent sizes");
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the features are present (checked above), the sizes checked.
+        unsafe { sub_outer_avx2(w, a, x) };
+        return;
+    }
+    for (r, &ar) in a.iter().enumerate() {
+        axpy(-ar, x, &mut w[r * cols..(r + 1) * cols]);
+    }
+}
+
+/// # Safety
+/// AVX2 and FMA; sizes as [`sub_outer`] checks them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn sub_outer_avx2(w: &mut [f32], a: &[f32], x: &[f32]) {
+    use std::arch::x86_64::*;
+    let cols = x.len();
+    for (r, &ar) in a.iter().enumerate() {
+        let row = w.as_mut_ptr().add(r * cols);
+        let na = _mm256_set1_ps(-ar);
+        let mut c = 0;
+        while c + 8 <= cols {
+            let v = _mm256_fmadd_ps(
+                na,
+                _mm256_loadu_ps(x.as_ptr().add(c)),
+                _mm256_loadu_ps(row.add(c)),
+            );
+            _mm256_storeu_ps(row.add(c), v);
+            c += 8;
+        }
+        for c in c..cols {
+            *row.add(c) = (-ar).mul_add(x[c], *row.add(c));
+        }
     }
 }
 
@@ -355,12 +519,15 @@ pub struct PlainHead {
     /// `[P_K; P_V; P_Q]` transposed, per share: `proj_t[0]` the image's `[D, 3d]`, `proj_t[1]`
     /// the text's, row-major (column `w·d + r` is row `r` of projection `w`).
     proj_t: [Vec<f32>; 2],
-    /// θ₀: `w1 [h, d]`, `b1 [h]`, `w2 [d, h]`, `b2 [d]`.
+    /// θ₀, its matrices transposed (see [`Theta`]).
     theta0: Theta,
-    h_w1: Vec<f32>,
+    /// The head's first layer transposed, `[d, hh]`.
+    h_w1t: Vec<f32>,
     h_b1: Vec<f32>,
     h_w2: Vec<f32>,
     h_b2: f32,
+    /// `h` zeros (the bias of `W2ᵀ g`).
+    zeros_h: Vec<f32>,
     embed: usize,
     d: usize,
     h: usize,
@@ -368,12 +535,56 @@ pub struct PlainHead {
     reduction: SelfLossReduction,
 }
 
+/// Fast weights with their matrices stored as [`affine_t`] reads them: `w1t = W1ᵀ [d, h]`,
+/// `b1 [h]`, `w2t = W2ᵀ [h, d]` (the forward), `w2 = W2 [d, h]` (the backward's `W2ᵀ g`;
+/// both copies get the same products, so they stay transposes bit for bit), `b2 [d]`.
 #[derive(Debug, Clone)]
 struct Theta {
-    w1: Vec<f32>,
+    w1t: Vec<f32>,
     b1: Vec<f32>,
+    w2t: Vec<f32>,
     w2: Vec<f32>,
     b2: Vec<f32>,
+}
+
+/// A stream's working memory, so that a frame allocates nothing.
+#[derive(Debug, Clone)]
+struct Work {
+    /// `[k; v; q]` of the frame, `3d`.
+    kvq: Vec<f32>,
+    /// `h` each: the inner MLP's pre-activation, activation, `gelu'` and `∂ℓ/∂pre`.
+    pre: Vec<f32>,
+    /// `d`: `η g` (an inner step's output gradient times the inner learning rate).
+    lr_g: Vec<f32>,
+    act: Vec<f32>,
+    slope: Vec<f32>,
+    dpre: Vec<f32>,
+    /// `d` each: the inner MLP's output, `∂ℓ/∂out`, `f(q; θ)`.
+    out: Vec<f32>,
+    g: Vec<f32>,
+    u: Vec<f32>,
+    /// `hh` each: the head's hidden layer before and after GELU.
+    hid: Vec<f32>,
+    hid_act: Vec<f32>,
+}
+
+impl Work {
+    fn new(d: usize, h: usize, hh: usize) -> Work {
+        let z = vec![0f32; h];
+        Work {
+            kvq: vec![0f32; 3 * d],
+            pre: z.clone(),
+            lr_g: vec![0f32; d],
+            act: z.clone(),
+            slope: z.clone(),
+            dpre: z,
+            out: vec![0f32; d],
+            g: vec![0f32; d],
+            u: vec![0f32; d],
+            hid: vec![0f32; hh],
+            hid_act: vec![0f32; hh],
+        }
+    }
 }
 
 /// One trajectory being scored frame by frame: its fast weights θ_t (or, in `window` mode,
@@ -383,10 +594,12 @@ pub struct HeadStream {
     mode: Mode,
     inner: InnerConfig,
     theta: Theta,
-    /// `P_· [0; txt]` for K, V, Q: the text's share, computed once.
-    text_terms: [Vec<f32>; 3],
+    /// `P_· [0; txt]` for K, V, Q (`[3d]`): the text's share, computed once.
+    text_terms: Vec<f32>,
     /// `window` mode: `(k, v)` of the last `window` frames.
     recent: VecDeque<(Vec<f32>, Vec<f32>)>,
+    /// Boxed: a stream is moved around whole (one per open episode of `vita serve`).
+    work: Box<Work>,
     frames: usize,
 }
 
@@ -410,6 +623,7 @@ impl PlainHead {
                 t.detach()
                     .to_device(tch::Device::Cpu)
                     .to_kind(tch::Kind::Float)
+                    .contiguous()
                     .flatten(0, -1),
             )?)
         };
@@ -420,20 +634,22 @@ impl PlainHead {
                 let all = tch::Tensor::cat(&[&head.p_k, &head.p_v, &head.p_q], 0); // [3d, 2D]
                 let e = c.embed_dim as i64;
                 [
-                    vec(&all.narrow(1, 0, e).tr().contiguous())?,
-                    vec(&all.narrow(1, e, e).tr().contiguous())?,
+                    vec(&all.narrow(1, 0, e).tr())?,
+                    vec(&all.narrow(1, e, e).tr())?,
                 ]
             },
             theta0: Theta {
-                w1: vec(&head.adapt.w1)?,
+                w1t: vec(&head.adapt.w1.tr())?,
                 b1: vec(&head.adapt.b1)?,
+                w2t: vec(&head.adapt.w2.tr())?,
                 w2: vec(&head.adapt.w2)?,
                 b2: vec(&head.adapt.b2)?,
             },
-            h_w1: vec(hw1)?,
+            h_w1t: vec(&hw1.tr())?,
             h_b1: vec(hb1)?,
             h_w2: vec(hw2)?,
             h_b2: vec(hb2)?[0],
+            zeros_h: vec![0f32; c.adapt_hidden],
             embed: c.embed_dim,
             d: c.adapt_dim,
             h: c.adapt_hidden,
@@ -448,37 +664,13 @@ impl PlainHead {
     }
 
     /// One share of `P_K, P_V, P_Q [img; txt]` (the image's at `offset` 0, the text's at
-    /// `D`) for many inputs, `[N, d]` row-major per projection, by [`project_rows`]: every
-    /// value is bit for bit the one input's alone.
-    fn halves(&self, xs: &[&[f32]], offset: usize) -> [Vec<f32>; 3] {
-        let (d, n) = (self.d, xs.len());
+    /// `D`) for many inputs, `[N, 3d]` row-major (`[k; v; q]` per input), by
+    /// [`project_rows`]: every value is bit for bit the one input's alone.
+    fn halves(&self, xs: &[&[f32]], offset: usize) -> Vec<f32> {
         let wt = &self.proj_t[usize::from(offset > 0)];
-        let mut all = vec![0f32; n * 3 * d];
-        project_rows(xs, wt, 3 * d, &mut all);
-        let mut out = [vec![0f32; n * d], vec![0f32; n * d], vec![0f32; n * d]];
-        for (which, o) in out.iter_mut().enumerate() {
-            for i in 0..n {
-                o[i * d..(i + 1) * d]
-                    .copy_from_slice(&all[i * 3 * d + which * d..i * 3 * d + (which + 1) * d]);
-            }
-        }
-        out
-    }
-
-    /// `k, v, q` of input `i` of `a` plus input `j` of `b` (two shares from
-    /// [`PlainHead::halves`]).
-    fn add_shares(
-        &self,
-        a: &[Vec<f32>; 3],
-        i: usize,
-        b: &[Vec<f32>; 3],
-        j: usize,
-    ) -> [Vec<f32>; 3] {
-        let d = self.d;
-        [0, 1, 2].map(|w| {
-            let (x, y) = (&a[w][i * d..(i + 1) * d], &b[w][j * d..(j + 1) * d]);
-            x.iter().zip(y).map(|(x, y)| x + y).collect()
-        })
+        let mut all = vec![0f32; xs.len() * 3 * self.d];
+        project_rows(xs, wt, 3 * self.d, &mut all);
+        all
     }
 
     fn check_width(&self, what: &'static str, x: &[f32]) -> Result<()> {
@@ -504,6 +696,7 @@ impl PlainHead {
             theta: self.theta0.clone(),
             text_terms: self.halves(&[text], self.embed),
             recent: VecDeque::new(),
+            work: Box::new(Work::new(self.d, self.h, self.hh)),
             frames: 0,
         })
     }
@@ -511,8 +704,8 @@ impl PlainHead {
     /// The value of the next frame `image` (`[D]`) given every frame before it.
     pub fn step(&self, stream: &mut HeadStream, image: &[f32]) -> Result<f32> {
         self.check_width("image embedding", image)?;
-        let [k, v, q] = self.add_shares(&self.halves(&[image], 0), 0, &stream.text_terms, 0);
-        Ok(self.step_projected(stream, k, v, &q))
+        let img = self.halves(&[image], 0);
+        Ok(self.step_shares(stream, &img, None))
     }
 
     /// Per-frame values of a whole trajectory, `image [T, D]` row-major: [`PlainHead::step`]
@@ -531,76 +724,118 @@ impl PlainHead {
         }
         // What `step` computes frame by frame, all frames' projections first.
         let img = self.halves(&rows, 0);
-        let values = (0..rows.len()).map(|t| {
-            let [k, v, q] = self.add_shares(&img, t, &stream.text_terms, 0);
-            f64::from(self.step_projected(&mut stream, k, v, &q))
-        });
+        let values = img
+            .chunks(3 * self.d)
+            .map(|share| f64::from(self.step_shares(&mut stream, share, None)));
         Ok(values.collect())
     }
 
-    /// The step from projections `k, v, q: [d]`.
-    fn step_projected(&self, s: &mut HeadStream, k: Vec<f32>, v: Vec<f32>, q: &[f32]) -> f32 {
+    /// The step of a frame whose image share of the projections is `img` (`[3d]`), plus
+    /// the text share `txt` (the stream's task when `None`).
+    fn step_shares(&self, s: &mut HeadStream, img: &[f32], txt: Option<&[f32]>) -> f32 {
+        let txt = txt.unwrap_or(&s.text_terms);
+        for ((o, a), b) in s.work.kvq.iter_mut().zip(img).zip(txt) {
+            *o = a + b;
+        }
+        self.step_projected(s)
+    }
+
+    /// The step from the projections in `s.work.kvq`.
+    fn step_projected(&self, s: &mut HeadStream) -> f32 {
         let scale = match self.reduction {
             SelfLossReduction::Sum => 2.0,
             SelfLossReduction::Mean => 2.0 / self.d as f32,
         };
-        let lr = s.inner.lr as f32;
-        match s.mode {
+        let d = self.d;
+        let HeadStream {
+            mode,
+            inner,
+            theta,
+            recent,
+            work,
+            frames,
+            ..
+        } = s;
+        let lr = inner.lr as f32;
+        let kvq = std::mem::take(&mut work.kvq);
+        let (k, v, q) = (&kvq[..d], &kvq[d..2 * d], &kvq[2 * d..]);
+        match mode {
             Mode::Vita => {
-                for _ in 0..s.inner.steps {
-                    self.frame_step(&mut s.theta, &k, &v, lr, scale);
+                for _ in 0..inner.steps {
+                    self.frame_step(theta, k, v, lr, scale, work);
                 }
             }
             Mode::Reset => {
-                s.theta.clone_from(&self.theta0);
-                for _ in 0..s.inner.steps {
-                    self.frame_step(&mut s.theta, &k, &v, lr, scale);
+                theta.clone_from(&self.theta0);
+                for _ in 0..inner.steps {
+                    self.frame_step(theta, k, v, lr, scale, work);
                 }
             }
             Mode::Window => {
-                if s.recent.len() == s.inner.window {
-                    s.recent.pop_front();
-                }
-                s.recent.push_back((k, v));
-                s.theta.clone_from(&self.theta0);
-                let weight = 1.0 / s.recent.len() as f32;
-                for _ in 0..s.inner.steps {
-                    self.window_step(&mut s.theta, &s.recent, weight * scale, lr);
+                let mut slot = match recent.len() == inner.window {
+                    true => recent.pop_front().unwrap_or_default(),
+                    false => Default::default(),
+                };
+                slot.0.clear();
+                slot.0.extend_from_slice(k);
+                slot.1.clear();
+                slot.1.extend_from_slice(v);
+                recent.push_back(slot);
+                theta.clone_from(&self.theta0);
+                let weight = 1.0 / recent.len() as f32;
+                for _ in 0..inner.steps {
+                    self.window_step(theta, recent, weight * scale, lr, work);
                 }
             }
             Mode::Frozen | Mode::Trajectory => {}
         }
-        s.frames += 1;
-        self.value(&s.theta, q)
+        *frames += 1;
+        let value = self.value(theta, q, work);
+        work.kvq = kvq;
+        value
+    }
+
+    /// `f`'s forward at `k` into `w.pre`, `w.act`, `w.slope` and `w.out`, and the loss's
+    /// gradient at the output `g = scale · (f(k; θ) − v)` into `w.g`.
+    fn forward_grad(&self, th: &Theta, k: &[f32], v: &[f32], scale: f32, w: &mut Work) {
+        affine_t(&th.w1t, &th.b1, k, &mut w.pre);
+        gelu_rows(&w.pre, &mut w.act, Some(&mut w.slope));
+        affine_t(&th.w2t, &th.b2, &w.act, &mut w.out);
+        for (((g, &k), &o), &v) in w.g.iter_mut().zip(k).zip(&w.out).zip(v) {
+            *g = scale * (k + o - v);
+        }
+    }
+
+    /// `∂ℓ/∂pre = (W2ᵀ g) ⊙ gelu'(pre)` into `w.dpre`, after [`PlainHead::forward_grad`].
+    fn backward(&self, th: &Theta, w: &mut Work) {
+        affine_t(&th.w2, &self.zeros_h, &w.g, &mut w.dpre);
+        for (p, &s) in w.dpre.iter_mut().zip(&w.slope) {
+            *p *= s;
+        }
+    }
+
+    /// `θ ← θ − (a ⊗ …)`: the rank-one updates of an inner step from the output gradient
+    /// times the step size `lr_g [d]` and `lr_dpre [h]` at the input `k` and activation `act`.
+    /// W2 and W2ᵀ get the same products `lr_g_i · act_j`.
+    fn update(th: &mut Theta, k: &[f32], act: &[f32], lr_g: &[f32], lr_dpre: &[f32]) {
+        sub_outer(&mut th.w2t, act, lr_g);
+        sub_outer(&mut th.w2, lr_g, act);
+        sub_outer(&mut th.w1t, k, lr_dpre);
+        axpy(-1.0, lr_g, &mut th.b2);
+        axpy(-1.0, lr_dpre, &mut th.b1);
     }
 
     /// One inner step on one frame, in place: `θ ← θ − η ∇ℓ_self(k, v; θ)`.
-    fn frame_step(&self, th: &mut Theta, k: &[f32], v: &[f32], lr: f32, scale: f32) {
-        let (d, h) = (self.d, self.h);
-        let (mut pre, mut act, mut out) = (vec![0f32; h], vec![0f32; h], vec![0f32; d]);
-        let mut slope = vec![0f32; h];
-        affine(&th.w1, &th.b1, k, &mut pre);
-        for j in 0..h {
-            (act[j], slope[j]) = gelu_and_grad(pre[j]);
+    fn frame_step(&self, th: &mut Theta, k: &[f32], v: &[f32], lr: f32, scale: f32, w: &mut Work) {
+        self.forward_grad(th, k, v, scale, w);
+        self.backward(th, w);
+        for (o, &g) in w.lr_g.iter_mut().zip(&w.g) {
+            *o = lr * g;
         }
-        affine(&th.w2, &th.b2, &act, &mut out);
-        let g: Vec<f32> = (0..d).map(|i| scale * (k[i] + out[i] - v[i])).collect();
-        // dpre = (W2ᵀ g) ⊙ gelu'(pre), with W2 before its update.
-        let mut dpre = vec![0f32; h];
-        matvec_t(&th.w2, &g, &mut dpre);
-        for j in 0..h {
-            dpre[j] *= slope[j];
+        for p in w.dpre.iter_mut() {
+            *p *= lr;
         }
-        for i in 0..d {
-            let gi = lr * g[i];
-            th.b2[i] -= gi;
-            axpy(-gi, &act, &mut th.w2[i * h..(i + 1) * h]);
-        }
-        for j in 0..h {
-            let dj = lr * dpre[j];
-            th.b1[j] -= dj;
-            axpy(-dj, k, &mut th.w1[j * d..(j + 1) * d]);
-        }
+        Self::update(th, k, &w.act, &w.lr_g, &w.dpre);
     }
 
     /// One inner step on the mean loss of `frames` (each weighted `weight`, the loss's scale
@@ -611,63 +846,48 @@ impl PlainHead {
         frames: &VecDeque<(Vec<f32>, Vec<f32>)>,
         weight: f32,
         lr: f32,
+        w: &mut Work,
     ) {
         let (d, h) = (self.d, self.h);
+        // The summed gradient, negated (`update` subtracts), in θ's layout.
         let mut grad = Theta {
-            w1: vec![0f32; h * d],
+            w1t: vec![0f32; d * h],
             b1: vec![0f32; h],
+            w2t: vec![0f32; h * d],
             w2: vec![0f32; d * h],
             b2: vec![0f32; d],
         };
-        let (mut pre, mut act, mut out) = (vec![0f32; h], vec![0f32; h], vec![0f32; d]);
-        let (mut slope, mut dpre) = (vec![0f32; h], vec![0f32; h]);
         for (k, v) in frames {
-            affine(&th.w1, &th.b1, k, &mut pre);
-            for j in 0..h {
-                (act[j], slope[j]) = gelu_and_grad(pre[j]);
-            }
-            affine(&th.w2, &th.b2, &act, &mut out);
-            let g: Vec<f32> = (0..d).map(|i| weight * (k[i] + out[i] - v[i])).collect();
-            for i in 0..d {
-                grad.b2[i] += g[i];
-                axpy(g[i], &act, &mut grad.w2[i * h..(i + 1) * h]);
-            }
-            matvec_t(&th.w2, &g, &mut dpre);
-            for j in 0..h {
-                let dj = dpre[j] * slope[j];
-                grad.b1[j] += dj;
-                axpy(dj, k, &mut grad.w1[j * d..(j + 1) * d]);
-            }
+            self.forward_grad(th, k, v, weight, w);
+            self.backward(th, w);
+            Self::update(&mut grad, k, &w.act, &w.g, &w.dpre);
         }
         for (w, g) in [
-            (&mut th.w1, &grad.w1),
+            (&mut th.w1t, &grad.w1t),
             (&mut th.b1, &grad.b1),
+            (&mut th.w2t, &grad.w2t),
             (&mut th.w2, &grad.w2),
             (&mut th.b2, &grad.b2),
         ] {
-            for (w, g) in w.iter_mut().zip(g) {
-                *w -= lr * g;
-            }
+            axpy(lr, g, w);
         }
     }
 
     /// `V = sigmoid(head(f(q; θ)))`.
-    fn value(&self, th: &Theta, q: &[f32]) -> f32 {
-        let (mut pre, mut act, mut out) =
-            (vec![0f32; self.h], vec![0f32; self.h], vec![0f32; self.d]);
-        affine(&th.w1, &th.b1, q, &mut pre);
-        for (a, &x) in act.iter_mut().zip(&pre) {
-            *a = gelu(x);
+    fn value(&self, th: &Theta, q: &[f32], w: &mut Work) -> f32 {
+        affine_t(&th.w1t, &th.b1, q, &mut w.pre);
+        gelu_rows(&w.pre, &mut w.act, None);
+        affine_t(&th.w2t, &th.b2, &w.act, &mut w.out);
+        for ((u, &a), &b) in w.u.iter_mut().zip(q).zip(&w.out) {
+            *u = a + b;
         }
-        affine(&th.w2, &th.b2, &act, &mut out);
-        let u: Vec<f32> = q.iter().zip(&out).map(|(a, b)| a + b).collect();
-        let mut hid = vec![0f32; self.hh];
-        affine(&self.h_w1, &self.h_b1, &u, &mut hid);
+        affine_t(&self.h_w1t, &self.h_b1, &w.u, &mut w.hid);
+        gelu_rows(&w.hid, &mut w.hid_act, None);
         let logit = self.h_b2
-            + hid
+            + w.hid_act
                 .iter()
                 .zip(&self.h_w2)
-                .map(|(&x, &w)| gelu(x) * w)
+                .map(|(&x, &w)| x * w)
                 .sum::<f32>();
         sigmoid(logit)
     }
@@ -684,6 +904,7 @@ impl PlainHead {
         inner: &InnerConfig,
     ) -> Result<Vec<f32>> {
         let two_d = 2 * self.embed;
+        let share = 3 * self.d;
         let mut values = vec![0f32; valid.len() * frames];
         for (b, &n) in valid.iter().enumerate() {
             let n = n.min(frames);
@@ -710,11 +931,9 @@ impl PlainHead {
                 ))
             };
             for t in 0..n {
-                let [k, v, q] = match &txt {
-                    Some(txt) => self.add_shares(&img, t, txt, t),
-                    None => self.add_shares(&img, t, &stream.text_terms, 0),
-                };
-                values[b * frames + t] = self.step_projected(&mut stream, k, v, &q);
+                let text = txt.as_ref().map(|x| &x[t * share..(t + 1) * share]);
+                values[b * frames + t] =
+                    self.step_shares(&mut stream, &img[t * share..(t + 1) * share], text);
             }
         }
         Ok(values)
@@ -749,6 +968,109 @@ mod tests {
             let (a, b) = (draws(n, 1), draws(n, 2));
             let exact: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
             assert!((dot(&a, &b) as f64 - exact).abs() < 1e-4, "n = {n}");
+        }
+    }
+
+    #[test]
+    fn vector_gelu_and_its_slope_match_libm_erf() {
+        // Every lane position (lengths 1..=17), tiny, moderate and large inputs of both signs.
+        let mut xs: Vec<f32> = (-400..=400).map(|i| i as f32 * 0.025).collect();
+        xs.extend([
+            0.0, -0.0, 1e-8, -1e-8, 1e-3, -1e-3, 20.0, -20.0, 90.0, -90.0, 1e30, -1e30,
+        ]);
+        for n in (1..=17).chain([xs.len()]) {
+            let x = &xs[xs.len() - n..];
+            let (mut act, mut slope, mut alone) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+            gelu_rows(x, &mut act, Some(&mut slope));
+            gelu_rows(x, &mut alone, None);
+            for i in 0..n {
+                let (g, d) = gelu_and_grad(x[i]);
+                assert_eq!(act[i].to_bits(), alone[i].to_bits(), "{}", x[i]);
+                // Abramowitz & Stegun's erf is within 1.5e-7, so GELU within |x|/2 of that,
+                // plus the rounding of the results (two ulps each side).
+                let ulps = |v: f32| 4.0 * f32::EPSILON * v.abs();
+                let bar = 1e-7 * x[i].abs().max(1.0) + ulps(g);
+                assert!(
+                    (act[i] - g).abs() <= bar,
+                    "gelu({}) = {} vs {g}",
+                    x[i],
+                    act[i]
+                );
+                let bar = 3e-7 + ulps(d);
+                assert!(
+                    (slope[i] - d).abs() <= bar,
+                    "gelu'({}) = {} vs {d}",
+                    x[i],
+                    slope[i]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_two_copies_of_w2_stay_transposes_bit_for_bit() {
+        let plain = PlainHead::new(&head()).unwrap();
+        let (d, h) = (plain.d, plain.h);
+        let (image, text) = (draws(30 * 24, 3), draws(24, 4));
+        let inner = InnerConfig {
+            lr: 0.3,
+            steps: 2,
+            window: 4,
+        };
+        for mode in [Mode::Vita, Mode::Window] {
+            let mut stream = plain.start(&text, mode, &inner).unwrap();
+            for row in image.chunks(24) {
+                plain.step(&mut stream, row).unwrap();
+            }
+            let th = &stream.theta;
+            assert_ne!(th.w2, plain.theta0.w2, "{mode:?}: θ moved");
+            for i in 0..d {
+                for j in 0..h {
+                    assert_eq!(th.w2[i * h + j].to_bits(), th.w2t[j * d + i].to_bits());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn sub_outer_subtracts_the_outer_product() {
+        for (rows, cols) in [(0, 8), (3, 5), (8, 64), (5, 19)] {
+            let (w0, a, x) = (
+                draws((rows * cols) as i64, 1),
+                draws(rows as i64, 2),
+                draws(cols as i64, 3),
+            );
+            let mut w = w0.clone();
+            sub_outer(&mut w, &a, &x);
+            for r in 0..rows {
+                for c in 0..cols {
+                    let exact = w0[r * cols + c] as f64 - a[r] as f64 * x[c] as f64;
+                    assert!(
+                        (w[r * cols + c] as f64 - exact).abs() < 1e-6,
+                        "{rows} {cols}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn affine_t_is_the_transposed_matrix_product() {
+        for (rows, cols) in [(0, 8), (5, 3), (64, 64), (64, 72), (33, 9), (512, 64)] {
+            let (wt, b, x) = (
+                draws((rows * cols) as i64, 1),
+                draws(cols as i64, 2),
+                draws(rows as i64, 3),
+            );
+            let mut y = vec![0f32; cols];
+            affine_t(&wt, &b, &x, &mut y);
+            for j in 0..cols {
+                let exact: f64 = b[j] as f64
+                    + (0..rows)
+                        .map(|i| x[i] as f64 * wt[i * cols + j] as f64)
+                        .sum::<f64>();
+                assert!((y[j] as f64 - exact).abs() < 1e-4, "{rows} {cols} {j}");
+            }
         }
     }
 
