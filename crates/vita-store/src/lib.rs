@@ -50,6 +50,6 @@ pub use shard::TrajectoryFeatures;
 pub use sources::{
     image_files, list_trajectories, select_frames, FrameSource, Listed, TrajectorySource,
 };
-pub use store::{merge_stores, CheckReport, FeatureIndex, Store};
+pub use store::{merge_stores, CheckReport, FeatureIndex, Store, OPEN_SHARDS};
 pub use vita_artifacts::{encoder_hash, EncoderConfig, Precision};
 pub use writer::{FlushPolicy, StoreWriter, WriteSummary};

@@ -1,7 +1,8 @@
 //! Reading, checking and merging stores.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use crate::atomic::remove_temporaries;
 use crate::error::{io, Error, Result};
@@ -159,6 +160,7 @@ impl Store {
             dim: self.meta.embed_dim,
             shards,
             spans,
+            files: Arc::default(),
         })
     }
 
@@ -240,13 +242,25 @@ struct Location {
 
 /// Where each trajectory of a store lies in its shard ([`Store::index`]): reads one
 /// trajectory, or one frame, without reading its shard. Holds a few dozen bytes per
-/// trajectory; opens the shard file for each read.
+/// trajectory, and keeps the [`OPEN_SHARDS`] shard files it read last open (shared by its
+/// clones), so reading frame after frame does not open a file each time.
 #[derive(Debug, Clone)]
 pub struct FeatureIndex {
     dir: PathBuf,
     dim: usize,
     shards: Vec<String>,
     spans: Vec<Location>,
+    files: Arc<Mutex<OpenFiles>>,
+}
+
+/// Shard files a [`FeatureIndex`] keeps open at most.
+pub const OPEN_SHARDS: usize = 64;
+
+/// The shard files open now, the oldest opened first.
+#[derive(Debug, Default)]
+struct OpenFiles {
+    by_shard: HashMap<u32, Arc<std::fs::File>>,
+    order: VecDeque<u32>,
 }
 
 impl FeatureIndex {
@@ -303,9 +317,23 @@ impl FeatureIndex {
         ))
     }
 
-    fn open(&self, at: &Location) -> Result<(PathBuf, std::fs::File)> {
+    /// The shard file of `at`, open (reads at an offset need no lock: many threads may use
+    /// it at once).
+    fn open(&self, at: &Location) -> Result<(PathBuf, Arc<std::fs::File>)> {
         let path = self.dir.join(&self.shards[at.shard as usize]);
-        let file = std::fs::File::open(&path).map_err(io(&path))?;
+        // A poisoned lock only means another reader panicked; the map is still whole.
+        let mut files = self.files.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(file) = files.by_shard.get(&at.shard) {
+            return Ok((path, Arc::clone(file)));
+        }
+        let file = Arc::new(std::fs::File::open(&path).map_err(io(&path))?);
+        if files.order.len() == OPEN_SHARDS {
+            if let Some(oldest) = files.order.pop_front() {
+                files.by_shard.remove(&oldest);
+            }
+        }
+        files.by_shard.insert(at.shard, Arc::clone(&file));
+        files.order.push_back(at.shard);
         Ok((path, file))
     }
 }

@@ -131,6 +131,27 @@ fn the_index_reads_trajectories_and_frames_as_the_shards_hold_them() {
 }
 
 #[test]
+fn the_index_reads_more_shards_than_it_keeps_open() {
+    let dir = tempfile::tempdir().unwrap();
+    let store_dir = dir.path().join("s");
+    let n = 3 * (vita_store::OPEN_SHARDS + 5); // three per shard
+    write(&store_dir, 0..n, None);
+    let store = Store::open(&store_dir).unwrap();
+    assert_eq!(store.check().unwrap().shards, vita_store::OPEN_SHARDS + 5);
+    let all = store.load_all().unwrap();
+    let index = store.index().unwrap();
+    let copy = index.clone(); // shares the open files
+                              // In order, backwards and strided: every shard opened, closed and opened again.
+    let order = (0..n).chain((0..n).rev()).chain((0..n).map(|i| i * 37 % n));
+    for (k, i) in order.enumerate() {
+        let read = if k % 2 == 0 { &index } else { &copy };
+        assert_eq!(read.read(i).unwrap(), all[i].1, "{i}");
+        let (image, _) = read.read_frame(i, 1).unwrap();
+        assert_eq!(image, all[i].1.image_embeds[D..2 * D], "{i}");
+    }
+}
+
+#[test]
 fn resume_skips_what_is_done_and_survives_a_lost_manifest_tail() {
     let dir = tempfile::tempdir().unwrap();
     let store_dir = dir.path().join("s");
