@@ -40,11 +40,19 @@ base, re_, cr = read(fp32), read(retrained), read(cross)
 print(f"| method | dataset | VOC fp32 | VOC {precision} (retrained) | Δ | VOC {precision} (fp32 checkpoints) | Δ |")
 print("|---|---|---:|---:|---:|---:|---:|")
 worst = {"retrained": 0.0, "fp32 checkpoints": 0.0}
+# A method or dataset missing from a table (or a NaN VOC) counts as over the bar.
+unmatched = {"retrained": 0, "fp32 checkpoints": 0}
 for k in sorted(base):
     b, r, c = base[k], re_.get(k, float("nan")), cr.get(k, float("nan"))
-    worst["retrained"] = max(worst["retrained"], abs(r - b))
-    worst["fp32 checkpoints"] = max(worst["fp32 checkpoints"], abs(c - b))
+    for what, v in (("retrained", r), ("fp32 checkpoints", c)):
+        d = abs(v - b)
+        if d != d:
+            unmatched[what] += 1
+        else:
+            worst[what] = max(worst[what], d)
     print(f"| {k[0]} | {k[1]} | {b:.4f} | {r:.4f} | {r - b:+.4f} | {c:.4f} | {c - b:+.4f} |")
 for what, w in worst.items():
-    print(f"largest |Δ VOC|, {precision} {what}: {w:.4f} (bar 0.01: {'within' if w <= 0.01 else 'over'})")
+    ok = w <= 0.01 and unmatched[what] == 0
+    missing = f", {unmatched[what]} rows missing or NaN" if unmatched[what] else ""
+    print(f"largest |Δ VOC|, {precision} {what}: {w:.4f}{missing} (bar 0.01: {'within' if ok else 'over'})")
 EOF

@@ -299,12 +299,13 @@ fn the_demo_encodes_its_store_in_the_precision_asked() {
     assert_eq!(cfg["data"][0]["precision"], "int8");
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("image tower in int8"), "{report}");
-    // A folder without the tower asked for says how to export it.
+    // A folder without the tower asked for says how to export it, before the world is made.
     let out = dir.path().join("bf16");
     common::fails(
         demo(&common::encoder_dir("tiny"), &out, "bf16"),
         "no bf16 image tower",
     );
+    assert!(!out.join("world").exists());
 }
 
 /// `scripts/order_study.sh` on the demo's folder: VITA with each order augmentation at the

@@ -242,8 +242,9 @@ struct Location {
 
 /// Where each trajectory of a store lies in its shard ([`Store::index`]): reads one
 /// trajectory, or one frame, without reading its shard. Holds a few dozen bytes per
-/// trajectory, and keeps the [`OPEN_SHARDS`] shard files it read last open (shared by its
-/// clones), so reading frame after frame does not open a file each time.
+/// trajectory, and keeps the [`OPEN_SHARDS`] shard files it read most recently open (shared
+/// by its clones; on Unix, where reads at an offset share a file safely), so reading frame
+/// after frame does not open a file each time.
 #[derive(Debug, Clone)]
 pub struct FeatureIndex {
     dir: PathBuf,
@@ -256,7 +257,7 @@ pub struct FeatureIndex {
 /// Shard files a [`FeatureIndex`] keeps open at most.
 pub const OPEN_SHARDS: usize = 64;
 
-/// The shard files open now, the oldest opened first.
+/// The shard files open now, the least recently read first.
 #[derive(Debug, Default)]
 struct OpenFiles {
     by_shard: HashMap<u32, Arc<std::fs::File>>,
@@ -321,10 +322,19 @@ impl FeatureIndex {
     /// it at once).
     fn open(&self, at: &Location) -> Result<(PathBuf, Arc<std::fs::File>)> {
         let path = self.dir.join(&self.shards[at.shard as usize]);
+        if cfg!(not(unix)) {
+            // There a read seeks the file's one cursor first: a shared file could race.
+            let file = std::fs::File::open(&path).map_err(io(&path))?;
+            return Ok((path, Arc::new(file)));
+        }
         // A poisoned lock only means another reader panicked; the map is still whole.
         let mut files = self.files.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(file) = files.by_shard.get(&at.shard) {
-            return Ok((path, Arc::clone(file)));
+        if let Some(file) = files.by_shard.get(&at.shard).map(Arc::clone) {
+            if let Some(k) = files.order.iter().position(|&s| s == at.shard) {
+                files.order.remove(k);
+                files.order.push_back(at.shard);
+            }
+            return Ok((path, file));
         }
         let file = Arc::new(std::fs::File::open(&path).map_err(io(&path))?);
         if files.order.len() == OPEN_SHARDS {

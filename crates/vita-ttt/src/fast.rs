@@ -427,8 +427,9 @@ unsafe fn gelu8(
     (_mm256_mul_ps(x, cdf), _mm256_fmadd_ps(x, pdf, cdf))
 }
 
-/// `exp(x)` of eight lanes for `x <= 0` (below −87.3 it returns 2⁻¹²⁶·exp(…) ≈ 0): `2ⁿ ·
-/// exp(r)`, `r = x − n ln 2` in two parts, `exp(r)` by Cephes' degree-6 polynomial (≈ 1 ulp).
+/// `exp(x)` of eight lanes for `x <= 0` (0 below −87.3, where f32's normal numbers end):
+/// `2ⁿ · exp(r)`, `r = x − n ln 2` in two parts, `exp(r)` by Cephes' degree-6 polynomial
+/// (≈ 1 ulp).
 ///
 /// # Safety
 /// AVX2 and FMA.
@@ -438,6 +439,7 @@ unsafe fn gelu8(
 unsafe fn exp8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
     use std::arch::x86_64::*;
     let c = _mm256_set1_ps;
+    let underflow = _mm256_cmp_ps::<_CMP_LT_OQ>(x, c(-87.3));
     let x = _mm256_max_ps(x, c(-87.3));
     let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_ps(
         x,
@@ -454,7 +456,7 @@ unsafe fn exp8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
         _mm256_cvtps_epi32(n),
         _mm256_set1_epi32(127),
     ));
-    _mm256_mul_ps(y, _mm256_castsi256_ps(pow2))
+    _mm256_andnot_ps(underflow, _mm256_mul_ps(y, _mm256_castsi256_ps(pow2)))
 }
 
 /// `y += α x` elementwise, so the compiler vectorizes it without reordering a sum.
@@ -547,11 +549,16 @@ struct Theta {
     b2: Vec<f32>,
 }
 
-/// A stream's working memory, so that a frame allocates nothing.
+/// A stream's working memory, so that a frame allocates nothing (after a `window`-mode
+/// stream's first `window` frames).
 #[derive(Debug, Clone)]
 struct Work {
+    /// The frame's image share of `[k; v; q]` ([`PlainHead::step`]), `3d`.
+    img: Vec<f32>,
     /// `[k; v; q]` of the frame, `3d`.
     kvq: Vec<f32>,
+    /// `window` mode: the summed gradient, once the first window step made it.
+    grad: Option<Theta>,
     /// `h` each: the inner MLP's pre-activation, activation, `gelu'` and `∂ℓ/∂pre`.
     pre: Vec<f32>,
     /// `d`: `η g` (an inner step's output gradient times the inner learning rate).
@@ -572,7 +579,9 @@ impl Work {
     fn new(d: usize, h: usize, hh: usize) -> Work {
         let z = vec![0f32; h];
         Work {
+            img: vec![0f32; 3 * d],
             kvq: vec![0f32; 3 * d],
+            grad: None,
             pre: z.clone(),
             lr_g: vec![0f32; d],
             act: z.clone(),
@@ -704,8 +713,12 @@ impl PlainHead {
     /// The value of the next frame `image` (`[D]`) given every frame before it.
     pub fn step(&self, stream: &mut HeadStream, image: &[f32]) -> Result<f32> {
         self.check_width("image embedding", image)?;
-        let img = self.halves(&[image], 0);
-        Ok(self.step_shares(stream, &img, None))
+        // As `halves` projects it, into the stream's own buffer.
+        let mut img = std::mem::take(&mut stream.work.img);
+        project_rows(&[image], &self.proj_t[0], 3 * self.d, &mut img);
+        let value = self.step_shares(stream, &img, None);
+        stream.work.img = img;
+        Ok(value)
     }
 
     /// Per-frame values of a whole trajectory, `image [T, D]` row-major: [`PlainHead::step`]
@@ -850,27 +863,36 @@ impl PlainHead {
     ) {
         let (d, h) = (self.d, self.h);
         // The summed gradient, negated (`update` subtracts), in θ's layout.
-        let mut grad = Theta {
-            w1t: vec![0f32; d * h],
-            b1: vec![0f32; h],
-            w2t: vec![0f32; h * d],
-            w2: vec![0f32; d * h],
-            b2: vec![0f32; d],
+        let mut grad = match w.grad.take() {
+            Some(mut g) => {
+                for v in [&mut g.w1t, &mut g.b1, &mut g.w2t, &mut g.w2, &mut g.b2] {
+                    v.fill(0.0);
+                }
+                g
+            }
+            None => Theta {
+                w1t: vec![0f32; d * h],
+                b1: vec![0f32; h],
+                w2t: vec![0f32; h * d],
+                w2: vec![0f32; d * h],
+                b2: vec![0f32; d],
+            },
         };
         for (k, v) in frames {
             self.forward_grad(th, k, v, weight, w);
             self.backward(th, w);
             Self::update(&mut grad, k, &w.act, &w.g, &w.dpre);
         }
-        for (w, g) in [
+        for (theta, g) in [
             (&mut th.w1t, &grad.w1t),
             (&mut th.b1, &grad.b1),
             (&mut th.w2t, &grad.w2t),
             (&mut th.w2, &grad.w2),
             (&mut th.b2, &grad.b2),
         ] {
-            axpy(lr, g, w);
+            axpy(lr, g, theta);
         }
+        w.grad = Some(grad);
     }
 
     /// `V = sigmoid(head(f(q; θ)))`.

@@ -54,7 +54,9 @@ pub struct EncodePlan {
 
 /// Whether `vita encode` decodes and preprocesses the next trajectory while the image tower
 /// encodes the current one. Either way the store is the same, bit for bit: only the order of
-/// the work in time changes.
+/// the work in time changes. Overlapping holds up to three trajectories' preprocessed pixels
+/// at once (the one encoded, one ready, one being decoded; ≈ 0.6 MB a frame at 224 × 224)
+/// instead of one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Overlap {
     /// On for a GPU (the CPU's cores are free to decode), off for the CPU, where decoding

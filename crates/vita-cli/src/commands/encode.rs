@@ -68,7 +68,8 @@ pub struct Args {
     precision: vita::PrecisionChoice,
     /// Decode the next trajectory while the tower encodes the current one: auto (on for a
     /// GPU, off for the CPU, where both compete for the same cores), on or off. The store is
-    /// the same either way.
+    /// the same either way; overlapping holds up to three trajectories' pixels in memory
+    /// (≈ 0.6 MB a frame) instead of one.
     #[arg(long, default_value = "auto", value_parser = args::overlap)]
     overlap: vita::Overlap,
     /// Trajectories per shard file (a crash loses at most one shard's work, and at most 30 s).
