@@ -31,3 +31,24 @@ pub fn read_config(dir: &Path) -> Result<EncoderConfig> {
         .map_err(|reason| Error::BadConfig { path, reason })?;
     Ok(config)
 }
+
+/// The file of `precision`'s image tower in the encoder folder `dir` (whose `encoder.json`
+/// is `config`), or the error that says which towers it has and how to export the one asked.
+pub fn image_tower_file<'a>(
+    dir: &Path,
+    config: &'a EncoderConfig,
+    precision: vita_artifacts::Precision,
+) -> Result<&'a str> {
+    config
+        .image_file(precision)
+        .ok_or_else(|| Error::MissingPrecision {
+            dir: dir.to_path_buf(),
+            precision,
+            exported: config
+                .precisions()
+                .iter()
+                .map(|p| p.name())
+                .collect::<Vec<_>>()
+                .join(", "),
+        })
+}

@@ -46,7 +46,7 @@ mod tokenizer;
 mod video;
 
 pub use clean::clean_text;
-pub use config::read_config;
+pub use config::{image_tower_file, read_config};
 pub use error::{Error, Result};
 pub use model::Encoder;
 pub use precision::{choose_precision, cpu_flags, PrecisionChoice};

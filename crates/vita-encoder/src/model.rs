@@ -61,19 +61,7 @@ impl Encoder {
     /// folder lacks it.
     pub fn load_precision(dir: &Path, device: Device, precision: Precision) -> Result<Self> {
         let config = read_config(dir)?;
-        let image_file = config
-            .image_file(precision)
-            .ok_or_else(|| Error::MissingPrecision {
-                dir: dir.to_path_buf(),
-                precision,
-                exported: config
-                    .precisions()
-                    .iter()
-                    .map(|p| p.name())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            })?
-            .to_string();
+        let image_file = crate::config::image_tower_file(dir, &config, precision)?.to_string();
         if config.traced_device != device_name(device) {
             return Err(Error::Device {
                 dir: dir.to_path_buf(),

@@ -532,19 +532,7 @@ pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     let config = vita_encoder::read_config(&encoder)?;
     if let PrecisionChoice::Exactly(precision) = plan.precision {
         // Before the world is made: a folder without the tower asked cannot encode the store.
-        if config.image_file(precision).is_none() {
-            return Err(vita_encoder::Error::MissingPrecision {
-                dir: encoder.clone(),
-                precision,
-                exported: config
-                    .precisions()
-                    .iter()
-                    .map(|p| p.name())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            }
-            .into());
-        }
+        vita_encoder::image_tower_file(&encoder, &config, precision)?;
     }
     let disclaimer = disclaimer(&config);
     let mut settings = serde_json::json!({
