@@ -52,4 +52,4 @@ pub use sources::{
 };
 pub use store::{merge_stores, CheckReport, FeatureIndex, Store, OPEN_SHARDS};
 pub use vita_artifacts::{encoder_hash, EncoderConfig, Precision};
-pub use writer::{FlushPolicy, StoreWriter, WriteSummary};
+pub use writer::{read_meta, FlushPolicy, StoreWriter, WriteSummary};

@@ -100,7 +100,9 @@ pub(crate) fn write_meta(dir: &Path, meta: &StoreMeta) -> Result<()> {
     write_atomic(&dir.join("store.json"), text.as_bytes())
 }
 
-pub(crate) fn read_meta(dir: &Path) -> Result<StoreMeta> {
+/// Reads and checks a store's `dir/store.json` alone (not its manifest): what it was encoded
+/// with. Errors name the file.
+pub fn read_meta(dir: &Path) -> Result<StoreMeta> {
     let path = dir.join("store.json");
     let text = std::fs::read_to_string(&path).map_err(io(&path))?;
     let meta: StoreMeta = serde_json::from_str(&text).map_err(|source| Error::Json {

@@ -1011,7 +1011,7 @@ fn write_markdown(
     let tables = std::fs::read_to_string(&tables_path).map_err(io(&tables_path))?;
     let mut md = format!("{}\n\n# VITA demo\n\n", report.disclaimer);
     let store = plan.out.join("store");
-    let precision = vita_store::Store::open(&store)?.meta().precision();
+    let precision = vita_store::read_meta(&store)?.precision();
     md.push_str(&format!(
         "vita {}, seed {}, {}. Features from the image tower in {precision}{}. Training on the train split: lr {} for {} epochs (VITA, CLIP-GRU: batch 32 trajectories x 8 windows; CLIP-FT: 10x the steps on batches of 2048 frames), the paper's other settings; the paper trains at lr 1e-4 for 5 epochs on far more data. Resolved configs: `eval/eval.json`, `checkpoints/*/config.json`.\n\n",
         env!("CARGO_PKG_VERSION"),

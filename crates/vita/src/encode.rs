@@ -263,9 +263,7 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
 /// The precision a store folder `out` was begun with, if it holds a store (fp32 for one that
 /// recorded none: vita 0.2.0 and before encoded only fp32).
 fn begun_precision(out: &std::path::Path) -> Option<Precision> {
-    let text = std::fs::read(out.join("store.json")).ok()?;
-    let meta: vita_store::StoreMeta = serde_json::from_slice(&text).ok()?;
-    Some(meta.precision())
+    vita_store::read_meta(out).ok().map(|meta| meta.precision())
 }
 
 /// Encodes what `plan` names into its store, reporting progress (frames) and every skipped

@@ -56,7 +56,7 @@ impl FeatureSource {
     pub fn encoder_hash(&self) -> Result<Option<String>> {
         Ok(match self {
             FeatureSource::File(_) => None,
-            FeatureSource::Store { dir, .. } => Some(Store::open(dir)?.meta().encoder_hash.clone()),
+            FeatureSource::Store { dir, .. } => Some(vita_store::read_meta(dir)?.encoder_hash),
             FeatureSource::Encode { encoder, .. } => {
                 Some(vita_artifacts::encoder_dir_hash(encoder)?)
             }
@@ -68,7 +68,7 @@ impl FeatureSource {
     pub fn precision(&self) -> Result<Option<vita_artifacts::Precision>> {
         Ok(match self {
             FeatureSource::File(_) => None,
-            FeatureSource::Store { dir, .. } => Some(Store::open(dir)?.meta().precision()),
+            FeatureSource::Store { dir, .. } => Some(vita_store::read_meta(dir)?.precision()),
             FeatureSource::Encode { .. } => Some(vita_artifacts::Precision::Fp32),
         })
     }

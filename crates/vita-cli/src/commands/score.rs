@@ -203,7 +203,7 @@ fn many(args: &Args, method: &Method, settings: &ScoreOptions) -> Result<()> {
         bail!("--plot draws one trajectory: give a single --id");
     }
     let dir = args.store.as_ref().expect("clap: --id requires --store");
-    let precision = vita::Store::open(dir)?.meta().precision();
+    let precision = vita::crates::store::read_meta(dir)?.precision();
     if let Some(note) = method.precision_note(precision) {
         eprintln!("{note}");
     }
