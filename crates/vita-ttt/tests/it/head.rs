@@ -23,8 +23,11 @@ fn small_head(kind: Kind) -> ValueHead {
     ValueHead::new(config, Device::Cpu, kind, 7).unwrap()
 }
 
-fn joint(b: i64, t: i64, kind: Kind) -> Tensor {
-    Tensor::randn([b, t, 12], (kind, Device::Cpu))
+/// Joint inputs `[b, t, 12]` of unit variance from a seeded stream of their own (libtorch's
+/// global generator is shared with the tests beside this one, so drawing from it gave each
+/// test different inputs depending on which ran first).
+fn joint(b: i64, t: i64, kind: Kind, seed: u64) -> Tensor {
+    (vita_ttt::LinearInit::new(seed).draw(&[b, t, 12], 1) * 3f64.sqrt()).to_kind(kind)
 }
 
 fn max_diff(a: &Tensor, b: &Tensor) -> f64 {
@@ -42,8 +45,8 @@ fn inner() -> InnerConfig {
 #[test]
 fn padding_frames_change_nothing() {
     let head = small_head(Kind::Float);
-    let z = joint(1, 7, Kind::Float);
-    let padded = Tensor::cat(&[z.shallow_clone(), joint(1, 5, Kind::Float) * 100.0], 1);
+    let z = joint(1, 7, Kind::Float, 1);
+    let padded = Tensor::cat(&[z.shallow_clone(), joint(1, 5, Kind::Float, 2) * 100.0], 1);
     let mask = Tensor::ones([1, 7], (Kind::Float, Device::Cpu));
     let padded_mask = Tensor::cat(
         &[
@@ -126,13 +129,13 @@ fn a_trajectory_alone_equals_it_inside_a_padded_batch() {
 #[test]
 fn reset_equals_vita_on_one_frame_and_eta_zero_is_frozen() {
     let head = small_head(Kind::Double);
-    let one = joint(2, 1, Kind::Double);
+    let one = joint(2, 1, Kind::Double, 3);
     let m1 = Tensor::ones([2, 1], (Kind::Double, Device::Cpu));
     let vita = head.score(&one, &m1, Mode::Vita, &inner()).unwrap();
     let reset = head.score(&one, &m1, Mode::Reset, &inner()).unwrap();
     assert!(max_diff(&vita, &reset) < 1e-12);
 
-    let z = joint(2, 10, Kind::Double);
+    let z = joint(2, 10, Kind::Double, 4);
     let mask = Tensor::ones([2, 10], (Kind::Double, Device::Cpu));
     let still = InnerConfig { lr: 0.0, ..inner() };
     let frozen = head.score(&z, &mask, Mode::Frozen, &inner()).unwrap();
@@ -205,7 +208,7 @@ fn loss(head: &ValueHead, z: &Tensor, mask: &Tensor, labels: &Tensor) -> Tensor 
 fn meta_gradient_matches_finite_differences_through_two_inner_steps() {
     let head = small_head(Kind::Double);
     tch::manual_seed(3);
-    let z = joint(2, 3, Kind::Double);
+    let z = joint(2, 3, Kind::Double, 5);
     let mask = Tensor::from_slice(&[1.0, 1.0, 1.0, 1.0, 1.0, 0.0]).view([2, 3]);
     let labels = Tensor::from_slice(&[1.0 / 3.0, 2.0 / 3.0, 1.0, 0.5, 1.0, 0.0]).view([2, 3]);
     let l = loss(&head, &z, &mask, &labels);
