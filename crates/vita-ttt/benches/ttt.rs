@@ -32,6 +32,46 @@ fn trajectory() -> (Vec<f32>, Vec<f32>) {
     (draw(120 * 512), draw(512))
 }
 
+/// Multiply-adds of one `vita`-mode frame at these sizes (one inner step): the three
+/// projections of the image share (`3d' × D`), then eight `d' × h`-sized products (the inner
+/// MLP's forward, its backward `W2ᵀ g`, the two rank-one updates, the query's forward and the
+/// head's first layer).
+const FRAME_MULTIPLY_ADDS: f64 = (3 * 64 * 512 + 8 * 64 * 64) as f64;
+
+/// This core's rate of 8-wide fused multiply-adds (f32 lanes per second), from twelve
+/// independent chains (more than the FMA latency times the units): the ceiling of any scorer
+/// built on them. `None` without AVX2 and FMA.
+fn fma_lanes_per_s() -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn chains(n: usize) -> f32 {
+            use std::arch::x86_64::*;
+            let mut acc = [_mm256_set1_ps(0.5); 12];
+            let (a, b) = (_mm256_set1_ps(0.999_999), _mm256_set1_ps(1e-7));
+            for _ in 0..n {
+                for x in acc.iter_mut() {
+                    *x = _mm256_fmadd_ps(*x, a, b);
+                }
+            }
+            let mut s = [0f32; 8];
+            _mm256_storeu_ps(
+                s.as_mut_ptr(),
+                acc.iter()
+                    .fold(_mm256_setzero_ps(), |s, &x| _mm256_add_ps(s, x)),
+            );
+            s.iter().sum()
+        }
+        let n = 20_000_000;
+        let s = best(3, || {
+            // SAFETY: the features are present (checked above).
+            std::hint::black_box(unsafe { chains(std::hint::black_box(n)) });
+        });
+        return Some((n * 12 * 8) as f64 / s);
+    }
+    None
+}
+
 fn main() {
     let json = std::env::args().any(|a| a == "--json");
     let head = ValueHead::new(HeadConfig::default(), Device::Cpu, Kind::Float, 0).unwrap();
@@ -61,6 +101,15 @@ fn main() {
         }
         let us = start.elapsed().as_secs_f64() / (2000.0 * 120.0) * 1e6;
         println!("vita-mode scoring (1 thread), mean of 2000 trajectories: {us:.2} us per frame");
+        if let Some(rate) = fma_lanes_per_s() {
+            let floor = FRAME_MULTIPLY_ADDS / rate * 1e6;
+            println!(
+                "this core's FMA ceiling: {:.1} G multiply-adds/s, so a frame's {} k take >= {floor:.2} us ({:.0} % of it reached)",
+                rate / 1e9,
+                FRAME_MULTIPLY_ADDS / 1e3,
+                100.0 * floor / us
+            );
+        }
         return;
     }
     if std::env::args().any(|a| a == "--fused-only") {
@@ -92,11 +141,13 @@ fn main() {
         let _ = plain.score(&image, &text, Mode::Vita, &inner).unwrap();
     });
     let per_frame_us = score_s / 120.0 * 1e6;
+    let floor_us = fma_lanes_per_s().map(|rate| FRAME_MULTIPLY_ADDS / rate * 1e6);
     let windows_per_s = windows as f64 / train_step_s;
     let autograd_windows_per_s = windows as f64 / autograd_step_s;
     if json {
         println!(
-            "{{\"train_windows_per_s\": {windows_per_s}, \"train_autograd_windows_per_s\": {autograd_windows_per_s}, \"score_us_per_frame\": {per_frame_us}}}"
+            "{{\"train_windows_per_s\": {windows_per_s}, \"train_autograd_windows_per_s\": {autograd_windows_per_s}, \"score_us_per_frame\": {per_frame_us}, \"score_fma_floor_us_per_frame\": {}}}",
+            floor_us.map_or("null".to_string(), |f| f.to_string())
         );
     } else {
         println!("vita-ttt, D = 512, d' = 64, h = 64");
@@ -105,5 +156,8 @@ fn main() {
         println!(
             "vita-mode scoring (1 thread): {per_frame_us:.1} us per frame (120-frame trajectory)"
         );
+        if let Some(floor) = floor_us {
+            println!("  this core's FMA ceiling allows >= {floor:.2} us per frame ({:.0} % of it reached)", 100.0 * floor / per_frame_us);
+        }
     }
 }

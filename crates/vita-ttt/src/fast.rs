@@ -466,6 +466,88 @@ fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
     }
 }
 
+/// `y_r = Σ_c w[r, c] x_c` for `w [y.len(), x.len()]` row-major (`W x` with `W` stored as it
+/// is, where [`affine_t`] reads `Wᵀ`): with AVX2 and FMA eight rows at a time, each row's
+/// products in eight lanes of fused multiply-adds over the columns in order, the lanes then
+/// added pairwise (the same tree for every row), then the tail columns in order; else every
+/// row summed in order. The bits depend only on the inputs.
+fn matvec_rows(w: &[f32], x: &[f32], y: &mut [f32]) {
+    let m = x.len();
+    assert!(w.len() >= y.len() * m, "matvec_rows: inconsistent sizes");
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2_fma() {
+        // SAFETY: the features are present (checked above), the sizes checked.
+        unsafe { matvec_rows_avx2(w, x, y) };
+        return;
+    }
+    for (r, y) in y.iter_mut().enumerate() {
+        *y = w[r * m..(r + 1) * m]
+            .iter()
+            .zip(x)
+            .fold(0.0, |acc, (&w, &x)| w.mul_add(x, acc));
+    }
+}
+
+/// # Safety
+/// AVX2 and FMA; sizes as [`matvec_rows`] checks them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn matvec_rows_avx2(w: &[f32], x: &[f32], y: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let (n, m) = (y.len(), x.len());
+    let body = m - m % 8;
+    // The lanes of one row's accumulator added as `hadd`, `hadd`, halves: the same order
+    // for a row in a block of eight as alone.
+    let tail = |r: usize, acc: f32| {
+        let row = &w[r * m..(r + 1) * m];
+        (body..m).fold(acc, |acc, c| row[c].mul_add(x[c], acc))
+    };
+    let mut r = 0;
+    while r + 8 <= n {
+        let mut acc = [_mm256_setzero_ps(); 8];
+        let mut c = 0;
+        while c < body {
+            let xv = _mm256_loadu_ps(x.as_ptr().add(c));
+            for (i, a) in acc.iter_mut().enumerate() {
+                *a = _mm256_fmadd_ps(_mm256_loadu_ps(w.as_ptr().add((r + i) * m + c)), xv, *a);
+            }
+            c += 8;
+        }
+        let t0 = _mm256_hadd_ps(
+            _mm256_hadd_ps(acc[0], acc[1]),
+            _mm256_hadd_ps(acc[2], acc[3]),
+        );
+        let t1 = _mm256_hadd_ps(
+            _mm256_hadd_ps(acc[4], acc[5]),
+            _mm256_hadd_ps(acc[6], acc[7]),
+        );
+        let sums = _mm256_add_ps(
+            _mm256_permute2f128_ps::<0x20>(t0, t1),
+            _mm256_permute2f128_ps::<0x31>(t0, t1),
+        );
+        let mut out = [0f32; 8];
+        _mm256_storeu_ps(out.as_mut_ptr(), sums);
+        for (i, s) in out.into_iter().enumerate() {
+            y[r + i] = tail(r + i, s);
+        }
+        r += 8;
+    }
+    for r in r..n {
+        // One row: the same lanes and tree as in a block.
+        let mut acc = _mm256_setzero_ps();
+        let mut c = 0;
+        while c < body {
+            let xv = _mm256_loadu_ps(x.as_ptr().add(c));
+            acc = _mm256_fmadd_ps(_mm256_loadu_ps(w.as_ptr().add(r * m + c)), xv, acc);
+            c += 8;
+        }
+        let z = _mm256_setzero_ps();
+        let t = _mm256_hadd_ps(_mm256_hadd_ps(acc, z), z);
+        let sum = _mm256_add_ps(t, _mm256_permute2f128_ps::<0x31>(t, t));
+        y[r] = tail(r, _mm256_cvtss_f32(sum));
+    }
+}
+
 /// `W ← W − a xᵀ` for `w [a.len(), x.len()]` row-major: each element `w − a_r x_c` (one fused
 /// multiply-add with AVX2 and FMA), all rows in one call (a rank-one update of a small matrix
 /// is mostly stores; calling per row cost as much again).
@@ -528,8 +610,6 @@ pub struct PlainHead {
     h_b1: Vec<f32>,
     h_w2: Vec<f32>,
     h_b2: f32,
-    /// `h` zeros (the bias of `W2ᵀ g`).
-    zeros_h: Vec<f32>,
     embed: usize,
     d: usize,
     h: usize,
@@ -538,14 +618,13 @@ pub struct PlainHead {
 }
 
 /// Fast weights with their matrices stored as [`affine_t`] reads them: `w1t = W1ᵀ [d, h]`,
-/// `b1 [h]`, `w2t = W2ᵀ [h, d]` (the forward), `w2 = W2 [d, h]` (the backward's `W2ᵀ g`;
-/// both copies get the same products, so they stay transposes bit for bit), `b2 [d]`.
+/// `b1 [h]`, `w2t = W2ᵀ [h, d]` (the forward; the backward's `W2ᵀ g` reads its rows with
+/// [`matvec_rows`]), `b2 [d]`.
 #[derive(Debug, Clone)]
 struct Theta {
     w1t: Vec<f32>,
     b1: Vec<f32>,
     w2t: Vec<f32>,
-    w2: Vec<f32>,
     b2: Vec<f32>,
 }
 
@@ -651,14 +730,12 @@ impl PlainHead {
                 w1t: vec(&head.adapt.w1.tr())?,
                 b1: vec(&head.adapt.b1)?,
                 w2t: vec(&head.adapt.w2.tr())?,
-                w2: vec(&head.adapt.w2)?,
                 b2: vec(&head.adapt.b2)?,
             },
             h_w1t: vec(&hw1.tr())?,
             h_b1: vec(hb1)?,
             h_w2: vec(hw2)?,
             h_b2: vec(hb2)?[0],
-            zeros_h: vec![0f32; c.adapt_hidden],
             embed: c.embed_dim,
             d: c.adapt_dim,
             h: c.adapt_hidden,
@@ -821,7 +898,7 @@ impl PlainHead {
 
     /// `∂ℓ/∂pre = (W2ᵀ g) ⊙ gelu'(pre)` into `w.dpre`, after [`PlainHead::forward_grad`].
     fn backward(&self, th: &Theta, w: &mut Work) {
-        affine_t(&th.w2, &self.zeros_h, &w.g, &mut w.dpre);
+        matvec_rows(&th.w2t, &w.g, &mut w.dpre);
         for (p, &s) in w.dpre.iter_mut().zip(&w.slope) {
             *p *= s;
         }
@@ -829,10 +906,8 @@ impl PlainHead {
 
     /// `θ ← θ − (a ⊗ …)`: the rank-one updates of an inner step from the output gradient
     /// times the step size `lr_g [d]` and `lr_dpre [h]` at the input `k` and activation `act`.
-    /// W2 and W2ᵀ get the same products `lr_g_i · act_j`.
     fn update(th: &mut Theta, k: &[f32], act: &[f32], lr_g: &[f32], lr_dpre: &[f32]) {
         sub_outer(&mut th.w2t, act, lr_g);
-        sub_outer(&mut th.w2, lr_g, act);
         sub_outer(&mut th.w1t, k, lr_dpre);
         axpy(-1.0, lr_g, &mut th.b2);
         axpy(-1.0, lr_dpre, &mut th.b1);
@@ -865,7 +940,7 @@ impl PlainHead {
         // The summed gradient, negated (`update` subtracts), in θ's layout.
         let mut grad = match w.grad.take() {
             Some(mut g) => {
-                for v in [&mut g.w1t, &mut g.b1, &mut g.w2t, &mut g.w2, &mut g.b2] {
+                for v in [&mut g.w1t, &mut g.b1, &mut g.w2t, &mut g.b2] {
                     v.fill(0.0);
                 }
                 g
@@ -874,7 +949,6 @@ impl PlainHead {
                 w1t: vec![0f32; d * h],
                 b1: vec![0f32; h],
                 w2t: vec![0f32; h * d],
-                w2: vec![0f32; d * h],
                 b2: vec![0f32; d],
             },
         };
@@ -887,7 +961,6 @@ impl PlainHead {
             (&mut th.w1t, &grad.w1t),
             (&mut th.b1, &grad.b1),
             (&mut th.w2t, &grad.w2t),
-            (&mut th.w2, &grad.w2),
             (&mut th.b2, &grad.b2),
         ] {
             axpy(lr, g, theta);
@@ -1030,26 +1103,20 @@ mod tests {
     }
 
     #[test]
-    fn the_two_copies_of_w2_stay_transposes_bit_for_bit() {
-        let plain = PlainHead::new(&head()).unwrap();
-        let (d, h) = (plain.d, plain.h);
-        let (image, text) = (draws(30 * 24, 3), draws(24, 4));
-        let inner = InnerConfig {
-            lr: 0.3,
-            steps: 2,
-            window: 4,
-        };
-        for mode in [Mode::Vita, Mode::Window] {
-            let mut stream = plain.start(&text, mode, &inner).unwrap();
-            for row in image.chunks(24) {
-                plain.step(&mut stream, row).unwrap();
-            }
-            let th = &stream.theta;
-            assert_ne!(th.w2, plain.theta0.w2, "{mode:?}: θ moved");
-            for i in 0..d {
-                for j in 0..h {
-                    assert_eq!(th.w2[i * h + j].to_bits(), th.w2t[j * d + i].to_bits());
-                }
+    fn matvec_rows_is_the_matrix_product_and_a_row_gets_the_same_bits_in_any_block() {
+        for (rows, cols) in [(0, 8), (3, 5), (8, 64), (64, 64), (13, 19), (9, 8), (1, 3)] {
+            let w = draws((rows * cols) as i64, 1);
+            let x = draws(cols as i64, 2);
+            let mut y = vec![0f32; rows];
+            matvec_rows(&w, &x, &mut y);
+            for r in 0..rows {
+                let row = &w[r * cols..(r + 1) * cols];
+                let exact: f64 = row.iter().zip(&x).map(|(&w, &x)| w as f64 * x as f64).sum();
+                assert!((y[r] as f64 - exact).abs() < 1e-5, "{rows}x{cols} row {r}");
+                // The row alone (the tail path when `rows` is not a multiple of 8).
+                let mut alone = [0f32];
+                matvec_rows(row, &x, &mut alone);
+                assert_eq!(alone[0].to_bits(), y[r].to_bits(), "{rows}x{cols} row {r}");
             }
         }
     }
