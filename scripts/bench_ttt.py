@@ -124,6 +124,10 @@ def main():
               f"{rs[key]:.0f} | {rs[key] / py['train_windows_per_s']:.2f}x |")
     print(f"| vita-mode scoring, us/frame, 120 frames (1 thread) | {py['score_us_per_frame']:.0f} | "
           f"{rs['score_us_per_frame']:.0f} | {py['score_us_per_frame'] / rs['score_us_per_frame']:.2f}x faster |")
+    floor = rs.get("score_fma_floor_us_per_frame")
+    if floor:
+        print(f"(this core's FMA ceiling: no scorer takes less than {floor:.1f} us/frame here; "
+              f"Rust reaches {100 * floor / rs['score_us_per_frame']:.0f} % of it)")
 
 
 if __name__ == "__main__":
