@@ -299,6 +299,10 @@ fn the_demo_encodes_its_store_in_the_precision_asked() {
     assert_eq!(cfg["data"][0]["precision"], "int8");
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("image tower in int8"), "{report}");
+    // The evaluation records the stores' precision (an fp32 store's record has none).
+    let eval = json(&out.join("eval/eval.json"));
+    assert_eq!(eval["stores"][0]["precision"], "int8", "{eval}");
+    assert!(out.join("eval/plots/voc.png").is_file());
     // A folder without the tower asked for says how to export it, before the world is made.
     let out = dir.path().join("bf16");
     common::fails(

@@ -141,6 +141,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             encoder_weights: store.meta().encoder.weights.clone(),
             store: dir.display().to_string(),
             trajectories: n,
+            precision: store.meta().precision(),
         });
     }
     if plan.split.is_none() {

@@ -69,18 +69,30 @@ fn write_png(
     register_font();
     let mut failure = None;
     let written = vita_artifacts::write_atomic_with(path, |tmp| {
-        let render = || -> DrawResult {
-            let root = BitMapBackend::new(tmp, (width, height)).into_drawing_area();
+        // Drawn into memory, then encoded by the `image` crate the rest of the project uses
+        // (plotters' own encoder would build a second, older `image`).
+        let mut pixels = vec![0u8; width as usize * height as usize * 3];
+        let render = |pixels: &mut [u8]| -> DrawResult {
+            let root = BitMapBackend::with_buffer(pixels, (width, height)).into_drawing_area();
             root.fill(&WHITE)?;
             stamp(&root, width, height)?;
             draw(&root)?;
             root.present()?;
             Ok(())
         };
-        render().map_err(|e| {
+        render(&mut pixels).map_err(|e| {
             failure = Some(e.to_string());
             std::io::Error::other("cannot draw the plot")
-        })
+        })?;
+        image::save_buffer_with_format(
+            tmp,
+            &pixels,
+            width,
+            height,
+            image::ExtendedColorType::Rgb8,
+            image::ImageFormat::Png,
+        )
+        .map_err(std::io::Error::other)
     });
     match (written, failure) {
         (_, Some(reason)) => Err(Error::invalid(
@@ -442,6 +454,17 @@ pub fn write_plots(report: &EvalReport, out: &Path) -> Result<Vec<String>> {
     let dir = out.join("plots");
     std::fs::create_dir_all(&dir).map_err(|source| Error::Io { path: dir, source })?;
     let mut plots = Vec::new();
+    // Features of another precision than fp32 say so on every plot, as the tables do.
+    let mut lower: Vec<&str> = Vec::new();
+    for p in report.stores.iter().map(|s| s.precision) {
+        if !vita_artifacts::is_fp32(&p) && !lower.contains(&p.name()) {
+            lower.push(p.name());
+        }
+    }
+    let precision = match lower.is_empty() {
+        true => String::new(),
+        false => format!(", {} features", lower.join("/")),
+    };
     for (di, ds) in report.datasets.iter().enumerate() {
         for (k, (id, task)) in ds.plotted.iter().enumerate() {
             let labelled = curve_labels(report, di, id);
@@ -449,7 +472,7 @@ pub fn write_plots(report: &EvalReport, out: &Path) -> Result<Vec<String>> {
             let name = format!("plots/curves_{}_{k}.png", safe_name(&ds.name));
             value_curves(
                 &out.join(&name),
-                &format!("{}: \"{task}\"", ds.name),
+                &format!("{}: \"{task}\"{precision}", ds.name),
                 &series,
             )?;
             plots.push(name);
@@ -469,7 +492,7 @@ pub fn write_plots(report: &EvalReport, out: &Path) -> Result<Vec<String>> {
         })
         .collect();
     let title = format!(
-        "VOC per dataset (vita {}, {:.0} % CI)",
+        "VOC per dataset (vita {}, {:.0} % CI{precision})",
         env!("CARGO_PKG_VERSION"),
         report.bootstrap.confidence * 100.0
     );

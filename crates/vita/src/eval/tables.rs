@@ -50,6 +50,10 @@ pub struct StoreRecord {
     pub store: String,
     /// Trajectories taken from it.
     pub trajectories: usize,
+    /// The image tower's precision its features were encoded in (left out when fp32, as in
+    /// the store's own `store.json`).
+    #[serde(skip_serializing_if = "vita_artifacts::is_fp32")]
+    pub precision: vita_artifacts::Precision,
 }
 
 /// A method as the report records it.
