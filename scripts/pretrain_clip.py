@@ -157,23 +157,76 @@ def read_corpus(p, flag, folder):
 
 
 def load_images(torch, corpus, transform, label):
-    """Every image of a corpus through the eval transform, once: float16 [N, 3, S, S]."""
+    """Every image of a corpus through the eval transform, once: float16 [N, 3, S, S].
+
+    The corpus's frames are rendered with their short side at the model's size, where the
+    transform's resize changes nothing: they are then decoded and cropped and normalized a
+    chunk at a time with the transform's own operations (the first images are checked to be
+    bit for bit what the transform gives; else every image goes through the transform)."""
+    import numpy as np
     from PIL import Image
     records = corpus["records"]
     out, every = None, max(1, len(records) // 10)
-    for i, r in enumerate(records):
-        path = os.path.join(corpus["folder"], r["image"])
+
+    def decode(i):
+        path = os.path.join(corpus["folder"], records[i]["image"])
         try:
             with Image.open(path) as im:
-                x = transform(im.convert("RGB"))
+                return im.convert("RGB")
         except OSError as e:
             sys.exit(f"pretrain_clip: {label} image {path}: {e}")
+
+    fast = chunked_transform(torch, np, transform)
+    if fast is not None:
+        probe = [decode(i) for i in range(min(8, len(records)))]
+        want = torch.stack([transform(im) for im in probe])
+        got = fast(probe)
+        if got is None or got.shape != want.shape or not torch.equal(got, want):
+            fast = None
+    done, chunk = 0, 500
+    while done < len(records):
+        ims = [decode(i) for i in range(done, min(done + chunk, len(records)))]
+        x = fast(ims) if fast is not None else None
+        if x is None:
+            x = torch.stack([transform(im) for im in ims])
         if out is None:
-            out = torch.empty((len(records),) + tuple(x.shape), dtype=torch.float16)
-        out[i] = x
-        if (i + 1) % every == 0 or i + 1 == len(records):
-            log(f"{label}: preprocessed {i + 1}/{len(records)} images")
+            out = torch.empty((len(records),) + tuple(x.shape[1:]), dtype=torch.float16)
+        out[done:done + len(ims)] = x
+        before, done = done, done + len(ims)
+        if done // every > before // every or done == len(records):
+            log(f"{label}: preprocessed {done}/{len(records)} images")
     return out
+
+
+def chunked_transform(torch, np, transform):
+    """For open_clip's eval transform (resize, center crop, to tensor, normalize): a function
+    of a list of same-sized PIL images giving [N, 3, S, S] float32 as the transform does, or
+    None for images it cannot do (a resize that would change them); None for another
+    transform."""
+    import torchvision.transforms as T
+    steps = getattr(transform, "transforms", None)
+    if not steps:
+        return None
+    kinds = [type(t).__name__ for t in steps]
+    if kinds != ["Resize", "CenterCrop", "MaybeConvertMode", "MaybeToTensor", "Normalize"]:
+        return None
+    resize, crop, norm = steps[0], steps[1], steps[4]
+    if not isinstance(resize.size, int) or not isinstance(norm, T.Normalize):
+        return None
+    size, (th, tw) = resize.size, (crop.size if len(crop.size) == 2 else (crop.size[0],) * 2)
+    mean = torch.as_tensor(norm.mean, dtype=torch.float32).view(1, 3, 1, 1)
+    std = torch.as_tensor(norm.std, dtype=torch.float32).view(1, 3, 1, 1)
+
+    def apply(ims):
+        w, h = ims[0].size
+        if any(im.size != (w, h) for im in ims) or min(w, h) != size or h < th or w < tw:
+            return None
+        top, left = int(round((h - th) / 2.0)), int(round((w - tw) / 2.0))
+        x = torch.from_numpy(np.stack([np.asarray(im, dtype=np.uint8) for im in ims]))
+        x = x[:, top:top + th, left:left + tw, :].permute(0, 3, 1, 2).contiguous()
+        return x.to(torch.float32).div(255).sub_(mean).div_(std)
+
+    return apply
 
 
 def encode_text_trimmed(torch, model, tokens):
