@@ -8,6 +8,22 @@
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
+# On a fresh clone the two longest steps overlap: while pip installs torch (mostly a download),
+# cargo builds every crate that does not need libtorch (`--keep-going` past torch-sys, whose
+# build script fails until the venv's torch is there; its output goes to a log).
+prebuild=
+if [ -z "${LIBTORCH:-}" ] && [ ! -e "$root/.libtorch/lib" ]; then
+  target=${CARGO_TARGET_DIR:-$root/target}
+  mkdir -p "$target"
+  echo "demo: building the crates that do not need libtorch while it installs (log: $target/demo-prebuild.log)" >&2
+  cargo build --release --locked -p vita-cli --keep-going >"$target/demo-prebuild.log" 2>&1 &
+  prebuild=$!
+  trap 'kill "$prebuild" 2>/dev/null || true' EXIT
+fi
 bash scripts/bootstrap.sh --export
+if [ -n "$prebuild" ]; then
+  wait "$prebuild" || true  # it fails at torch-sys by design; the build below finishes it
+  trap - EXIT
+fi
 cargo build --release --locked -p vita-cli
 exec "${CARGO_TARGET_DIR:-$root/target}/release/vita" demo "$@"
