@@ -49,7 +49,9 @@ pip_install() {
     return 0
   fi
   say "installing $(grep -v '^#' "$file" | tr '\n' ' ')into $venv (the first time takes a few minutes)"
-  "$venv/bin/python" -m pip install --quiet -r "$file" "$@"
+  # --no-compile: Python byte-compiles a module when it is first imported; compiling all of
+  # torch and transformers (5,300 files) up front took ~35 s of a core here, beside the build.
+  "$venv/bin/python" -m pip install --quiet --no-compile -r "$file" "$@"
   echo "$want" > "$venv/.vita-$name"
 }
 
