@@ -47,14 +47,6 @@ PRESETS = {
                                 "heads": 4, "layers": 2}},
         "steps": 400, "batch": 64, "lr": 1e-3,
     },
-    "small-cnn": {  # the small text tower with open_clip's ModifiedResNet as the image tower
-        "config": {"embed_dim": 128, "quick_gelu": True,
-                   "vision_cfg": {"image_size": 96, "layers": [1, 1, 1, 1], "width": 16,
-                                  "head_width": 32},
-                   "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 128,
-                                "heads": 4, "layers": 2}},
-        "steps": 400, "batch": 64, "lr": 1e-3,
-    },
     "tiny": {  # a few steps in seconds (tests)
         "config": {"embed_dim": 32, "quick_gelu": True,
                    "vision_cfg": {"image_size": 32, "patch_size": 16, "width": 32, "layers": 1,
