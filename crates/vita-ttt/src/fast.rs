@@ -473,7 +473,10 @@ fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
 /// row summed in order. The bits depend only on the inputs.
 fn matvec_rows(w: &[f32], x: &[f32], y: &mut [f32]) {
     let m = x.len();
-    assert!(w.len() >= y.len() * m, "matvec_rows: inconsistent sizes");
+    assert!(
+        y.len().checked_mul(m).is_some_and(|n| w.len() >= n),
+        "matvec_rows: inconsistent sizes"
+    );
     #[cfg(target_arch = "x86_64")]
     if has_avx2_fma() {
         // SAFETY: the features are present (checked above), the sizes checked.

@@ -17,11 +17,19 @@ fn head(kind: Kind, reduction: SelfLossReduction, seed: u64) -> ValueHead {
     ValueHead::new(config, Device::Cpu, kind, seed).unwrap()
 }
 
+/// `n` draws of unit variance (uniform) from a seeded stream of their own: libtorch's global
+/// generator is shared by the tests running beside this one, so seeding it and then drawing
+/// gave each test inputs that depended on which ran first.
+fn draws(shape: &[i64], kind: Kind, seed: i64) -> Tensor {
+    (vita_ttt::LinearInit::new(seed as u64).draw(shape, 1) * 3f64.sqrt()).to_kind(kind)
+}
+
 /// Random windows with some padding (zeros) at the end of some rows, and progress labels.
 /// Every frame has its own random text half, so the projections take the whole rows.
 fn batch(b: i64, w: i64, kind: Kind, seed: i64) -> (Tensor, Tensor, Tensor) {
-    tch::manual_seed(seed);
-    let z = Tensor::randn([b, w, 20], (kind, Device::Cpu)) * 0.8;
+    // At this scale the inner steps of the tests (lr up to 0.4, two steps, the summed
+    // self-loss) stay stable; at 0.8 some seeds' windows diverge.
+    let z = draws(&[b, w, 20], kind, seed) * 0.5;
     let mut mask = vec![1.0; (b * w) as usize];
     for row in (1..b).step_by(3) {
         for t in (w - row.min(w - 1))..w {
@@ -29,7 +37,8 @@ fn batch(b: i64, w: i64, kind: Kind, seed: i64) -> (Tensor, Tensor, Tensor) {
         }
     }
     let mask = Tensor::from_slice(&mask).view([b, w]).to_kind(kind);
-    let labels = Tensor::rand([b, w], (kind, Device::Cpu)) * &mask;
+    // In [0, 1), as progress is.
+    let labels = (draws(&[b, w], kind, seed + 1000) / (2.0 * 3f64.sqrt()) + 0.5) * &mask;
     (z * mask.unsqueeze(-1), mask, labels)
 }
 
@@ -37,7 +46,7 @@ fn batch(b: i64, w: i64, kind: Kind, seed: i64) -> (Tensor, Tensor, Tensor) {
 /// padding all zeros): the projections take the text's share once per window.
 fn shared_text_batch(b: i64, w: i64, kind: Kind, seed: i64) -> (Tensor, Tensor, Tensor) {
     let (z, mask, labels) = batch(b, w, kind, seed);
-    let text = Tensor::randn([b, 1, 10], (kind, Device::Cpu)).expand([b, w, 10], false);
+    let text = draws(&[b, 1, 10], kind, seed + 2000).expand([b, w, 10], false);
     let z = Tensor::cat(&[z.narrow(2, 0, 10), text * mask.unsqueeze(-1)], 2);
     (z, mask, labels)
 }
@@ -168,6 +177,13 @@ fn fused_meta_gradient_matches_finite_differences() {
             .unwrap();
         out.loss.double_value(&[])
     };
+    // A check that can fail only on a wrong gradient: where the inner steps diverge the
+    // loss is ~1e5, its last bits move by ~1e-12 and a difference over 2e-6 by ~1e-6.
+    let at = loss(&head);
+    assert!(
+        at.is_finite() && at < 100.0,
+        "the inner loop diverged here (loss {at})"
+    );
     let vars = head.var_store().variables();
     let eps = 1e-6;
     for (name, var) in &vars {

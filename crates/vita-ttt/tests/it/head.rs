@@ -207,7 +207,6 @@ fn loss(head: &ValueHead, z: &Tensor, mask: &Tensor, labels: &Tensor) -> Tensor 
 #[test]
 fn meta_gradient_matches_finite_differences_through_two_inner_steps() {
     let head = small_head(Kind::Double);
-    tch::manual_seed(3);
     let z = joint(2, 3, Kind::Double, 5);
     let mask = Tensor::from_slice(&[1.0, 1.0, 1.0, 1.0, 1.0, 0.0]).view([2, 3]);
     let labels = Tensor::from_slice(&[1.0 / 3.0, 2.0 / 3.0, 1.0, 0.5, 1.0, 0.0]).view([2, 3]);
