@@ -10,15 +10,20 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 # On a fresh clone the two longest steps overlap: while pip installs torch (mostly a download),
 # cargo builds every crate that does not need libtorch (`--keep-going` past torch-sys, whose
-# build script fails until the venv's torch is there; its output goes to a log).
+# build script fails without it; the output goes to a log).
 prebuild=
 if [ -z "${LIBTORCH:-}" ] && [ ! -e "$root/.libtorch/lib" ]; then
-  target=${CARGO_TARGET_DIR:-$root/target}
-  mkdir -p "$target"
-  echo "demo: building the crates that do not need libtorch while it installs (log: $target/demo-prebuild.log)" >&2
-  cargo build --release --locked -p vita-cli --keep-going >"$target/demo-prebuild.log" 2>&1 &
+  log=$root/runs/demo-prebuild.log
+  mkdir -p "$root/runs"
+  echo "demo: building the crates that do not need libtorch while it installs (log: $log)" >&2
+  # In a process group of its own (job control on for the one job), so that stopping it
+  # stops the compilers it started too.
+  set -m
+  # LIBTORCH points nowhere, so torch-sys never reads a torch that pip is still unpacking.
+  LIBTORCH="$root/.libtorch-not-yet" cargo build --release --locked -p vita-cli --keep-going >"$log" 2>&1 &
   prebuild=$!
-  trap 'kill "$prebuild" 2>/dev/null || true' EXIT
+  set +m
+  trap 'kill -- -"$prebuild" 2>/dev/null || true' EXIT
 fi
 bash scripts/bootstrap.sh --export
 if [ -n "$prebuild" ]; then

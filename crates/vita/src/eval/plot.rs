@@ -454,16 +454,18 @@ pub fn write_plots(report: &EvalReport, out: &Path) -> Result<Vec<String>> {
     let dir = out.join("plots");
     std::fs::create_dir_all(&dir).map_err(|source| Error::Io { path: dir, source })?;
     let mut plots = Vec::new();
-    // Features of another precision than fp32 say so on every plot, as the tables do.
-    let mut lower: Vec<&str> = Vec::new();
+    // Features of another precision than fp32 say so on every plot, as the demo's report
+    // does (the stores' precisions when they differ: a plot does not tell its store).
+    let mut kinds: Vec<&str> = Vec::new();
     for p in report.stores.iter().map(|s| s.precision) {
-        if !vita_artifacts::is_fp32(&p) && !lower.contains(&p.name()) {
-            lower.push(p.name());
+        if !kinds.contains(&p.name()) {
+            kinds.push(p.name());
         }
     }
-    let precision = match lower.is_empty() {
-        true => String::new(),
-        false => format!(", {} features", lower.join("/")),
+    let precision = match kinds.as_slice() {
+        [] | ["fp32"] => String::new(),
+        [one] => format!(", {one} features"),
+        many => format!(", features of {} stores", many.join(" and ")),
     };
     for (di, ds) in report.datasets.iter().enumerate() {
         for (k, (id, task)) in ds.plotted.iter().enumerate() {
