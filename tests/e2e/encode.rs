@@ -746,8 +746,14 @@ fn encodes_in_the_precision_asked_records_it_and_keeps_a_store_to_one() {
     };
     let fp32 = dir.path().join("fp32");
     let int8 = dir.path().join("int8");
-    ok(encode(&fp32, &[]));
-    ok(encode(&int8, &["--precision", "int8"]));
+    let said = |out: std::process::Output| String::from_utf8_lossy(&ok(out).stderr).to_string();
+    assert!(!said(encode(&fp32, &[])).contains("quantized"));
+    // libtorch's own deprecation warning at the int8 load comes with a note on what it means.
+    let note = said(encode(&int8, &["--precision", "int8"]));
+    assert!(
+        note.contains("the 2.13 this build links runs the int8 tower"),
+        "{note}"
+    );
     let compute = |store: &Path| Store::open(store).unwrap().meta().compute.clone().unwrap();
     assert_eq!(compute(&fp32).precision, vita::Precision::Fp32);
     assert_eq!(compute(&int8).precision, vita::Precision::Int8);

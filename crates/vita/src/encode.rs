@@ -191,6 +191,8 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
         // The store records the video key itself (`--camera top` or none given).
         source.camera = vita_store::lerobot::resolve_camera(&input, &source.camera)?;
     }
+    // Whether `auto` loaded the int8 tower to time it.
+    let mut measured_int8 = false;
     let precision = match plan.precision {
         PrecisionChoice::Exactly(p) => p,
         PrecisionChoice::Auto => match begun_precision(&plan.out) {
@@ -205,12 +207,22 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
             None => {
                 let (p, why) = choose_precision(&plan.encoder, plan.device, plan.batch)?;
                 log(on_event, &format!("precision {p} ({why})"));
+                measured_int8 = why.contains("int8 measured");
                 p
             }
         },
     };
     let encoder = Encoder::load_precision(&plan.encoder, plan.device, precision)?
         .with_max_pixels(plan.max_pixels);
+    if precision == Precision::Int8 || measured_int8 {
+        // libtorch 2.13 prints its own warning when it loads quantized weights; say what it
+        // means for this run.
+        log(
+            on_event,
+            "note: libtorch may warn that its quantized (int8) tensors are deprecated: that is \
+             about a future libtorch; the 2.13 this build links runs the int8 tower",
+        );
+    }
     let json_path = plan.encoder.join("encoder.json");
     let json = std::fs::read(&json_path).map_err(io(&json_path))?;
     let listed = list_trajectories(&source)?;
