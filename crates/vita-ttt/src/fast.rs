@@ -470,7 +470,8 @@ fn axpy(alpha: f32, x: &[f32], y: &mut [f32]) {
 /// is, where [`affine_t`] reads `Wᵀ`): with AVX2 and FMA eight rows at a time, each row's
 /// products in eight lanes of fused multiply-adds over the columns in order, the lanes then
 /// added pairwise (the same tree for every row), then the tail columns in order; else every
-/// row summed in order. The bits depend only on the inputs.
+/// row summed in order. On one machine the bits depend only on the inputs (machines without
+/// AVX2 round differently).
 fn matvec_rows(w: &[f32], x: &[f32], y: &mut [f32]) {
     let m = x.len();
     assert!(
