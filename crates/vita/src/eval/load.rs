@@ -50,8 +50,6 @@ pub(super) struct Loaded {
     /// The validation data (empty without a validation selection).
     pub(super) validation: Vec<Dataset>,
     pub(super) hash: String,
-    /// The image tower's precision of the stores' features (of each store, in order).
-    pub(super) precisions: Vec<vita_artifacts::Precision>,
     pub(super) stores: Vec<StoreRecord>,
 }
 
@@ -79,7 +77,6 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
     let mut validation: Vec<Dataset> = Vec::new();
     let (mut test_splits, mut val_splits) = (SplitCounts::default(), SplitCounts::default());
     let mut hash: Option<String> = None;
-    let mut precisions = Vec::new();
     let mut records = Vec::new();
     for spec in &plan.stores {
         let dir = &spec.dir;
@@ -92,7 +89,6 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             }
         }
         hash = Some(h.clone());
-        precisions.push(store.meta().precision());
         let (mut n, mut n_val) = (0, 0);
         // Only the trajectories taken are read (a split of a large store costs its own size).
         let index = store.index()?;
@@ -188,7 +184,6 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
         datasets,
         validation,
         hash: hash.unwrap_or_default(),
-        precisions,
         stores: records,
     })
 }

@@ -211,7 +211,6 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         datasets,
         validation,
         hash,
-        precisions,
         stores,
     } = load_datasets(plan, on_event)?;
     if let Some(enc) = &plan.encoder {
@@ -222,7 +221,7 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     }
     let columns = load_methods(plan, &hash)?;
     let mut told = Vec::new();
-    for &p in &precisions {
+    for p in stores.iter().map(|s| s.precision) {
         for column in &columns {
             if let Some(note) = column
                 .method
