@@ -230,9 +230,45 @@ def chunked_transform(torch, np, transform):
 
 
 def encode_text_trimmed(torch, model, tokens):
-    """model.encode_text on tokens cut after the batch's last end-of-text token: the same numbers
-    (the text tower is causal and pools at end-of-text), about 3x less work than 77 positions."""
-    n = int(tokens.argmax(dim=-1).max()) + 1
+    """model.encode_text on tokens cut after their last end-of-text token: the same numbers
+    (the text tower is causal and pools at end-of-text). The batch runs in up to three groups
+    of similar length, each cut at its own longest text: a batch mixes short captions with
+    their long joined form, and running every text at the longest one's length did about
+    twice the work of the groups (the text tower is most of a training step)."""
+    ends = tokens.argmax(dim=-1)
+    groups = length_groups(sorted(int(e) + 1 for e in ends))
+    if len(groups) == 1:
+        return encode_text_cut(torch, model, tokens, int(ends.max()) + 1)
+    order = torch.argsort(ends, stable=True)
+    out, start = None, 0
+    for size, n in groups:
+        rows = order[start:start + size]
+        x = encode_text_cut(torch, model, tokens[rows], n)
+        if out is None:
+            out = x.new_empty((tokens.shape[0], x.shape[1]))
+        out = out.index_copy(0, rows, x)
+        start += size
+    return out
+
+
+def length_groups(lengths, overhead=64):
+    """Sorted lengths split into at most three runs, as [(size, longest)], minimizing the
+    padded token rows (size x longest per run) plus `overhead` rows per extra run."""
+    n = len(lengths)
+    best = (n * lengths[-1], [(n, lengths[-1])])
+    for i in range(1, n):
+        two = i * lengths[i - 1] + (n - i) * lengths[-1] + overhead
+        if two < best[0]:
+            best = (two, [(i, lengths[i - 1]), (n - i, lengths[-1])])
+        for j in range(i + 1, n):
+            three = i * lengths[i - 1] + (j - i) * lengths[j - 1] + (n - j) * lengths[-1] + 2 * overhead
+            if three < best[0]:
+                best = (three, [(i, lengths[i - 1]), (j - i, lengths[j - 1]), (n - j, lengths[-1])])
+    return best[1]
+
+
+def encode_text_cut(torch, model, tokens, n):
+    """The text tower on the first n positions of tokens (every end-of-text within them)."""
     x = model.token_embedding(tokens[:, :n]) + model.positional_embedding[:n]
     x = model.ln_final(model.transformer(x, attn_mask=model.attn_mask[:n, :n]))
     x = x[torch.arange(x.shape[0], device=x.device), tokens[:, :n].argmax(dim=-1)]
@@ -402,7 +438,9 @@ def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pai
     loss_fn = open_clip.loss.ClipLoss()
     order_rng, text_rng = np.random.default_rng(a.seed), random.Random(a.seed)
     order, at = order_rng.permutation(len(choices)), 0
-    probe = tokens[:8].to(a.device)
+    # Texts of every length (the grouping runs): 16 spread over the sorted lengths.
+    by_length = torch.argsort(tokens.argmax(dim=-1), stable=True)
+    probe = tokens[by_length[torch.linspace(0, len(by_length) - 1, min(16, len(by_length))).long()]].to(a.device)
     with torch.no_grad():
         gap = (encode_text_trimmed(torch, model, probe) - model.encode_text(probe)).abs().max().item()
     assert gap < 1e-4, f"trimmed text tower differs from encode_text by {gap}"
