@@ -8,27 +8,55 @@
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
-# On a fresh clone the two longest steps overlap: while pip installs torch (mostly a download),
-# cargo builds every crate that does not need libtorch (`--keep-going` past torch-sys, whose
-# build script fails without it; the output goes to a log).
-prebuild=
-if [ -z "${LIBTORCH:-}" ] && [ ! -e "$root/.libtorch/lib" ]; then
-  log=$root/runs/demo-prebuild.log
-  mkdir -p "$root/runs"
-  echo "demo: building the crates that do not need libtorch while it installs (log: $log)" >&2
-  # In a process group of its own (job control on for the one job), so that stopping it
-  # stops the compilers it started too.
+if [ -n "${LIBTORCH:-}" ] || [ -e "$root/.libtorch/lib" ]; then
+  bash scripts/bootstrap.sh --export
+  cargo build --release --locked -p vita-cli
+  exec "${CARGO_TARGET_DIR:-$root/target}/release/vita" demo "$@"
+fi
+
+# A fresh clone: the download and the build overlap. While pip fetches torch, cargo builds
+# every crate that does not need libtorch (`--keep-going` past torch-sys, whose build script
+# fails without it); once torch is in place, that build is stopped and the whole one runs
+# while pip installs open_clip and the rest. Both builds log to runs/.
+log=$root/runs/demo-prebuild.log
+mkdir -p "$root/runs"
+build=
+stop_build() {
+  if [ -n "$build" ]; then
+    kill -- -"$build" 2>/dev/null || true
+    wait "$build" 2>/dev/null || true
+    build=
+  fi
+}
+trap stop_build EXIT
+# Each build runs in a process group of its own (job control on for the one job), so that
+# stopping it stops the compilers it started too.
+background() {
   set -m
-  # LIBTORCH points nowhere, so torch-sys never reads a torch that pip is still unpacking.
-  LIBTORCH="$root/.libtorch-not-yet" cargo build --release --locked -p vita-cli --keep-going >"$log" 2>&1 &
-  prebuild=$!
+  "$@" &
+  build=$!
   set +m
-  trap 'kill -- -"$prebuild" 2>/dev/null || true' EXIT
-fi
+}
+echo "demo: building the crates that do not need libtorch while it installs (log: $log)" >&2
+# LIBTORCH points nowhere, so torch-sys never reads a torch that pip is still unpacking.
+background env LIBTORCH="$root/.libtorch-not-yet" cargo build --release --locked -p vita-cli --keep-going >"$log" 2>&1
+bash scripts/bootstrap.sh
+stop_build  # what it finished stays built; a crate cut off mid-compile is redone below
+log=$root/runs/demo-build.log
+echo "demo: building vita (log: $log) while the rest of the Python side installs" >&2
+background cargo build --release --locked -p vita-cli >"$log" 2>&1
 bash scripts/bootstrap.sh --export
-if [ -n "$prebuild" ]; then
-  wait "$prebuild" || true  # it fails at torch-sys by design; the build below finishes it
-  trap - EXIT
+if kill -0 "$build" 2>/dev/null; then
+  echo "demo: waiting for the build (follow it with: tail -f $log)" >&2
 fi
-cargo build --release --locked -p vita-cli
+rc=0
+wait "$build" || rc=$?
+build=
+trap - EXIT
+if [ "$rc" != 0 ]; then
+  tail -n 40 "$log" >&2
+  echo "demo: the build failed (rc $rc); the whole log is $log" >&2
+  exit "$rc"
+fi
+echo "demo: built $(grep -c '^ *Compiling' "$log") crates after torch was in place" >&2
 exec "${CARGO_TARGET_DIR:-$root/target}/release/vita" demo "$@"
