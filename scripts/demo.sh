@@ -14,10 +14,10 @@ if [ -n "${LIBTORCH:-}" ] || [ -e "$root/.libtorch/lib" ]; then
   exec "${CARGO_TARGET_DIR:-$root/target}/release/vita" demo "$@"
 fi
 
-# A fresh clone: the download and the build overlap. While pip fetches torch, cargo builds
+# A fresh clone: the download and the build overlap. While torch installs, cargo builds
 # every crate that does not need libtorch (`--keep-going` past torch-sys, whose build script
 # fails without it); once torch is in place, that build is stopped and the whole one runs
-# while pip installs open_clip and the rest. Both builds log to runs/.
+# while open_clip and the rest install. Both builds log to runs/.
 log=$root/runs/demo-prebuild.log
 mkdir -p "$root/runs"
 build=
