@@ -38,7 +38,7 @@ background() {
   set +m
 }
 echo "demo: building the crates that do not need libtorch while it installs (log: $log)" >&2
-# LIBTORCH points nowhere, so torch-sys never reads a torch that pip is still unpacking.
+# LIBTORCH points nowhere, so torch-sys never reads a torch that is still being unpacked.
 background env LIBTORCH="$root/.libtorch-not-yet" cargo build --release --locked -p vita-cli --keep-going >"$log" 2>&1
 bash scripts/bootstrap.sh
 stop_build  # what it finished stays built; a crate cut off mid-compile is redone below
