@@ -238,7 +238,7 @@ def encode_text_trimmed(torch, model, tokens):
     ends = tokens.argmax(dim=-1)
     groups = length_groups(sorted(int(e) + 1 for e in ends))
     if len(groups) == 1:
-        return encode_text_cut(torch, model, tokens, int(ends.max()) + 1)
+        return encode_text_cut(torch, model, tokens, groups[0][1])
     order = torch.argsort(ends, stable=True)
     out, start = None, 0
     for size, n in groups:

@@ -49,7 +49,7 @@ pub use clean::clean_text;
 pub use config::{image_tower_file, read_config};
 pub use error::{Error, Result};
 pub use model::Encoder;
-pub use precision::{choose_precision, cpu_flags, PrecisionChoice};
+pub use precision::{choose_precision, cpu_flags, PrecisionChoice, PrecisionPick};
 pub use preprocess::{
     decode_image, decode_image_within, image_dimensions, load_image, load_image_within, preprocess,
     resize_crop, to_chw, DEFAULT_MAX_PIXELS,

@@ -72,6 +72,18 @@ fn frames_per_s(encoder: &Encoder, batch: usize) -> Result<f64> {
     Ok(batch as f64 / best.max(1e-9))
 }
 
+/// What [`choose_precision`] picked, and why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PrecisionPick {
+    /// The precision to encode with.
+    pub precision: Precision,
+    /// Why, in words (for the log).
+    pub why: String,
+    /// Whether the int8 tower was loaded to time it (libtorch warns at that load, whichever
+    /// precision won).
+    pub timed_int8: bool,
+}
+
 /// int8 is taken only when it measures at least this much faster than fp32: a smaller gain
 /// is not worth its rounding (cosine ≈ 0.9998 to fp32 against fp32's own 1).
 const INT8_MIN_GAIN: f64 = 1.1;
@@ -80,19 +92,29 @@ const INT8_MIN_GAIN: f64 = 1.1;
 /// and why, in words. On a CUDA device: fp32. On the CPU: bf16 when the CPU has AMX
 /// (`amx_bf16`; without it bf16 runs slower than fp32); else int8 when it measures at least
 /// 1.1× fp32's frames/s on `batch` random images (a few seconds); else fp32.
-pub fn choose_precision(dir: &Path, device: Device, batch: usize) -> Result<(Precision, String)> {
+pub fn choose_precision(dir: &Path, device: Device, batch: usize) -> Result<PrecisionPick> {
+    let pick = |precision, why: String, timed_int8| PrecisionPick {
+        precision,
+        why,
+        timed_int8,
+    };
     let config = read_config(dir)?;
     let have = config.precisions();
     if device != Device::Cpu {
-        return Ok((
+        return Ok(pick(
             Precision::Fp32,
             "auto: fp32 on a GPU (the CPU precisions are not measured there)".into(),
+            false,
         ));
     }
     let flags = cpu_flags();
     let amx = flags.iter().any(|f| f == "amx_bf16");
     if amx && have.contains(&Precision::Bf16) {
-        return Ok((Precision::Bf16, "auto: the CPU has AMX (amx_bf16)".into()));
+        return Ok(pick(
+            Precision::Bf16,
+            "auto: the CPU has AMX (amx_bf16)".into(),
+            false,
+        ));
     }
     let why_not_bf16 = if amx {
         "the CPU has AMX but the folder no bf16 tower"
@@ -100,9 +122,10 @@ pub fn choose_precision(dir: &Path, device: Device, batch: usize) -> Result<(Pre
         "no AMX on this CPU, so not bf16"
     };
     if !have.contains(&Precision::Int8) {
-        return Ok((
+        return Ok(pick(
             Precision::Fp32,
             format!("auto: {why_not_bf16}; the folder has no int8 tower (export one with --precision int8)"),
+            false,
         ));
     }
     let batch = batch.clamp(1, 8);
@@ -116,14 +139,16 @@ pub fn choose_precision(dir: &Path, device: Device, batch: usize) -> Result<(Pre
     )?;
     let gain = int8 / fp32;
     Ok(if gain >= INT8_MIN_GAIN {
-        (
+        pick(
             Precision::Int8,
             format!("auto: {why_not_bf16}; int8 measured {gain:.2}× fp32 here ({int8:.1} vs {fp32:.1} frames/s)"),
+            true,
         )
     } else {
-        (
+        pick(
             Precision::Fp32,
             format!("auto: {why_not_bf16}; int8 measured only {gain:.2}× fp32 here ({int8:.1} vs {fp32:.1} frames/s), under {INT8_MIN_GAIN}×"),
+            true,
         )
     })
 }

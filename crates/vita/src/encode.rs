@@ -192,7 +192,7 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
         source.camera = vita_store::lerobot::resolve_camera(&input, &source.camera)?;
     }
     // Whether `auto` loaded the int8 tower to time it.
-    let mut measured_int8 = false;
+    let mut timed_int8 = false;
     let precision = match plan.precision {
         PrecisionChoice::Exactly(p) => p,
         PrecisionChoice::Auto => match begun_precision(&plan.out) {
@@ -205,16 +205,19 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
                 p
             }
             None => {
-                let (p, why) = choose_precision(&plan.encoder, plan.device, plan.batch)?;
-                log(on_event, &format!("precision {p} ({why})"));
-                measured_int8 = why.contains("int8 measured");
-                p
+                let pick = choose_precision(&plan.encoder, plan.device, plan.batch)?;
+                log(
+                    on_event,
+                    &format!("precision {} ({})", pick.precision, pick.why),
+                );
+                timed_int8 = pick.timed_int8;
+                pick.precision
             }
         },
     };
     let encoder = Encoder::load_precision(&plan.encoder, plan.device, precision)?
         .with_max_pixels(plan.max_pixels);
-    if precision == Precision::Int8 || measured_int8 {
+    if precision == Precision::Int8 || timed_int8 {
         // libtorch 2.13 prints its own warning when it loads quantized weights; say what it
         // means for this run.
         log(
