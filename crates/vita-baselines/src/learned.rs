@@ -18,8 +18,8 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 use vita_artifacts::TrainingData;
 use vita_ttt::{
-    batch_values, AdamW, Batching, Error, MetaLoss, Objective, Result, Sequence, TrainConfig,
-    WindowBatch,
+    batch_values, AdamW, BatchTexts, Batching, Error, MetaLoss, Objective, Result, Sequence,
+    TrainConfig, WindowBatch,
 };
 
 /// Which learned baseline.
@@ -263,26 +263,68 @@ impl LearnedModel {
         Ok(())
     }
 
+    fn check_texts(&self, texts: &BatchTexts, windows: i64) -> Result<()> {
+        let (rows, of) = (texts.rows.size(), texts.of_window.size());
+        let d = self.config.embed_dim as i64;
+        if rows.len() != 2 || rows[1] != d {
+            return Err(Error::Shape {
+                what: "texts.rows",
+                expected: format!("[U, {d}]"),
+                got: rows,
+            });
+        }
+        let in_range = of == [windows]
+            && texts.of_window.kind() == Kind::Int64
+            && (windows == 0
+                || (texts.of_window.min().int64_value(&[]) >= 0
+                    && texts.of_window.max().int64_value(&[]) < rows[0]));
+        if !in_range {
+            return Err(Error::Shape {
+                what: "texts.of_window",
+                expected: format!("[{windows}] int64 rows of texts.rows (< {})", rows[0]),
+                got: of,
+            });
+        }
+        Ok(())
+    }
+
     /// The values with autograd.
     ///
     /// # Shapes
     /// `z: [B, T, 2D]` → `[B, T]` in (0, 1). CLIP-GRU reads the frames in order from a zero
     /// state, so padding after the valid frames does not change their values.
     pub fn forward(&self, z: &Tensor) -> Tensor {
+        self.forward_with(z, None)
+    }
+
+    /// [`LearnedModel::forward`], the first layer's text half applied once per row of
+    /// `texts` (a training batch's; the same values up to rounding, for half that layer's
+    /// work: it is most of CLIP-FT's). Values of padded frames then differ (they are masked).
+    pub fn forward_with(&self, z: &Tensor, texts: Option<&BatchTexts>) -> Tensor {
         let kind = self.params[0].kind();
         let z = z.to_kind(kind);
         let linear = |x: &Tensor, w: &Tensor, b: &Tensor| x.matmul(&w.tr()) + b;
+        // `w [img; txt] + b` over `z`'s last axis.
+        let first = |w: &Tensor, b: &Tensor| match texts {
+            None => linear(&z, w, b),
+            Some(t) => {
+                let d = self.config.embed_dim as i64;
+                let image = z.narrow(2, 0, d).matmul(&w.narrow(1, 0, d).tr());
+                let text = linear(&t.rows.to_kind(kind), &w.narrow(1, d, d), b);
+                image + text.index_select(0, &t.of_window).unsqueeze(1)
+            }
+        };
         let p = &self.params;
         match self.method {
             LearnedMethod::ClipFt => {
-                let a = linear(&z, &p[0], &p[1]).gelu("none");
+                let a = first(&p[0], &p[1]).gelu("none");
                 let b = linear(&a, &p[2], &p[3]).gelu("none");
                 linear(&b, &p[4], &p[5]).squeeze_dim(-1).sigmoid()
             }
             LearnedMethod::ClipGru => {
                 let (b, t) = (z.size()[0], z.size()[1]);
                 let g = self.config.gru_hidden as i64;
-                let x = linear(&z, &p[0], &p[1]);
+                let x = first(&p[0], &p[1]);
                 // The input half of the gates for every frame at once.
                 let gi = linear(&x, &p[2], &p[4]);
                 let mut hidden = Tensor::zeros([b, g], (kind, z.device()));
@@ -358,8 +400,9 @@ impl Objective for LearnedModel {
     /// Mean squared error of the values against `y_t` over the valid window frames.
     fn window_loss(&self, batch: &WindowBatch, _config: &TrainConfig) -> Result<MetaLoss> {
         self.check(&batch.z, &batch.mask)?;
+        self.check_texts(&batch.texts, batch.z.size()[0])?;
         let kind = self.params[0].kind();
-        let values = self.forward(&batch.z);
+        let values = self.forward_with(&batch.z, Some(&batch.texts));
         let mask = batch.mask.to_kind(kind);
         let err = (&values - batch.labels.to_kind(kind)) * &mask;
         let valid = mask.sum(kind).clamp_min(1.0);

@@ -54,6 +54,6 @@ pub use model::{FastWeights, LinearInit, ValueHead};
 pub use optim::AdamW;
 pub use sequence::{batch_values, Sequence, Trajectories};
 pub use train::{
-    scheduled_lr, train, train_with, warmup_steps, Batching, MetaGradient, Objective, OrderAugment,
-    StepReport, TrainConfig, WindowBatch,
+    scheduled_lr, train, train_with, warmup_steps, BatchTexts, Batching, MetaGradient, Objective,
+    OrderAugment, StepReport, TrainConfig, WindowBatch,
 };

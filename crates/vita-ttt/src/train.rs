@@ -563,9 +563,12 @@ impl FrameStream {
         (device, kind): (Device, Kind),
     ) -> Result<WindowBatch> {
         let (mut z, mut labels) = (Vec::with_capacity(size * two_d), Vec::with_capacity(size));
+        let mut texts = TextRows::new(two_d / 2);
         for k in g * size..(g + 1) * size {
             let (i, t) = self.at(k);
+            let at = z.len();
             train.push_row(i, t, &mut z)?;
+            texts.push(i, || &z[at + two_d / 2..at + two_d]);
             labels.push((t + 1) as f32 / train.frames(i) as f32);
         }
         let to = |v: &[f32], shape: &[i64]| {
@@ -580,6 +583,7 @@ impl FrameStream {
             mask: to(&vec![1f32; size], &[n, 1]),
             labels: to(&labels, &[n, 1]),
             windows: size,
+            texts: texts.into_tensors((device, kind)),
         })
     }
 }
@@ -595,6 +599,64 @@ pub struct WindowBatch {
     pub labels: Tensor,
     /// `N`.
     pub windows: usize,
+    /// The text half of `z`, once per trajectory of the batch.
+    pub texts: BatchTexts,
+}
+
+/// The text embeddings of a batch, once per trajectory: every frame of window `n` carries
+/// the same text (its trajectory's instruction) in `z[n, :, D..]`, so a layer applied to
+/// `[img_t; txt]` can apply its text half to `rows` once and gather, `W [img; txt] =
+/// W_img img + (W_txt rows)[of_window[n]]`: half the work of a first layer over the frames.
+/// Padded frames carry zeros in `z` but their window's text here; they are masked out of
+/// every loss.
+#[derive(Debug)]
+pub struct BatchTexts {
+    /// `[U, D]`: one text embedding per trajectory of the batch (`U <= N`).
+    pub rows: Tensor,
+    /// `[N]` int64: the row of `rows` that window `n`'s frames carry.
+    pub of_window: Tensor,
+}
+
+/// Collects the distinct trajectories' texts of a batch as it is built.
+struct TextRows {
+    d: usize,
+    rows: Vec<f32>,
+    of_window: Vec<i64>,
+    row_of: std::collections::HashMap<usize, i64>,
+}
+
+impl TextRows {
+    fn new(d: usize) -> TextRows {
+        TextRows {
+            d,
+            rows: Vec::new(),
+            of_window: Vec::new(),
+            row_of: std::collections::HashMap::new(),
+        }
+    }
+
+    /// The next window is of trajectory `i`, whose text is `text()` (`D` values).
+    fn push<'a>(&mut self, i: usize, text: impl FnOnce() -> &'a [f32]) {
+        let next = self.row_of.len() as i64;
+        let row = *self.row_of.entry(i).or_insert_with(|| {
+            let text = text();
+            debug_assert_eq!(text.len(), self.d);
+            self.rows.extend_from_slice(text);
+            next
+        });
+        self.of_window.push(row);
+    }
+
+    fn into_tensors(self, (device, kind): (Device, Kind)) -> BatchTexts {
+        let u = (self.rows.len() / self.d.max(1)) as i64;
+        BatchTexts {
+            rows: Tensor::from_slice(&self.rows)
+                .view([u, self.d as i64])
+                .to_device(device)
+                .to_kind(kind),
+            of_window: Tensor::from_slice(&self.of_window).to_device(device),
+        }
+    }
 }
 
 /// The order a window of `len` frames is played in: forward, or with
@@ -647,9 +709,11 @@ fn window_batch<D: Trajectories + ?Sized>(
         .max()
         .unwrap_or(0)
         .min(config.sampler.window_len.max(1));
-    for (s, sampler_seed, windows) in chosen {
+    let mut texts = TextRows::new(two_d / 2);
+    for (&i, (s, sampler_seed, windows)) in chunk.iter().zip(chosen) {
         let mut rng = ChaCha8Rng::seed_from_u64(sampler_seed ^ 0x0DE5_0A06_2E17);
         for win in windows {
+            texts.push(i, || &s.joint[two_d / 2..two_d]);
             let order = window_order(config, win.len, &mut rng);
             for &k in &order {
                 let t = win.start + k;
@@ -677,6 +741,7 @@ fn window_batch<D: Trajectories + ?Sized>(
         mask: to(&mask, &[n, w as i64]),
         labels: to(&labels, &[n, w as i64]),
         windows: n as usize,
+        texts: texts.into_tensors((device, kind)),
     })
 }
 
@@ -714,6 +779,50 @@ mod tests {
             .zip(y.chunks(w))
             .map(|(a, b)| (a.to_vec(), b.to_vec()))
             .collect()
+    }
+
+    /// Three trajectories of 5, 12 and 30 frames with their own texts `[10 + i, -i]`.
+    fn three() -> Vec<Sequence> {
+        [5usize, 12, 30]
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| {
+                let image: Vec<f32> = (0..2 * t).map(|k| (100 * i + k) as f32).collect();
+                Sequence::from_embeddings(&image, &[10.0 + i as f32, -(i as f32)])
+            })
+            .collect()
+    }
+
+    /// Every window's text in `b.texts` is the text half of its first frame in `b.z`, and
+    /// the rows are distinct trajectories' texts, `want` of them.
+    fn texts_match(b: &WindowBatch, want: i64) {
+        let first = b.z.select(1, 0).narrow(1, 2, 2);
+        let gathered = b.texts.rows.index_select(0, &b.texts.of_window);
+        assert_eq!(gathered.size(), first.size());
+        assert_eq!(
+            Vec::<f32>::try_from(gathered.flatten(0, -1)).unwrap(),
+            Vec::<f32>::try_from(first.flatten(0, -1)).unwrap()
+        );
+        assert_eq!(b.texts.rows.size(), [want, 2]);
+    }
+
+    #[test]
+    fn batches_carry_each_trajectorys_text_once() {
+        let train = three();
+        let config = TrainConfig::default();
+        let dk = (Device::Cpu, Kind::Float);
+        let windows = window_batch(&train, &[2, 0, 1], &config, 4, 7, 0, dk).unwrap();
+        assert!(windows.windows > 3);
+        texts_match(&windows, 3);
+        let only = window_batch(&train, &[1], &config, 4, 7, 0, dk).unwrap();
+        texts_match(&only, 1);
+        let mut frames = FrameStream::new(&train, 3);
+        for g in 0..4 {
+            let b = frames.batch(&train, g, 9, 4, dk).unwrap();
+            let distinct: std::collections::HashSet<usize> =
+                (g * 9..(g + 1) * 9).map(|k| frames.at(k).0).collect();
+            texts_match(&b, distinct.len() as i64);
+        }
     }
 
     #[test]

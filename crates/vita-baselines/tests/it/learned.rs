@@ -9,7 +9,7 @@ use vita_baselines::learned::{
 };
 use vita_metrics::voc_spearman;
 use vita_sampling::SamplerConfig;
-use vita_ttt::{train_with, AdamW, Sequence, TrainConfig};
+use vita_ttt::{train_with, AdamW, BatchTexts, Sequence, TrainConfig};
 
 const D: usize = 8;
 
@@ -278,4 +278,30 @@ fn a_seed_reproduces_the_run_and_checkpoints_round_trip() {
     std::fs::write(dir.path().join("config.json"), r#"{"method": "vita"}"#).unwrap();
     let err = read_learned_meta(dir.path()).unwrap_err();
     assert!(err.to_string().contains("not a learned baseline"), "{err}");
+}
+
+/// A first layer applied to each distinct text once (`forward_with`, what training runs)
+/// gives the values of the whole joint rows (`forward`, what scoring runs) to rounding.
+#[test]
+fn text_applied_once_per_row_gives_the_same_values() {
+    // Five windows of four frames over three texts.
+    let of_window = Tensor::from_slice(&[2i64, 0, 0, 1, 2]);
+    tch::manual_seed(11);
+    let rows = Tensor::randn([3, D as i64], (Kind::Double, Device::Cpu));
+    let image = Tensor::randn([5, 4, D as i64], (Kind::Double, Device::Cpu));
+    let text = rows
+        .index_select(0, &of_window)
+        .unsqueeze(1)
+        .expand([5, 4, D as i64], false);
+    let z = Tensor::cat(&[image, text], 2);
+    let texts = BatchTexts { rows, of_window };
+    for method in [LearnedMethod::ClipFt, LearnedMethod::ClipGru] {
+        let m = model(method, 4);
+        let whole = to_vec(&m.forward(&z));
+        let shared = to_vec(&m.forward_with(&z, Some(&texts)));
+        assert_eq!(whole.len(), 20);
+        for (a, b) in whole.iter().zip(&shared) {
+            assert!((a - b).abs() < 1e-12, "{method}: {a} vs {b}");
+        }
+    }
 }
