@@ -101,6 +101,17 @@ where
     })
 }
 
+/// The mean of all runs with its stratified bootstrap interval: [`stratified_bootstrap`]
+/// with the mean as the statistic (the same draws, bit for bit), compiled here rather than in
+/// the caller (the VOC tables' intervals are 10,000 resamples per cell).
+pub fn mean_interval(strata: &[Vec<f64>], config: &BootstrapConfig) -> Result<Interval> {
+    stratified_bootstrap(strata, mean_of, config)
+}
+
+fn mean_of(x: &mut [f64]) -> f64 {
+    x.iter().sum::<f64>() / x.len() as f64
+}
+
 /// The IQM of all runs with its stratified bootstrap interval, the paper's protocol for
 /// offline-RL scores (appendix F).
 ///
@@ -282,6 +293,21 @@ mod tests {
                 "{fast:?} {generic:?}"
             );
         }
+    }
+
+    #[test]
+    fn mean_interval_is_the_generic_bootstrap_of_the_mean() {
+        let strata = vec![vec![0.3, 0.9, 0.1, 0.5], vec![-1.0, 4.0, 0.25]];
+        let config = BootstrapConfig {
+            reps: 2_000,
+            seed: 3,
+            ..Default::default()
+        };
+        let generic =
+            stratified_bootstrap(&strata, |x| x.iter().sum::<f64>() / x.len() as f64, &config)
+                .unwrap();
+        assert_eq!(mean_interval(&strata, &config).unwrap(), generic);
+        assert_eq!(generic.estimate, (1.8 + 3.25) / 7.0);
     }
 
     #[test]

@@ -31,8 +31,8 @@ mod rng;
 mod voc;
 
 pub use bootstrap::{
-    iqm_interval, iqm_interval_with_progress, percentile_interval, stratified_bootstrap,
-    BootstrapConfig, Interval,
+    iqm_interval, iqm_interval_with_progress, mean_interval, percentile_interval,
+    stratified_bootstrap, BootstrapConfig, Interval,
 };
 pub use error::{Error, Result};
 pub use iqm::iqm;

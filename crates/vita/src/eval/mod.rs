@@ -15,7 +15,7 @@ mod tables;
 
 use std::collections::HashMap;
 
-use vita_metrics::{stratified_bootstrap, BootstrapConfig, TrajectoryVoc};
+use vita_metrics::{mean_interval, BootstrapConfig, TrajectoryVoc};
 use vita_ttt::{InnerConfig, Mode};
 
 use load::{load_datasets, load_methods, Column, Dataset, Loaded};
@@ -116,11 +116,7 @@ fn cell(scored: &Scored, boot: &BootstrapConfig, what: &str) -> Result<Cell> {
     let stats: Vec<TrajectoryVoc> = scored.vocs.iter().map(|(_, v)| *v).collect();
     let mean = vita_metrics::dataset_voc(what, &stats)?;
     let spearman: Vec<f64> = stats.iter().map(|v| v.spearman).collect();
-    let interval = stratified_bootstrap(
-        &[spearman],
-        |x| x.iter().sum::<f64>() / x.len() as f64,
-        boot,
-    )?;
+    let interval = mean_interval(&[spearman], boot)?;
     Ok(Cell {
         trajectories: mean.trajectories,
         voc: mean.spearman,
