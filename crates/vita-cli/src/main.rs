@@ -75,6 +75,8 @@ enum MetricsCommand {
 }
 
 fn main() -> ExitCode {
+    // libtorch frees and reallocates the same large tensors every training step.
+    vita::keep_freed_memory();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(err) => {

@@ -64,6 +64,7 @@ mod experiment;
 mod features;
 mod journal;
 pub mod lerobot;
+mod memory;
 mod method;
 #[cfg(feature = "plot")]
 pub mod overlay;
@@ -94,6 +95,7 @@ pub use features::{
     encode_frames, encode_video, read_features, score_store, score_trajectory, FeatureSource,
     LoadedFeatures, ScoredTrajectory,
 };
+pub use memory::keep_freed_memory;
 pub use method::{Method, MethodKind, MethodOptions, ScoreOptions};
 pub use scores::{
     iqm_of_scores, read_json, voc_of_values, DatasetRow, MethodIqm, TrajectoryRow, DEFAULT_GROUP,
