@@ -85,7 +85,8 @@ if [ -n "${LIBTORCH:-}" ]; then
 else
   ensure_venv
   pip_install torch "$root/scripts/requirements-torch.txt"
-  torch_dir=$("$venv/bin/python" -c 'import os, torch; print(os.path.dirname(torch.__file__))')
+  # Where torch is, without importing it (an import takes ~5 s of a core; this 0.05 s).
+  torch_dir=$("$venv/bin/python" -c 'import importlib.util, os; print(os.path.dirname(importlib.util.find_spec("torch").origin))')
   # .cargo/config.toml points LIBTORCH at this link, so plain `cargo build` works.
   if [ "$(readlink "$root/.libtorch" 2>/dev/null)" != "$torch_dir" ]; then
     ln -sfn "$torch_dir" "$root/.libtorch"

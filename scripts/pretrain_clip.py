@@ -160,49 +160,81 @@ def load_images(torch, corpus, transform, label):
     """Every image of a corpus through the eval transform, once: float16 [N, 3, S, S].
 
     The corpus's frames are rendered with their short side at the model's size, where the
-    transform's resize changes nothing: they are then decoded and cropped and normalized a
-    chunk at a time with the transform's own operations (the first images are checked to be
-    bit for bit what the transform gives; else every image goes through the transform)."""
+    transform's resize changes nothing: they are then decoded a chunk at a time (by
+    torchvision's JPEG decoder in one call, 2-3x faster than PIL one image at a time) and
+    cropped and normalized with the transform's own operations. Images spread over the corpus
+    are checked to be bit for bit what PIL and the transform give; else PIL decodes, and
+    where even that differs every image goes through the transform."""
     import numpy as np
     from PIL import Image
     records = corpus["records"]
     out, every = None, max(1, len(records) // 10)
 
+    def path(i):
+        return os.path.join(corpus["folder"], records[i]["image"])
+
     def decode(i):
-        path = os.path.join(corpus["folder"], records[i]["image"])
         try:
-            with Image.open(path) as im:
+            with Image.open(path(i)) as im:
                 return im.convert("RGB")
         except OSError as e:
-            sys.exit(f"pretrain_clip: {label} image {path}: {e}")
+            sys.exit(f"pretrain_clip: {label} image {path(i)}: {e}")
 
-    fast = chunked_transform(torch, np, transform)
-    if fast is not None:
-        probe = [decode(i) for i in range(min(8, len(records)))]
-        want = torch.stack([transform(im) for im in probe])
-        got = fast(probe)
-        if got is None or got.shape != want.shape or not torch.equal(got, want):
-            fast = None
+    def pil_pixels(idx):
+        ims = [np.asarray(decode(i), dtype=np.uint8) for i in idx]
+        if any(im.shape != ims[0].shape for im in ims):
+            return None
+        return torch.from_numpy(np.stack(ims))
+
+    def jpeg_pixels(idx):
+        from torchvision.io import ImageReadMode, decode_jpeg
+        data = []
+        for i in idx:
+            try:
+                with open(path(i), "rb") as f:
+                    data.append(torch.frombuffer(bytearray(f.read()), dtype=torch.uint8))
+            except OSError as e:
+                sys.exit(f"pretrain_clip: {label} image {path(i)}: {e}")
+        try:
+            ims = decode_jpeg(data, mode=ImageReadMode.RGB)
+        except RuntimeError:  # not a JPEG, or a corrupt one: PIL says which below
+            return None
+        if any(im.shape != ims[0].shape for im in ims):
+            return None
+        return torch.stack(ims).permute(0, 2, 3, 1)
+
+    fast = chunked_transform(torch, transform)
+    readers = [jpeg_pixels, pil_pixels] if fast is not None else []
+    probe = sorted({int(k) for k in np.linspace(0, len(records) - 1, min(32, len(records)))})
+    want = torch.stack([transform(decode(i)) for i in probe]) if readers else None
+    for reader in readers:
+        got = reader(probe)
+        got = fast(got) if got is not None else None
+        if got is not None and got.shape == want.shape and torch.equal(got, want):
+            break
+    else:
+        reader = None
     done, chunk = 0, 500
     while done < len(records):
-        ims = [decode(i) for i in range(done, min(done + chunk, len(records)))]
-        x = fast(ims) if fast is not None else None
+        idx = range(done, min(done + chunk, len(records)))
+        x = reader(idx) if reader is not None else None
+        x = fast(x) if x is not None else None
         if x is None:
-            x = torch.stack([transform(im) for im in ims])
+            x = torch.stack([transform(decode(i)) for i in idx])
         if out is None:
             out = torch.empty((len(records),) + tuple(x.shape[1:]), dtype=torch.float16)
-        out[done:done + len(ims)] = x
-        before, done = done, done + len(ims)
+        out[done:done + len(idx)] = x
+        before, done = done, done + len(idx)
         if done // every > before // every or done == len(records):
             log(f"{label}: preprocessed {done}/{len(records)} images")
     return out
 
 
-def chunked_transform(torch, np, transform):
+def chunked_transform(torch, transform):
     """For open_clip's eval transform (resize, center crop, to tensor, normalize): a function
-    of a list of same-sized PIL images giving [N, 3, S, S] float32 as the transform does, or
-    None for images it cannot do (a resize that would change them); None for another
-    transform."""
+    of uint8 pixels [N, H, W, 3] giving [N, 3, S, S] float32 as the transform does on those
+    images, or None for images it cannot do (a resize that would change them); None for
+    another transform."""
     import torchvision.transforms as T
     steps = getattr(transform, "transforms", None)
     if not steps:
@@ -217,12 +249,11 @@ def chunked_transform(torch, np, transform):
     mean = torch.as_tensor(norm.mean, dtype=torch.float32).view(1, 3, 1, 1)
     std = torch.as_tensor(norm.std, dtype=torch.float32).view(1, 3, 1, 1)
 
-    def apply(ims):
-        w, h = ims[0].size
-        if any(im.size != (w, h) for im in ims) or min(w, h) != size or h < th or w < tw:
+    def apply(x):
+        h, w = x.shape[1], x.shape[2]
+        if min(w, h) != size or h < th or w < tw:
             return None
         top, left = int(round((h - th) / 2.0)), int(round((w - tw) / 2.0))
-        x = torch.from_numpy(np.stack([np.asarray(im, dtype=np.uint8) for im in ims]))
         x = x[:, top:top + th, left:left + tw, :].permute(0, 3, 1, 2).contiguous()
         return x.to(torch.float32).div(255).sub_(mean).div_(std)
 
@@ -275,6 +306,19 @@ def encode_text_cut(torch, model, tokens, n):
     return x @ model.text_projection
 
 
+def tokenize_once(tokenizer):
+    """tokenizer(texts), computed once for each list of texts (retrieval asks twice)."""
+    cache = {}
+
+    def tokenize(texts):
+        key = tuple(texts)
+        if key not in cache:
+            cache[key] = tokenizer(list(texts))
+        return cache[key]
+
+    return tokenize
+
+
 def retrieval(torch, model, images, records, tokenize, device):
     """Held-out retrieval with full descriptions (each record's last caption) and the
     done-vs-not-done check of task instructions; numbers with their chance levels."""
@@ -285,7 +329,8 @@ def retrieval(torch, model, images, records, tokenize, device):
                          for i in range(0, len(images), 256)])
         texts = sorted({r["captions"][-1] for r in records} | {t["text"] for r in records for t in r["tasks"]})
         row = {t: i for i, t in enumerate(texts)}
-        txt = torch.cat([F.normalize(model.encode_text(tokenize(texts[i:i + 256]).to(device)), dim=-1)
+        tokens = tokenize(texts)
+        txt = torch.cat([F.normalize(encode_text_trimmed(torch, model, tokens[i:i + 256].to(device)), dim=-1)
                          for i in range(0, len(texts), 256)])
     sims = (img @ txt.T).double().cpu()
     own = [row[r["captions"][-1]] for r in records]
@@ -508,13 +553,14 @@ def main(argv):
         f"model {name}, {sum(p.numel() for p in model.parameters()) / 1e6:.2f}M parameters")
 
     t0 = time.time()
-    before = retrieval(torch, model, held_images, held, tokenizer, a.device)
+    held_tokens = tokenize_once(tokenizer)
+    before = retrieval(torch, model, held_images, held, held_tokens, a.device)
     t_eval = time.time() - t0
     log(f"untrained: {summary(before)}")
     t0 = time.time()
     losses, warmup = train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs)
     t_train, t0 = time.time() - t0, time.time()
-    after = retrieval(torch, model, held_images, held, tokenizer, a.device)
+    after = retrieval(torch, model, held_images, held, held_tokens, a.device)
     t_eval += time.time() - t0
     log(f"trained:   {summary(after)}")
 
