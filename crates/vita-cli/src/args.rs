@@ -189,8 +189,8 @@ pub struct MethodArgs {
         conflicts_with = "method"
     )]
     pub checkpoint: Option<PathBuf>,
-    /// A training-free baseline instead of a checkpoint: vlm-cl, or vlm-rm (needs --encoder
-    /// for its baseline prompt).
+    /// A training-free baseline instead of a checkpoint: vlm-cl, vlm-rm (needs --encoder for
+    /// its baseline prompt) or clock (the value t/T: what elapsed time alone scores).
     #[arg(long, value_name = "NAME", value_parser = method(true))]
     pub method: Option<MethodKind>,
     /// How the fast weights adapt: vita (sequential, never reset; the paper's), reset

@@ -15,7 +15,8 @@ use crate::progress::Printer;
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// A method: a checkpoint folder (vita, clip-ft or clip-gru, from `vita train`) or a
-    /// training-free baseline, vlm-cl or vlm-rm; `LABEL=SPEC` names its column (repeatable).
+    /// training-free baseline, vlm-cl, vlm-rm or clock (t/T); `LABEL=SPEC` names its column
+    /// (repeatable).
     #[arg(long = "method", value_name = "[LABEL=]DIR|NAME", required = true)]
     methods: Vec<String>,
     /// Feature store(s) to evaluate on (repeatable); each trajectory's dataset comes from its
