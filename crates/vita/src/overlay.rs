@@ -43,7 +43,7 @@ use rayon::prelude::*;
 use vita_encoder::ffmpeg_command;
 
 use crate::error::{Error, Result};
-use crate::eval::plot::{register_font, value_range, FONT_FAMILY};
+use crate::eval::plot::{frame_label, register_font, value_range, FONT_FAMILY};
 use crate::features::{FeatureSource, ScoredTrajectory};
 
 /// Frames narrower than this many pixels are scaled up to it.
@@ -358,14 +358,7 @@ impl Video<'_> {
             .x_labels(6)
             .y_labels(3)
             .light_line_style(BLACK.mix(0.05))
-            // Frames are whole numbers: no label between them.
-            .x_label_formatter(&|x| {
-                if x.fract() == 0.0 {
-                    format!("{x:.0}")
-                } else {
-                    String::new()
-                }
-            })
+            .x_label_formatter(&frame_label)
             .label_style((FONT_FAMILY, 12))
             .draw()?;
         let color = Palette99::pick(0).to_rgba();

@@ -166,6 +166,14 @@ pub(crate) fn value_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
         .fold((0f64, 1f64), |(lo, hi), v| (lo.min(v), hi.max(v)))
 }
 
+/// A frame axis's label: frames are whole numbers, so none between them ("4", not "4.0").
+pub(crate) fn frame_label(x: &f64) -> String {
+    match x.fract() == 0.0 {
+        true => format!("{x:.0}"),
+        false => String::new(),
+    }
+}
+
 /// A chart of values against the frame index.
 type CurveChart<'a, 'b> =
     ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
@@ -182,6 +190,7 @@ fn draw_curves(
         .configure_mesh()
         .x_desc("frame")
         .y_desc("value")
+        .x_label_formatter(&frame_label)
         .label_style((FONT_FAMILY, 14))
         .draw()?;
     // Guides in a color of their own: the mesh's lines often fall on the same frames.
