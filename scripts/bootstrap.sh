@@ -104,4 +104,21 @@ if [ "$want_tools" = 1 ]; then
 fi
 if [ "$want_metaworld" = 1 ]; then
   pip_install metaworld "$root/scripts/requirements-metaworld.txt" -c "$root/scripts/requirements-torch.txt"
+  # MuJoCo renders headless through Mesa's EGL (MUJOCO_GL=egl). On Debian/Ubuntu as root it
+  # is installed where missing; elsewhere this says what to install.
+  if command -v dpkg-query >/dev/null; then
+    missing=()
+    for pkg in libegl-mesa0 libgl1-mesa-dri; do
+      dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "ok installed" || missing+=("$pkg")
+    done
+    if [ "${#missing[@]}" -gt 0 ]; then
+      if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        echo "bootstrap: installing ${missing[*]} (Mesa's EGL, for MuJoCo's headless rendering)" >&2
+        { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"; } >&2 ||
+          echo "bootstrap: could not install ${missing[*]}; Meta-World cannot render without them" >&2
+      else
+        echo "bootstrap: Meta-World renders through Mesa's EGL: install ${missing[*]} (sudo apt-get install ${missing[*]})" >&2
+      fi
+    fi
+  fi
 fi

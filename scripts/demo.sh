@@ -5,13 +5,35 @@
 # Installs what is missing (scripts/bootstrap.sh --export: torch + open_clip in .venv),
 # builds `vita` (release), then runs `vita demo` with the arguments given. A second run reuses
 # every cache (venv, build, world, store, checkpoints) and only re-evaluates.
+#   scripts/demo.sh --world metaworld [ARGS]   # VITA zero-shot on Meta-World MT10 instead:
+#     installs Meta-World, MuJoCo and d3rlpy too (bootstrap --metaworld), then runs
+#     scripts/metaworld/evidence.py ARGS (default --out runs/mt10-evidence --size quick)
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
+world=synth
+case "${1:-}" in
+  --world=*) world=${1#--world=}; shift ;;
+  --world) world=${2:-}; shift $(($# > 1 ? 2 : 1)) ;;
+esac
+case "$world" in
+  synth) python_side=--export ;;
+  metaworld) python_side=--metaworld ;;
+  *) echo "demo: --world '$world': synth (the default, \`vita demo\`) or metaworld (scripts/metaworld/evidence.py)" >&2; exit 2 ;;
+esac
+run_demo() {
+  local vita="${CARGO_TARGET_DIR:-$root/target}/release/vita"
+  if [ "$world" = metaworld ]; then
+    local venv=${VITA_VENV:-$root/.venv}
+    case " $* " in *" --out "*|*" --out="*) ;; *) set -- --out "$root/runs/mt10-evidence" "$@" ;; esac
+    exec "$venv/bin/python" "$root/scripts/metaworld/evidence.py" --vita "$vita" "$@"
+  fi
+  exec "$vita" demo "$@"
+}
 if [ -n "${LIBTORCH:-}" ] || [ -e "$root/.libtorch/lib" ]; then
-  bash scripts/bootstrap.sh --export
+  bash scripts/bootstrap.sh "$python_side"
   cargo build --release --locked -p vita-cli
-  exec "${CARGO_TARGET_DIR:-$root/target}/release/vita" demo "$@"
+  run_demo "$@"
 fi
 
 # A fresh clone: the download and the build overlap. While torch installs, cargo builds
@@ -45,7 +67,7 @@ stop_build  # what it finished stays built; a crate cut off mid-compile is redon
 log=$root/runs/demo-build.log
 echo "demo: building vita (log: $log) while the rest of the Python side installs" >&2
 background cargo build --release --locked -p vita-cli >"$log" 2>&1
-bash scripts/bootstrap.sh --export
+bash scripts/bootstrap.sh "$python_side"
 if kill -0 "$build" 2>/dev/null; then
   echo "demo: waiting for the build (follow it with: tail -f $log)" >&2
 fi
@@ -59,4 +81,4 @@ if [ "$rc" != 0 ]; then
   exit "$rc"
 fi
 echo "demo: built $(grep -c '^ *Compiling' "$log") crates after torch was in place" >&2
-exec "${CARGO_TARGET_DIR:-$root/target}/release/vita" demo "$@"
+run_demo "$@"

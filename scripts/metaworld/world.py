@@ -76,6 +76,25 @@ def outside_mt10():
     return sorted(t for t in INSTRUCTIONS if t not in MT10)
 
 
+def rendering_problem():
+    """None if Meta-World renders headless here (checked in a subprocess: an EGL context
+    does not survive into the worker processes), else what is wrong and what to do."""
+    import subprocess
+    import sys
+    probe = ("import warnings; warnings.filterwarnings('ignore'); import sys; sys.path.insert(0, %r); import world; "
+             "env, _ = world.make_env('reach-v3', 32, 0); env.reset(seed=0); "
+             "assert world.render(env).shape == (32, 32, 3); env.close()" % os.path.dirname(os.path.abspath(__file__)))
+    r = subprocess.run([sys.executable, "-c", probe], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    if r.returncode == 0:
+        return None
+    last = (r.stderr.strip().splitlines() or ["(no message)"])[-1]
+    if "No module named" in last:
+        return f"{last}: install Meta-World, MuJoCo and d3rlpy with `scripts/bootstrap.sh --metaworld`"
+    return (f"MuJoCo could not render headless with MUJOCO_GL={os.environ.get('MUJOCO_GL')} ({last}); it needs Mesa's "
+            "EGL: on Debian or Ubuntu `apt-get install libegl-mesa0 libgl1-mesa-dri` (scripts/bootstrap.sh "
+            "--metaworld does it as root), or MUJOCO_GL=osmesa with libosmesa6")
+
+
 def make_env(task, size, seed):
     """A rendering environment of `task` (frames `size` x `size`) and its scripted expert."""
     import gymnasium as gym
@@ -100,23 +119,21 @@ def render(env):
     return frame[::-1, ::-1].copy()
 
 
-def episode(env, policy, rng, horizon, noise, seed, stop_after_success=None):
-    """One episode of the expert (Gaussian action noise `noise`, clipped to [-1, 1]).
+def run_episode(env, seed, length, act, stop_after_success=None):
+    """Steps the environment from reset seed `seed` for up to `length` steps with the actions
+    `act(t, obs)` (clipped to [-1, 1]), rendering every frame.
 
     Returns per-step observations, actions, simulator rewards and success flags, and the
     frames o_0 .. o_T (one more than actions: the last observation is kept as an extra row, as
-    d3rlpy needs). `stop_after_success` ends the episode that many steps after the first
-    success (expert demos for the value model); None runs the whole horizon.
+    d3rlpy needs), `first_success` (the step, or None) and `success`. `stop_after_success`
+    ends the episode that many steps after the first success; None runs all `length` steps.
     """
     import numpy as np
     obs, _ = env.reset(seed=seed)
     observations, actions, rewards, successes, frames = [obs], [], [], [], [render(env)]
     first_success = None
-    for t in range(horizon):
-        a = policy.get_action(obs)
-        if noise > 0:
-            a = a + rng.normal(0.0, noise, size=a.shape)
-        a = np.clip(a, -1.0, 1.0).astype(np.float32)
+    for t in range(length):
+        a = np.clip(act(t, obs), -1.0, 1.0).astype(np.float32)
         obs, r, _, truncated, info = env.step(a)
         actions.append(a)
         rewards.append(float(r))
@@ -131,7 +148,70 @@ def episode(env, policy, rng, horizon, noise, seed, stop_after_success=None):
             break
     return {"observations": np.asarray(observations, dtype=np.float32), "actions": np.asarray(actions),
             "rewards": np.asarray(rewards, dtype=np.float32), "successes": np.asarray(successes),
-            "frames": np.asarray(frames, dtype=np.uint8), "first_success": first_success}
+            "frames": np.asarray(frames, dtype=np.uint8), "first_success": first_success,
+            "success": first_success is not None}
+
+
+def episode(env, policy, rng, horizon, noise, seed, stop_after_success=None):
+    """One episode of the expert (Gaussian action noise `noise`), as `run_episode` returns
+    it; `stop_after_success` ends it that many steps after the first success (expert demos
+    for the value model), None runs the whole horizon."""
+    def act(t, obs):
+        a = policy.get_action(obs)
+        return a + rng.normal(0.0, noise, size=a.shape) if noise > 0 else a
+    return run_episode(env, seed, horizon, act, stop_after_success)
+
+
+def expert_steps(env, policy, seed, horizon):
+    """How many steps the expert takes to its first success on the layout of reset seed
+    `seed` (nothing rendered); `horizon` if it does not succeed."""
+    import numpy as np
+    obs, _ = env.reset(seed=seed)
+    for t in range(horizon):
+        obs, _, _, truncated, info = env.step(np.clip(policy.get_action(obs), -1.0, 1.0).astype(np.float32))
+        if info["success"]:
+            return t + 1
+        if truncated:
+            break
+    return horizon
+
+
+# The failing behaviours of `failing_episode`, each run for as many steps as the expert took
+# on the same layout (so an episode's length says nothing about whether it succeeded).
+FAILING = ["random", "stop-halfway", "turn-away", "noise-pauses"]
+
+
+def failing_episode(env, policy, rng, kind, length, seed, expert_steps=None):
+    """One episode of a failing behaviour on the layout of reset seed `seed`, `length` steps.
+    `expert_steps` is how long the expert takes to succeed there (default `length`):
+
+    - `random`: uniform random actions in [-1, 1];
+    - `stop-halfway`: the expert for half of `expert_steps`, then still (a zero action);
+    - `turn-away`: the expert for a third of `expert_steps`, then its hand motion reversed
+      (away from where the expert goes), the gripper as the expert sets it;
+    - `noise-pauses`: the expert with Gaussian noise of sigma 1 on every action, standing still
+      for 8 of every 16 steps.
+
+    Returns what `run_episode` does; `success` says whether the simulator said success at
+    some step (a failing behaviour can succeed by accident, and is then counted as a success).
+    """
+    import numpy as np
+    if kind not in FAILING:
+        raise ValueError(f"unknown failing behaviour {kind!r} (known: {', '.join(FAILING)})")
+    steps = length if expert_steps is None else expert_steps
+
+    def act(t, obs):
+        expert = np.asarray(policy.get_action(obs), dtype=np.float64)
+        if kind == "random":
+            return rng.uniform(-1.0, 1.0, size=expert.shape)
+        if kind == "stop-halfway":
+            return expert if t < steps // 2 else np.zeros_like(expert)
+        if kind == "turn-away":
+            if t >= steps // 3:
+                expert[:3] = -expert[:3]
+            return expert
+        return np.zeros_like(expert) if (t // 8) % 2 == 1 else expert + rng.normal(0.0, 1.0, size=expert.shape)
+    return run_episode(env, seed, length, act)
 
 
 def to_rows(episodes, task):
