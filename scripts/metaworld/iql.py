@@ -24,6 +24,9 @@ import world
 
 IQL = {"expectile": 0.7, "weight_temp": 3.0, "max_weight": 100.0, "actor_learning_rate": 1e-4,
        "critic_learning_rate": 3e-4, "batch_size": 256}
+# Behaviour cloning (`--algo bc`), the baseline that ignores rewards: IQL's actor learning rate
+# and batch, d3rlpy's deterministic BC policy otherwise.
+BC = {"learning_rate": 1e-4, "batch_size": 256}
 
 
 def with_task_ids(observations, task_index, n_tasks):
@@ -33,8 +36,9 @@ def with_task_ids(observations, task_index, n_tasks):
     return np.concatenate([observations.astype(np.float32), onehot], axis=1)
 
 
-def train(npz_path, tasks, steps, seed, threads=1):
-    """An IQL policy fitted on the dataset at `npz_path` (its `rewards`)."""
+def train(npz_path, tasks, steps, seed, threads=1, algo="iql"):
+    """An IQL policy fitted on the dataset at `npz_path` (its `rewards`), or with `algo` "bc"
+    a behaviour-cloning one (its actions only)."""
     import d3rlpy
     import torch
     torch.set_num_threads(threads)
@@ -43,7 +47,10 @@ def train(npz_path, tasks, steps, seed, threads=1):
     dataset = d3rlpy.dataset.MDPDataset(obs, d["actions"].astype(np.float32), d["rewards"].astype(np.float32),
                                         d["terminals"], d["timeouts"])
     d3rlpy.seed(seed)
-    iql = d3rlpy.algos.IQLConfig(**IQL).create(device="cpu")
+    if algo == "bc":
+        iql = d3rlpy.algos.BCConfig(**BC).create(device="cpu")
+    else:
+        iql = d3rlpy.algos.IQLConfig(**IQL).create(device="cpu")
     iql.fit(dataset, n_steps=steps, n_steps_per_epoch=steps, show_progress=False, save_interval=10**9,
             experiment_name=f"iql-{seed}", with_timestamp=False, logger_adapter=d3rlpy.logging.NoopAdapterFactory())
     return iql
@@ -86,6 +93,7 @@ def main(argv):
     p.add_argument("--horizon", type=int, required=True)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--source", default="", help="recorded in the result")
+    p.add_argument("--algo", choices=["iql", "bc"], default="iql", help="IQL on the rewards (default) or behaviour cloning")
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
     import logging
@@ -95,10 +103,11 @@ def main(argv):
     structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING))
     tasks = a.tasks.split(",")
     t = time.time()
-    policy = train(a.dataset, tasks, a.steps, a.seed, a.threads)
+    policy = train(a.dataset, tasks, a.steps, a.seed, a.threads, a.algo)
     per_task = evaluate(policy, tasks, a.rollouts, a.horizon, a.seed)
     world.write_json(a.out, {"source": a.source, "seed": a.seed, "dataset": os.path.abspath(a.dataset),
-                             "iql": IQL, "iql_steps": a.steps, "rollouts": a.rollouts, "horizon": a.horizon,
+                             "algo": a.algo, "iql": IQL if a.algo == "iql" else None,
+                             "bc": BC if a.algo == "bc" else None, "iql_steps": a.steps, "rollouts": a.rollouts, "horizon": a.horizon,
                              "seconds": round(time.time() - t, 1), "per_task": per_task})
 
 

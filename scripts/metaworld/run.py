@@ -55,7 +55,8 @@ SIZES = {
 }
 SOURCES = ["vita", "vlm-cl", "vlm-rm", "clip-ft", "clip-gru", "meta-wl"]
 # Controls one can ask for with --sources (not in the default six).
-CONTROLS = ["meta-wl-scaled"]
+# `bc`: behaviour cloning of the data's actions (d3rlpy's BC), the baseline that ignores rewards.
+CONTROLS = ["meta-wl-scaled", "bc"]
 # Meta-World v3's dense reward per step lies in [0, 10].
 METAWL_MAX = 10.0
 LEARNED = ["vita", "clip-ft", "clip-gru"]
@@ -77,6 +78,17 @@ def parse_args(argv):
     p.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",
                    help="Gaussian action noise of the scripted expert in the second half of each MT10 task's "
                         "episodes (non-expert data beside the expert's; default 0: all expert)")
+    p.add_argument("--precision", choices=["fp32", "bf16", "int8"], default="fp32",
+                   help="the image tower's precision for `vita encode` (default fp32; int8 is ~3x faster on a CPU)")
+    p.add_argument("--value-models", metavar="DIR",
+                   help="take the encoder, image size, precision and the VITA / CLIP-FT / CLIP-GRU checkpoints of "
+                        "an evidence run (scripts/metaworld/evidence.py --out DIR) instead of training them here")
+    p.add_argument("--expert-share", type=float, default=None, metavar="F",
+                   help="mixed MT10 data: in each task this share of the episodes is the expert's, the rest fail "
+                        "(random actions, stopping halfway, turning away, large noise with pauses; world.FAILING), "
+                        "with --mix-episodes episodes a task (e.g. 0.25; default: expert data only)")
+    p.add_argument("--mix-episodes", type=int, default=8, metavar="N",
+                   help="episodes per MT10 task with --expert-share (default 8)")
     p.add_argument("--seed", type=int, default=0, help="first seed (data, training, IQL; default 0)")
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1,
                    help="CPU threads in all (default: every CPU)")
@@ -94,15 +106,46 @@ def parse_args(argv):
         p.error(f"--jobs {a.jobs}: at least 1")
     if a.noise < 0:
         p.error(f"--noise {a.noise}: a standard deviation is at least 0")
+    if a.expert_share is not None:
+        if not 0.0 < a.expert_share <= 1.0:
+            p.error(f"--expert-share {a.expert_share}: a share in (0, 1]")
+        if a.mix_episodes < 1:
+            p.error(f"--mix-episodes {a.mix_episodes}: at least 1")
+        if a.noise:
+            p.error("--expert-share and --noise: give one of them (the failing episodes of a mix have their own noise)")
     # One --out holds runs of several --noise / --reward settings: they share the training
     # demos and value models; the MT10 data, relabelled sets, policies and results are theirs.
     a.noise_tag = f"-noise{a.noise:g}" if a.noise else ""
+    if a.expert_share is not None:
+        a.noise_tag = f"-mix{a.expert_share:g}x{a.mix_episodes}"
     a.variant = a.noise_tag + ("-delta" if a.reward == "delta" else "")
     if not os.access(a.vita, os.X_OK):
         p.error(f"--vita {a.vita}: no such binary; build it with `cargo build --release -p vita-cli`")
+    if a.value_models:
+        a.value_models = os.path.abspath(a.value_models)
+        done = os.path.join(a.value_models, "results.json")
+        if not os.path.isfile(done):
+            p.error(f"--value-models {a.value_models}: no results.json (run scripts/metaworld/evidence.py --out "
+                    f"{a.value_models} to the end first)")
+        if a.encoder:
+            p.error("--value-models brings its own encoder: drop --encoder")
     if a.encoder and not os.path.isfile(os.path.join(a.encoder, "encoder.json")):
         p.error(f"--encoder {a.encoder}: no encoder.json (export one with scripts/export_openclip.py)")
     return a
+
+
+def machine():
+    """The CPU's model, core count and the vector flags a benchmark depends on."""
+    model, flags = platform.processor() or platform.machine(), []
+    try:
+        with open("/proc/cpuinfo") as f:
+            info = f.read()
+        model = next(line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name"))
+        have = set(next(line for line in info.splitlines() if line.startswith("flags")).split(":", 1)[1].split())
+        flags = [x for x in ("avx2", "avx512f", "avx512_bf16", "amx_tile") if x in have]
+    except (OSError, StopIteration):
+        pass
+    return f"{model}, {os.cpu_count()} CPUs" + (f" ({', '.join(flags)})" if flags else "")
 
 
 def timings(a):
@@ -128,16 +171,18 @@ def vita(a, *args):
     return r.stdout
 
 
-def encoder_dir(a, size):
+def encoder_dir(a, size, precision="fp32"):
+    """--encoder, or the size's random-init encoder exported into --out (with the image
+    tower of `precision` beside fp32's)."""
     if a.encoder:
         return os.path.abspath(a.encoder)
-    out = os.path.join(a.out, f"encoder-{size['encoder']}")
+    out = os.path.join(a.out, f"encoder-{size['encoder']}" + ("" if precision == "fp32" else f"-{precision}"))
     if not os.path.isfile(os.path.join(out, "encoder.json")):
         args = ["--preset", "tiny"] if size["encoder"] == "tiny" else ["--model", "ViT-B-32-quickgelu", "--random-init"]
-        say(f"exporting the encoder ({' '.join(args)}, seed {a.seed})")
+        say(f"exporting the encoder ({' '.join(args)}, seed {a.seed}, image tower {precision})")
         started = time.time()
         subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "export_openclip.py"), *args, "--seed",
-                        str(a.seed), "--out", out], check=True)
+                        str(a.seed), "--precision", precision, "--out", out], check=True)
         timed(a, "export encoder", time.time() - started)
     return out
 
@@ -149,29 +194,39 @@ def render_task(job):
     import warnings
     warnings.filterwarnings("ignore")  # the scripted policies' "Constant(s) may be too high"
     import numpy as np
-    k, task, episodes, folder, name, size, seed, noise, stop_after_success = job
+    k, task, episodes, folder, name, size, seed, noise, stop_after_success, share = job
     env, policy = world.make_env(task, size["image"], seed + k)
     rng = np.random.default_rng(seed + k)
-    eps, manifest = [], []
+    eps, manifest, kinds = [], [], []
+    experts = episodes if share is None else max(1, round(share * episodes))
     for e in range(episodes):
         sigma = noise if e >= (episodes + 1) // 2 else 0.0
-        ep = world.episode(env, policy, rng, size["horizon"], sigma, seed * 1000 + e, stop_after_success)
+        if e < experts:
+            kind = "expert" if sigma == 0.0 else f"noise{sigma:g}"
+            ep = world.episode(env, policy, rng, size["horizon"], sigma, seed * 1000 + e, stop_after_success)
+        else:
+            kind = world.FAILING[(e - experts) % len(world.FAILING)]
+            # Stopping or turning away part of the way to the expert's success on this layout,
+            # then the whole horizon.
+            steps = world.expert_steps(env, policy, seed * 1000 + e, size["horizon"])
+            ep = world.failing_episode(env, policy, rng, kind, size["horizon"], seed * 1000 + e, expert_steps=steps)
         ep_id = f"{task}-ep{e}"
         frames_dir = os.path.join(folder, "frames", ep_id)
         world.save_frames(frames_dir, ep["frames"])
         manifest.append({"id": ep_id, "task": world.INSTRUCTIONS[task], "frames": frames_dir,
-                         "dataset": f"metaworld_{name}", "expert": sigma == 0.0})
+                         "dataset": f"metaworld_{name}", "expert": kind == "expert"})
         eps.append(ep)
+        kinds.append({"id": ep_id, "kind": kind, "success": ep["first_success"] is not None})
     env.close()
     rows = world.to_rows(eps, task)
     rows["task_index"] = np.full(len(rows["rewards"]), k, dtype=np.int64)
     rows["episode_ids"] = np.concatenate([[f"{task}-ep{e}"] * len(ep["frames"]) for e, ep in enumerate(eps)])
     stats = {"episodes": episodes, "frames": int(sum(len(ep["frames"]) for ep in eps)),
-             "success": float(np.mean([ep["first_success"] is not None for ep in eps]))}
+             "success": float(np.mean([ep["first_success"] is not None for ep in eps])), "kinds": kinds}
     return rows, manifest, stats
 
 
-def collect(a, size, tasks, episodes, name, stop_after_success, noise=0.0):
+def collect(a, size, tasks, episodes, name, stop_after_success, noise=0.0, share=None):
     """Renders `episodes` expert episodes of each task into `name/` (--threads tasks at a
     time, a process each): frames as JPEG folders, a manifest for `vita encode`, and the D4RL
     arrays in data.npz."""
@@ -180,18 +235,19 @@ def collect(a, size, tasks, episodes, name, stop_after_success, noise=0.0):
     folder = os.path.join(a.out, name)
     done = os.path.join(folder, "collected.json")
     want = {"tasks": tasks, "episodes": episodes, "image": size["image"], "horizon": size["horizon"],
-            "seed": a.seed, "noise": noise}
+            "seed": a.seed, "noise": noise, "expert_share": share}
     if os.path.isfile(done):
         have = json.load(open(done))
         # Folders of the first version of this script lack the last two.
-        defaults = {"episodes": episodes, "noise": 0.0}
+        defaults = {"episodes": episodes, "noise": 0.0, "expert_share": None}
         differ = [k for k in want if have.get(k, defaults.get(k)) != want[k]]
         if differ:
             sys.exit(f"mt10: {folder} was collected with other settings ({', '.join(differ)}); use another --out")
         return folder
     os.makedirs(folder, exist_ok=True)
     started = time.time()
-    jobs = [(k, task, episodes, folder, name, size, a.seed, noise, stop_after_success) for k, task in enumerate(tasks)]
+    jobs = [(k, task, episodes, folder, name, size, a.seed, noise, stop_after_success, share)
+            for k, task in enumerate(tasks)]
     manifest, parts, stats = [], [], {}
     # A fresh interpreter per worker (spawn): EGL contexts do not survive a fork.
     with multiprocessing.get_context("spawn").Pool(min(a.threads, len(tasks))) as pool:
@@ -200,6 +256,8 @@ def collect(a, size, tasks, episodes, name, stop_after_success, noise=0.0):
             manifest += lines
             stats[tasks[k]] = st
             noisy = f" (action noise σ = {noise:g} in the second half)" if noise else ""
+            if share is not None:
+                noisy = f" ({share:g} expert, the rest failing)"
             say(f"{name}: {tasks[k]} ({k + 1}/{len(tasks)}): {episodes} episodes, success {st['success']:.2f}{noisy}")
     with open(os.path.join(folder, "manifest.jsonl"), "w") as f:
         for line in manifest:
@@ -212,17 +270,24 @@ def collect(a, size, tasks, episodes, name, stop_after_success, noise=0.0):
     return folder
 
 
-def encode(a, encoder, folder):
+def encode(a, encoder, folder, precision="fp32"):
     """The folder's frames in a feature store (`vita encode` skips the trajectories it holds,
     so a rerun after a crash goes on where it stopped)."""
     store = os.path.join(folder, "store")
     done = os.path.join(store, ".mt10-encoded")
-    if not os.path.isfile(done):
+    if os.path.isfile(done):
+        # The store's own record of its image tower (absent: fp32).
+        with open(os.path.join(store, "store.json")) as f:
+            have = (json.load(f).get("compute") or {}).get("precision", "fp32")
+        if have != precision:
+            sys.exit(f"mt10: {store} was encoded with the {have} image tower, not {precision}; use another --out")
+    else:
         started = time.time()
         vita(a, "encode", "--encoder", encoder, "--manifest", os.path.join(folder, "manifest.jsonl"), "--out", store,
-             "--threads", a.threads)
+             "--threads", a.threads, "--precision", precision)
         timed(a, f"encode {os.path.basename(folder)}", time.time() - started)
-        open(done, "w").close()
+        with open(done, "w") as f:
+            f.write(precision + "\n")
     return store
 
 
@@ -247,7 +312,7 @@ def relabel(a, encoder, mt10, store, checkpoints):
     out = {}
     for source in a.sources:
         path = os.path.join(a.out, f"relabelled{a.variant}", f"{source}.npz")
-        if source == "meta-wl":
+        if source in ("meta-wl", "bc"):
             out[source] = os.path.join(mt10, "data.npz")
             continue
         if not os.path.isfile(path):
@@ -289,7 +354,8 @@ def run_rl(a, size, tasks, datasets):
         t = time.time()
         cmd = [sys.executable, os.path.join(HERE, "iql.py"), "--dataset", path, "--tasks", ",".join(tasks),
                "--steps", str(size["iql_steps"]), "--seed", str(seed), "--rollouts", str(size["rollouts"]),
-               "--horizon", str(size["horizon"]), "--threads", str(threads), "--source", source, "--out", out]
+               "--horizon", str(size["horizon"]), "--threads", str(threads), "--source", source, "--out", out,
+               "--algo", "bc" if source == "bc" else "iql"]
         r = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)
         if r.returncode != 0:
             return f"IQL for {source} seed {seed} failed (exit {r.returncode}):\n{r.stderr[-2000:]}"
@@ -324,23 +390,50 @@ def iqm(a, rows, key):
     return json.loads(vita(a, "metrics", "iqm", "--input", path, "--seed", a.seed, "--format", "json"))
 
 
+def signals(datasets):
+    """Each source's per-step signal by episode: (source, {episode id: values}), the values
+    (META-WL: the simulator's reward) without the episode's final-observation row (META-WL's
+    reward there is a pad). BC has none."""
+    import numpy as np
+    for source, path in datasets.items():
+        if source == "bc":
+            continue
+        with np.load(path) as d:
+            signal = d["values"] if "values" in d.files else d["rewards"]
+            ids = d["episode_ids"]
+        yield source, {e: signal[ids == e][:-1] for e in dict.fromkeys(ids.tolist())}
+
+
 def value_voc(a, datasets):
     """How well each source's per-step signal orders MT10's frames in time: `vita metrics voc`
     (mean Spearman over episodes) of the values (META-WL: the simulator's reward), each
     episode's final-observation row left out (META-WL's reward there is a pad)."""
-    import numpy as np
-    trajectories = []
-    for source, path in datasets.items():
-        with np.load(path) as d:
-            signal = d["values"] if "values" in d.files else d["rewards"]
-            ids = d["episode_ids"]
-        for e in dict.fromkeys(ids.tolist()):
-            v = signal[ids == e][:-1]
-            trajectories.append({"id": f"{source}/{e}", "dataset": source, "values": [float(x) for x in v]})
+    trajectories = [{"id": f"{source}/{e}", "dataset": source, "values": [float(x) for x in v]}
+                    for source, per_episode in signals(datasets) for e, v in per_episode.items()]
     path = os.path.join(a.out, f"values{a.variant}.json")
     world.write_json(path, {"trajectories": trajectories})
     report = json.loads(vita(a, "metrics", "voc", "--input", path, "--format", "json"))
     return {d["dataset"]: round(d["spearman"], 4) for d in report["datasets"]}
+
+
+def separation(datasets, episodes):
+    """How well each source's signal tells MT10's successful episodes from the failed ones
+    (the simulator's success): its mean per episode over each group, and the share of
+    (successful, failed) pairs whose successful episode has the higher mean (an AUC: 0.5 is
+    chance). None where the data lack one of the groups."""
+    import numpy as np
+    won = {e["id"]: e["success"] for e in episodes}
+    if len(set(won.values())) < 2:
+        return None
+    out = {}
+    for source, per_episode in signals(datasets):
+        means = {e: float(v.mean()) for e, v in per_episode.items()}
+        good = [v for e, v in means.items() if won[e]]
+        bad = [v for e, v in means.items() if not won[e]]
+        auc = float(np.mean([(g > b) + 0.5 * (g == b) for g in good for b in bad]))
+        out[source] = {"success": float(np.mean(good)), "failed": float(np.mean(bad)), "auc": round(auc, 4),
+                       "episodes": [len(good), len(bad)]}
+    return out
 
 
 def quiet_python_logs():
@@ -371,6 +464,8 @@ def plot(path, results):
         ax.set_xlabel(label)
     weights = results["encoder"] or {}
     data = f"action noise {results['noise']:g} in half the episodes" if results["noise"] else "expert data"
+    if results.get("expert_share") is not None:
+        data = f"{results['expert_share']:g} expert, the rest failing"
     fig.suptitle(f"MT10 offline RL, IQL ({results['size']}; {data}; {results['reward']} rewards; encoder "
                  f"{weights.get('kind', '?')}; vita {results['vita_version']}, seed {results['seed']}); 95 % CIs",
                  fontsize=9)
@@ -380,32 +475,55 @@ def plot(path, results):
     os.replace(tmp, path)
 
 
+def describe_data(a, kinds):
+    """The MT10 data in words: how many episodes of each kind, and how many succeeded."""
+    if not kinds:
+        return "expert" if not a.noise else f"action noise {a.noise:g} in the second half"
+    count = {}
+    for k in kinds:
+        n, won = count.get(k["kind"], (0, 0))
+        count[k["kind"]] = (n + 1, won + k["success"])
+    return ", ".join(f"{kind} {n} ({won} succeeded)" for kind, (n, won) in count.items())
+
+
 def main(argv):
     a = parse_args(argv)
     quiet_python_logs()
     size = SIZES[a.size]
+    if a.value_models:
+        evidence = json.load(open(os.path.join(a.value_models, "results.json")))
+        a.encoder, a.precision = evidence["encoder"]["dir"], evidence["precision"]
+        size = {**size, "image": evidence["config"]["image"]}
     a.out = os.path.abspath(a.out)
     os.makedirs(a.out, exist_ok=True)
     started = time.time()
-    encoder = encoder_dir(a, size)
+    encoder = encoder_dir(a, size, precision=a.precision)
     train_tasks = world.outside_mt10()[: size["train_tasks"]]
     mt10_tasks = world.MT10[: size["mt10_tasks"]]
-    train = collect(a, size, train_tasks, size["train_episodes"], "train", stop_after_success=10)
-    train_store = encode(a, encoder, train)
-    checkpoints = train_models(a, size, train_store)
-    mt10 = collect(a, size, mt10_tasks, size["mt10_episodes"], "mt10" + a.noise_tag, stop_after_success=None,
-                   noise=a.noise)
-    mt10_store = encode(a, encoder, mt10)
+    if a.value_models:
+        # The evidence run's value models: the same checkpoints whose zero-shot VOC it reports.
+        checkpoints = {m: os.path.join(a.value_models, "checkpoints", m) for m in LEARNED}
+        train_tasks = json.load(open(os.path.join(a.value_models, "results.json")))["train_tasks"]
+    else:
+        train = collect(a, size, train_tasks, size["train_episodes"], "train", stop_after_success=10)
+        train_store = encode(a, encoder, train, precision=a.precision)
+        checkpoints = train_models(a, size, train_store)
+    episodes = size["mt10_episodes"] if a.expert_share is None else a.mix_episodes
+    mt10 = collect(a, size, mt10_tasks, episodes, "mt10" + a.noise_tag, stop_after_success=None,
+                   noise=a.noise, share=a.expert_share)
+    kinds = [k for st in json.load(open(os.path.join(mt10, "collected.json")))["per_task"].values()
+             for k in st.get("kinds", [])]
+    mt10_store = encode(a, encoder, mt10, precision=a.precision)
     datasets = relabel(a, encoder, mt10, mt10_store, checkpoints)
     rows = run_rl(a, size, mt10_tasks, datasets)
     results = {"kind": "vita-mt10", "size": a.size, "config": size, "sources": a.sources, "reward": a.reward,
-               "noise": a.noise,
+               "noise": a.noise, "precision": a.precision, "value_models": a.value_models, "expert_share": a.expert_share, "mt10_episodes": episodes, "episodes": kinds,
                "seed": a.seed, "encoder": json.load(open(os.path.join(encoder, "encoder.json"))).get("weights"),
                "train_tasks": train_tasks, "mt10_tasks": mt10_tasks,
                "vita_version": vita(a, "--version").split()[-1],
-               "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+               "machine": machine(),
                "iqm_success": iqm(a, rows, "success")["methods"], "iqm_return": iqm(a, rows, "return")["methods"],
-               "value_voc": value_voc(a, datasets),
+               "value_voc": value_voc(a, datasets), "separation": separation(datasets, kinds),
                "seconds": round(time.time() - started, 1)}
     steps = timings(a)
     results["timings"] = steps
@@ -413,21 +531,28 @@ def main(argv):
     world.write_json(os.path.join(a.out, f"results{a.variant}.json"), results)
     plot(os.path.join(a.out, f"results{a.variant}.png"), results)
     lines = [f"# MT10 offline RL ({a.size}): IQL on rewards from each source", "",
-             f"Encoder: {results['encoder']}. Value models trained on {len(train_tasks)} tasks outside MT10; "
-             f"{len(mt10_tasks)} MT10 tasks, {size['mt10_episodes']} expert episodes each; IQL {size['iql_steps']} "
-             f"steps, {size['seeds']} seeds, {size['rollouts']} rollouts per task.", "",
+             f"Encoder: {results['encoder']} (image tower {a.precision}). Value models trained on {len(train_tasks)} "
+             "tasks outside MT10" + (f" (those of the evidence run {a.value_models})" if a.value_models else "") + "; "
+             f"{len(mt10_tasks)} MT10 tasks, {episodes} episodes each ({describe_data(a, kinds)}); IQL "
+             f"{size['iql_steps']} steps, {size['seeds']} seeds, {size['rollouts']} rollouts per task; `bc` is "
+             "behaviour cloning, which ignores rewards.", "",
              f"Time: {results['compute_seconds'] / 60:.1f} min, every step this --out has recorded (all its "
              f"variants and controls) "
              f"({'; '.join(f'{k} {v / 60:.1f}' for k, v in steps.items())}); this call "
              f"{results['seconds'] / 60:.1f} min.", "",
-             "| source | success IQM [95% CI] | return IQM [95% CI] | VOC of its values on MT10 |",
-             "|---|---|---|---|"]
+             "| source | success IQM [95% CI] | return IQM [95% CI] | VOC of its values on MT10 | "
+             "mean signal, successful / failed episodes (AUC) |",
+             "|---|---|---|---|---|"]
     by = {m["method"]: m for m in results["iqm_return"]}
+    sep = results["separation"] or {}
     for m in results["iqm_success"]:
         r = by[m["method"]]
+        voc = results["value_voc"].get(m["method"])
+        g = sep.get(m["method"])
+        gap = f"{g['success']:.3f} / {g['failed']:.3f} ({g['auc']:.2f})" if g else "-"
         lines.append(f"| {m['method']} | {m['iqm']:.3f} [{m['ci_lower']:.3f}, {m['ci_upper']:.3f}] | "
                      f"{r['iqm']:.1f} [{r['ci_lower']:.1f}, {r['ci_upper']:.1f}] | "
-                     f"{results['value_voc'].get(m['method'], float('nan')):.3f} |")
+                     f"{'-' if voc is None else f'{voc:.3f}'} | {gap} |")
     lines += ["", f"![IQM per reward source](results{a.variant}.png)"]
     tmp = os.path.join(a.out, f"results{a.variant}.md.tmp-{os.getpid()}")
     with open(tmp, "w") as f:
