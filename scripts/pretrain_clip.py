@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Pretrains a small CLIP on a `vita synth --corpus` caption corpus and exports it as a VITA encoder.
+"""Pretrains a small CLIP on a caption corpus (`vita synth --corpus`, or `scripts/metaworld/corpus.py`) and exports it as a VITA encoder.
 
     # a corpus to train on and a held-out one of another seed, then about 4 minutes on 2 CPU cores:
     vita synth --corpus 20000 --seed 7 --out corpora/train
@@ -66,7 +66,8 @@ def log(msg):
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--corpus", required=True, help="corpus folder to train on (vita synth --corpus)")
+    p.add_argument("--corpus", required=True,
+                   help="corpus folder to train on (vita synth --corpus, or scripts/metaworld/corpus.py)")
     p.add_argument("--heldout", required=True, help="corpus folder of another seed, for retrieval")
     p.add_argument("--out", required=True, help="encoder folder to write (replaced atomically)")
     p.add_argument("--seed", type=int, default=0, help="seed of the init, the order and the texts (default 0)")
@@ -130,8 +131,8 @@ def read_corpus(p, flag, folder):
             meta = json.load(f)
     except (OSError, ValueError) as e:
         p.error(f"{flag} {folder}: corpus.json is not readable JSON ({e})")
-    if not isinstance(meta, dict) or meta.get("kind") != "vita-synth-corpus":
-        p.error(f"{flag} {folder}: corpus.json is not a vita-synth-corpus record")
+    if not isinstance(meta, dict) or meta.get("kind") not in ("vita-synth-corpus", "vita-metaworld-corpus"):
+        p.error(f"{flag} {folder}: corpus.json is not a vita-synth-corpus or vita-metaworld-corpus record")
     seed = meta["config"].get("seed") if isinstance(meta.get("config"), dict) else None
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         p.error(f"{flag} {folder}: corpus.json has no config.seed (a non-negative integer)")
@@ -566,9 +567,11 @@ def main(argv):
 
     corpus, heldout = a.corpus_data["meta"], a.heldout_data["meta"]
     seed = corpus["config"]["seed"]
-    weights = {"kind": "pretrained-in-house", "corpus": "vita synth corpus", "corpus_seed": seed,
+    what = {"vita-metaworld-corpus": "Meta-World corpus of the 40 tasks outside MT10"}.get(corpus["kind"],
+                                                                                         "vita synth corpus")
+    weights = {"kind": "pretrained-in-house", "corpus": what, "corpus_seed": seed,
                "pairs": len(train_set), "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr,
-               "preset": a.preset, "description": f"pretrained on the vita synth corpus, seed {seed}, "
+               "preset": a.preset, "description": f"pretrained on the {what}, seed {seed}, "
                                                   f"{len(train_set)} pairs (not OpenAI weights)"}
     report = {
         "kind": "vita-pretrain-clip", "vita_version": corpus.get("vita_version"),
@@ -578,7 +581,8 @@ def main(argv):
         "texts_per_batch": "uniform" if a.duplicate_texts else "uniform among those not yet in the batch",
         "hard_negatives": a.hard_negatives,
         "threads": torch.get_num_threads(), "device": str(a.device),
-        "corpus": {"path": os.path.abspath(a.corpus), "config": corpus["config"], "pairs": len(train_set),
+        "corpus": {"kind": corpus["kind"], "path": os.path.abspath(a.corpus), "config": corpus["config"],
+                   "pairs": len(train_set),
                    "texts": len(texts), "vita_version": corpus.get("vita_version")},
         "heldout": {"path": os.path.abspath(a.heldout), "config": heldout["config"], "pairs": len(held),
                     "vita_version": heldout.get("vita_version")},

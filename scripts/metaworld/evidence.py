@@ -284,7 +284,7 @@ def filmstrips(a, size, test_dir, records, values, labels):
             for label in labels:
                 v = values.get((label, r["id"]))
                 if v is not None:
-                    style = dict(lw=1.8) if label == "vita" else dict(lw=1.0, ls="--" if label == "clock" else "-")
+                    style = dict(lw=2.0, zorder=5) if label == "vita" else dict(lw=1.0, ls="--" if label == "clock" else "-")
                     ax.plot(range(len(v)), v, label=label, **style)
             ax.set_ylim(0, 1)
             ax.set_ylabel("value", fontsize=8)
@@ -319,24 +319,42 @@ def reading(forward, reversed_, shuffled):
     return "neither clearly"
 
 
-def seeds_table(probes_order, ablation, labels):
+def seeds_table(probes_order, ablation, labels, seed):
     """Per checkpoint on mt10_expert: forward / reversed / shuffled VOC, the frozen head's VOC,
     and what the probes say."""
     order = {}
     for row in probes_order or []:
         if row.get("dataset") == "mt10_expert":
             order[row["method"]] = row
-    frozen = {}
+    modes = {}
     for row in ablation or []:
-        if row.get("dataset") == "mt10_expert" and row.get("mode") == "frozen":
-            frozen[row["checkpoint"]] = (row.get("voc") or {}).get("voc")
-    lines = ["| method | forward | reversed | shuffled | frozen head | reading |", "|---|---:|---:|---:|---:|---|"]
+        if row.get("dataset") == "mt10_expert" and row.get("mode") in ("vita", "frozen"):
+            modes.setdefault(row["checkpoint"], {})[row["mode"]] = row.get("voc") or {}
+    lines = ["| method | forward | reversed | shuffled | frozen head | TTT's gain [95 % CI] | reading |",
+             "|---|---:|---:|---:|---:|---:|---|"]
     f = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
     for label in labels:
         o = order.get(label, {})
         fw, rv, sh = o.get("forward"), o.get("reversed"), o.get("shuffled")
-        lines.append(f"| {label} | {f(fw)} | {f(rv)} | {f(sh)} | {f(frozen.get(label))} | {reading(fw, rv, sh)} |")
+        m = modes.get(label, {})
+        gain = ttt_gain(m.get("vita", {}).get("per_trajectory"), m.get("frozen", {}).get("per_trajectory"), seed)
+        gain = "-" if gain is None else f"{gain[0]:+.3f} [{gain[1]:+.3f}, {gain[2]:+.3f}]"
+        lines.append(f"| {label} | {f(fw)} | {f(rv)} | {f(sh)} | {f(m.get('frozen', {}).get('voc'))} | {gain} | "
+                     f"{reading(fw, rv, sh)} |")
     return "\n".join(lines)
+
+
+def ttt_gain(sequential, frozen, seed, reps=10000):
+    """VITA's VOC minus its frozen head's on the same trajectories: the mean difference and
+    its 95 % percentile bootstrap interval over trajectories (paired), or None."""
+    import numpy as np
+    if not sequential or not frozen:
+        return None
+    ids = sorted(set(sequential) & set(frozen))
+    d = np.array([sequential[i] - frozen[i] for i in ids])
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, len(d), size=(reps, len(d)))].mean(axis=1)
+    return float(d.mean()), float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
 
 
 def episodes_table(records):
@@ -391,10 +409,11 @@ def report(a, size, encoder, eval_dir, eval_args, records, strips, labels, start
           "## Time-order probes and the frozen head on `mt10_expert`", "",
           "A value that reads progress from the frames flips its VOC when the episode is played backwards and "
           "falls to about 0 shuffled; a clock keeps its VOC. The frozen head is the same checkpoint without its "
-          "test-time updates (TTT's own contribution is VITA's VOC minus it). **The paper's budget is reported "
+          "test-time updates; TTT's gain is VITA's VOC minus the frozen head's, paired over the same episodes, with a "
+          "bootstrap interval. **The paper's budget is reported "
           "beside the chosen one: at so few steps the head is its initialization's clock, so read `vita-paper` "
           "with its reversed column.**", "",
-          seeds_table(read_table(eval_dir, "probes_order"), read_table(eval_dir, "ablation"), labels), "",
+          seeds_table(read_table(eval_dir, "probes_order"), read_table(eval_dir, "ablation"), labels, a.seed), "",
           "## Every table of `vita eval`", "",
           ("\n" + tables).replace("\n## ", "\n### ").lstrip("\n"), ""]
     if strips:

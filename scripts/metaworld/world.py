@@ -201,17 +201,23 @@ def failing_episode(env, policy, rng, kind, length, seed, expert_steps=None):
     steps = length if expert_steps is None else expert_steps
 
     def act(t, obs):
-        expert = np.asarray(policy.get_action(obs), dtype=np.float64)
-        if kind == "random":
-            return rng.uniform(-1.0, 1.0, size=expert.shape)
-        if kind == "stop-halfway":
-            return expert if t < steps // 2 else np.zeros_like(expert)
-        if kind == "turn-away":
-            if t >= steps // 3:
-                expert[:3] = -expert[:3]
-            return expert
-        return np.zeros_like(expert) if (t // 8) % 2 == 1 else expert + rng.normal(0.0, 1.0, size=expert.shape)
+        return behaviour_action(kind, t, np.asarray(policy.get_action(obs), dtype=np.float64), rng, steps)
     return run_episode(env, seed, length, act)
+
+
+def behaviour_action(kind, t, expert, rng, expert_steps):
+    """The action of failing behaviour `kind` (`FAILING`) at step `t`, from the expert's
+    action there (a float array, changed in place) and its steps to success on the layout."""
+    import numpy as np
+    if kind == "random":
+        return rng.uniform(-1.0, 1.0, size=expert.shape)
+    if kind == "stop-halfway":
+        return expert if t < expert_steps // 2 else np.zeros_like(expert)
+    if kind == "turn-away":
+        if t >= expert_steps // 3:
+            expert[:3] = -expert[:3]
+        return expert
+    return np.zeros_like(expert) if (t // 8) % 2 == 1 else expert + rng.normal(0.0, 1.0, size=expert.shape)
 
 
 def to_rows(episodes, task):

@@ -406,3 +406,91 @@ fn the_evidence_run_refuses_mt10_data_in_training() {
         );
     }
 }
+
+#[test]
+fn a_caption_corpus_of_the_forty_tasks_trains_the_in_house_clip() {
+    if cannot_run("the Meta-World caption corpus") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let corpus = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let r = Command::new(common::python())
+            .arg(common::root().join("scripts/metaworld/corpus.py"))
+            .args(["--out", s(&out), "--episodes", "6", "--tasks", "2"])
+            .args(["--every", "10", "--horizon", "60", "--image", "64"])
+            .args(["--threads", "2"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        out
+    };
+    let train = corpus("train", &["--seed", "0"]);
+    let heldout = corpus("heldout", &["--seed", "1"]);
+    let mt10 = corpus("mt10", &["--seed", "2", "--mt10"]);
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(train.join("corpus.json")).unwrap()).unwrap();
+    assert_eq!(meta["kind"], "vita-metaworld-corpus");
+    assert_eq!(meta["mt10"], false);
+    let records = jsonl(&train.join("captions.jsonl"));
+    // 2 tasks x 6 episodes x 6 kept frames, every behaviour once per task.
+    assert_eq!(records.len(), 2 * 6 * 6);
+    let mt10_instructions: Vec<String> = jsonl(&mt10.join("captions.jsonl"))
+        .iter()
+        .map(|r| r["tasks"][0]["text"].as_str().unwrap().to_string())
+        .collect();
+    assert!(mt10_instructions.contains(&"reach the goal with the gripper".to_string()));
+    for r in &records {
+        let task = r["metaworld_task"].as_str().unwrap();
+        assert!(
+            ["assembly-v3", "basketball-v3"].contains(&task),
+            "{task} is not one of the first two tasks outside MT10"
+        );
+        assert!(r["reset_seed"].as_u64().unwrap() < 10_000);
+        let text = r["tasks"][0]["text"].as_str().unwrap();
+        assert!(!mt10_instructions.contains(&text.to_string()), "{text}");
+        // State facts only: never a time, a step or a number.
+        let captions: Vec<&str> = r["captions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_str().unwrap())
+            .collect();
+        assert_eq!(
+            *captions.last().unwrap(),
+            captions[..captions.len() - 1].join(", ")
+        );
+        for c in &captions {
+            assert!(
+                !c.chars().any(|ch| ch.is_ascii_digit())
+                    && !["step", "time", "progress", "%"]
+                        .iter()
+                        .any(|w| c.contains(w)),
+                "{c}"
+            );
+        }
+        assert!(train.join(r["image"].as_str().unwrap()).is_file());
+    }
+    // A few steps of the in-house CLIP on it, checked on the held-out corpus.
+    let enc = dir.path().join("encoder");
+    let r = Command::new(common::python())
+        .arg(common::root().join("scripts/pretrain_clip.py"))
+        .args(["--preset", "tiny", "--steps", "3", "--batch", "16"])
+        .args([
+            "--threads",
+            "2",
+            "--corpus",
+            s(&train),
+            "--heldout",
+            s(&heldout),
+        ])
+        .args(["--out", s(&enc)])
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(enc.join("pretrain.json")).unwrap()).unwrap();
+    assert_eq!(report["corpus"]["kind"], "vita-metaworld-corpus");
+    assert!(enc.join("encoder.json").is_file());
+}
