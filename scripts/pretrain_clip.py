@@ -47,6 +47,14 @@ PRESETS = {
                                 "heads": 4, "layers": 2}},
         "steps": 400, "batch": 64, "lr": 1e-3,
     },
+    "metaworld": {  # Meta-World's 224-pixel corner frames: more patches and layers than small
+        "config": {"embed_dim": 128, "quick_gelu": True,
+                   "vision_cfg": {"image_size": 112, "patch_size": 16, "width": 192, "layers": 4,
+                                  "head_width": 48},
+                   "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 128,
+                                "heads": 4, "layers": 2}},
+        "steps": 2000, "batch": 128, "lr": 1e-3,
+    },
     "tiny": {  # a few steps in seconds (tests)
         "config": {"embed_dim": 32, "quick_gelu": True,
                    "vision_cfg": {"image_size": 32, "patch_size": 16, "width": 32, "layers": 1,
@@ -84,6 +92,9 @@ def parse_args(argv):
                         "(default 0: batches drawn uniformly)")
     p.add_argument("--device", default="cpu", help="device to train on (default cpu; export traces on cpu)")
     p.add_argument("--report", help="report file (default: pretrain.json inside --out)")
+    p.add_argument("--check", action="append", default=[], metavar="DIR",
+                   help="also a corpus to report retrieval and the done-frame check on, before and after "
+                        "(e.g. Meta-World's MT10 frames, zero-shot; repeatable)")
     p.add_argument("--precision", default="fp32",
                    help="image towers to export, comma-separated from fp32,bf16,int8 (default fp32; "
                         "as scripts/export_openclip.py --precision)")
@@ -105,6 +116,7 @@ def parse_args(argv):
         p.error(f"--threads {a.threads}: must be 0 (torch's choice) or more")
     a.corpus_data = read_corpus(p, "--corpus", a.corpus)
     a.heldout_data = read_corpus(p, "--heldout", a.heldout)
+    a.check_data = [read_corpus(p, "--check", c) for c in a.check]
     if a.batch > len(a.corpus_data["records"]):
         p.error(f"--batch {a.batch}: more than the {len(a.corpus_data['records'])} pairs of --corpus")
     if len(a.heldout_data["records"]) < 2:
@@ -556,12 +568,20 @@ def main(argv):
     t0 = time.time()
     held_tokens = tokenize_once(tokenizer)
     before = retrieval(torch, model, held_images, held, held_tokens, a.device)
+    checks = [(c, load_images(torch, c, transform, "--check")) for c in a.check_data]
+    checks = [(c, im, retrieval(torch, model, im, c["records"], held_tokens, a.device)) for c, im in checks]
     t_eval = time.time() - t0
     log(f"untrained: {summary(before)}")
     t0 = time.time()
     losses, warmup = train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs)
     t_train, t0 = time.time() - t0, time.time()
     after = retrieval(torch, model, held_images, held, held_tokens, a.device)
+    checked = {}
+    for c, im, untrained in checks:
+        trained = retrieval(torch, model, im, c["records"], held_tokens, a.device)
+        checked[os.path.abspath(c["folder"])] = {"config": c["meta"]["config"], "kind": c["meta"]["kind"],
+                                                 "untrained": untrained, "trained": trained}
+        log(f"check {c['folder']}: {summary(trained)}")
     t_eval += time.time() - t0
     log(f"trained:   {summary(after)}")
 
@@ -590,6 +610,7 @@ def main(argv):
                      "numpy": np.__version__, "pillow": PIL.__version__, "python": platform.python_version()},
         "losses": losses,
         "retrieval": {"untrained": before, "trained": after},
+        "checks": checked,
         "elapsed_s": {"preprocess": round(t_pre, 2), "train": round(t_train, 2), "retrieval": round(t_eval, 2),
                       "total_before_export": round(time.time() - start, 2)},
         "weights": weights,
