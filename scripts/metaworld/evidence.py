@@ -27,7 +27,7 @@
 Every step is cached in --out; a rerun redoes only what is missing or was asked with other
 settings (then it says so and stops: use another --out). Sizes: `tiny` (the test suite's),
 `quick` (all 40 + 10 tasks, 2 demos a task, 4 expert and 4 failing episodes per MT10 task at
-224 x 224, int8 image tower: well under an hour on 2 CPU cores), `paper` (10 demos a task,
+224 x 224, int8 image tower: 50 min of compute on 2 CPU cores shared with other work), `paper` (10 demos a task,
 20 + 20 episodes per MT10 task, fp32). The encoder is a random-init ViT-B-32-quickgelu unless
 --encoder names an exported one: the report's first line says which, and numbers from an
 untrained encoder are not the paper's.
