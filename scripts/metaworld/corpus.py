@@ -155,10 +155,9 @@ def render_task(job):
     for e in range(a["episodes"]):
         kind = BEHAVIOURS[e % len(BEHAVIOURS)]
         reset = a["seed_base"] + a["seed"] * 100000 + e
-        obs, _ = env.reset(seed=reset)
-        start = obs[4:7].copy()
         steps = world.expert_steps(env, policy, reset, a["horizon"]) if kind in world.FAILING else None
         obs, _ = env.reset(seed=reset)
+        start = obs[4:7].copy()
         for t in range(a["horizon"]):
             expert = np.asarray(policy.get_action(obs), dtype=np.float64)
             action = world.behaviour_action(kind, t, expert, rng, steps) if kind in world.FAILING else (

@@ -490,8 +490,8 @@ def main(argv):
     a = parse_args(argv)
     quiet_python_logs()
     size = SIZES[a.size]
-    if a.value_models:
-        evidence = json.load(open(os.path.join(a.value_models, "results.json")))
+    evidence = json.load(open(os.path.join(a.value_models, "results.json"))) if a.value_models else None
+    if evidence:
         a.encoder, a.precision = evidence["encoder"]["dir"], evidence["precision"]
         size = {**size, "image": evidence["config"]["image"]}
     a.out = os.path.abspath(a.out)
@@ -503,7 +503,7 @@ def main(argv):
     if a.value_models:
         # The evidence run's value models: the same checkpoints whose zero-shot VOC it reports.
         checkpoints = {m: os.path.join(a.value_models, "checkpoints", m) for m in LEARNED}
-        train_tasks = json.load(open(os.path.join(a.value_models, "results.json")))["train_tasks"]
+        train_tasks = evidence["train_tasks"]
     else:
         train = collect(a, size, train_tasks, size["train_episodes"], "train", stop_after_success=10)
         train_store = encode(a, encoder, train, precision=a.precision)
