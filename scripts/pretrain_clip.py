@@ -16,7 +16,9 @@ model's own eval transform (what the Rust side does), decoded once before traini
 an image is drawn, its text is one of its captions or done task instructions, uniformly among
 those no other pair of the batch has yet (ClipLoss takes every other text of a batch for a
 negative, so a second copy of "the gripper is open" would be a false one); --duplicate-texts
-draws uniformly among all of them instead.
+draws uniformly among all of them instead. Every --checkpoint-every steps the whole training
+state goes to OUT.resume.pt beside --out: the same command, rerun after a crash or a
+--pause-after N, goes on from there and ends with the weights an uninterrupted run gives.
 
 Writes, through scripts/export_openclip.py's `export`:
   ENCODER_DIR/    image.pt, text.pt, tokenizer.json, encoder.json as export_openclip.py writes
@@ -67,6 +69,27 @@ PRESETS = {
 WEIGHT_DECAY = 0.1
 
 
+def project_version():
+    """The workspace's version (Cargo.toml's `[workspace.package] version`)."""
+    import tomllib
+    with open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "Cargo.toml"), "rb") as f:
+        return tomllib.load(f)["workspace"]["package"]["version"]
+
+
+def machine():
+    """The CPU's model, its count and the vector flags that speed depends on."""
+    model, flags = platform.processor() or platform.machine(), []
+    try:
+        with open("/proc/cpuinfo") as f:
+            info = f.read().splitlines()
+        model = next(x.split(":", 1)[1].strip() for x in info if x.startswith("model name"))
+        have = next(x for x in info if x.startswith("flags")).split(":", 1)[1].split()
+        flags = [x for x in ("avx2", "avx512f", "avx512_bf16", "amx_tile") if x in have]
+    except (OSError, StopIteration):
+        pass
+    return f"{model}, {os.cpu_count()} CPUs" + (f" ({', '.join(flags)})" if flags else "")
+
+
 def log(msg):
     print(f"pretrain_clip: {msg}", file=sys.stderr, flush=True)
 
@@ -95,6 +118,18 @@ def parse_args(argv):
     p.add_argument("--check", action="append", default=[], metavar="DIR",
                    help="also a corpus to report retrieval and the done-frame check on, before and after "
                         "(e.g. Meta-World's MT10 frames, zero-shot; repeatable)")
+    p.add_argument("--checkpoint-every", type=int, default=50, metavar="N",
+                   help="save the training state every N steps to OUT.resume.pt, beside --out; a rerun of "
+                        "the same command resumes from it (default 50; 0: never)")
+    p.add_argument("--pause-after", type=int, metavar="N",
+                   help="stop after N steps of this run, keeping the resume file (to split a long run; "
+                        "rerun the same command to go on)")
+    p.add_argument("--fresh", action="store_true",
+                   help="ignore (and replace) a resume file left by an earlier run")
+    p.add_argument("--zero-unseen-tokens", action="store_true",
+                   help="after training, set to zero the token embeddings of tokens no training text has "
+                        "(they got no gradient: the random init): the text tower then compresses to a few MB "
+                        "in git, and a word outside the corpus adds nothing instead of noise")
     p.add_argument("--precision", default="fp32",
                    help="image towers to export, comma-separated from fp32,bf16,int8 (default fp32; "
                         "as scripts/export_openclip.py --precision)")
@@ -114,6 +149,11 @@ def parse_args(argv):
         p.error(f"--hard-negatives {a.hard_negatives}: must be a share between 0 and 1")
     if a.threads < 0:
         p.error(f"--threads {a.threads}: must be 0 (torch's choice) or more")
+    if a.checkpoint_every < 0:
+        p.error(f"--checkpoint-every {a.checkpoint_every}: must be 0 (never) or more")
+    if a.pause_after is not None and a.pause_after < 1:
+        p.error(f"--pause-after {a.pause_after}: must be at least 1")
+    a.resume = os.path.realpath(a.out).rstrip(os.sep) + ".resume.pt"
     a.corpus_data = read_corpus(p, "--corpus", a.corpus)
     a.heldout_data = read_corpus(p, "--heldout", a.heldout)
     a.check_data = [read_corpus(p, "--check", c) for c in a.check]
@@ -480,8 +520,54 @@ def draw_batch(a, order, at, choices, captions, pairs, text_rng):
     return idx, rows, a.batch - n_hard
 
 
+def fingerprint(a):
+    """What a resume file must agree on with this command for its state to go on this run."""
+    corpus = a.corpus_data["meta"]
+    return {"preset": a.preset, "model_config": PRESETS[a.preset]["config"], "seed": a.seed,
+            "steps": a.steps, "batch": a.batch, "lr": a.lr, "hard_negatives": a.hard_negatives,
+            "duplicate_texts": a.duplicate_texts, "corpus": os.path.realpath(a.corpus),
+            "corpus_config": corpus["config"], "pairs": len(a.corpus_data["records"])}
+
+
+def load_resume(a, torch):
+    """The state saved by an earlier run of this command, or None (none, or --fresh)."""
+    if a.fresh or not os.path.exists(a.resume):
+        return None
+    try:
+        state = torch.load(a.resume, map_location=a.device, weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same advice
+        sys.exit(f"pretrain_clip: resume file {a.resume} is unreadable ({e}); delete it or pass --fresh")
+    if not isinstance(state, dict) or state.get("kind") != "vita-pretrain-resume":
+        sys.exit(f"pretrain_clip: {a.resume} is not a pretrain_clip resume file; delete it or pass --fresh")
+    want = fingerprint(a)
+    differ = sorted(k for k in want if state["fingerprint"].get(k) != want[k])
+    if differ:
+        sys.exit(f"pretrain_clip: resume file {a.resume} is of another run (it differs in "
+                 f"{', '.join(differ)}); rerun with that run's flags, or pass --fresh to start over")
+    return state
+
+
+def save_resume(a, torch, state):
+    """The training state, atomically: a temporary file beside the resume file, then renamed."""
+    folder = os.path.dirname(a.resume) or "."
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".pretrain-resume-", suffix=".pt", dir=folder)
+    os.close(fd)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, a.resume)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
 def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs):
-    """The training loop; returns the logged steps and the warm-up length."""
+    """The training loop; returns the logged steps, the warm-up length and whether it finished
+    (False after --pause-after). Every --checkpoint-every steps the whole state (weights,
+    optimizer, data order, both text and order generators, the log) goes to the resume file,
+    so a rerun of the same command after a crash or a pause goes on from there and ends with
+    the weights an uninterrupted run gives."""
     F = torch.nn.functional
     # open_clip's training: no weight decay on gains, biases, logit_scale and 1-d embeddings.
     exclude = lambda n, p: p.ndim < 2 or "bn" in n or "ln" in n or "bias" in n or "logit_scale" in n  # noqa: E731
@@ -502,9 +588,20 @@ def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pai
     with torch.no_grad():
         gap = (encode_text_trimmed(torch, model, probe) - model.encode_text(probe)).abs().max().item()
     assert gap < 1e-4, f"trimmed text tower differs from encode_text by {gap}"
+    losses, window, every, first, spent = [], [], max(1, a.steps // 10), 0, 0.0
+    state = load_resume(a, torch)
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        order, at, first = np.asarray(state["order"]), state["at"], state["step"]
+        order_rng.bit_generator.state = state["order_rng"]
+        text_rng.setstate(state["text_rng"])
+        torch.set_rng_state(state["torch_rng"])
+        losses, window, spent = state["losses"], state["window"], state["elapsed_s"]
+        log(f"resuming from {a.resume} at step {first}/{a.steps}")
     model.train()
-    losses, window, every, t0 = [], [], max(1, a.steps // 10), time.time()
-    for step in range(a.steps):
+    t0, last = time.time() - spent, first + (a.pause_after or a.steps)
+    for step in range(first, min(a.steps, last)):
         if at + a.batch > len(order):  # a new epoch; the remainder of the last one is dropped
             order, at = order_rng.permutation(len(choices)), 0
         idx, rows, taken = draw_batch(a, order, at, choices, captions, pairs, text_rng)
@@ -533,7 +630,16 @@ def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pai
             window = []
             log(f"step {step + 1}/{a.steps} loss {losses[-1]['loss']:.4f} (mean {losses[-1]['mean_loss']:.4f}) "
                 f"lr {lr:.2e} elapsed {losses[-1]['elapsed_s']:.0f}s")
-    return losses, warmup
+        done = step + 1
+        if done < a.steps and ((a.checkpoint_every and done % a.checkpoint_every == 0) or done == last):
+            save_resume(a, torch, {
+                "kind": "vita-pretrain-resume", "fingerprint": fingerprint(a), "step": done,
+                "model": model.state_dict(), "optimizer": opt.state_dict(), "order": order, "at": at,
+                "order_rng": order_rng.bit_generator.state, "text_rng": text_rng.getstate(),
+                "torch_rng": torch.get_rng_state(), "losses": losses, "window": window,
+                "elapsed_s": time.time() - t0, "threads": torch.get_num_threads()})
+    finished = min(a.steps, last) == a.steps
+    return losses, warmup, finished
 
 
 def main(argv):
@@ -573,8 +679,21 @@ def main(argv):
     t_eval = time.time() - t0
     log(f"untrained: {summary(before)}")
     t0 = time.time()
-    losses, warmup = train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs)
-    t_train, t0 = time.time() - t0, time.time()
+    losses, warmup, finished = train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs)
+    zeroed = None
+    if finished and a.zero_unseen_tokens:
+        seen = torch.zeros(model.token_embedding.weight.shape[0], dtype=torch.bool)
+        seen[tokens.flatten()] = True
+        with torch.no_grad():
+            model.token_embedding.weight[~seen.to(model.token_embedding.weight.device)] = 0.0
+        zeroed = {"kept": int(seen.sum()), "zeroed": int((~seen).sum())}
+        log(f"zeroed the embeddings of {zeroed['zeroed']} tokens no training text has (kept {zeroed['kept']})")
+    if not finished:
+        log(f"paused after --pause-after {a.pause_after} steps; the state is in {a.resume}: rerun the "
+            f"same command (without --pause-after, or with it again) to go on")
+        return
+    # the whole run's training time, over every resume (the log carries it on)
+    t_train, t0 = losses[-1]["elapsed_s"] if losses else time.time() - t0, time.time()
     after = retrieval(torch, model, held_images, held, held_tokens, a.device)
     checked = {}
     for c, im, untrained in checks:
@@ -591,16 +710,16 @@ def main(argv):
                                                                                          "vita synth corpus")
     weights = {"kind": "pretrained-in-house", "corpus": what, "corpus_seed": seed,
                "pairs": len(train_set), "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr,
-               "preset": a.preset, "description": f"pretrained on the {what}, seed {seed}, "
+               "preset": a.preset, "unseen_tokens_zeroed": zeroed, "description": f"pretrained on the {what}, seed {seed}, "
                                                   f"{len(train_set)} pairs (not OpenAI weights)"}
     report = {
-        "kind": "vita-pretrain-clip", "vita_version": corpus.get("vita_version"),
+        "kind": "vita-pretrain-clip", "vita_version": project_version(),
         "model": name, "preset": a.preset, "model_config": config,
         "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr, "warmup_steps": warmup,
         "weight_decay": WEIGHT_DECAY, "optimizer": "torch AdamW (fused), betas (0.9, 0.98), eps 1e-6", "schedule": "linear warm-up, then cosine to 0",
         "texts_per_batch": "uniform" if a.duplicate_texts else "uniform among those not yet in the batch",
-        "hard_negatives": a.hard_negatives,
-        "threads": torch.get_num_threads(), "device": str(a.device),
+        "hard_negatives": a.hard_negatives, "unseen_tokens_zeroed": zeroed,
+        "threads": torch.get_num_threads(), "device": str(a.device), "machine": machine(),
         "corpus": {"kind": corpus["kind"], "path": os.path.abspath(a.corpus), "config": corpus["config"],
                    "pairs": len(train_set),
                    "texts": len(texts), "vita_version": corpus.get("vita_version")},
@@ -627,6 +746,8 @@ def main(argv):
             f.write(text)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
+    if os.path.exists(a.resume):
+        os.remove(a.resume)  # the run is done: its weights are in --out
     log(f"wrote {os.path.abspath(a.out)} and {os.path.abspath(a.report or os.path.join(a.out, 'pretrain.json'))} "
         f"({time.time() - start:.0f}s in all)")
 

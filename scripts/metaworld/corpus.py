@@ -219,7 +219,7 @@ def main(argv):
     os.replace(tmp, os.path.join(out, "captions.jsonl"))
     import metaworld
     import mujoco
-    meta = {"kind": "vita-metaworld-corpus", "config": {k: v for k, v in config.items() if k != "out"},
+    meta = {"kind": "vita-metaworld-corpus", "vita_version": world.project_version(), "config": {k: v for k, v in config.items() if k != "out"},
             "mt10": a.mt10, "tasks": tasks, "behaviours": BEHAVIOURS, "pairs": len(records),
             "versions": {"metaworld": getattr(metaworld, "__version__", "?"), "mujoco": mujoco.__version__},
             "seconds": round(time.time() - started, 1)}

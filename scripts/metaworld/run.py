@@ -33,6 +33,7 @@ results say which): pretrained weights cannot be downloaded here.
 """
 import argparse
 import csv
+import hashlib
 import json
 import os
 import platform
@@ -276,11 +277,17 @@ def encode(a, encoder, folder, precision="fp32"):
     store = os.path.join(folder, "store")
     done = os.path.join(store, ".mt10-encoded")
     if os.path.isfile(done):
-        # The store's own record of its image tower (absent: fp32).
+        # The store's own record of its encoder (the sha256 of its encoder.json, as `vita`
+        # computes it) and image tower (absent: fp32).
         with open(os.path.join(store, "store.json")) as f:
-            have = (json.load(f).get("compute") or {}).get("precision", "fp32")
+            meta = json.load(f)
+        have = (meta.get("compute") or {}).get("precision", "fp32")
         if have != precision:
             sys.exit(f"mt10: {store} was encoded with the {have} image tower, not {precision}; use another --out")
+        with open(os.path.join(encoder, "encoder.json"), "rb") as f:
+            want = hashlib.sha256(f.read()).hexdigest()
+        if meta.get("encoder_hash") != want:
+            sys.exit(f"mt10: {store} was encoded with another encoder than {encoder}; use another --out")
     else:
         started = time.time()
         vita(a, "encode", "--encoder", encoder, "--manifest", os.path.join(folder, "manifest.jsonl"), "--out", store,

@@ -255,6 +255,14 @@ def save_frames(folder, frames):
         Image.fromarray(f).save(os.path.join(folder, f"im_{t}.jpg"), quality=95)
 
 
+def project_version():
+    """The project's version, as Cargo.toml's workspace gives it (what `vita --version` says)."""
+    import tomllib
+    with open(os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+                           "Cargo.toml"), "rb") as f:
+        return tomllib.load(f)["workspace"]["package"]["version"]
+
+
 def write_json(path, value):
     tmp = f"{path}.tmp-{os.getpid()}"
     with open(tmp, "w") as f:

@@ -77,12 +77,14 @@ pub enum Weights {
         seed: u64,
     },
     /// Pretrained in this project by `scripts/pretrain_clip.py` (contrastive, open_clip's
-    /// `ClipLoss`) on a `vita synth --corpus`: it knows the synthetic world only, and it is
-    /// never OpenAI's or any published model's weights.
+    /// `ClipLoss`) on a caption corpus (`vita synth --corpus`, or Meta-World's 40 tasks outside
+    /// MT10): it knows that world only, and it is never OpenAI's or any published model's
+    /// weights.
     PretrainedInHouse {
         /// Images per optimizer step.
         batch: u64,
-        /// What it was pretrained on (`vita synth corpus`).
+        /// What it was pretrained on (`vita synth corpus`, `Meta-World corpus of the 40 tasks
+        /// outside MT10`).
         corpus: String,
         /// The corpus's seed.
         corpus_seed: u64,
@@ -98,7 +100,21 @@ pub enum Weights {
         seed: u64,
         /// Optimizer steps.
         steps: u64,
+        /// Set when the token embeddings of tokens no training text has were zeroed after
+        /// training (`--zero-unseen-tokens`): a word outside the corpus adds nothing.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        unseen_tokens_zeroed: Option<TokensZeroed>,
     },
+}
+
+/// How many token embeddings `--zero-unseen-tokens` kept and zeroed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TokensZeroed {
+    /// Tokens some training text has: trained, kept.
+    pub kept: u64,
+    /// Tokens no training text has: set to zero.
+    pub zeroed: u64,
 }
 
 impl Weights {

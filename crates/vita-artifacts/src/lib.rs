@@ -36,7 +36,7 @@ pub use atomic::{
 };
 pub use encoder::{
     encoder_dir_hash, encoder_hash, is_fp32, EncoderConfig, EncoderFiles, ExportVersions,
-    Precision, Weights, ENCODER_SCHEMA_VERSION,
+    Precision, TokensZeroed, Weights, ENCODER_SCHEMA_VERSION,
 };
 pub use error::{Error, Result};
 pub use lock::{FolderLock, LOCK_FILE};
