@@ -296,3 +296,243 @@ fn hard_negatives_and_the_done_probe_run_at_a_tiny_size() {
     // Deterministic for a seed.
     assert_eq!(probe(), report);
 }
+
+/// A run paused (or killed) midway and rerun with the same command goes on from its resume
+/// file and ends with what an uninterrupted run gives: the same losses, the same held-out
+/// figures. A resume file of other settings is refused, by name.
+#[test]
+fn pretraining_resumes_where_it_stopped_and_ends_as_an_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let (corpus, heldout) = corpora(dir.path());
+    let run = |out: &std::path::Path, extra: &[&str]| {
+        Command::new(common::python())
+            .arg(common::root().join("scripts/pretrain_clip.py"))
+            .args(["--preset", "tiny", "--steps", "6", "--batch", "16"])
+            .args(["--threads", "2", "--hard-negatives", "0.25"])
+            .args(["--corpus", s(&corpus), "--heldout", s(&heldout)])
+            .args(["--out", s(out)])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let whole = dir.path().join("whole");
+    ok(run(&whole, &[]));
+    let split = dir.path().join("split");
+    let resume = dir.path().join("split.resume.pt");
+    let paused = ok(run(
+        &split,
+        &["--checkpoint-every", "2", "--pause-after", "3"],
+    ));
+    assert!(
+        String::from_utf8_lossy(&paused.stderr).contains("paused after --pause-after 3"),
+        "{}",
+        String::from_utf8_lossy(&paused.stderr)
+    );
+    assert!(resume.is_file() && !split.exists());
+    let other = run(&split, &["--steps", "7"]);
+    let err = String::from_utf8_lossy(&other.stderr);
+    assert!(!other.status.success());
+    assert!(
+        err.contains("split.resume.pt")
+            && err.contains("differs in steps")
+            && err.contains("--fresh"),
+        "{err}"
+    );
+    let resumed = ok(run(&split, &[]));
+    assert!(String::from_utf8_lossy(&resumed.stderr).contains("resuming from"));
+    assert!(!resume.exists(), "the finished run removes its resume file");
+    let (a, b) = (
+        json(&whole.join("pretrain.json")),
+        json(&split.join("pretrain.json")),
+    );
+    let losses = |r: &serde_json::Value| -> Vec<f64> {
+        r["losses"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|l| l["loss"].as_f64().unwrap())
+            .collect()
+    };
+    assert_eq!(losses(&a), losses(&b));
+    assert_eq!(a["retrieval"], b["retrieval"]);
+}
+
+/// The instructions of MT10's ten tasks (scripts/metaworld/world.py's INSTRUCTIONS).
+const MT10_INSTRUCTIONS: [&str; 10] = [
+    "reach the goal with the gripper",
+    "push the puck to the goal",
+    "pick up the puck and place it at the goal",
+    "open the door",
+    "open the drawer",
+    "close the drawer",
+    "press the button from the top",
+    "insert the peg into the hole from the side",
+    "open the window",
+    "close the window",
+];
+
+/// The Meta-World encoder the project ships (`encoders/metaworld/`, made by
+/// scripts/pretrain_clip.py and packed by scripts/metaworld/ship_encoder.py): every file is
+/// what SHA256SUMS says, its training corpus holds no MT10 task or instruction, Rust loads it,
+/// and on the check frames Rust's embeddings are Python's and give the same done-frame check.
+#[test]
+fn the_shipped_metaworld_encoder_loads_and_reproduces_its_check() {
+    let dir = common::root().join("encoders/metaworld");
+    let sums = std::fs::read_to_string(dir.join("SHA256SUMS")).unwrap();
+    let mut listed = Vec::new();
+    for line in sums.lines() {
+        let (hash, name) = line.split_once("  ").unwrap();
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        assert_eq!(
+            vita::crates::artifacts::encoder_hash(&bytes),
+            hash,
+            "{name} is not the shipped file"
+        );
+        listed.push(name.to_string());
+    }
+    for name in [
+        "encoder.json",
+        "image.pt",
+        "text.pt",
+        "pretrain.json",
+        "texts.txt",
+    ] {
+        assert!(listed.iter().any(|n| n == name), "{name} not in SHA256SUMS");
+    }
+
+    // Trained on the 40 tasks outside MT10 only.
+    let corpus = json(&dir.join("corpus.json"));
+    assert_eq!(corpus["kind"], "vita-metaworld-corpus");
+    assert_eq!(corpus["mt10"], false);
+    let tasks: Vec<&str> = corpus["tasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    assert_eq!(tasks.len(), 40);
+    let mt10_tasks = [
+        "reach-v3",
+        "push-v3",
+        "pick-place-v3",
+        "door-open-v3",
+        "drawer-open-v3",
+        "drawer-close-v3",
+        "button-press-topdown-v3",
+        "peg-insert-side-v3",
+        "window-open-v3",
+        "window-close-v3",
+    ];
+    assert!(tasks.iter().all(|t| !mt10_tasks.contains(t)), "{tasks:?}");
+    let texts = std::fs::read_to_string(dir.join("texts.txt")).unwrap();
+    let texts: Vec<&str> = texts.lines().collect();
+    for instruction in MT10_INSTRUCTIONS {
+        assert!(
+            !texts.contains(&instruction),
+            "{instruction:?} was trained on"
+        );
+    }
+    let report = json(&dir.join("pretrain.json"));
+    assert_eq!(report["corpus"]["config"], corpus["config"]);
+    assert_eq!(report["corpus"]["texts"].as_u64(), Some(texts.len() as u64));
+    assert_eq!(report["corpus"]["kind"], "vita-metaworld-corpus");
+
+    // Rust loads it, and says what it is.
+    let config = vita::crates::encoder::read_config(&dir).unwrap();
+    match &config.weights {
+        Weights::PretrainedInHouse { description, .. } => {
+            assert!(
+                description.contains("40 tasks outside MT10"),
+                "{description}"
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+    let model = Encoder::load(&dir, tch::Device::Cpu).unwrap();
+
+    // The check frames: Rust's preprocessing and towers against Python's.
+    let check = json(&dir.join("check.json"));
+    let frames = check["frames"].as_array().unwrap();
+    let images: Vec<_> = frames
+        .iter()
+        .map(|f| {
+            vita::crates::encoder::load_image(&dir.join(f["image"].as_str().unwrap())).unwrap()
+        })
+        .collect();
+    let rows = |v: &serde_json::Value| -> Vec<Vec<f32>> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                r.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap() as f32)
+                    .collect()
+            })
+            .collect()
+    };
+    let ours = Vec::<Vec<f32>>::try_from(model.encode_images(&images).unwrap()).unwrap();
+    let dot = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f32>();
+    for (k, (a, b)) in ours
+        .iter()
+        .zip(rows(&check["image_embeddings"]))
+        .enumerate()
+    {
+        let cos = dot(a, &b);
+        assert!(cos >= 0.999, "check frame {k}: cosine {cos} with Python's");
+    }
+    let instructions: Vec<&str> = check["instructions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    let text = Vec::<Vec<f32>>::try_from(model.encode_texts(&instructions).unwrap()).unwrap();
+    for (t, (a, b)) in instructions
+        .iter()
+        .zip(text.iter().zip(rows(&check["text_embeddings"])))
+    {
+        let cos = dot(a, &b);
+        assert!(cos >= 0.9999, "{t:?}: cosine {cos} with Python's");
+    }
+    // The done-frame check from Rust's embeddings: a done frame scores its instruction above
+    // a not-done frame of the same instruction.
+    for (corpus, want) in check["done_frame_check"].as_object().unwrap() {
+        let (mut wins, mut pairs) = (0.0, 0u64);
+        for (ti, t) in instructions.iter().enumerate() {
+            let of = |done: bool| -> Vec<f32> {
+                frames
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, f)| {
+                        f["corpus"] == corpus.as_str()
+                            && f["instruction"] == *t
+                            && f["done"] == done
+                    })
+                    .map(|(i, _)| dot(&ours[i], &text[ti]))
+                    .collect()
+            };
+            for d in of(true) {
+                for u in of(false) {
+                    wins += if d > u {
+                        1.0
+                    } else if d == u {
+                        0.5
+                    } else {
+                        0.0
+                    };
+                    pairs += 1;
+                }
+            }
+        }
+        assert_eq!(want["pairs"].as_u64(), Some(pairs), "{corpus}");
+        // Within one pair: two scores closer than the towers' float noise may swap.
+        let accuracy = wins / pairs as f64;
+        assert!(
+            (accuracy - want["accuracy"].as_f64().unwrap()).abs() <= 1.0 / pairs as f64 + 1e-9,
+            "{corpus}: Rust's done-frame check {accuracy}, Python's {}",
+            want["accuracy"]
+        );
+    }
+}

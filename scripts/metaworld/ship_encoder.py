@@ -1,0 +1,266 @@
+#!/usr/bin/env python3
+"""Packs a Meta-World encoder made by scripts/pretrain_clip.py into the folder the project ships
+(`encoders/metaworld/`), with what a test needs to check it on a fresh clone:
+
+    .venv/bin/python scripts/metaworld/ship_encoder.py --encoder runs/mw-clip \\
+        --corpus runs/mw-corpus/train --heldout runs/mw-corpus/heldout --mt10 runs/mw-corpus/mt10 \\
+        --out encoders/metaworld
+
+Writes (the folder replaced atomically):
+  encoder.json, image.pt, text.pt, tokenizer.json, pretrain.json   the export, as made
+  corpus.json    the training corpus's own record (its 40 tasks, `mt10: false`, its config)
+  texts.txt      every text the encoder was trained on (captions and done instructions), one a line
+  check/         a few frames of the held-out corpus and of MT10's (zero-shot), JPEGs as rendered
+  check.json     per check frame: its corpus, task, instruction and whether the simulator says it
+                 is done; the image and instruction embeddings that Python gives (the TorchScript
+                 towers on PIL + open_clip's eval transform, L2-normalized), and the done-frame
+                 check over those frames (a done frame scores its instruction above a not-done one)
+  README.md      what it is, the commands that made it, its figures
+  SHA256SUMS     sha256 of every other file, as `sha256sum -c` reads it
+
+The frames picked are fixed by --seed; the check's figure is small (a few pairs per task) and
+is there to be reproduced by the Rust side, not to be read as the encoder's figure: that is in
+pretrain.json (`retrieval`, `checks`) over every held-out and MT10 frame.
+"""
+import argparse
+import hashlib
+import json
+import os
+import random
+import shutil
+import sys
+import tempfile
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import run as mt10  # noqa: E402  (machine())
+import world  # noqa: E402
+
+EXPORT_FILES = ["encoder.json", "image.pt", "text.pt", "tokenizer.json", "pretrain.json"]
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--encoder", required=True, help="the folder scripts/pretrain_clip.py wrote")
+    p.add_argument("--corpus", required=True, help="the corpus it was trained on (its --corpus)")
+    p.add_argument("--heldout", required=True, help="the held-out corpus (its --heldout)")
+    p.add_argument("--mt10", required=True, help="the MT10 check corpus (corpus.py --mt10)")
+    p.add_argument("--out", required=True, help="the folder to write (replaced)")
+    p.add_argument("--tasks", type=int, default=5, help="tasks of each corpus in the check (default 5)")
+    p.add_argument("--per-task", type=int, default=2, help="done and not-done frames per task (default 2 each)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the frames picked (default 0)")
+    a = p.parse_args(argv)
+    for flag, folder, name in (("--encoder", a.encoder, "pretrain.json"), ("--corpus", a.corpus, "corpus.json"),
+                               ("--heldout", a.heldout, "corpus.json"), ("--mt10", a.mt10, "corpus.json")):
+        if not os.path.isfile(os.path.join(folder, name)):
+            p.error(f"{flag} {folder}: no {name}")
+    return a
+
+
+def read_records(folder):
+    with open(os.path.join(folder, "captions.jsonl")) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def pick(records, tasks, per_task, rng, label):
+    """Per task (the first `tasks` in sorted order, spread), `per_task` frames where its
+    instruction is done and `per_task` where it is not."""
+    by_task = {}
+    for r in records:
+        for t in r["tasks"]:
+            if isinstance(t.get("done"), bool):
+                by_task.setdefault(r["metaworld_task"], ([], []))[0 if t["done"] else 1].append((r, t["text"]))
+    usable = sorted(k for k, (d, u) in by_task.items() if len(d) >= per_task and len(u) >= per_task)
+    if len(usable) < tasks:
+        sys.exit(f"ship_encoder: {label} has only {len(usable)} tasks with {per_task} done and not-done frames")
+    chosen = [usable[round(i * (len(usable) - 1) / max(tasks - 1, 1))] for i in range(tasks)]
+    out = []
+    for task in chosen:
+        done, undone = by_task[task]
+        for r, text in rng.sample(done, per_task) + rng.sample(undone, per_task):
+            out.append({"corpus": label, "task": task, "instruction": text,
+                        "done": any(t["text"] == text and t["done"] for t in r["tasks"]),
+                        "source": r["image"], "behaviour": r.get("behaviour")})
+    return out
+
+
+def done_frame_check(frames, image_emb, text_emb, texts):
+    """Per corpus: the share of (done frame, not-done frame) pairs of the same instruction in
+    which the done frame's cosine with the instruction is the higher; ties count a half."""
+    out = {}
+    for corpus in sorted({f["corpus"] for f in frames}):
+        wins, pairs = 0.0, 0
+        for text in sorted({f["instruction"] for f in frames if f["corpus"] == corpus}):
+            t = text_emb[texts.index(text)]
+            score = lambda i: float(image_emb[i] @ t)  # noqa: E731
+            idx = [i for i, f in enumerate(frames) if f["corpus"] == corpus and f["instruction"] == text]
+            for i in (i for i in idx if frames[i]["done"]):
+                for j in (j for j in idx if not frames[j]["done"]):
+                    wins += 1.0 if score(i) > score(j) else 0.5 if score(i) == score(j) else 0.0
+                    pairs += 1
+        out[corpus] = {"accuracy": wins / pairs if pairs else None, "pairs": pairs}
+    return out
+
+
+def readme(report, corpus, check, argv, frames):
+    """The folder's README: what the encoder is, how it was made, what it scores."""
+    r, c = report["retrieval"], report["corpus"]["config"]
+    done = lambda x: f"{x['accuracy']:.3f} over {x['pairs']} pairs of {x['instructions']} instructions"  # noqa: E731
+    top1 = lambda x: (f"image→text top-1 {x['image_to_text']['top1']:.3f} (chance {x['image_to_text']['chance_top1']:.3f}), "  # noqa: E731
+                      f"text→image top-1 {x['text_to_image']['top1']:.3f}")
+    held = report["heldout"]["config"]
+    checks = list(report.get("checks", {}).values())
+    mt = checks[0] if checks else None
+    zero = report.get("unseen_tokens_zeroed") or {}
+    flags = ["--preset", report["preset"], "--seed", str(report["seed"]), "--steps", str(report["steps"]),
+             "--batch", str(report["batch"]), "--lr", f"{report['lr']:g}", "--hard-negatives",
+             f"{report['hard_negatives']:g}", "--threads", str(report["threads"])]
+    lines = [
+        "# The Meta-World encoder (in-house CLIP, not OpenAI's weights)", "",
+        f"An open_clip CLIP ({report['model']}: ViT image tower at {report['model_config']['vision_cfg']['image_size']} px, "
+        f"embedding {report['model_config']['embed_dim']}) trained contrastively here, from seed {report['seed']}, on "
+        f"{report['corpus']['pairs']} frames of the **{len(corpus['tasks'])} Meta-World tasks outside MT10** "
+        f"({c['episodes']} episodes per task of expert, noisy, random, stop-halfway, turn-away and "
+        f"noise-with-pauses behaviour, every {c['every']}th frame, {c['image']} px corner camera) with captions of "
+        "the simulator's state — the gripper, the object and its goal, the task's own fact done or not — never the "
+        "time or a progress label. No MT10 task, layout seed or instruction is in its corpus (`corpus.json`, "
+        "`texts.txt`; checked by the test suite). It knows Meta-World's corner view only: use it there.", "",
+        "```sh",
+        f".venv/bin/python scripts/metaworld/corpus.py --out corpora/mw-train --episodes {c['episodes']} --seed {c['seed']}",
+        f".venv/bin/python scripts/metaworld/corpus.py --out corpora/mw-heldout --episodes {held['episodes']} "
+        f"--seed {held['seed']}",
+        ".venv/bin/python scripts/metaworld/corpus.py --out corpora/mw-mt10 --mt10 --episodes 2 --seed 2",
+        f".venv/bin/python scripts/pretrain_clip.py {' '.join(flags)} --zero-unseen-tokens \\",
+        "    --corpus corpora/mw-train --heldout corpora/mw-heldout --check corpora/mw-mt10 --out runs/mw-clip",
+        f".venv/bin/python scripts/metaworld/ship_encoder.py --encoder runs/mw-clip --corpus corpora/mw-train \\",
+        "    --heldout corpora/mw-heldout --mt10 corpora/mw-mt10 --out encoders/metaworld",
+        "```", "",
+        f"Deterministic on the CPU for a seed and a thread count; the run resumes from `runs/mw-clip.resume.pt` after "
+        f"a crash. Training took {report['elapsed_s']['train'] / 60:.0f} min on {report.get('machine') or mt10.machine()} "
+        f"(open_clip {report['versions']['open_clip']}, torch {report['versions']['torch']}). "
+        + (f"After training, the embeddings of the {zero['zeroed']} tokens no training text has were set to zero "
+           f"(`--zero-unseen-tokens`; {zero['kept']} kept): they were never trained, a word outside the corpus adds "
+           "nothing, and the text tower compresses to a few MB in git. " if zero else "")
+        + "Packed by `ship_encoder.py`, whose exact arguments are in `check.json`.", "",
+        "## Figures", "",
+        "The done-frame check: for one instruction, is a frame where the simulator says it is done closer to it "
+        "than a frame where it is not (chance 0.5)?", "",
+        "| | untrained (the same seed's init) | trained |", "|---|---|---|",
+        f"| held-out frames of the 40 tasks (seed {held['seed']}): done-frame check | {done(r['untrained']['done_frame_vs_not_done_frame'])} | "
+        f"{done(r['trained']['done_frame_vs_not_done_frame'])} |",
+        f"| held-out: retrieval among {r['trained']['images']} frames | {top1(r['untrained'])} | {top1(r['trained'])} |",
+    ]
+    if mt:
+        lines += [f"| MT10 frames, zero-shot: done-frame check | {done(mt['untrained']['done_frame_vs_not_done_frame'])} | "
+                  f"{done(mt['trained']['done_frame_vs_not_done_frame'])} |",
+                  f"| MT10 frames, zero-shot: retrieval | {top1(mt['untrained'])} | {top1(mt['trained'])} |"]
+    lines += ["", f"`check/` holds {len(frames)} of those frames; `check.json` their Python embeddings and the done-frame "
+              "check over them (" + ", ".join(f"{k} {v['accuracy']:.2f} over {v['pairs']} pairs" for k, v in check.items())
+              + "), which the test suite reproduces in Rust. `pretrain.json` is the whole training report.", ""]
+    return "\n".join(lines)
+
+
+def sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def main(argv):
+    a = parse_args(argv)
+    import open_clip
+    import torch
+    from PIL import Image
+
+    torch.set_num_threads(min(2, os.cpu_count() or 1))
+    enc = json.load(open(os.path.join(a.encoder, "encoder.json")))
+    report = json.load(open(os.path.join(a.encoder, "pretrain.json")))
+    corpus = json.load(open(os.path.join(a.corpus, "corpus.json")))
+    if corpus.get("kind") != "vita-metaworld-corpus" or corpus.get("mt10") is not False:
+        sys.exit(f"ship_encoder: --corpus {a.corpus} is not a Meta-World corpus of the 40 tasks outside MT10")
+    if os.path.realpath(report["corpus"]["path"]) != os.path.realpath(a.corpus):
+        sys.exit(f"ship_encoder: --encoder {a.encoder} was trained on {report['corpus']['path']}, not {a.corpus}")
+    if set(corpus["tasks"]) & set(world.MT10):
+        sys.exit(f"ship_encoder: --corpus {a.corpus} lists MT10 tasks")
+    records = read_records(a.corpus)
+    texts = sorted({c for r in records for c in r["captions"]}
+                   | {t["text"] for r in records for t in r["tasks"] if t.get("done") is True})
+    if len(texts) != report["corpus"]["texts"]:
+        sys.exit(f"ship_encoder: {len(texts)} texts in {a.corpus}, the report says {report['corpus']['texts']}")
+
+    rng = random.Random(a.seed)
+    frames = (pick(read_records(a.heldout), a.tasks, a.per_task, rng, "heldout")
+              + pick(read_records(a.mt10), a.tasks, a.per_task, rng, "mt10"))
+    folders = {"heldout": a.heldout, "mt10": a.mt10}
+
+    out = os.path.abspath(a.out)
+    parent = os.path.dirname(out)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".ship-", dir=parent)
+    try:
+        for name in EXPORT_FILES:
+            shutil.copyfile(os.path.join(a.encoder, name), os.path.join(tmp, name))
+        world.write_json(os.path.join(tmp, "corpus.json"), corpus)
+        with open(os.path.join(tmp, "texts.txt"), "w") as f:
+            f.write("".join(t + "\n" for t in texts))
+        os.makedirs(os.path.join(tmp, "check"))
+        for k, fr in enumerate(frames):
+            name = f"{k:02d}-{fr['corpus']}-{fr['task']}.jpg"
+            shutil.copyfile(os.path.join(folders[fr["corpus"]], fr["source"]), os.path.join(tmp, "check", name))
+            fr["image"] = f"check/{name}"
+
+        image_tower = torch.jit.load(os.path.join(tmp, "image.pt"), map_location="cpu").eval()
+        text_tower = torch.jit.load(os.path.join(tmp, "text.pt"), map_location="cpu").eval()
+        transform = open_clip.image_transform(enc["image_size"], is_train=False, mean=enc["mean"], std=enc["std"],
+                                              resize_mode=enc.get("resize_mode", "shortest"),
+                                              interpolation=enc.get("interpolation", "bicubic"))
+        instructions = sorted({f["instruction"] for f in frames})
+        with torch.no_grad():
+            pixels = torch.stack([transform(Image.open(os.path.join(tmp, f["image"])).convert("RGB")) for f in frames])
+            image_emb = torch.nn.functional.normalize(image_tower(pixels), dim=-1)
+            tokens = open_clip.tokenize(instructions, context_length=enc["context_length"])
+            text_emb = torch.nn.functional.normalize(text_tower(tokens), dim=-1)
+        check = done_frame_check(frames, image_emb, text_emb, instructions)
+        world.write_json(os.path.join(tmp, "check.json"), {
+            "kind": "vita-encoder-check", "seed": a.seed, "vita_version": world.project_version(),
+            "made_by": "scripts/metaworld/ship_encoder.py " + " ".join(argv),
+            "versions": {"open_clip": open_clip.__version__, "torch": torch.__version__.split("+")[0]},
+            "frames": frames, "instructions": instructions,
+            "image_embeddings": [[round(x, 7) for x in row] for row in image_emb.tolist()],
+            "text_embeddings": [[round(x, 7) for x in row] for row in text_emb.tolist()],
+            "done_frame_check": check,
+            "pretrain_figures": {"heldout": report["retrieval"]["trained"]["done_frame_vs_not_done_frame"],
+                                 "heldout_untrained": report["retrieval"]["untrained"]["done_frame_vs_not_done_frame"],
+                                 "checks": {os.path.basename(k.rstrip("/")): {
+                                     w: v[w]["done_frame_vs_not_done_frame"] for w in ("untrained", "trained")}
+                                     for k, v in report.get("checks", {}).items()}},
+        })
+        with open(os.path.join(tmp, "README.md"), "w") as f:
+            f.write(readme(report, corpus, check, argv, frames))
+        names = sorted(os.path.relpath(os.path.join(d, f), tmp) for d, _, fs in os.walk(tmp) for f in fs)
+        with open(os.path.join(tmp, "SHA256SUMS"), "w") as f:
+            f.write("".join(f"{sha256(os.path.join(tmp, n))}  {n}\n" for n in names))
+        for d, _, fs in os.walk(tmp):
+            os.chmod(d, 0o755)
+            for name in fs:
+                os.chmod(os.path.join(d, name), 0o644)
+        if os.path.exists(out):
+            old = tempfile.mkdtemp(prefix=".ship-old-", dir=parent)
+            os.replace(out, os.path.join(old, "x"))
+            os.replace(tmp, out)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    for corpus_name, c in check.items():
+        print(f"ship_encoder: done-frame check on the {corpus_name} check frames: {c['accuracy']} over {c['pairs']} pairs",
+              file=sys.stderr)
+    print(f"ship_encoder: wrote {out}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
