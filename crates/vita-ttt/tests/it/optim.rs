@@ -16,7 +16,12 @@ use vita_ttt::{
 };
 
 fn fixture(name: &str) -> Value {
-    let path = format!("{}/tests/fixtures/{name}", env!("CARGO_MANIFEST_DIR"));
+    // cargo sets CARGO_MANIFEST_DIR for the test process: a test binary reused from a checkout
+    // at another path (cargo's hashes of workspace members ignore where it is) would
+    // otherwise read that checkout's fixtures.
+    let dir = std::env::var("CARGO_MANIFEST_DIR")
+        .unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
+    let path = format!("{dir}/tests/fixtures/{name}");
     serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
 }
 
