@@ -90,6 +90,9 @@ def parse_args(argv):
                         "with --mix-episodes episodes a task (e.g. 0.25; default: expert data only)")
     p.add_argument("--mix-episodes", type=int, default=8, metavar="N",
                    help="episodes per MT10 task with --expert-share (default 8)")
+    p.add_argument("--iql-steps", type=int, metavar="N",
+                   help="IQL / BC updates per policy (default: the size's; quick 2000, paper 100000); "
+                        "another number keeps its own policies and results (`rl<variant>-iql<N>/`)")
     p.add_argument("--seed", type=int, default=0, help="first seed (data, training, IQL; default 0)")
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1,
                    help="CPU threads in all (default: every CPU)")
@@ -120,6 +123,11 @@ def parse_args(argv):
     if a.expert_share is not None:
         a.noise_tag = f"-mix{a.expert_share:g}x{a.mix_episodes}"
     a.variant = a.noise_tag + ("-delta" if a.reward == "delta" else "")
+    if a.iql_steps is not None:
+        if a.iql_steps < 1:
+            p.error(f"--iql-steps {a.iql_steps}: at least 1")
+        if a.iql_steps != SIZES[a.size]["iql_steps"]:
+            a.variant += f"-iql{a.iql_steps}"
     if not os.access(a.vita, os.X_OK):
         p.error(f"--vita {a.vita}: no such binary; build it with `cargo build --release -p vita-cli`")
     if a.value_models:
@@ -417,6 +425,8 @@ def value_voc(a, datasets):
     episode's final-observation row left out (META-WL's reward there is a pad)."""
     trajectories = [{"id": f"{source}/{e}", "dataset": source, "values": [float(x) for x in v]}
                     for source, per_episode in signals(datasets) for e, v in per_episode.items()]
+    if not trajectories:  # only sources without a signal of their own (BC)
+        return {}
     path = os.path.join(a.out, f"values{a.variant}.json")
     world.write_json(path, {"trajectories": trajectories})
     report = json.loads(vita(a, "metrics", "voc", "--input", path, "--format", "json"))
@@ -497,6 +507,8 @@ def main(argv):
     a = parse_args(argv)
     quiet_python_logs()
     size = SIZES[a.size]
+    if a.iql_steps is not None:
+        size = {**size, "iql_steps": a.iql_steps}
     evidence = json.load(open(os.path.join(a.value_models, "results.json"))) if a.value_models else None
     if evidence:
         a.encoder, a.precision = evidence["encoder"]["dir"], evidence["precision"]

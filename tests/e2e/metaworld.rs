@@ -203,6 +203,32 @@ fn the_mt10_experiment_runs_end_to_end_at_its_tiny_size() {
         .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["expert"] == true)
         .collect();
     assert_eq!(experts, [true, true, false, false]);
+    // Another number of IQL updates keeps its own policies and results, on the same data.
+    let longer = run(&[
+        "--expert-share",
+        "0.5",
+        "--mix-episodes",
+        "4",
+        "--sources",
+        "bc",
+        "--iql-steps",
+        "20",
+    ]);
+    assert!(longer.contains("IQL bc seed 0"), "{longer}");
+    assert!(
+        !longer.contains("mt10-mix0.5x4: "),
+        "the data is reused: {longer}"
+    );
+    let results: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("results-mix0.5x4-iql20.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(results["config"]["iql_steps"], 20);
+    let bc: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("rl-mix0.5x4-iql20/bc/seed0.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(bc["iql_steps"], 20);
 }
 
 /// The lines of a JSONL file.
