@@ -39,6 +39,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import export_openclip  # noqa: E402
+from provenance import machine, project_version  # noqa: E402
 
 PRESETS = {
     "small": {  # trains to retrieval far above chance in a few minutes on 2 CPU cores
@@ -67,27 +68,6 @@ PRESETS = {
     },
 }
 WEIGHT_DECAY = 0.1
-
-
-def project_version():
-    """The workspace's version (Cargo.toml's `[workspace.package] version`)."""
-    import tomllib
-    with open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "Cargo.toml"), "rb") as f:
-        return tomllib.load(f)["workspace"]["package"]["version"]
-
-
-def machine():
-    """The CPU's model, its count and the vector flags that speed depends on."""
-    model, flags = platform.processor() or platform.machine(), []
-    try:
-        with open("/proc/cpuinfo") as f:
-            info = f.read().splitlines()
-        model = next(x.split(":", 1)[1].strip() for x in info if x.startswith("model name"))
-        have = next(x for x in info if x.startswith("flags")).split(":", 1)[1].split()
-        flags = [x for x in ("avx2", "avx512f", "avx512_bf16", "amx_tile") if x in have]
-    except (OSError, StopIteration):
-        pass
-    return f"{model}, {os.cpu_count()} CPUs" + (f" ({', '.join(flags)})" if flags else "")
 
 
 def log(msg):
@@ -461,6 +441,11 @@ def build(a, torch, open_clip):
     return name, config, model, tokenizer, transform
 
 
+def texts_of(record):
+    """The texts a corpus record is trained with: its captions and its done instructions."""
+    return list(record["captions"]) + [t["text"] for t in record["tasks"] if t.get("done") is True]
+
+
 def instruction_frames(records, row):
     """Per instruction row (texts of `row` only): the records that show it done and those
     that show it not done."""
@@ -659,8 +644,7 @@ def main(argv):
     images = load_images(torch, a.corpus_data, transform, "--corpus")
     held_images = load_images(torch, a.heldout_data, transform, "--heldout")
     # Every text once through the tokenizer; a pair's text is then a row of `tokens`.
-    choices = [list(r["captions"]) + [t["text"] for t in r["tasks"] if t.get("done") is True]
-               for r in train_set]
+    choices = [texts_of(r) for r in train_set]
     texts = sorted({t for c in choices for t in c})
     row = {t: i for i, t in enumerate(texts)}
     tokens = torch.cat([tokenizer(texts[i:i + 4096]) for i in range(0, len(texts), 4096)])

@@ -33,10 +33,8 @@ results say which): pretrained weights cannot be downloaded here.
 """
 import argparse
 import csv
-import hashlib
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -44,7 +42,9 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.normpath(os.path.join(HERE, "..", ".."))
 sys.path.insert(0, HERE)
-import world  # noqa: E402
+import world  # noqa: E402  (puts scripts/ on the path)
+from export_openclip import sha256_of  # noqa: E402
+from provenance import machine  # noqa: E402  (also evidence.py's, as run.machine)
 
 SIZES = {
     "tiny": dict(train_tasks=2, train_episodes=2, mt10_tasks=1, mt10_episodes=2, horizon=30, image=64,
@@ -141,20 +141,6 @@ def parse_args(argv):
     if a.encoder and not os.path.isfile(os.path.join(a.encoder, "encoder.json")):
         p.error(f"--encoder {a.encoder}: no encoder.json (export one with scripts/export_openclip.py)")
     return a
-
-
-def machine():
-    """The CPU's model, core count and the vector flags a benchmark depends on."""
-    model, flags = platform.processor() or platform.machine(), []
-    try:
-        with open("/proc/cpuinfo") as f:
-            info = f.read()
-        model = next(line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name"))
-        have = set(next(line for line in info.splitlines() if line.startswith("flags")).split(":", 1)[1].split())
-        flags = [x for x in ("avx2", "avx512f", "avx512_bf16", "amx_tile") if x in have]
-    except (OSError, StopIteration):
-        pass
-    return f"{model}, {os.cpu_count()} CPUs" + (f" ({', '.join(flags)})" if flags else "")
 
 
 def timings(a):
@@ -292,9 +278,7 @@ def encode(a, encoder, folder, precision="fp32"):
         have = (meta.get("compute") or {}).get("precision", "fp32")
         if have != precision:
             sys.exit(f"mt10: {store} was encoded with the {have} image tower, not {precision}; use another --out")
-        with open(os.path.join(encoder, "encoder.json"), "rb") as f:
-            want = hashlib.sha256(f.read()).hexdigest()
-        if meta.get("encoder_hash") != want:
+        if meta.get("encoder_hash") != sha256_of(os.path.join(encoder, "encoder.json")):
             sys.exit(f"mt10: {store} was encoded with another encoder than {encoder}; use another --out")
     else:
         started = time.time()

@@ -23,7 +23,6 @@ is there to be reproduced by the Rust side, not to be read as the encoder's figu
 pretrain.json (`retrieval`, `checks`) over every held-out and MT10 frame.
 """
 import argparse
-import hashlib
 import json
 import os
 import random
@@ -33,8 +32,10 @@ import tempfile
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-import run as mt10  # noqa: E402  (machine())
-import world  # noqa: E402
+import world  # noqa: E402  (puts scripts/ on the path)
+from export_openclip import sha256_of  # noqa: E402
+from pretrain_clip import read_corpus, texts_of  # noqa: E402
+from provenance import machine, project_version  # noqa: E402
 
 EXPORT_FILES = ["encoder.json", "image.pt", "text.pt", "tokenizer.json", "pretrain.json"]
 
@@ -50,16 +51,13 @@ def parse_args(argv):
     p.add_argument("--per-task", type=int, default=2, help="done and not-done frames per task (default 2 each)")
     p.add_argument("--seed", type=int, default=0, help="seed of the frames picked (default 0)")
     a = p.parse_args(argv)
-    for flag, folder, name in (("--encoder", a.encoder, "pretrain.json"), ("--corpus", a.corpus, "corpus.json"),
-                               ("--heldout", a.heldout, "corpus.json"), ("--mt10", a.mt10, "corpus.json")):
-        if not os.path.isfile(os.path.join(folder, name)):
-            p.error(f"{flag} {folder}: no {name}")
+    for name in ("encoder.json", "pretrain.json"):
+        if not os.path.isfile(os.path.join(a.encoder, name)):
+            p.error(f"--encoder {a.encoder}: no {name} (a folder scripts/pretrain_clip.py wrote)")
+    # pretrain_clip's own reader: the same checks, the same records it trained on
+    a.corpus_data, a.heldout_data, a.mt10_data = (read_corpus(p, flag, folder) for flag, folder in
+                                                  (("--corpus", a.corpus), ("--heldout", a.heldout), ("--mt10", a.mt10)))
     return a
-
-
-def read_records(folder):
-    with open(os.path.join(folder, "captions.jsonl")) as f:
-        return [json.loads(line) for line in f if line.strip()]
 
 
 def pick(records, tasks, per_task, rng, label):
@@ -69,7 +67,7 @@ def pick(records, tasks, per_task, rng, label):
     for r in records:
         for t in r["tasks"]:
             if isinstance(t.get("done"), bool):
-                by_task.setdefault(r["metaworld_task"], ([], []))[0 if t["done"] else 1].append((r, t["text"]))
+                by_task.setdefault(r["metaworld_task"], ([], []))[0 if t["done"] else 1].append((r, t["text"], t["done"]))
     usable = sorted(k for k, (d, u) in by_task.items() if len(d) >= per_task and len(u) >= per_task)
     if len(usable) < tasks:
         sys.exit(f"ship_encoder: {label} has only {len(usable)} tasks with {per_task} done and not-done frames")
@@ -77,9 +75,8 @@ def pick(records, tasks, per_task, rng, label):
     out = []
     for task in chosen:
         done, undone = by_task[task]
-        for r, text in rng.sample(done, per_task) + rng.sample(undone, per_task):
-            out.append({"corpus": label, "task": task, "instruction": text,
-                        "done": any(t["text"] == text and t["done"] for t in r["tasks"]),
+        for r, text, is_done in rng.sample(done, per_task) + rng.sample(undone, per_task):
+            out.append({"corpus": label, "task": task, "instruction": text, "done": is_done,
                         "source": r["image"], "behaviour": r.get("behaviour")})
     return out
 
@@ -102,7 +99,7 @@ def done_frame_check(frames, image_emb, text_emb, texts):
     return out
 
 
-def readme(report, corpus, check, argv, frames):
+def readme(report, corpus, check, frames):
     """The folder's README: what the encoder is, how it was made, what it scores."""
     r, c = report["retrieval"], report["corpus"]["config"]
     done = lambda x: f"{x['accuracy']:.3f} over {x['pairs']} pairs of {x['instructions']} instructions"  # noqa: E731
@@ -136,7 +133,7 @@ def readme(report, corpus, check, argv, frames):
         "    --heldout corpora/mw-heldout --mt10 corpora/mw-mt10 --out encoders/metaworld",
         "```", "",
         f"Deterministic on the CPU for a seed and a thread count; the run resumes from `runs/mw-clip.resume.pt` after "
-        f"a crash. Training took {report['elapsed_s']['train'] / 60:.0f} min on {report.get('machine') or mt10.machine()} "
+        f"a crash. Training took {report['elapsed_s']['train'] / 60:.0f} min on {report.get('machine') or machine()} "
         f"(open_clip {report['versions']['open_clip']}, torch {report['versions']['torch']}). "
         + (f"After training, the embeddings of the {zero['zeroed']} tokens no training text has were set to zero "
            f"(`--zero-unseen-tokens`; {zero['kept']} kept): they were never trained, a word outside the corpus adds "
@@ -160,14 +157,6 @@ def readme(report, corpus, check, argv, frames):
     return "\n".join(lines)
 
 
-def sha256(path):
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def main(argv):
     a = parse_args(argv)
     import open_clip
@@ -177,22 +166,20 @@ def main(argv):
     torch.set_num_threads(min(2, os.cpu_count() or 1))
     enc = json.load(open(os.path.join(a.encoder, "encoder.json")))
     report = json.load(open(os.path.join(a.encoder, "pretrain.json")))
-    corpus = json.load(open(os.path.join(a.corpus, "corpus.json")))
+    corpus = a.corpus_data["meta"]
     if corpus.get("kind") != "vita-metaworld-corpus" or corpus.get("mt10") is not False:
         sys.exit(f"ship_encoder: --corpus {a.corpus} is not a Meta-World corpus of the 40 tasks outside MT10")
     if os.path.realpath(report["corpus"]["path"]) != os.path.realpath(a.corpus):
         sys.exit(f"ship_encoder: --encoder {a.encoder} was trained on {report['corpus']['path']}, not {a.corpus}")
     if set(corpus["tasks"]) & set(world.MT10):
         sys.exit(f"ship_encoder: --corpus {a.corpus} lists MT10 tasks")
-    records = read_records(a.corpus)
-    texts = sorted({c for r in records for c in r["captions"]}
-                   | {t["text"] for r in records for t in r["tasks"] if t.get("done") is True})
+    texts = sorted({t for r in a.corpus_data["records"] for t in texts_of(r)})
     if len(texts) != report["corpus"]["texts"]:
         sys.exit(f"ship_encoder: {len(texts)} texts in {a.corpus}, the report says {report['corpus']['texts']}")
 
     rng = random.Random(a.seed)
-    frames = (pick(read_records(a.heldout), a.tasks, a.per_task, rng, "heldout")
-              + pick(read_records(a.mt10), a.tasks, a.per_task, rng, "mt10"))
+    frames = (pick(a.heldout_data["records"], a.tasks, a.per_task, rng, "heldout")
+              + pick(a.mt10_data["records"], a.tasks, a.per_task, rng, "mt10"))
     folders = {"heldout": a.heldout, "mt10": a.mt10}
 
     out = os.path.abspath(a.out)
@@ -224,7 +211,7 @@ def main(argv):
             text_emb = torch.nn.functional.normalize(text_tower(tokens), dim=-1)
         check = done_frame_check(frames, image_emb, text_emb, instructions)
         world.write_json(os.path.join(tmp, "check.json"), {
-            "kind": "vita-encoder-check", "seed": a.seed, "vita_version": world.project_version(),
+            "kind": "vita-encoder-check", "seed": a.seed, "vita_version": project_version(),
             "made_by": "scripts/metaworld/ship_encoder.py " + " ".join(argv),
             "versions": {"open_clip": open_clip.__version__, "torch": torch.__version__.split("+")[0]},
             "frames": frames, "instructions": instructions,
@@ -238,10 +225,10 @@ def main(argv):
                                      for k, v in report.get("checks", {}).items()}},
         })
         with open(os.path.join(tmp, "README.md"), "w") as f:
-            f.write(readme(report, corpus, check, argv, frames))
+            f.write(readme(report, corpus, check, frames))
         names = sorted(os.path.relpath(os.path.join(d, f), tmp) for d, _, fs in os.walk(tmp) for f in fs)
         with open(os.path.join(tmp, "SHA256SUMS"), "w") as f:
-            f.write("".join(f"{sha256(os.path.join(tmp, n))}  {n}\n" for n in names))
+            f.write("".join(f"{sha256_of(os.path.join(tmp, n))}  {n}\n" for n in names))
         for d, _, fs in os.walk(tmp):
             os.chmod(d, 0o755)
             for name in fs:

@@ -8,6 +8,10 @@ reflections off (about 50 frames/s at 224 x 224 on one core instead of 8).
 """
 import json
 import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # scripts/
+from provenance import project_version  # noqa: E402,F401  (world.project_version)
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -253,14 +257,6 @@ def save_frames(folder, frames):
     os.makedirs(folder, exist_ok=True)
     for t, f in enumerate(frames):
         Image.fromarray(f).save(os.path.join(folder, f"im_{t}.jpg"), quality=95)
-
-
-def project_version():
-    """The project's version, as Cargo.toml's workspace gives it (what `vita --version` says)."""
-    import tomllib
-    with open(os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
-                           "Cargo.toml"), "rb") as f:
-        return tomllib.load(f)["workspace"]["package"]["version"]
 
 
 def write_json(path, value):
