@@ -7,7 +7,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::world::{captions, random_state, render, tasks};
+use crate::world::{captions, random_state, render, tasks, State};
 use crate::{encode_jpeg, io, write_once, Error, Result, WORLD_VERSION};
 
 /// The corpus's size and seed.
@@ -87,6 +87,16 @@ pub fn generate_corpus(
     }))
 }
 
+/// Corpus frame `i`: a random state and its rendering, from a generator of its own.
+pub(crate) fn frame(config: &CorpusConfig, i: usize) -> (State, Vec<u8>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        (config.seed ^ STREAM).wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)),
+    );
+    let state = random_state(&mut rng);
+    let rgb = render(&mut rng, &state, (config.width, config.width * 3 / 4), config.noise);
+    (state, rgb)
+}
+
 fn write_corpus(
     root: &Path,
     config: &CorpusConfig,
@@ -98,11 +108,7 @@ fn write_corpus(
     let mut lines = String::new();
     let mut n_captions = 0;
     for i in 0..config.pairs {
-        let mut rng = ChaCha8Rng::seed_from_u64(
-            (config.seed ^ STREAM).wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)),
-        );
-        let state = random_state(&mut rng);
-        let rgb = render(&mut rng, &state, (w, h), config.noise);
+        let (state, rgb) = frame(config, i);
         let name = format!("images/{i:06}.jpg");
         let path = root.join(&name);
         let bytes = encode_jpeg(&rgb, w, h).map_err(io(&path))?;

@@ -353,6 +353,29 @@ pub(crate) fn encode_jpeg(rgb: &[u8], w: usize, h: usize) -> std::io::Result<Vec
     Ok(out)
 }
 
+/// Trajectory `i` of split `k` (of [`SPLITS`]): a generator of its own, seeded from the
+/// world's seed, the split and the index.
+fn trajectory(config: &SynthConfig, k: usize, i: usize) -> world::Episode {
+    let split = &SPLITS[k];
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        config.seed ^ ((k as u64) << 40) ^ (i as u64).wrapping_mul(0x9E37_79B9),
+    );
+    let kind = split.kinds[rng.random_range(0..split.kinds.len())];
+    let scene = split.scenes[rng.random_range(0..split.scenes.len())];
+    let len = rng.random_range(config.min_frames..=config.max_frames);
+    episode(
+        &mut rng,
+        scene,
+        split.arm,
+        kind,
+        split.behaviour,
+        len,
+        2 * config.max_frames,
+        (config.width, config.width * 3 / 4),
+        config.noise,
+    )
+}
+
 fn write_world(
     root: &Path,
     config: &SynthConfig,
@@ -369,23 +392,7 @@ fn write_world(
             config.eval_trajectories
         };
         for i in 0..n {
-            let mut rng = ChaCha8Rng::seed_from_u64(
-                config.seed ^ ((k as u64) << 40) ^ (i as u64).wrapping_mul(0x9E37_79B9),
-            );
-            let kind = split.kinds[rng.random_range(0..split.kinds.len())];
-            let scene = split.scenes[rng.random_range(0..split.scenes.len())];
-            let len = rng.random_range(config.min_frames..=config.max_frames);
-            let ep = episode(
-                &mut rng,
-                scene,
-                split.arm,
-                kind,
-                split.behaviour,
-                len,
-                2 * config.max_frames,
-                (w, h),
-                config.noise,
-            );
+            let ep = trajectory(config, k, i);
             let dir = root
                 .join(split.dataset)
                 .join("raw/traj_group0")
@@ -418,4 +425,75 @@ fn write_world(
         trajectories: done,
         frames,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// FNV-1a, 64 bits: enough to tell whether two streams of bytes are the same.
+    fn fnv(hash: &mut u64, bytes: &[u8]) {
+        for &b in bytes {
+            *hash = (*hash ^ u64::from(b)).wrapping_mul(0x0100_0000_01B3);
+        }
+    }
+
+    /// A hash of every trajectory's task and raw frames (before JPEG, whose bytes depend on the
+    /// CPU's code path) of a small world of every split.
+    fn world_hash(config: &SynthConfig) -> u64 {
+        let mut hash = 0xCBF2_9CE4_8422_2325;
+        for (k, split) in SPLITS.iter().enumerate() {
+            let n = if split.split == "train" {
+                config.train_trajectories
+            } else {
+                config.eval_trajectories
+            };
+            for i in 0..n {
+                let ep = trajectory(config, k, i);
+                fnv(&mut hash, ep.task.as_bytes());
+                for f in &ep.frames {
+                    fnv(&mut hash, f);
+                }
+            }
+        }
+        hash
+    }
+
+    /// A hash of corpus frames: raw pixels, captions and tasks.
+    fn corpus_hash(config: &CorpusConfig, n: usize) -> u64 {
+        let mut hash = 0xCBF2_9CE4_8422_2325;
+        for i in 0..n {
+            let (state, rgb) = corpus::frame(config, i);
+            fnv(&mut hash, &rgb);
+            for c in world::captions(&state) {
+                fnv(&mut hash, c.as_bytes());
+            }
+            for (t, done) in world::tasks(&state) {
+                fnv(&mut hash, t.as_bytes());
+                fnv(&mut hash, &[done as u8]);
+            }
+        }
+        hash
+    }
+
+    /// World version 2 stays what it was when version 3 came: these hashes were printed by
+    /// this test (`cargo test -p vita-synth version_2 -- --nocapture`) at commit a4ff18d,
+    /// the last commit with version 2 only.
+    #[test]
+    fn version_2_renders_bit_identically_to_before_version_3() {
+        let world = SynthConfig {
+            seed: 4,
+            train_trajectories: 6,
+            eval_trajectories: 3,
+            ..SynthConfig::default()
+        };
+        let corpus = CorpusConfig {
+            seed: 7,
+            ..CorpusConfig::default()
+        };
+        let (w, c) = (world_hash(&world), corpus_hash(&corpus, 200));
+        println!("world {w:#018x} corpus {c:#018x}");
+        assert_eq!(w, 0x82ed_a603_a0c0_3c73, "world version 2's trajectories changed");
+        assert_eq!(c, 0xd13c_c454_b75d_891b, "world version 2's corpus changed");
+    }
 }
