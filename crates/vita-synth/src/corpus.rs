@@ -19,10 +19,14 @@ pub struct CorpusConfig {
     pub seed: u64,
     /// Frames (image-caption records).
     pub pairs: usize,
-    /// Frame width in pixels (the height is 3/4 of it).
+    /// Frame width in pixels (the height is the same in world version 3, 3/4 of it in 2).
     pub width: usize,
     /// Camera noise amplitude (0-255 levels).
     pub noise: i16,
+    /// The world version whose states and rendering the corpus shows (see
+    /// [`crate::SynthConfig::world_version`]); recorded in `corpus.json`.
+    #[serde(skip_serializing, default = "crate::latest")]
+    pub world_version: u32,
 }
 
 impl Default for CorpusConfig {
@@ -32,6 +36,7 @@ impl Default for CorpusConfig {
             pairs: 20_000,
             width: 128,
             noise: 6,
+            world_version: WORLD_VERSION,
         }
     }
 }
@@ -71,10 +76,11 @@ pub fn generate_corpus(
             reason: "from 32 to 4096 pixels".into(),
         });
     }
+    crate::geometry_of(config.world_version)?;
     let record = serde_json::json!({
         "kind": "vita-synth-corpus",
         "vita_version": env!("CARGO_PKG_VERSION"),
-        "world_version": WORLD_VERSION,
+        "world_version": config.world_version,
         "config": config,
         "pairs": config.pairs,
     });
@@ -89,11 +95,13 @@ pub fn generate_corpus(
 
 /// Corpus frame `i`: a random state and its rendering, from a generator of its own.
 pub(crate) fn frame(config: &CorpusConfig, i: usize) -> (State, Vec<u8>) {
+    let g = crate::world::geometry(config.world_version).expect("checked by generate_corpus");
+    let size = crate::frame_size(config.world_version, config.width).expect("checked");
     let mut rng = ChaCha8Rng::seed_from_u64(
         (config.seed ^ STREAM).wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)),
     );
-    let state = random_state(&mut rng);
-    let rgb = render(&mut rng, &state, (config.width, config.width * 3 / 4), config.noise);
+    let state = random_state(&mut rng, g);
+    let rgb = render(&mut rng, &state, size, config.noise);
     (state, rgb)
 }
 
@@ -102,7 +110,7 @@ fn write_corpus(
     config: &CorpusConfig,
     on_frame: &mut impl FnMut(usize, usize),
 ) -> Result<CorpusSummary> {
-    let (w, h) = (config.width, config.width * 3 / 4);
+    let (w, h) = crate::frame_size(config.world_version, config.width).expect("checked");
     let images = root.join("images");
     std::fs::create_dir_all(&images).map_err(io(&images))?;
     let mut lines = String::new();

@@ -4,6 +4,15 @@
 //! (`<dataset>/raw/traj_group0/traj<i>/images0/im_<t>.jpg` + `lang.txt`) so that it goes
 //! through the same reader as real data. Deterministic for a seed.
 //!
+//! Two versions of the world's looks and rules can be written ([`SynthConfig::world_version`]):
+//! **3**, the default, where every fact a task's progress depends on is geometry an encoder
+//! can read — square frames the table fills; objects about a seventh of the frame across,
+//! containers and the drawer a third; an object in (on) a container well inside its rim and
+//! any other a clear gap outside it; a held object lifted over its shadow between closed
+//! fingers; a stacked block half over the one below; an open drawer's inside dark — and
+//! **2**, the world through vita 0.2 (objects a few pixels across in a 4:3 frame), rendered
+//! bit-identically so that its stores and results keep their meaning.
+//!
 //! The splits mirror the paper's evaluation (sec. 4.3, Table 1): `synth_train` (putting an
 //! object in or on a container and taking one out, one arm, four scenes), `synth_test_id`
 //! (the same distribution, other seeds), `synth_env_shift` (new backgrounds and layouts),
@@ -108,10 +117,20 @@ pub struct SynthConfig {
     /// longer plans (the revisit tasks, the scripted controller's detours and pauses) take
     /// proportionally more frames, up to twice this.
     pub max_frames: usize,
-    /// Frame width in pixels (the height is 3/4 of it).
+    /// Frame width in pixels (the height is the same in world version 3, 3/4 of it in 2).
     pub width: usize,
     /// Camera noise amplitude (0-255 levels).
     pub noise: i16,
+    /// The world's rules and looks: 3 (the default: objects several encoder patches across,
+    /// "in", "on", "held" and "stacked" drawn as clear geometry, square frames) or 2 (the
+    /// world through vita 0.2, rendered bit-identically, so that its stores keep their
+    /// meaning). Recorded in `synth.json` as `world_version`.
+    #[serde(skip_serializing, default = "latest")]
+    pub world_version: u32,
+}
+
+fn latest() -> u32 {
+    WORLD_VERSION
 }
 
 impl Default for SynthConfig {
@@ -124,6 +143,7 @@ impl Default for SynthConfig {
             max_frames: 24,
             width: 128,
             noise: 6,
+            world_version: WORLD_VERSION,
         }
     }
 }
@@ -224,9 +244,26 @@ const SPLITS: [Split; 9] = [
     },
 ];
 
-/// The version of the world's rules (tasks, controllers, rendering, captions): a world or
-/// corpus written by another version is not reused.
-pub const WORLD_VERSION: u32 = 2;
+/// The latest version of the world's rules (tasks, controllers, rendering, captions), the
+/// default; a world or corpus written by another version is not reused.
+pub const WORLD_VERSION: u32 = 3;
+
+/// Every version [`generate`] and [`generate_corpus`] can write.
+pub const WORLD_VERSIONS: [u32; 2] = [2, 3];
+
+/// The geometry of `version`, or an error naming the setting.
+fn geometry_of(version: u32) -> Result<&'static world::Geometry> {
+    world::geometry(version).ok_or_else(|| Error::InvalidConfig {
+        field: "world_version",
+        reason: format!("{version}: the world versions are 2 and 3 (the default)"),
+    })
+}
+
+/// The frame size of a world (or corpus) `version` of frame width `width`.
+pub fn frame_size(version: u32, width: usize) -> Option<(usize, usize)> {
+    let g = world::geometry(version)?;
+    Some((width, width * g.aspect.0 / g.aspect.1))
+}
 
 /// The number of trajectories [`generate`] writes for `config`.
 pub fn total_trajectories(config: &SynthConfig) -> usize {
@@ -289,6 +326,7 @@ pub fn generate(
             reason: "from 32 to 4096 pixels".into(),
         });
     }
+    geometry_of(config.world_version)?;
     if config.train_trajectories == 0 && config.eval_trajectories == 0 {
         return Err(Error::InvalidConfig {
             field: "train",
@@ -297,7 +335,7 @@ pub fn generate(
                 .into(),
         });
     }
-    let record = serde_json::json!({"vita_version": env!("CARGO_PKG_VERSION"), "world_version": WORLD_VERSION, "config": config, "datasets": datasets()});
+    let record = serde_json::json!({"vita_version": env!("CARGO_PKG_VERSION"), "world_version": config.world_version, "config": config, "datasets": datasets()});
     let written = write_once(out, "synth.json", &record, |tmp| {
         write_world(tmp, config, &mut on_trajectory)
     })?;
@@ -356,6 +394,7 @@ pub(crate) fn encode_jpeg(rgb: &[u8], w: usize, h: usize) -> std::io::Result<Vec
 /// Trajectory `i` of split `k` (of [`SPLITS`]): a generator of its own, seeded from the
 /// world's seed, the split and the index.
 fn trajectory(config: &SynthConfig, k: usize, i: usize) -> world::Episode {
+    let g = world::geometry(config.world_version).expect("checked by generate");
     let split = &SPLITS[k];
     let mut rng = ChaCha8Rng::seed_from_u64(
         config.seed ^ ((k as u64) << 40) ^ (i as u64).wrapping_mul(0x9E37_79B9),
@@ -365,13 +404,14 @@ fn trajectory(config: &SynthConfig, k: usize, i: usize) -> world::Episode {
     let len = rng.random_range(config.min_frames..=config.max_frames);
     episode(
         &mut rng,
+        g,
         scene,
         split.arm,
         kind,
         split.behaviour,
         len,
         2 * config.max_frames,
-        (config.width, config.width * 3 / 4),
+        frame_size(config.world_version, config.width).expect("checked by generate"),
         config.noise,
     )
 }
@@ -381,7 +421,7 @@ fn write_world(
     config: &SynthConfig,
     on_trajectory: &mut impl FnMut(usize, usize),
 ) -> Result<Summary> {
-    let (w, h) = (config.width, config.width * 3 / 4);
+    let (w, h) = frame_size(config.world_version, config.width).expect("checked by generate");
     let total = total_trajectories(config);
     let (mut done, mut frames) = (0, 0);
     let mut manifest = String::new();
@@ -485,15 +525,20 @@ mod tests {
             seed: 4,
             train_trajectories: 6,
             eval_trajectories: 3,
+            world_version: 2,
             ..SynthConfig::default()
         };
         let corpus = CorpusConfig {
             seed: 7,
+            world_version: 2,
             ..CorpusConfig::default()
         };
         let (w, c) = (world_hash(&world), corpus_hash(&corpus, 200));
         println!("world {w:#018x} corpus {c:#018x}");
-        assert_eq!(w, 0x82ed_a603_a0c0_3c73, "world version 2's trajectories changed");
+        assert_eq!(
+            w, 0x82ed_a603_a0c0_3c73,
+            "world version 2's trajectories changed"
+        );
         assert_eq!(c, 0xd13c_c454_b75d_891b, "world version 2's corpus changed");
     }
 }

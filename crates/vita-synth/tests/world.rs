@@ -55,7 +55,11 @@ fn writes_the_bridge_layout_deterministically() {
         };
         assert!((12..=most).contains(&frames), "{d}: {frames} frames");
         let first = image::open(traj.join("images0/im_0.jpg")).unwrap();
-        assert_eq!((first.width(), first.height()), (128, 96));
+        assert_eq!(
+            (first.width(), first.height()),
+            (128, 128),
+            "version 3: square"
+        );
     }
     // The manifest lists every trajectory once, with its split: train, val or test.
     let manifest = std::fs::read_to_string(a.join("manifest.jsonl")).unwrap();
@@ -122,7 +126,7 @@ fn the_corpus_pairs_every_frame_with_its_captions_and_tasks() {
     let mut captions = 0;
     for line in &lines {
         let image = image::open(a.join(line["image"].as_str().unwrap())).unwrap();
-        assert_eq!((image.width(), image.height()), (64, 48));
+        assert_eq!((image.width(), image.height()), (64, 64));
         let caps = line["captions"].as_array().unwrap();
         assert!(caps.len() >= 3, "{line}");
         captions += caps.len();

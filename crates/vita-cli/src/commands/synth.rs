@@ -27,9 +27,15 @@ pub struct Args {
     /// Trajectories of each held-out split.
     #[arg(long, default_value_t = SynthConfig::default().eval_trajectories)]
     eval: usize,
-    /// Frame width in pixels (height = 3/4).
+    /// Frame width in pixels (square frames in world version 3; height = 3/4 in 2).
     #[arg(long, default_value_t = SynthConfig::default().width)]
     width: usize,
+    /// The world's version: 3 (objects several encoder patches across, "in", "on", "held"
+    /// and "stacked" drawn as clear geometry) or 2 (the world through vita 0.2, rendered
+    /// bit-identically, for its stores and results).
+    #[arg(long, value_name = "N", default_value_t = SynthConfig::default().world_version,
+          value_parser = clap::value_parser!(u32).range(2..=3))]
+    world_version: u32,
 }
 
 /// Runs `vita synth`.
@@ -40,6 +46,7 @@ pub fn run(args: Args) -> Result<()> {
             seed: args.seed.unwrap_or(CorpusConfig::default().seed),
             pairs,
             width: args.width,
+            world_version: args.world_version,
             ..CorpusConfig::default()
         };
         vita::synthesize_corpus(&args.out, &config, &mut |e| printer.show(e))?;
@@ -50,6 +57,7 @@ pub fn run(args: Args) -> Result<()> {
         train_trajectories: args.train,
         eval_trajectories: args.eval,
         width: args.width,
+        world_version: args.world_version,
         ..SynthConfig::default()
     };
     vita::synthesize(&args.out, &config, &mut |e| printer.show(e))?;
