@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # The README's main command: the whole VITA protocol offline, on a fresh clone.
-#   scripts/demo.sh                  # CLIP pretrained on the world's captions, synthetic world -> runs/demo/
+#   scripts/demo.sh                  # the shipped in-house CLIP (encoders/vita-synth-clip, its
+#                                    #   sha256 checked), synthetic world -> runs/demo/
+#   scripts/demo.sh --pretrain       # pretrain the quick CLIP on the world's captions here instead
 #   scripts/demo.sh --encoder DIR    # the same protocol with any exported encoder
 # Installs what is missing (scripts/bootstrap.sh --export: torch + open_clip in .venv),
 # builds `vita` (release), then runs `vita demo` with the arguments given. A second run reuses
@@ -16,6 +18,14 @@ case "${1:-}" in
   --world=*) world=${1#--world=}; shift ;;
   --world) world=${2:-}; shift $(($# > 1 ? 2 : 1)) ;;
 esac
+# The synthetic world's encoder: the shipped one unless --pretrain or --encoder says otherwise.
+shipped=$root/encoders/vita-synth-clip
+pretrain=
+args=()
+for a in "$@"; do
+  if [ "$a" = --pretrain ]; then pretrain=1; else args+=("$a"); fi
+done
+set -- ${args[@]+"${args[@]}"}
 case "$world" in
   synth) python_side=--export ;;
   metaworld) python_side=--metaworld ;;
@@ -28,6 +38,19 @@ run_demo() {
     case " $* " in *" --out "*|*" --out="*) ;; *) set -- --out "$root/runs/mt10-evidence" "$@" ;; esac
     exec "$venv/bin/python" "$root/scripts/metaworld/evidence.py" --vita "$vita" "$@"
   fi
+  case " $* " in
+    *" --encoder "*|*" --encoder="*) ;;
+    *) if [ -z "$pretrain" ] && [ -e "$shipped/SHA256SUMS" ]; then
+         if ! (cd "$shipped" && sha256sum --quiet --strict -c SHA256SUMS >/dev/null 2>&1); then
+           echo "demo: $shipped fails its sha256 check (SHA256SUMS): a partial checkout or an edited file;" \
+             "restore it with 'git checkout -- encoders/vita-synth-clip', or run with --pretrain to train one here" >&2
+           exit 1
+         fi
+         set -- --encoder "$shipped" "$@"
+       elif [ -z "$pretrain" ]; then
+         echo "demo: no shipped encoder at $shipped; pretraining the quick one here (as --pretrain)" >&2
+       fi ;;
+  esac
   exec "$vita" demo "$@"
 }
 if [ -n "${LIBTORCH:-}" ] || [ -e "$root/.libtorch/lib" ]; then

@@ -58,6 +58,14 @@ PRESETS = {
                                 "heads": 4, "layers": 2}},
         "steps": 2000, "batch": 128, "lr": 1e-3,
     },
+    "synth": {  # the synthetic world v3's 128-pixel square frames: no resize, 8 x 8 patches of 16
+        "config": {"embed_dim": 128, "quick_gelu": True,
+                   "vision_cfg": {"image_size": 128, "patch_size": 16, "width": 192, "layers": 4,
+                                  "head_width": 48},
+                   "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 128,
+                                "heads": 4, "layers": 2}},
+        "steps": 4000, "batch": 128, "lr": 1e-3,
+    },
     "tiny": {  # a few steps in seconds (tests)
         "config": {"embed_dim": 32, "quick_gelu": True,
                    "vision_cfg": {"image_size": 32, "patch_size": 16, "width": 32, "layers": 1,
