@@ -1,5 +1,7 @@
 """What the scripts' outputs record about where they were made: the project's version and the
-machine. Imported by scripts/pretrain_clip.py and scripts/metaworld/ (one copy of each)."""
+machine; and how they write a JSON record (whole or not at all). Imported by
+scripts/pretrain_clip.py, scripts/ship_encoder.py and scripts/metaworld/ (one copy of each)."""
+import json
 import os
 import platform
 
@@ -25,3 +27,12 @@ def machine():
     except (OSError, StopIteration):
         pass
     return f"{model}, {os.cpu_count()} CPUs" + (f" ({', '.join(flags)})" if flags else "")
+
+
+def write_json(path, value):
+    """Writes `value` as indented JSON to `path` through a temporary file beside it and a rename."""
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(value, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)

@@ -386,7 +386,8 @@ def iqm(a, rows, key):
         w.writerow(["method", "task", "seed", "score"])
         for r in rows:
             w.writerow([r["method"], r["task"], r["seed"], r[key]])
-    return json.loads(vita(a, "metrics", "iqm", "--input", path, "--seed", a.seed, "--format", "json"))
+    versus = ["--versus", "bc"] if any(r["method"] == "bc" for r in rows) else []
+    return json.loads(vita(a, "metrics", "iqm", "--input", path, "--seed", a.seed, *versus, "--format", "json"))
 
 
 def signals(datasets):
@@ -543,9 +544,9 @@ def main(argv):
              f"variants and controls) "
              f"({'; '.join(f'{k} {v / 60:.1f}' for k, v in steps.items())}); this call "
              f"{results['seconds'] / 60:.1f} min.", "",
-             "| source | success IQM [95% CI] | return IQM [95% CI] | VOC of its values on MT10 | "
-             "mean signal, successful / failed episodes (AUC) |",
-             "|---|---|---|---|---|"]
+             "| source | success IQM [95% CI] | minus BC's [95% CI] | return IQM [95% CI] | minus BC's [95% CI] | "
+             "VOC of its values on MT10 | mean signal, successful / failed episodes (AUC) |",
+             "|---|---|---|---|---|---|---|"]
     by = {m["method"]: m for m in results["iqm_return"]}
     sep = results["separation"] or {}
     for m in results["iqm_success"]:
@@ -553,8 +554,10 @@ def main(argv):
         voc = results["value_voc"].get(m["method"])
         g = sep.get(m["method"])
         gap = f"{g['success']:.3f} / {g['failed']:.3f} ({g['auc']:.2f})" if g else "-"
-        lines.append(f"| {m['method']} | {m['iqm']:.3f} [{m['ci_lower']:.3f}, {m['ci_upper']:.3f}] | "
-                     f"{r['iqm']:.1f} [{r['ci_lower']:.1f}, {r['ci_upper']:.1f}] | "
+        vs = lambda x, f: (f"{x['versus']['difference']:+.{f}f} [{x['versus']['ci_lower']:+.{f}f}, "  # noqa: E731
+                           f"{x['versus']['ci_upper']:+.{f}f}]" if x.get("versus") else "-")
+        lines.append(f"| {m['method']} | {m['iqm']:.3f} [{m['ci_lower']:.3f}, {m['ci_upper']:.3f}] | {vs(m, 3)} | "
+                     f"{r['iqm']:.1f} [{r['ci_lower']:.1f}, {r['ci_upper']:.1f}] | {vs(r, 1)} | "
                      f"{'-' if voc is None else f'{voc:.3f}'} | {gap} |")
     lines += ["", f"![IQM per reward source](results{a.variant}.png)"]
     tmp = os.path.join(a.out, f"results{a.variant}.md.tmp-{os.getpid()}")

@@ -23,21 +23,18 @@ is there to be reproduced by the Rust side, not to be read as the encoder's figu
 pretrain.json (`retrieval`, `checks`) over every held-out and MT10 frame.
 """
 import argparse
-import json
 import os
 import random
 import shutil
 import sys
-import tempfile
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 import world  # noqa: E402  (puts scripts/ on the path)
-from export_openclip import sha256_of  # noqa: E402
-from pretrain_clip import read_corpus, texts_of  # noqa: E402
-from provenance import machine, project_version  # noqa: E402
-
-EXPORT_FILES = ["encoder.json", "image.pt", "text.pt", "tokenizer.json", "pretrain.json"]
+from pretrain_clip import read_corpus  # noqa: E402
+from provenance import machine  # noqa: E402
+from ship_encoder import (EXPORT_FILES, check_record, copy_check_frames, done_frame_check, finish,  # noqa: E402
+                          opening, pick, python_embeddings, staging)
 
 
 def parse_args(argv):
@@ -58,45 +55,6 @@ def parse_args(argv):
     a.corpus_data, a.heldout_data, a.mt10_data = (read_corpus(p, flag, folder) for flag, folder in
                                                   (("--corpus", a.corpus), ("--heldout", a.heldout), ("--mt10", a.mt10)))
     return a
-
-
-def pick(records, tasks, per_task, rng, label):
-    """Per task (the first `tasks` in sorted order, spread), `per_task` frames where its
-    instruction is done and `per_task` where it is not."""
-    by_task = {}
-    for r in records:
-        for t in r["tasks"]:
-            if isinstance(t.get("done"), bool):
-                by_task.setdefault(r["metaworld_task"], ([], []))[0 if t["done"] else 1].append((r, t["text"], t["done"]))
-    usable = sorted(k for k, (d, u) in by_task.items() if len(d) >= per_task and len(u) >= per_task)
-    if len(usable) < tasks:
-        sys.exit(f"ship_encoder: {label} has only {len(usable)} tasks with {per_task} done and not-done frames")
-    chosen = [usable[round(i * (len(usable) - 1) / max(tasks - 1, 1))] for i in range(tasks)]
-    out = []
-    for task in chosen:
-        done, undone = by_task[task]
-        for r, text, is_done in rng.sample(done, per_task) + rng.sample(undone, per_task):
-            out.append({"corpus": label, "task": task, "instruction": text, "done": is_done,
-                        "source": r["image"], "behaviour": r.get("behaviour")})
-    return out
-
-
-def done_frame_check(frames, image_emb, text_emb, texts):
-    """Per corpus: the share of (done frame, not-done frame) pairs of the same instruction in
-    which the done frame's cosine with the instruction is the higher; ties count a half."""
-    out = {}
-    for corpus in sorted({f["corpus"] for f in frames}):
-        wins, pairs = 0.0, 0
-        for text in sorted({f["instruction"] for f in frames if f["corpus"] == corpus}):
-            t = text_emb[texts.index(text)]
-            score = lambda i: float(image_emb[i] @ t)  # noqa: E731
-            idx = [i for i, f in enumerate(frames) if f["corpus"] == corpus and f["instruction"] == text]
-            for i in (i for i in idx if frames[i]["done"]):
-                for j in (j for j in idx if not frames[j]["done"]):
-                    wins += 1.0 if score(i) > score(j) else 0.5 if score(i) == score(j) else 0.0
-                    pairs += 1
-        out[corpus] = {"accuracy": wins / pairs if pairs else None, "pairs": pairs}
-    return out
 
 
 def readme(report, corpus, check, frames):
@@ -163,90 +121,44 @@ def main(argv):
     import torch
     from PIL import Image
 
-    torch.set_num_threads(min(2, os.cpu_count() or 1))
-    enc = json.load(open(os.path.join(a.encoder, "encoder.json")))
-    report = json.load(open(os.path.join(a.encoder, "pretrain.json")))
+    enc, report, texts = opening(torch, a)
     corpus = a.corpus_data["meta"]
     if corpus.get("kind") != "vita-metaworld-corpus" or corpus.get("mt10") is not False:
         sys.exit(f"ship_encoder: --corpus {a.corpus} is not a Meta-World corpus of the 40 tasks outside MT10")
-    if os.path.realpath(report["corpus"]["path"]) != os.path.realpath(a.corpus):
-        sys.exit(f"ship_encoder: --encoder {a.encoder} was trained on {report['corpus']['path']}, not {a.corpus}")
     if set(corpus["tasks"]) & set(world.MT10):
         sys.exit(f"ship_encoder: --corpus {a.corpus} lists MT10 tasks")
-    texts = sorted({t for r in a.corpus_data["records"] for t in texts_of(r)})
-    if len(texts) != report["corpus"]["texts"]:
-        sys.exit(f"ship_encoder: {len(texts)} texts in {a.corpus}, the report says {report['corpus']['texts']}")
-
     rng = random.Random(a.seed)
-    frames = (pick(a.heldout_data["records"], a.tasks, a.per_task, rng, "heldout")
-              + pick(a.mt10_data["records"], a.tasks, a.per_task, rng, "mt10"))
-    folders = {"heldout": a.heldout, "mt10": a.mt10}
-
-    out = os.path.abspath(a.out)
-    parent = os.path.dirname(out)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=".ship-", dir=parent)
+    by_task = lambda r, t: r["metaworld_task"]  # noqa: E731
+    frames = (pick(a.heldout_data["records"], by_task, a.tasks, a.per_task, rng, "heldout")
+              + pick(a.mt10_data["records"], by_task, a.tasks, a.per_task, rng, "mt10"))
+    tmp = staging(a.out)
     try:
         for name in EXPORT_FILES:
             shutil.copyfile(os.path.join(a.encoder, name), os.path.join(tmp, name))
         world.write_json(os.path.join(tmp, "corpus.json"), corpus)
         with open(os.path.join(tmp, "texts.txt"), "w") as f:
             f.write("".join(t + "\n" for t in texts))
-        os.makedirs(os.path.join(tmp, "check"))
-        for k, fr in enumerate(frames):
-            name = f"{k:02d}-{fr['corpus']}-{fr['task']}.jpg"
-            shutil.copyfile(os.path.join(folders[fr["corpus"]], fr["source"]), os.path.join(tmp, "check", name))
-            fr["image"] = f"check/{name}"
-
-        image_tower = torch.jit.load(os.path.join(tmp, "image.pt"), map_location="cpu").eval()
-        text_tower = torch.jit.load(os.path.join(tmp, "text.pt"), map_location="cpu").eval()
-        transform = open_clip.image_transform(enc["image_size"], is_train=False, mean=enc["mean"], std=enc["std"],
-                                              resize_mode=enc.get("resize_mode", "shortest"),
-                                              interpolation=enc.get("interpolation", "bicubic"))
-        instructions = sorted({f["instruction"] for f in frames})
-        with torch.no_grad():
-            pixels = torch.stack([transform(Image.open(os.path.join(tmp, f["image"])).convert("RGB")) for f in frames])
-            image_emb = torch.nn.functional.normalize(image_tower(pixels), dim=-1)
-            tokens = open_clip.tokenize(instructions, context_length=enc["context_length"])
-            text_emb = torch.nn.functional.normalize(text_tower(tokens), dim=-1)
+        copy_check_frames(tmp, frames, {"heldout": a.heldout, "mt10": a.mt10})
+        image_emb, text_emb, instructions = python_embeddings(torch, open_clip, Image, tmp, enc, frames)
         check = done_frame_check(frames, image_emb, text_emb, instructions)
-        world.write_json(os.path.join(tmp, "check.json"), {
-            "kind": "vita-encoder-check", "seed": a.seed, "vita_version": project_version(),
-            "made_by": "scripts/metaworld/ship_encoder.py " + " ".join(argv),
-            "versions": {"open_clip": open_clip.__version__, "torch": torch.__version__.split("+")[0]},
-            "frames": frames, "instructions": instructions,
-            "image_embeddings": [[round(x, 7) for x in row] for row in image_emb.tolist()],
-            "text_embeddings": [[round(x, 7) for x in row] for row in text_emb.tolist()],
-            "done_frame_check": check,
-            "pretrain_figures": {"heldout": report["retrieval"]["trained"]["done_frame_vs_not_done_frame"],
-                                 "heldout_untrained": report["retrieval"]["untrained"]["done_frame_vs_not_done_frame"],
-                                 "checks": {os.path.basename(k.rstrip("/")): {
-                                     w: v[w]["done_frame_vs_not_done_frame"] for w in ("untrained", "trained")}
-                                     for k, v in report.get("checks", {}).items()}},
-        })
+        figures = {"heldout": report["retrieval"]["trained"]["done_frame_vs_not_done_frame"],
+                   "heldout_untrained": report["retrieval"]["untrained"]["done_frame_vs_not_done_frame"],
+                   "checks": {os.path.basename(k.rstrip("/")): {
+                       w: v[w]["done_frame_vs_not_done_frame"] for w in ("untrained", "trained")}
+                       for k, v in report.get("checks", {}).items()}}
+        world.write_json(os.path.join(tmp, "check.json"), check_record(
+            a.seed, "scripts/metaworld/ship_encoder.py " + " ".join(argv), torch, open_clip, frames, instructions,
+            image_emb, text_emb, check, figures))
         with open(os.path.join(tmp, "README.md"), "w") as f:
             f.write(readme(report, corpus, check, frames))
-        names = sorted(os.path.relpath(os.path.join(d, f), tmp) for d, _, fs in os.walk(tmp) for f in fs)
-        with open(os.path.join(tmp, "SHA256SUMS"), "w") as f:
-            f.write("".join(f"{sha256_of(os.path.join(tmp, n))}  {n}\n" for n in names))
-        for d, _, fs in os.walk(tmp):
-            os.chmod(d, 0o755)
-            for name in fs:
-                os.chmod(os.path.join(d, name), 0o644)
-        if os.path.exists(out):
-            old = tempfile.mkdtemp(prefix=".ship-old-", dir=parent)
-            os.replace(out, os.path.join(old, "x"))
-            os.replace(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, out)
+        finish(tmp, a.out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     for corpus_name, c in check.items():
         print(f"ship_encoder: done-frame check on the {corpus_name} check frames: {c['accuracy']} over {c['pairs']} pairs",
               file=sys.stderr)
-    print(f"ship_encoder: wrote {out}", file=sys.stderr)
+    print(f"ship_encoder: wrote {os.path.abspath(a.out)}", file=sys.stderr)
 
 
 if __name__ == "__main__":

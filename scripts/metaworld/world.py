@@ -6,12 +6,11 @@ Rendering: MUJOCO_GL=egl (Mesa's EGL on Debian: libegl-mesa0, libgl1-mesa-dri), 
 camera (its image is upside down: rotated 180 degrees here), multisampling, shadows and
 reflections off (about 50 frames/s at 224 x 224 on one core instead of 8).
 """
-import json
 import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # scripts/
-from provenance import project_version  # noqa: E402,F401  (world.project_version)
+from provenance import project_version, write_json  # noqa: E402,F401  (world.project_version, world.write_json)
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -259,9 +258,3 @@ def save_frames(folder, frames):
         Image.fromarray(f).save(os.path.join(folder, f"im_{t}.jpg"), quality=95)
 
 
-def write_json(path, value):
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(value, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)

@@ -191,6 +191,63 @@ fn iqm_per_method_is_deterministic_per_seed() {
     }
 }
 
+/// `--versus base`: every other method's IQM minus base's, with an interval from both
+/// resampled; base itself gets none; tasks that differ and an unknown method are errors.
+#[test]
+fn iqm_versus_a_baseline_gives_the_difference_with_its_interval() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write(dir.path(), "scores.csv", SCORES);
+    let input = input.to_str().unwrap();
+    let report = stdout_json(&vita(&[
+        "metrics", "iqm", "--input", input, "--versus", "base", "--format", "json",
+    ]));
+    let m = report["methods"].as_array().unwrap();
+    let d = &m[0]["versus"];
+    assert_eq!(d["method"], "base");
+    let want = m[0]["iqm"].as_f64().unwrap() - m[1]["iqm"].as_f64().unwrap();
+    assert!(
+        (d["difference"].as_f64().unwrap() - want).abs() < 1e-12,
+        "{d}"
+    );
+    // Every vita run is above every base run: the interval lies above 0.
+    assert!(d["ci_lower"].as_f64().unwrap() > 0.0, "{d}");
+    assert!(d["ci_lower"].as_f64() <= d["difference"].as_f64());
+    assert!(m[1].get("versus").is_none(), "base against itself");
+    let text = String::from_utf8(
+        vita(&[
+            "metrics", "iqm", "--input", input, "--versus", "base", "--reps", "200",
+        ])
+        .stdout,
+    )
+    .unwrap();
+    assert!(text.contains("minus base [CI]"), "{text}");
+
+    let err = one_line_error(&vita(&[
+        "metrics", "iqm", "--input", input, "--versus", "bc",
+    ]));
+    assert!(
+        err.contains("--versus bc") && err.contains("vita, base"),
+        "{err}"
+    );
+    let other = write(
+        dir.path(),
+        "other.csv",
+        "method,task,seed,score\nvita,reach,0,0.9\nbase,door,0,0.3\n",
+    );
+    let err = one_line_error(&vita(&[
+        "metrics",
+        "iqm",
+        "--input",
+        other.to_str().unwrap(),
+        "--versus",
+        "base",
+    ]));
+    assert!(
+        err.contains("task 'reach'") && err.contains("same tasks"),
+        "{err}"
+    );
+}
+
 #[test]
 fn iqm_without_method_column_and_in_text() {
     let dir = tempfile::tempdir().unwrap();

@@ -378,28 +378,7 @@ const MT10_INSTRUCTIONS: [&str; 10] = [
 #[test]
 fn the_shipped_metaworld_encoder_loads_and_reproduces_its_check() {
     let dir = common::root().join("encoders/metaworld");
-    let sums = std::fs::read_to_string(dir.join("SHA256SUMS")).unwrap();
-    let mut listed = Vec::new();
-    for line in sums.lines() {
-        let (hash, name) = line.split_once("  ").unwrap();
-        let bytes = std::fs::read(dir.join(name)).unwrap();
-        assert_eq!(
-            vita::crates::artifacts::encoder_hash(&bytes),
-            hash,
-            "{name} is not the shipped file"
-        );
-        listed.push(name.to_string());
-    }
-    for name in [
-        "encoder.json",
-        "image.pt",
-        "text.pt",
-        "pretrain.json",
-        "texts.txt",
-    ] {
-        assert!(listed.iter().any(|n| n == name), "{name} not in SHA256SUMS");
-    }
-
+    verify_shipped(&dir);
     // Trained on the 40 tasks outside MT10 only.
     let corpus = json(&dir.join("corpus.json"));
     assert_eq!(corpus["kind"], "vita-metaworld-corpus");
@@ -437,7 +416,7 @@ fn the_shipped_metaworld_encoder_loads_and_reproduces_its_check() {
     assert_eq!(report["corpus"]["texts"].as_u64(), Some(texts.len() as u64));
     assert_eq!(report["corpus"]["kind"], "vita-metaworld-corpus");
 
-    // Rust loads it, and says what it is.
+    // It says what it is.
     let config = vita::crates::encoder::read_config(&dir).unwrap();
     match &config.weights {
         Weights::PretrainedInHouse { description, .. } => {
@@ -448,7 +427,35 @@ fn the_shipped_metaworld_encoder_loads_and_reproduces_its_check() {
         }
         other => panic!("{other:?}"),
     }
-    let model = Encoder::load(&dir, tch::Device::Cpu).unwrap();
+}
+
+/// A shipped encoder folder (scripts/ship_encoder.py, scripts/metaworld/ship_encoder.py):
+/// every file is what SHA256SUMS says, Rust loads it, and on the check frames Rust's
+/// embeddings are Python's and give the same done-frame check.
+fn verify_shipped(dir: &std::path::Path) {
+    let sums = std::fs::read_to_string(dir.join("SHA256SUMS")).unwrap();
+    let mut listed = Vec::new();
+    for line in sums.lines() {
+        let (hash, name) = line.split_once("  ").unwrap();
+        let bytes = std::fs::read(dir.join(name)).unwrap();
+        assert_eq!(
+            vita::crates::artifacts::encoder_hash(&bytes),
+            hash,
+            "{name} is not the shipped file"
+        );
+        listed.push(name.to_string());
+    }
+    for name in [
+        "encoder.json",
+        "image.pt",
+        "text.pt",
+        "pretrain.json",
+        "texts.txt",
+    ] {
+        assert!(listed.iter().any(|n| n == name), "{name} not in SHA256SUMS");
+    }
+
+    let model = Encoder::load(dir, tch::Device::Cpu).unwrap();
 
     // The check frames: Rust's preprocessing and towers against Python's.
     let check = json(&dir.join("check.json"));
@@ -535,4 +542,93 @@ fn the_shipped_metaworld_encoder_loads_and_reproduces_its_check() {
             want["accuracy"]
         );
     }
+}
+
+/// scripts/ship_encoder.py packs a tiny synthetic-world encoder (pretrained a few steps,
+/// probed, packed) into a folder that passes the same checks as the shipped ones, records
+/// the targets beside its figures, and refuses a probe report of another encoder.
+#[test]
+fn ship_encoder_packs_a_synthetic_world_encoder_that_verifies() {
+    let dir = tempfile::tempdir().unwrap();
+    let (corpus, heldout) = corpora(dir.path());
+    let enc = dir.path().join("encoder");
+    let script = |name: &str| common::root().join("scripts").join(name);
+    let run = |args: &[&str]| {
+        let out = Command::new(common::python()).args(args).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out
+    };
+    run(&[
+        s(&script("pretrain_clip.py")),
+        "--preset",
+        "tiny",
+        "--steps",
+        "4",
+        "--batch",
+        "16",
+        "--threads",
+        "2",
+        "--corpus",
+        s(&corpus),
+        "--heldout",
+        s(&heldout),
+        "--zero-unseen-tokens",
+        "--out",
+        s(&enc),
+    ]);
+    let probe = dir.path().join("probe.json");
+    run(&[
+        s(&script("probe_done.py")),
+        "--encoder",
+        s(&enc),
+        "--corpus",
+        s(&heldout),
+        "--min",
+        "5",
+        "--cnn",
+        "1",
+        "--out",
+        s(&probe),
+    ]);
+    let shipped = dir.path().join("shipped");
+    let ship = |probe: &std::path::Path| {
+        Command::new(common::python())
+            .arg(script("ship_encoder.py"))
+            .args(["--encoder", s(&enc), "--corpus", s(&corpus)])
+            .args(["--heldout", s(&heldout), "--probe", s(probe)])
+            .args(["--instructions", "3", "--out", s(&shipped)])
+            .output()
+            .unwrap()
+    };
+    let out = ship(&probe);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    verify_shipped(&shipped);
+    let check = json(&shipped.join("check.json"));
+    let targets = check["pretrain_figures"]["targets"].as_array().unwrap();
+    assert_eq!(targets.len(), 5, "done frame, retrieval, three probes");
+    for t in targets {
+        let (value, target) = (t["value"].as_f64().unwrap(), t["target"].as_f64().unwrap());
+        assert_eq!(t["met"].as_bool(), Some(value >= target), "{t}");
+    }
+    assert_eq!(json(&shipped.join("probe.json")), json(&probe));
+    let readme = std::fs::read_to_string(shipped.join("README.md")).unwrap();
+    assert!(readme.contains("| target |") && readme.contains("--world-version 3"));
+    // A probe report of another corpus is refused by name, and the folder stays as it was.
+    let mut other = json(&probe);
+    other["corpus"] = serde_json::json!(s(&corpus));
+    let wrong = dir.path().join("wrong-probe.json");
+    std::fs::write(&wrong, other.to_string()).unwrap();
+    let before = std::fs::read(shipped.join("SHA256SUMS")).unwrap();
+    let out = ship(&wrong);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--probe"));
+    assert_eq!(std::fs::read(shipped.join("SHA256SUMS")).unwrap(), before);
 }

@@ -182,6 +182,58 @@ pub fn iqm_interval_with_progress(
     })
 }
 
+/// The difference of two methods' IQMs, `iqm(a) − iqm(b)`, with its percentile bootstrap
+/// interval: "does method A beat method B, and by how much?".
+///
+/// `a[s]` and `b[s]` are the two methods' runs of the same stratum (task) `s`; their run
+/// counts may differ. Each resample draws both methods' runs independently, within every
+/// stratum, as [`stratified_bootstrap`] draws one method's (the runs of two methods are not
+/// paired: their seeds train different models), and takes the difference of the two
+/// resampled IQMs. An interval above 0 says A's IQM is higher at that confidence.
+///
+/// Errors on strata counts that differ, an empty stratum, non-finite scores or a bad config.
+pub fn iqm_difference_interval(
+    a: &[Vec<f64>],
+    b: &[Vec<f64>],
+    config: &BootstrapConfig,
+) -> Result<Interval> {
+    check_inputs(a, config)?;
+    check_inputs(b, config)?;
+    if a.len() != b.len() {
+        return Err(Error::InvalidConfig {
+            field: "strata",
+            reason: format!(
+                "the two methods have {} and {} strata (tasks); a difference needs the same tasks",
+                a.len(),
+                b.len()
+            ),
+        });
+    }
+    let mut pa: Vec<f64> = a.iter().flatten().copied().collect();
+    let mut pb: Vec<f64> = b.iter().flatten().copied().collect();
+    let estimate = iqm_in_place(&mut pa.clone()) - iqm_in_place(&mut pb.clone());
+    let mut rng = Rng::new(config.seed);
+    let mut stats = Vec::with_capacity(config.reps);
+    for _ in 0..config.reps {
+        for (strata, pooled) in [(a, &mut pa), (b, &mut pb)] {
+            let mut at = 0;
+            for runs in strata {
+                for slot in &mut pooled[at..at + runs.len()] {
+                    *slot = runs[rng.below(runs.len())];
+                }
+                at += runs.len();
+            }
+        }
+        stats.push(iqm_in_place(&mut pa) - iqm_in_place(&mut pb));
+    }
+    let (lower, upper) = percentile_interval(&mut stats, config.confidence);
+    Ok(Interval {
+        estimate,
+        lower,
+        upper,
+    })
+}
+
 /// Validates a bootstrap's config and strata; errors name the stratum.
 fn check_inputs(strata: &[Vec<f64>], config: &BootstrapConfig) -> Result<()> {
     config.validate()?;
@@ -266,6 +318,44 @@ mod tests {
             ..Default::default()
         };
         assert!(bad.validate().unwrap_err().to_string().contains("reps"));
+    }
+
+    #[test]
+    fn iqm_differences_say_which_method_is_higher_and_by_how_much() {
+        let config = BootstrapConfig {
+            reps: 2000,
+            ..Default::default()
+        };
+        let b = vec![
+            vec![0.0, 0.2, 0.1],
+            vec![0.4, 0.5],
+            vec![0.0, 0.0, 0.3, 0.1],
+        ];
+        // A method against itself: 0, with an interval around it.
+        let same = iqm_difference_interval(&b, &b, &config).unwrap();
+        assert_eq!(same.estimate, 0.0);
+        assert!(same.lower < 0.0 && same.upper > 0.0, "{same:?}");
+        // Every run of A above every run of B by at least 0.5: the whole interval above 0.
+        let a: Vec<Vec<f64>> = b
+            .iter()
+            .map(|r| r.iter().map(|x| x + 0.6).collect())
+            .collect();
+        let up = iqm_difference_interval(&a, &b, &config).unwrap();
+        let want = crate::iqm(&a.concat()).unwrap() - crate::iqm(&b.concat()).unwrap();
+        assert!((up.estimate - want).abs() < 1e-12 && (want - 0.6).abs() < 1e-12);
+        assert!(up.lower > 0.0 && up.lower <= up.estimate && up.estimate <= up.upper);
+        // Swapped, the interval is mirrored (the same draws, the other sign).
+        let down = iqm_difference_interval(&b, &a, &config).unwrap();
+        assert!(down.upper < 0.0 && (down.estimate + up.estimate).abs() < 1e-12);
+        // Constant runs: no spread.
+        let ones = vec![vec![1.0; 3]; 2];
+        let zeros = vec![vec![0.0; 2]; 2];
+        let exact = iqm_difference_interval(&ones, &zeros, &config).unwrap();
+        assert_eq!((exact.lower, exact.estimate, exact.upper), (1.0, 1.0, 1.0));
+        // Deterministic for a seed.
+        assert_eq!(iqm_difference_interval(&a, &b, &config).unwrap(), up);
+        let err = iqm_difference_interval(&ones, &b, &config).unwrap_err();
+        assert!(err.to_string().contains("2 and 3 strata"), "{err}");
     }
 
     #[test]

@@ -6,7 +6,8 @@
 //! - [`bin_voc`] / [`avg_bin_voc`]: does the expert set get a higher VOC than a scripted one.
 //! - [`iqm`]: the interquartile mean, exactly `scipy.stats.trim_mean(x, 0.25)`.
 //! - [`stratified_bootstrap`] / [`iqm_interval`]: percentile confidence intervals with
-//!   resampling stratified by task, seeded and bit-reproducible ([`BootstrapConfig`]).
+//!   resampling stratified by task, seeded and bit-reproducible ([`BootstrapConfig`]);
+//!   [`iqm_difference_interval`]: the same for the difference of two methods' IQMs.
 //!
 //! Plain slices in, plain numbers out: no tensors, no I/O.
 //!
@@ -31,8 +32,8 @@ mod rng;
 mod voc;
 
 pub use bootstrap::{
-    iqm_interval, iqm_interval_with_progress, mean_interval, percentile_interval,
-    stratified_bootstrap, BootstrapConfig, Interval,
+    iqm_difference_interval, iqm_interval, iqm_interval_with_progress, mean_interval,
+    percentile_interval, stratified_bootstrap, BootstrapConfig, Interval,
 };
 pub use error::{Error, Result};
 pub use iqm::iqm;

@@ -98,7 +98,8 @@ pub use features::{
 pub use memory::keep_freed_memory;
 pub use method::{Method, MethodKind, MethodOptions, ScoreOptions};
 pub use scores::{
-    iqm_of_scores, read_json, voc_of_values, DatasetRow, MethodIqm, TrajectoryRow, DEFAULT_GROUP,
+    iqm_of_scores, read_json, voc_of_values, DatasetRow, IqmDifference, MethodIqm, TrajectoryRow,
+    DEFAULT_GROUP,
 };
 pub use selection::{check_one_split, Selection, SplitCounts};
 pub use stream::{Episode, StepValue};

@@ -180,6 +180,24 @@ pub struct MethodIqm {
     pub ci_lower: f64,
     /// Upper end.
     pub ci_upper: f64,
+    /// Its IQM minus the `versus` method's, with its interval (absent for that method itself
+    /// and when no `versus` was asked).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub versus: Option<IqmDifference>,
+}
+
+/// A method's IQM minus another's over the same tasks, with the percentile interval of a
+/// stratified bootstrap that resamples both ([`vita_metrics::iqm_difference_interval`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct IqmDifference {
+    /// The method compared with.
+    pub method: String,
+    /// IQM(this) − IQM(that).
+    pub difference: f64,
+    /// Lower end of the interval.
+    pub ci_lower: f64,
+    /// Upper end.
+    pub ci_upper: f64,
 }
 
 /// One method's runs, grouped by task in order of first appearance.
@@ -192,20 +210,36 @@ struct MethodRuns {
 }
 
 /// The IQM and its interval per method of a scores CSV (columns `method,task,seed,score`,
-/// `method` optional, any order, other columns ignored; one row per run). Reports the
+/// `method` optional, any order, other columns ignored; one row per run). With `versus`,
+/// every other method also gets its IQM minus that method's with an interval
+/// ([`MethodIqm::versus`]); it must be in the file and have the same tasks. Reports the
 /// resamples done through `on_event` (the cost is resamples × runs: minutes for a million).
 pub fn iqm_of_scores(
     path: &Path,
     config: &BootstrapConfig,
+    versus: Option<&str>,
     on_event: &mut dyn FnMut(Event<'_>),
 ) -> Result<Vec<MethodIqm>> {
     let methods = read_scores(path)?;
+    let baseline = match versus {
+        None => None,
+        Some(name) => match methods.iter().find(|m| m.method == name) {
+            Some(b) => Some(b),
+            None => {
+                let have: Vec<&str> = methods.iter().map(|m| m.method.as_str()).collect();
+                return Err(Error::invalid(
+                    format!("{}: --versus {name}", path.display()),
+                    format!("no method '{name}' in the file; it has {}", have.join(", ")),
+                ));
+            }
+        },
+    };
     on_event(Event::Begin {
         total: (methods.len() * config.reps) as u64,
         unit: "resamples",
     });
     let mut rows = Vec::new();
-    for m in methods {
+    for m in &methods {
         let message = format!("method {}", m.method);
         let mut advance = |k: usize| {
             on_event(Event::Advance {
@@ -216,17 +250,71 @@ pub fn iqm_of_scores(
         let ci = iqm_interval_with_progress(&m.scores, config, &mut advance).map_err(|e| {
             Error::from(e).context(format!("{}: method '{}'", path.display(), m.method))
         })?;
+        let versus = match baseline {
+            Some(b) if b.method != m.method => Some(difference(path, m, b, config)?),
+            _ => None,
+        };
         rows.push(MethodIqm {
             runs: m.scores.iter().map(Vec::len).sum(),
             tasks: m.tasks.len(),
-            method: m.method,
+            method: m.method.clone(),
             iqm: ci.estimate,
             ci_lower: ci.lower,
             ci_upper: ci.upper,
+            versus,
         });
     }
     on_event(Event::End);
     Ok(rows)
+}
+
+/// `m`'s IQM minus `b`'s, task by task in `m`'s order; tasks that differ are an error.
+fn difference(
+    path: &Path,
+    m: &MethodRuns,
+    b: &MethodRuns,
+    config: &BootstrapConfig,
+) -> Result<IqmDifference> {
+    let context = || {
+        format!(
+            "{}: method '{}' against '{}'",
+            path.display(),
+            m.method,
+            b.method
+        )
+    };
+    let mut theirs = Vec::with_capacity(m.tasks.len());
+    for task in &m.tasks {
+        match b.tasks.iter().position(|t| t == task) {
+            Some(i) => theirs.push(b.scores[i].clone()),
+            None => {
+                return Err(Error::invalid(
+                    context(),
+                    format!(
+                        "task '{task}' has no run of '{}'; a difference needs the same tasks",
+                        b.method
+                    ),
+                ))
+            }
+        }
+    }
+    if let Some(task) = b.tasks.iter().find(|t| !m.tasks.contains(t)) {
+        return Err(Error::invalid(
+            context(),
+            format!(
+                "task '{task}' has no run of '{}'; a difference needs the same tasks",
+                m.method
+            ),
+        ));
+    }
+    let ci = vita_metrics::iqm_difference_interval(&m.scores, &theirs, config)
+        .map_err(|e| Error::from(e).context(context()))?;
+    Ok(IqmDifference {
+        method: b.method.clone(),
+        difference: ci.estimate,
+        ci_lower: ci.lower,
+        ci_upper: ci.upper,
+    })
 }
 
 /// Adds one run to its method and task; a (method, task, seed) seen before is an error.

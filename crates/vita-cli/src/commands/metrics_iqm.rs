@@ -25,6 +25,11 @@ pub struct Args {
     /// Coverage of the confidence interval, in (0, 1).
     #[arg(long, default_value_t = BootstrapConfig::default().confidence, value_parser = crate::args::confidence)]
     confidence: f64,
+    /// Also each other method's IQM minus this method's, with its stratified bootstrap
+    /// interval (both methods resampled): e.g. `--versus bc` says whether and by how much a
+    /// reward beats behaviour cloning.
+    #[arg(long, value_name = "METHOD")]
+    versus: Option<String>,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Text)]
     format: Format,
@@ -54,7 +59,9 @@ pub fn run(args: Args) -> Result<()> {
         anyhow::anyhow!("{e} (flag --{flag})")
     })?;
     let mut printer = crate::progress::Printer::default();
-    let methods = vita::iqm_of_scores(&args.input, &config, &mut |e| printer.show(e))?;
+    let methods = vita::iqm_of_scores(&args.input, &config, args.versus.as_deref(), &mut |e| {
+        printer.show(e)
+    })?;
     let report = Report {
         vita_version: env!("CARGO_PKG_VERSION"),
         command: "metrics iqm",
@@ -70,17 +77,34 @@ pub fn run(args: Args) -> Result<()> {
         .iter()
         .map(|m| {
             let ci = format!("[{}, {}]", fixed4(m.ci_lower), fixed4(m.ci_upper));
-            vec![
+            let mut row = vec![
                 m.method.clone(),
                 m.tasks.to_string(),
                 m.runs.to_string(),
                 fixed4(m.iqm),
                 ci,
-            ]
+            ];
+            if args.versus.is_some() {
+                row.push(match &m.versus {
+                    Some(d) => format!(
+                        "{} [{}, {}]",
+                        fixed4(d.difference),
+                        fixed4(d.ci_lower),
+                        fixed4(d.ci_upper)
+                    ),
+                    None => "-".into(),
+                });
+            }
+            row
         })
         .collect();
     let ci_header = format!("{}% CI", config.confidence * 100.0);
-    let mut text = table(&["method", "tasks", "runs", "iqm", &ci_header], &body);
+    let versus_header = format!("minus {} [CI]", args.versus.as_deref().unwrap_or(""));
+    let mut header = vec!["method", "tasks", "runs", "iqm", &ci_header];
+    if args.versus.is_some() {
+        header.push(&versus_header);
+    }
+    let mut text = table(&header, &body);
     text.push_str(&format!(
         "\nstratified bootstrap over tasks: {} resamples, seed {}\n",
         config.reps, config.seed
