@@ -66,6 +66,21 @@ PRESETS = {
                                 "heads": 4, "layers": 2}},
         "steps": 4000, "batch": 128, "lr": 1e-3,
     },
+    "synth-128": {  # the same at width 128: about half the compute a step
+        "config": {"embed_dim": 128, "quick_gelu": True,
+                   "vision_cfg": {"image_size": 128, "patch_size": 16, "width": 128, "layers": 4,
+                                  "head_width": 32},
+                   "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 128,
+                                "heads": 4, "layers": 2}},
+        "steps": 3000, "batch": 128, "lr": 1e-3,
+    },
+    "synth-rn": {  # a small ResNet image tower (open_clip's ModifiedResNet) for the synthetic world
+        "config": {"embed_dim": 128, "quick_gelu": True,
+                   "vision_cfg": {"image_size": 128, "layers": [1, 1, 1, 1], "width": 32, "head_width": 32},
+                   "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 128,
+                                "heads": 4, "layers": 2}},
+        "steps": 3000, "batch": 128, "lr": 1e-3,
+    },
     "tiny": {  # a few steps in seconds (tests)
         "config": {"embed_dim": 32, "quick_gelu": True,
                    "vision_cfg": {"image_size": 32, "patch_size": 16, "width": 32, "layers": 1,
@@ -101,6 +116,10 @@ def parse_args(argv):
                    help="share of each batch given to done / not-done pairs: a frame with one of its done "
                         "instructions beside a frame where that instruction is not done, with a caption "
                         "(default 0: batches drawn uniformly)")
+    p.add_argument("--negative-texts", type=float, default=0.0, metavar="F",
+                   help="for a share F of each batch's frames, one instruction the frame shows NOT done joins "
+                        "the batch as a text without a frame (a hard negative caption, as NegCLIP): the frame "
+                        "must score its own text above it (default 0: open_clip's ClipLoss as is)")
     p.add_argument("--device", default="cpu", help="device to train on (default cpu; export traces on cpu)")
     p.add_argument("--report", help="report file (default: pretrain.json inside --out)")
     p.add_argument("--check", action="append", default=[], metavar="DIR",
@@ -133,6 +152,8 @@ def parse_args(argv):
         p.error(f"--batch {a.batch}: a contrastive batch needs at least 2 pairs")
     if not (a.lr > 0 and math.isfinite(a.lr)):
         p.error(f"--lr {a.lr}: must be a positive number")
+    if not (0.0 <= a.negative_texts <= 1.0):
+        p.error(f"--negative-texts {a.negative_texts}: must be a share between 0 and 1")
     if not (0.0 <= a.hard_negatives <= 1.0):
         p.error(f"--hard-negatives {a.hard_negatives}: must be a share between 0 and 1")
     if a.threads < 0:
@@ -518,7 +539,7 @@ def fingerprint(a):
     corpus = a.corpus_data["meta"]
     return {"preset": a.preset, "model_config": PRESETS[a.preset]["config"], "seed": a.seed,
             "steps": a.steps, "batch": a.batch, "lr": a.lr, "hard_negatives": a.hard_negatives,
-            "duplicate_texts": a.duplicate_texts, "corpus": os.path.realpath(a.corpus),
+            "negative_texts": a.negative_texts, "duplicate_texts": a.duplicate_texts, "corpus": os.path.realpath(a.corpus),
             "corpus_config": corpus["config"], "pairs": len(a.corpus_data["records"])}
 
 
@@ -555,7 +576,36 @@ def save_resume(a, torch, state):
         raise
 
 
-def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs):
+def not_done_texts(record):
+    """The instructions a corpus record shows not done: the hard negative captions of
+    --negative-texts."""
+    return [t["text"] for t in record["tasks"] if t.get("done") is False]
+
+
+def draw_negatives(a, idx, rows, negatives, text_rng):
+    """--negative-texts: for the first share of the batch's frames, one of its not-done
+    instructions that is no text of the batch (and not drawn yet), as a text row."""
+    if a.negative_texts <= 0:
+        return []
+    taken, out = set(rows), []
+    for i in idx[:int(a.negative_texts * len(idx))]:
+        options = [t for t in negatives[i] if t not in taken]
+        if options:
+            out.append(text_rng.choice(options))
+            taken.add(out[-1])
+    return out
+
+
+def contrastive_loss(F, torch, img, txt, neg, scale):
+    """ClipLoss with extra texts that match no frame: each frame's cross-entropy runs over every
+    text of the batch and the negatives, each text's over the frames."""
+    labels = torch.arange(len(img), device=img.device)
+    per_image = scale * img @ torch.cat([txt, neg]).T
+    per_text = scale * txt @ img.T
+    return (F.cross_entropy(per_image, labels) + F.cross_entropy(per_text, labels)) / 2
+
+
+def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs, negatives):
     """The training loop; returns the logged steps, the warm-up length and whether it finished
     (False after --pause-after). Every --checkpoint-every steps the whole state (weights,
     optimizer, data order, both text and order generators, the log) goes to the resume file,
@@ -581,6 +631,11 @@ def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pai
     with torch.no_grad():
         gap = (encode_text_trimmed(torch, model, probe) - model.encode_text(probe)).abs().max().item()
     assert gap < 1e-4, f"trimmed text tower differs from encode_text by {gap}"
+    if a.negative_texts > 0:  # without negatives, the loss is open_clip's ClipLoss
+        with torch.no_grad():
+            x, y = F.normalize(torch.randn(8, 16), dim=-1), F.normalize(torch.randn(8, 16), dim=-1)
+            ours, theirs = contrastive_loss(F, torch, x, y, y[:0], torch.tensor(7.0)), loss_fn(x, y, torch.tensor(7.0))
+        assert abs(ours.item() - theirs.item()) < 1e-5, f"contrastive_loss {ours.item()} != ClipLoss {theirs.item()}"
     losses, window, every, first, spent = [], [], max(1, a.steps // 10), 0, 0.0
     state = load_resume(a, torch)
     if state is not None:
@@ -605,9 +660,13 @@ def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pai
             lr = 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, a.steps - warmup))) * a.lr
         for g in opt.param_groups:
             g["lr"] = lr
+        neg_rows = draw_negatives(a, idx, rows, negatives, text_rng)
         img = F.normalize(model.encode_image(images[torch.from_numpy(idx)].float().to(a.device)), dim=-1)
-        txt = F.normalize(encode_text_trimmed(torch, model, tokens[torch.tensor(rows)].to(a.device)), dim=-1)
-        loss = loss_fn(img, txt, model.logit_scale.exp())
+        txt = F.normalize(encode_text_trimmed(torch, model, tokens[torch.tensor(rows + neg_rows)].to(a.device)), dim=-1)
+        if a.negative_texts > 0:
+            loss = contrastive_loss(F, torch, img, txt[:len(rows)], txt[len(rows):], model.logit_scale.exp())
+        else:
+            loss = loss_fn(img, txt, model.logit_scale.exp())
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -654,10 +713,16 @@ def main(argv):
     # Every text once through the tokenizer; a pair's text is then a row of `tokens`.
     choices = [texts_of(r) for r in train_set]
     texts = sorted({t for c in choices for t in c})
-    row = {t: i for i, t in enumerate(texts)}
-    tokens = torch.cat([tokenizer(texts[i:i + 4096]) for i in range(0, len(texts), 4096)])
+    # --negative-texts: the not-done instructions no frame is trained with come after them
+    negatives = [not_done_texts(r) for r in train_set] if a.negative_texts > 0 else [[] for _ in train_set]
+    known = set(texts)
+    extra = sorted({t for n in negatives for t in n} - known)
+    row = {t: i for i, t in enumerate(texts + extra)}
+    every_text = texts + extra
+    tokens = torch.cat([tokenizer(every_text[i:i + 4096]) for i in range(0, len(every_text), 4096)])
     choices = [[row[t] for t in c] for c in choices]
     captions = [[row[t] for t in r["captions"]] for r in train_set]
+    negatives = [[row[t] for t in n] for n in negatives]
     pairs = hard_pairs(train_set, row) if a.hard_negatives > 0 else {}
     t_pre = time.time() - start
     log(f"{len(train_set)} pairs, {len(texts)} distinct texts, held out {len(held)} images ({t_pre:.0f}s); "
@@ -671,7 +736,8 @@ def main(argv):
     t_eval = time.time() - t0
     log(f"untrained: {summary(before)}")
     t0 = time.time()
-    losses, warmup, finished = train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs)
+    losses, warmup, finished = train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs,
+                                     negatives)
     zeroed = None
     if finished and a.zero_unseen_tokens:
         seen = torch.zeros(model.token_embedding.weight.shape[0], dtype=torch.bool)
@@ -710,11 +776,12 @@ def main(argv):
         "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr, "warmup_steps": warmup,
         "weight_decay": WEIGHT_DECAY, "optimizer": "torch AdamW (fused), betas (0.9, 0.98), eps 1e-6", "schedule": "linear warm-up, then cosine to 0",
         "texts_per_batch": "uniform" if a.duplicate_texts else "uniform among those not yet in the batch",
-        "hard_negatives": a.hard_negatives, "unseen_tokens_zeroed": zeroed,
+        "hard_negatives": a.hard_negatives, "negative_texts": a.negative_texts, "unseen_tokens_zeroed": zeroed,
         "threads": torch.get_num_threads(), "device": str(a.device), "machine": machine(),
         "corpus": {"kind": corpus["kind"], "path": os.path.abspath(a.corpus), "config": corpus["config"],
                    "pairs": len(train_set),
-                   "texts": len(texts), "vita_version": corpus.get("vita_version")},
+                   "texts": len(texts), "vita_version": corpus.get("vita_version"),
+                   "world_version": corpus.get("world_version")},
         "heldout": {"path": os.path.abspath(a.heldout), "config": heldout["config"], "pairs": len(held),
                     "vita_version": heldout.get("vita_version")},
         "versions": {"open_clip": open_clip.__version__, "torch": torch.__version__.split("+")[0],

@@ -223,7 +223,8 @@ def readme(report, corpus, probe, check, frames):
     zero = report.get("unseen_tokens_zeroed") or {}
     flags = ["--preset", report["preset"], "--seed", str(report["seed"]), "--steps", str(report["steps"]),
              "--batch", str(report["batch"]), "--lr", f"{report['lr']:g}", "--hard-negatives",
-             f"{report['hard_negatives']:g}", "--threads", str(report["threads"])]
+             f"{report['hard_negatives']:g}", "--negative-texts", f"{report.get('negative_texts', 0):g}",
+             "--threads", str(report["threads"])]
     version = corpus.get("world_version")
     vis = report["model_config"]["vision_cfg"]
     lines = [

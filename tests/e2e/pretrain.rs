@@ -217,6 +217,8 @@ fn hard_negatives_and_the_done_probe_run_at_a_tiny_size() {
         .args([
             "--hard-negatives",
             "0.5",
+            "--negative-texts",
+            "0.5",
             "--corpus",
             s(&corpus),
             "--heldout",
@@ -230,7 +232,10 @@ fn hard_negatives_and_the_done_probe_run_at_a_tiny_size() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert_eq!(json(&enc.join("pretrain.json"))["hard_negatives"], 0.5);
+    let report = json(&enc.join("pretrain.json"));
+    assert_eq!(report["hard_negatives"], 0.5);
+    assert_eq!(report["negative_texts"], 0.5);
+    assert_eq!(report["corpus"]["world_version"], 3);
     let bad = Command::new(common::python())
         .arg(script("pretrain_clip.py"))
         .args([
@@ -245,6 +250,20 @@ fn hard_negatives_and_the_done_probe_run_at_a_tiny_size() {
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--hard-negatives 1.5"));
+    let bad = Command::new(common::python())
+        .arg(script("pretrain_clip.py"))
+        .args([
+            "--preset",
+            "tiny",
+            "--negative-texts",
+            "-0.1",
+            "--corpus",
+            s(&corpus),
+        ])
+        .args(["--heldout", s(&heldout), "--out", s(&dir.path().join("no"))])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--negative-texts -0.1"));
     let probe = || {
         let out = Command::new(common::python())
             .arg(script("probe_done.py"))
