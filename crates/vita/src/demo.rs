@@ -62,6 +62,10 @@ pub struct DemoPlan {
     /// encoder is exported in fp32, bf16 and int8; a given `encoder` must hold the one asked.
     /// Anything but fp32 is recorded in `demo.json`, so changing it starts over.
     pub precision: PrecisionChoice,
+    /// The synthetic world's version (`vita synth --world-version`) of the demo's world and
+    /// of its pretraining corpus. 2 until the encoder made for version 3 ships with the
+    /// project; recorded in `demo.json` when it is not 2, so changing it starts over.
+    pub world_version: u32,
 }
 
 impl Default for DemoPlan {
@@ -80,6 +84,7 @@ impl Default for DemoPlan {
             full: false,
             order_augment: None,
             precision: PrecisionChoice::default(),
+            world_version: 2,
         }
     }
 }
@@ -377,6 +382,7 @@ fn corpora(plan: &DemoPlan, pairs: usize, steps: &mut Steps<'_, '_>) -> Result<(
         let config = vita_synth::CorpusConfig {
             seed,
             pairs,
+            world_version: plan.world_version,
             ..vita_synth::CorpusConfig::default()
         };
         let args = strings(&[
@@ -385,6 +391,8 @@ fn corpora(plan: &DemoPlan, pairs: usize, steps: &mut Steps<'_, '_>) -> Result<(
             &pairs.to_string(),
             "--seed",
             &seed.to_string(),
+            "--world-version",
+            &plan.world_version.to_string(),
             "--out",
             &s(&out),
         ]);
@@ -548,6 +556,10 @@ pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     if plan.precision != PrecisionChoice::default() {
         settings["precision"] = plan.precision.name().into();
     }
+    // Absent for version 2, so the runs of earlier versions are reused as they are.
+    if plan.world_version != 2 {
+        settings["world_version"] = plan.world_version.into();
+    }
     start_over_if_changed(out, &settings, steps.on_event)?;
     let store = world_and_store(plan, &encoder, &mut steps)?;
     let checkpoints = train_methods(plan, &store, &mut steps)?;
@@ -578,6 +590,7 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
         seed: plan.seed,
         train_trajectories: plan.train,
         eval_trajectories: plan.eval,
+        world_version: plan.world_version,
         ..SynthConfig::default()
     };
     let args = strings(&[
@@ -590,6 +603,8 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
         &plan.train.to_string(),
         "--eval",
         &plan.eval.to_string(),
+        "--world-version",
+        &plan.world_version.to_string(),
     ]);
     steps.run(
         "synthesize the benchmark world",

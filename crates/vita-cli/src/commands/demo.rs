@@ -67,6 +67,11 @@ pub struct Args {
     /// `--encoder`, export it with `--precision`. Give another `--out` to keep the fp32 run.
     #[arg(long, default_value = "fp32", value_parser = crate::args::precision)]
     precision: vita::PrecisionChoice,
+    /// The synthetic world's version for the demo's world and pretraining corpus (`vita synth
+    /// --world-version`): 2 (the default until the encoder made for 3 ships) or 3.
+    #[arg(long, value_name = "N", default_value_t = vita::DemoPlan::default().world_version,
+          value_parser = clap::value_parser!(u32).range(2..=3))]
+    world_version: u32,
 }
 
 /// Runs `vita demo`.
@@ -93,6 +98,7 @@ pub fn run(args: Args) -> Result<()> {
         full: args.full,
         order_augment: args.order_augment,
         precision: args.precision,
+        world_version: args.world_version,
     };
     let mut printer = Printer::default();
     let report = vita::run_demo(&plan, &mut |e| printer.show(e))?;
