@@ -105,8 +105,10 @@ fn the_cli_is_a_thin_layer() {
             assert!(n <= 80, "{}: fn {name} has {n} lines", file.display());
         }
     }
+    // The budget grows only with flags and output columns (1750 until `metrics iqm --versus`
+    // and `--world-version` of `synth` and `demo`); logic belongs in the library.
     assert!(
-        total <= 1750,
+        total <= 1775,
         "crates/vita-cli has {total} lines of non-test code besides doc comments"
     );
 }

@@ -72,39 +72,32 @@ pub fn run(args: Args) -> Result<()> {
     if let Format::Json = args.format {
         return print_json(&report);
     }
+    let span = |lo: f64, hi: f64| format!("[{}, {}]", fixed4(lo), fixed4(hi));
+    let versus = |d: &vita::IqmDifference| {
+        format!("{} {}", fixed4(d.difference), span(d.ci_lower, d.ci_upper))
+    };
+    let columns = 5 + usize::from(args.versus.is_some());
     let body: Vec<Vec<String>> = report
         .methods
         .iter()
         .map(|m| {
-            let ci = format!("[{}, {}]", fixed4(m.ci_lower), fixed4(m.ci_upper));
-            let mut row = vec![
+            let (n, runs) = (m.tasks.to_string(), m.runs.to_string());
+            let d = m.versus.as_ref().map_or("-".into(), versus);
+            let row = [
                 m.method.clone(),
-                m.tasks.to_string(),
-                m.runs.to_string(),
+                n,
+                runs,
                 fixed4(m.iqm),
-                ci,
+                span(m.ci_lower, m.ci_upper),
+                d,
             ];
-            if args.versus.is_some() {
-                row.push(match &m.versus {
-                    Some(d) => format!(
-                        "{} [{}, {}]",
-                        fixed4(d.difference),
-                        fixed4(d.ci_lower),
-                        fixed4(d.ci_upper)
-                    ),
-                    None => "-".into(),
-                });
-            }
-            row
+            row[..columns].to_vec()
         })
         .collect();
     let ci_header = format!("{}% CI", config.confidence * 100.0);
     let versus_header = format!("minus {} [CI]", args.versus.as_deref().unwrap_or(""));
-    let mut header = vec!["method", "tasks", "runs", "iqm", &ci_header];
-    if args.versus.is_some() {
-        header.push(&versus_header);
-    }
-    let mut text = table(&header, &body);
+    let header = ["method", "tasks", "runs", "iqm", &ci_header, &versus_header];
+    let mut text = table(&header[..columns], &body);
     text.push_str(&format!(
         "\nstratified bootstrap over tasks: {} resamples, seed {}\n",
         config.reps, config.seed
