@@ -267,16 +267,18 @@ pub fn frame_size(version: u32, width: usize) -> Option<(usize, usize)> {
 
 /// The number of trajectories [`generate`] writes for `config`.
 pub fn total_trajectories(config: &SynthConfig) -> usize {
-    SPLITS
-        .iter()
-        .map(|s| {
-            if s.split == "train" {
-                config.train_trajectories
-            } else {
-                config.eval_trajectories
-            }
-        })
-        .sum()
+    SPLITS.iter().map(|s| s.trajectories(config)).sum()
+}
+
+impl Split {
+    /// How many trajectories `config` asks of this split.
+    fn trajectories(&self, config: &SynthConfig) -> usize {
+        if self.split == "train" {
+            config.train_trajectories
+        } else {
+            config.eval_trajectories
+        }
+    }
 }
 
 /// The dataset folder names, in order.
@@ -426,11 +428,7 @@ fn write_world(
     let (mut done, mut frames) = (0, 0);
     let mut manifest = String::new();
     for (k, split) in SPLITS.iter().enumerate() {
-        let n = if split.split == "train" {
-            config.train_trajectories
-        } else {
-            config.eval_trajectories
-        };
+        let n = split.trajectories(config);
         for i in 0..n {
             let ep = trajectory(config, k, i);
             let dir = root
@@ -483,11 +481,7 @@ mod tests {
     fn world_hash(config: &SynthConfig) -> u64 {
         let mut hash = 0xCBF2_9CE4_8422_2325;
         for (k, split) in SPLITS.iter().enumerate() {
-            let n = if split.split == "train" {
-                config.train_trajectories
-            } else {
-                config.eval_trajectories
-            };
+            let n = split.trajectories(config);
             for i in 0..n {
                 let ep = trajectory(config, k, i);
                 fnv(&mut hash, ep.task.as_bytes());
