@@ -264,6 +264,11 @@ fn iqm_without_method_column_and_in_text() {
         "--reps",
         "100",
     ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(
         text.contains("default") && text.contains("0.6000") && text.contains("95% CI"),

@@ -97,6 +97,18 @@ fn same_seed_same_data_gives_the_same_parameters() {
     for (name, t) in &va {
         assert!(t.equal(&vb[name]), "{name} differs");
     }
+    // Equal because of the seed, not because training left the init as it was: every
+    // parameter moved, and another seed (another order of the windows) ends elsewhere.
+    let init = head().var_store().variables();
+    for (name, t) in &va {
+        assert!(!t.equal(&init[name]), "training left {name} at its init");
+    }
+    let (c, _) = run(10);
+    let vc = c.var_store().variables();
+    assert!(
+        va.iter().any(|(name, t)| !t.equal(&vc[name])),
+        "seeds 9 and 10 end with the same parameters"
+    );
 }
 
 fn meta(epochs_done: usize) -> vita_ttt::CheckpointMeta {
@@ -153,6 +165,13 @@ fn a_resumed_run_equals_an_uninterrupted_one_and_checkpoints_round_trip() {
     // ... resumed from its checkpoint ...
     let (resumed, m) = vita_ttt::load_checkpoint(&ckpt, Device::Cpu, Kind::Float).unwrap();
     assert_eq!(m.epochs_done, 3);
+    // Copies: the variables share their storage with the head that trains on.
+    let at_crash: std::collections::HashMap<String, Tensor> = resumed
+        .var_store()
+        .variables()
+        .into_iter()
+        .map(|(name, t)| (name, t.copy()))
+        .collect();
     let mut opt = AdamW::new(1e-4);
     vita_ttt::load_optimizer(&ckpt, &mut opt, Device::Cpu).unwrap();
     train(
@@ -173,6 +192,11 @@ fn a_resumed_run_equals_an_uninterrupted_one_and_checkpoints_round_trip() {
     );
     for (name, t) in &a {
         assert!(t.equal(&b[name]), "{name} differs after resuming");
+        // The epochs after the resume trained: equal ends are not an untouched checkpoint.
+        assert!(
+            !t.equal(&at_crash[name]),
+            "{name} did not change after the resume"
+        );
     }
 
     // A checkpoint whose tensors do not fit its config.json.
