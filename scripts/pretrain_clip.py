@@ -120,6 +120,12 @@ def parse_args(argv):
                    help="for a share F of each batch's frames, one instruction the frame shows NOT done joins "
                         "the batch as a text without a frame (a hard negative caption, as NegCLIP): the frame "
                         "must score its own text above it (default 0: open_clip's ClipLoss as is)")
+    p.add_argument("--multi-positive", action="store_true",
+                   help="every text of the batch that is one of a frame's own texts (captions, done "
+                        "instructions) is a positive of that frame, not a negative: the loss's targets are "
+                        "spread over them (UniCL, Yang et al. 2022). Without it a caption true of many frames, "
+                        "\"the drawer is open\", is a false negative of every other such frame of the batch, "
+                        "and one-fact captions collapse to one point")
     p.add_argument("--device", default="cpu", help="device to train on (default cpu; export traces on cpu)")
     p.add_argument("--report", help="report file (default: pretrain.json inside --out)")
     p.add_argument("--check", action="append", default=[], metavar="DIR",
@@ -539,7 +545,8 @@ def fingerprint(a):
     corpus = a.corpus_data["meta"]
     return {"preset": a.preset, "model_config": PRESETS[a.preset]["config"], "seed": a.seed,
             "steps": a.steps, "batch": a.batch, "lr": a.lr, "hard_negatives": a.hard_negatives,
-            "negative_texts": a.negative_texts, "duplicate_texts": a.duplicate_texts, "corpus": os.path.realpath(a.corpus),
+            "negative_texts": a.negative_texts, "duplicate_texts": a.duplicate_texts,
+            **({"multi_positive": True} if a.multi_positive else {}), "corpus": os.path.realpath(a.corpus),
             "corpus_config": corpus["config"], "pairs": len(a.corpus_data["records"])}
 
 
@@ -596,13 +603,28 @@ def draw_negatives(a, idx, rows, negatives, text_rng):
     return out
 
 
-def contrastive_loss(F, torch, img, txt, neg, scale):
+def contrastive_loss(F, torch, img, txt, neg, scale, positives=None):
     """ClipLoss with extra texts that match no frame: each frame's cross-entropy runs over every
-    text of the batch and the negatives, each text's over the frames."""
-    labels = torch.arange(len(img), device=img.device)
+    text of the batch and the negatives, each text's over the frames. With `positives` (a
+    [frames, texts + negatives] bool mask, the diagonal set) the targets are spread evenly over
+    each row's (and each text column's) positives instead of the diagonal alone (UniCL)."""
     per_image = scale * img @ torch.cat([txt, neg]).T
     per_text = scale * txt @ img.T
-    return (F.cross_entropy(per_image, labels) + F.cross_entropy(per_text, labels)) / 2
+    if positives is None:
+        labels = torch.arange(len(img), device=img.device)
+        return (F.cross_entropy(per_image, labels) + F.cross_entropy(per_text, labels)) / 2
+    p = positives.to(per_image.dtype)
+    by_image = p / p.sum(1, keepdim=True)
+    by_text = p[:, :len(txt)].T / p[:, :len(txt)].T.sum(1, keepdim=True)
+    return (F.cross_entropy(per_image, by_image) + F.cross_entropy(per_text, by_text)) / 2
+
+
+def batch_positives(torch, idx, columns, own):
+    """--multi-positive: [frames, columns] True where column's text is one of the frame's own
+    texts (`own[i]`, a set of text rows); column k of frame k always is."""
+    mask = torch.tensor([[t in own[i] for t in columns] for i in idx], dtype=torch.bool)
+    assert bool(mask[torch.arange(len(idx)), torch.arange(len(idx))].all()), "a frame's own text is not its own"
+    return mask
 
 
 def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pairs, negatives):
@@ -631,11 +653,15 @@ def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pai
     with torch.no_grad():
         gap = (encode_text_trimmed(torch, model, probe) - model.encode_text(probe)).abs().max().item()
     assert gap < 1e-4, f"trimmed text tower differs from encode_text by {gap}"
-    if a.negative_texts > 0:  # without negatives, the loss is open_clip's ClipLoss
+    own = [set(c) for c in choices]  # --multi-positive: each frame's own texts
+    if a.negative_texts > 0 or a.multi_positive:  # without either, the loss is open_clip's ClipLoss
         with torch.no_grad():
             x, y = F.normalize(torch.randn(8, 16), dim=-1), F.normalize(torch.randn(8, 16), dim=-1)
-            ours, theirs = contrastive_loss(F, torch, x, y, y[:0], torch.tensor(7.0)), loss_fn(x, y, torch.tensor(7.0))
-        assert abs(ours.item() - theirs.item()) < 1e-5, f"contrastive_loss {ours.item()} != ClipLoss {theirs.item()}"
+            theirs = loss_fn(x, y, torch.tensor(7.0))
+            # with only the diagonal for positives, either form is ClipLoss
+            for mask in (None, torch.eye(8, dtype=torch.bool)):
+                ours = contrastive_loss(F, torch, x, y, y[:0], torch.tensor(7.0), mask)
+                assert abs(ours.item() - theirs.item()) < 1e-5, f"contrastive_loss {ours.item()} != ClipLoss {theirs.item()}"
     losses, window, every, first, spent = [], [], max(1, a.steps // 10), 0, 0.0
     state = load_resume(a, torch)
     if state is not None:
@@ -663,7 +689,10 @@ def train(a, torch, open_clip, np, model, images, tokens, choices, captions, pai
         neg_rows = draw_negatives(a, idx, rows, negatives, text_rng)
         img = F.normalize(model.encode_image(images[torch.from_numpy(idx)].float().to(a.device)), dim=-1)
         txt = F.normalize(encode_text_trimmed(torch, model, tokens[torch.tensor(rows + neg_rows)].to(a.device)), dim=-1)
-        if a.negative_texts > 0:
+        if a.multi_positive:
+            loss = contrastive_loss(F, torch, img, txt[:len(rows)], txt[len(rows):], model.logit_scale.exp(),
+                                    batch_positives(torch, idx, rows + neg_rows, own).to(a.device))
+        elif a.negative_texts > 0:
             loss = contrastive_loss(F, torch, img, txt[:len(rows)], txt[len(rows):], model.logit_scale.exp())
         else:
             loss = loss_fn(img, txt, model.logit_scale.exp())
@@ -776,7 +805,8 @@ def main(argv):
         "seed": a.seed, "steps": a.steps, "batch": a.batch, "lr": a.lr, "warmup_steps": warmup,
         "weight_decay": WEIGHT_DECAY, "optimizer": "torch AdamW (fused), betas (0.9, 0.98), eps 1e-6", "schedule": "linear warm-up, then cosine to 0",
         "texts_per_batch": "uniform" if a.duplicate_texts else "uniform among those not yet in the batch",
-        "hard_negatives": a.hard_negatives, "negative_texts": a.negative_texts, "unseen_tokens_zeroed": zeroed,
+        "hard_negatives": a.hard_negatives, "negative_texts": a.negative_texts, "multi_positive": a.multi_positive,
+        "unseen_tokens_zeroed": zeroed,
         "threads": torch.get_num_threads(), "device": str(a.device), "machine": machine(),
         "corpus": {"kind": corpus["kind"], "path": os.path.abspath(a.corpus), "config": corpus["config"],
                    "pairs": len(train_set),

@@ -224,6 +224,7 @@ def readme(report, corpus, probe, check, frames):
     flags = ["--preset", report["preset"], "--seed", str(report["seed"]), "--steps", str(report["steps"]),
              "--batch", str(report["batch"]), "--lr", f"{report['lr']:g}", "--hard-negatives",
              f"{report['hard_negatives']:g}", "--negative-texts", f"{report.get('negative_texts', 0):g}",
+             *(["--multi-positive"] if report.get("multi_positive") else []),
              "--threads", str(report["threads"])]
     version = corpus.get("world_version")
     vis = report["model_config"]["vision_cfg"]
