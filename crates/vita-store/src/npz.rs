@@ -282,25 +282,37 @@ fn parse_header(dict: &str) -> std::result::Result<(Dtype, Vec<usize>), String> 
 
 /// Reads the `.npy` header from the start of `r`.
 fn read_header(r: &mut impl Read) -> std::result::Result<(Dtype, Vec<usize>), String> {
+    read_header_len(r).map(|(dtype, shape, _)| (dtype, shape))
+}
+
+/// [`read_header`], and how many bytes the header took (magic, version, length and dict).
+fn read_header_len(r: &mut impl Read) -> std::result::Result<(Dtype, Vec<usize>, u64), String> {
     let mut magic = [0u8; 8];
     r.read_exact(&mut magic)
         .map_err(|e| format!("not a .npy entry ({e})"))?;
     if &magic[..6] != b"\x93NUMPY" {
         return Err("not a .npy entry (no \\x93NUMPY magic)".into());
     }
-    let len = if magic[6] == 1 {
+    let (len, field) = if magic[6] == 1 {
         let mut b = [0u8; 2];
         r.read_exact(&mut b).map_err(|e| e.to_string())?;
-        u16::from_le_bytes(b) as usize
+        (u16::from_le_bytes(b) as usize, 2)
     } else {
         let mut b = [0u8; 4];
         r.read_exact(&mut b).map_err(|e| e.to_string())?;
-        u32::from_le_bytes(b) as usize
+        (u32::from_le_bytes(b) as usize, 4)
     };
+    // A header is a short dict; its length field is read from the file, so bound it.
+    if len > 1 << 20 {
+        return Err(format!(
+            "a header of {len} bytes (numpy writes a few hundred): not a .npy entry"
+        ));
+    }
     let mut dict = vec![0u8; len];
     r.read_exact(&mut dict)
         .map_err(|e| format!("header cut short ({e})"))?;
-    parse_header(&String::from_utf8_lossy(&dict))
+    let (dtype, shape) = parse_header(&String::from_utf8_lossy(&dict))?;
+    Ok((dtype, shape, (8 + field + len) as u64))
 }
 
 /// An array's element type and shape, from its header.
@@ -313,6 +325,13 @@ pub struct ArrayInfo {
 }
 
 impl ArrayInfo {
+    /// Bytes of the whole array, `None` when the shape's product overflows.
+    pub fn data_bytes(&self) -> Option<usize> {
+        self.shape
+            .iter()
+            .try_fold(self.dtype.size(), |n, &d| n.checked_mul(d))
+    }
+
     /// Bytes of one row (everything after the first axis).
     pub fn row_bytes(&self) -> usize {
         self.shape.iter().skip(1).product::<usize>() * self.dtype.size()
@@ -348,10 +367,17 @@ impl RowReader<'_> {
         if n > self.left {
             return Err(self.malformed(format!("{n} more rows asked for, {} left", self.left)));
         }
-        let mut buf = vec![0u8; n * self.info.row_bytes()];
-        self.reader
-            .read_exact(&mut buf)
-            .map_err(|e| self.malformed(format!("data cut short ({e})")))?;
+        // Grown as the data arrives (from at most 64 MiB up front), so an archive whose
+        // directory claims more than it holds fails at its end, not at the allocation.
+        let want = n * self.info.row_bytes();
+        let mut buf = Vec::with_capacity(want.min(64 << 20));
+        let got = (&mut self.reader)
+            .take(want as u64)
+            .read_to_end(&mut buf)
+            .map_err(|e| self.malformed(format!("data cannot be read ({e})")))?;
+        if got < want {
+            return Err(self.malformed(format!("data cut short ({got} of {want} bytes)")));
+        }
         self.left -= n;
         Ok(buf)
     }
@@ -454,8 +480,28 @@ impl NpzReader {
             .zip
             .by_name(&format!("{name}.npy"))
             .map_err(|e| malformed(path, name, format!("cannot be read ({e})")))?;
-        let (dtype, shape) = read_header(&mut reader).map_err(|e| malformed(path, name, e))?;
+        let (dtype, shape, header) =
+            read_header_len(&mut reader).map_err(|e| malformed(path, name, e))?;
         let info = ArrayInfo { dtype, shape };
+        // The header's shape against the bytes the entry holds (its size in the archive's
+        // directory), before anything of that size is allocated: a header may claim any shape.
+        let holds = reader.size().saturating_sub(header);
+        match info.data_bytes() {
+            Some(n) if n as u64 == holds => {}
+            claimed => {
+                let claimed = claimed.map_or("more than fit in memory".to_string(), |n| {
+                    format!("{n} bytes")
+                });
+                return Err(malformed(
+                    path,
+                    name,
+                    format!(
+                        "its header says shape {:?} of {} ({claimed}) but the entry holds {holds} bytes of data: a damaged or hand-edited file; save it again with np.savez",
+                        info.shape, info.dtype.descr()
+                    ),
+                ));
+            }
+        }
         let left = info.shape.first().copied().unwrap_or(1);
         Ok(RowReader {
             path,
@@ -603,6 +649,54 @@ mod tests {
         assert_eq!(text.to_strings().unwrap(), vec!["open", "é"]);
         assert!(text.to_f64().is_err());
         assert!(bools.to_strings().is_err());
+    }
+
+    /// A header may claim any shape: a claim the entry's bytes do not back is refused by
+    /// name before anything of its size is allocated (an 8 KB file claiming 420 GB).
+    #[test]
+    fn a_header_claiming_more_than_the_entry_holds_is_refused_before_allocating() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bomb.npz");
+        let npy = |shape: &[usize], data: &[u8]| {
+            let mut bytes = header_bytes(Dtype::Uint(1), shape);
+            bytes.extend_from_slice(data);
+            bytes
+        };
+        let write = |entries: &[(&str, Vec<u8>)]| {
+            let mut zip = zip::ZipWriter::new(File::create(&path).unwrap());
+            for (name, bytes) in entries {
+                zip.start_file(format!("{name}.npy"), zip::write::FileOptions::default())
+                    .unwrap();
+                std::io::Write::write_all(&mut zip, bytes).unwrap();
+            }
+            zip.finish().unwrap();
+        };
+        write(&[
+            ("frames", npy(&[37, 100_000, 100_000, 3], &[0u8; 8192])),
+            ("huge", npy(&[usize::MAX / 2, 4], &[])),
+            ("short", npy(&[2, 3], &[1, 2, 3, 4, 5])),
+            ("ok", npy(&[2, 3], &[1, 2, 3, 4, 5, 6])),
+        ]);
+        let mut r = NpzReader::open(&path).unwrap();
+        // The header alone reads, as it is.
+        assert_eq!(
+            r.info("frames").unwrap().shape,
+            vec![37, 100_000, 100_000, 3]
+        );
+        for (name, says) in [
+            ("frames", "1110000000000 bytes"),
+            ("huge", "more than fit in memory"),
+            ("short", "6 bytes"),
+        ] {
+            let err = r.read(name).unwrap_err().to_string();
+            assert!(
+                err.contains(&format!("'{name}'"))
+                    && err.contains(says)
+                    && err.contains("np.savez"),
+                "{err}"
+            );
+        }
+        assert_eq!(r.read("ok").unwrap().data, vec![1, 2, 3, 4, 5, 6]);
     }
 
     #[test]
