@@ -93,6 +93,10 @@ fn library_store(dir: &Path, encoder_json: &[u8], n: usize, bad: Option<f32>) {
         let mut image: Vec<f32> = (0..frames * d)
             .map(|k| ((k * 7 + i * 3) % 11) as f32 / 11.0 - 0.5)
             .collect();
+        // Unit rows, as the encoder writes them (the store's rule).
+        for row in image.chunks_mut(d) {
+            unit(row);
+        }
         if i == 0 {
             if let Some(x) = bad {
                 image[5] = x;
@@ -109,15 +113,23 @@ fn library_store(dir: &Path, encoder_json: &[u8], n: usize, bad: Option<f32>) {
             shard: String::new(),
             lerobot: None,
         };
+        let mut text: Vec<f32> = (0..d).map(|k| k as f32 / 8.0 - 0.4).collect();
+        unit(&mut text);
         let features = TrajectoryFeatures {
             image_embeds: image,
-            text_embeds: (0..d).map(|k| k as f32 / 8.0 - 0.4).collect(),
+            text_embeds: text,
             frames,
             dim: d,
         };
         w.add(entry, features).unwrap();
     }
     w.finish().unwrap();
+}
+
+/// Divides `row` by its L2 norm.
+fn unit(row: &mut [f32]) {
+    let n = row.iter().map(|x| x * x).sum::<f32>().sqrt();
+    row.iter_mut().for_each(|x| *x /= n);
 }
 
 /// An `encoder.json` for [`library_store`]; `model` tells two encoders apart.
@@ -393,12 +405,31 @@ fn train_merge_and_synth_refuse_a_folder_another_process_holds() {
 #[test]
 fn training_refuses_bad_features_mixed_encoders_and_stops_when_it_diverges() {
     let dir = tempfile::tempdir().unwrap();
-    for (name, bad) in [("nan", f32::NAN), ("inf", f32::INFINITY)] {
+    for (name, bad, why) in [
+        ("nan", f32::NAN, "NaN or infinite"),
+        ("inf", f32::INFINITY, "NaN or infinite"),
+        // One value patched: the row is no unit vector; `store check` and training say so.
+        ("patched", 5.0, "image_embeds row 0 has norm"),
+    ] {
         let store = dir.path().join(name);
         library_store(&store, &encoder_json("a"), 4, Some(bad));
+        let out = vita(&["store", "check", s(&store)]);
+        refused(out, &["traj0", why]);
         let ckpt = dir.path().join(format!("ckpt-{name}"));
         let out = train_into(s(&store), s(&ckpt), &[]);
-        refused(out, &[s(&store), "trajectory 'traj0'", "NaN or infinite"]);
+        refused(out, &[s(&store), "trajectory 'traj0'", why]);
+        // Evaluation names the data, rather than counting a method as diverged.
+        let eval_out = dir.path().join(format!("eval-{name}"));
+        let out = vita(&[
+            "eval",
+            "--method",
+            "vlm-cl",
+            "--store",
+            s(&store),
+            "--out",
+            s(&eval_out),
+        ]);
+        refused(out, &[s(&store), "trajectory 'traj0'", why]);
         assert!(!ckpt.join("model.safetensors").exists());
     }
     let a = dir.path().join("a");

@@ -444,6 +444,31 @@ fn bad_input_floods_disconnects_and_idle_episodes_leave_other_episodes_untouched
                 .into_bytes(),
             "the method needs",
         ),
+        // Not what the encoder gives: a vector of ones (norm sqrt(d)), all zeros, and a task
+        // embedding of ones would move the value without a word.
+        (
+            422,
+            &frame_path,
+            "application/json".into(),
+            json!({"embedding": vec![1.0; d]}).to_string().into_bytes(),
+            "not 1",
+        ),
+        (
+            422,
+            &frame_path,
+            "application/json".into(),
+            json!({"embedding": vec![0.0; d]}).to_string().into_bytes(),
+            "has norm 0.0000",
+        ),
+        (
+            422,
+            "/v1/episodes",
+            "application/json".into(),
+            json!({"task": "t", "text_embedding": vec![1.0; d]})
+                .to_string()
+                .into_bytes(),
+            "text_embedding: has norm",
+        ),
         // JSON has no NaN; a number past f32's range is refused as it is parsed.
         (
             400,

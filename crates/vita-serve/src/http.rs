@@ -382,9 +382,11 @@ fn check_embedding(state: &State, x: &[f32], what: &str) -> Result<(), ApiError>
     if x.is_empty() {
         return Err(ApiError::unprocessable(format!("{what}: empty")));
     }
-    match x.iter().position(|v| !v.is_finite()) {
-        Some(i) => Err(ApiError::unprocessable(format!(
-            "{what}: value {i} is not a finite number"
+    // The encoder's embeddings are finite unit vectors; anything else would move the value
+    // without a word (docs/SERVE.md: L2-normalized).
+    match vita::crates::store::embedding_problem(x) {
+        Some(problem) => Err(ApiError::unprocessable(format!(
+            "{what}: {problem}; divide it by its L2 norm"
         ))),
         None => Ok(()),
     }

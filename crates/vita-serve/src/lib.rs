@@ -292,9 +292,9 @@ pub fn start(
             let d = method
                 .embed_dim()
                 .or(encoder.as_ref().map(|e| e.embed_dim()));
-            method
-                .start_episode(&vec![0.1; d.unwrap_or(1)], &options)
-                .map(|_| ())
+            let mut unit = vec![0.0; d.unwrap_or(1)];
+            unit[0] = 1.0;
+            method.start_episode(&unit, &options).map(|_| ())
         })
         .map_err(|e| Error::Config {
             flag: match method.kind() {

@@ -30,6 +30,45 @@ pub struct TrajectoryFeatures {
     pub dim: usize,
 }
 
+/// How far a row's L2 norm may be from 1 for it to count as a unit vector (the encoder's
+/// rows are within 1e-6; a hand-made or damaged row is not).
+pub const NORM_TOLERANCE: f64 = 1e-3;
+
+/// Why an embedding `row` breaks the rule every embedding that enters a model follows
+/// (every value finite, L2 norm 1 within [`NORM_TOLERANCE`], as the encoder writes them):
+/// "value 3 is NaN or infinite", "has norm 5.0000, not 1"; `None` when it holds.
+pub fn embedding_problem(row: &[f32]) -> Option<String> {
+    if let Some(i) = row.iter().position(|v| !v.is_finite()) {
+        return Some(format!("value {i} is NaN or infinite"));
+    }
+    let norm = row
+        .iter()
+        .map(|&x| f64::from(x).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    ((norm - 1.0).abs() > NORM_TOLERANCE).then(|| {
+        format!(
+            "has norm {norm:.4}, not 1: not an L2-normalized embedding as the encoder writes it"
+        )
+    })
+}
+
+impl TrajectoryFeatures {
+    /// The first row that breaks [`embedding_problem`]'s rule, as "text_embeds has norm …"
+    /// or "image_embeds row 3 value 0 is NaN or infinite"; `None` when every row holds.
+    pub fn embedding_problem(&self) -> Option<String> {
+        if let Some(p) = embedding_problem(&self.text_embeds) {
+            return Some(format!("text_embeds {p}"));
+        }
+        self.image_embeds
+            .chunks(self.dim.max(1))
+            .enumerate()
+            .find_map(|(t, row)| {
+                embedding_problem(row).map(|p| format!("image_embeds row {t} {p}"))
+            })
+    }
+}
+
 fn f32_bytes(values: &[f32]) -> Vec<u8> {
     values.iter().flat_map(|v| v.to_le_bytes()).collect()
 }

@@ -166,7 +166,8 @@ impl Store {
 
     /// Validates the whole store: every shard parses; the manifest lists exactly the shards'
     /// trajectories, once each; every tensor has the shape its entry says, width `D` of
-    /// `store.json`, finite values. The error names the first problem.
+    /// `store.json`, finite values, and every row is a unit vector
+    /// ([`crate::embedding_problem`]). The error names the first problem.
     pub fn check(&self) -> Result<CheckReport> {
         let invalid = |reason: String| Error::Invalid {
             dir: self.dir.clone(),
@@ -198,14 +199,9 @@ impl Store {
                     )));
                 }
                 let f = shard.features(&path, entry, self.meta.embed_dim)?;
-                if let Some(i) = f
-                    .image_embeds
-                    .iter()
-                    .chain(&f.text_embeds)
-                    .position(|v| !v.is_finite())
-                {
+                if let Some(problem) = f.embedding_problem() {
                     return Err(invalid(format!(
-                        "shards/{name}: '{}' has a non-finite value (index {i})",
+                        "shards/{name}: '{}': {problem}; re-encode it with vita encode",
                         entry.id
                     )));
                 }

@@ -55,10 +55,18 @@ fn entry(i: usize) -> ManifestEntry {
     }
 }
 
+/// Trajectory `i`'s features: distinct unit rows, as the encoder writes them.
 fn features(i: usize, frames: usize) -> TrajectoryFeatures {
+    let unit = |mut row: Vec<f32>| {
+        let n = row.iter().map(|x| x * x).sum::<f32>().sqrt();
+        row.iter_mut().for_each(|x| *x /= n);
+        row
+    };
     TrajectoryFeatures {
-        image_embeds: (0..frames * D).map(|k| (i * 100 + k) as f32).collect(),
-        text_embeds: (0..D).map(|k| k as f32 - i as f32).collect(),
+        image_embeds: (0..frames)
+            .flat_map(|t| unit((0..D).map(|k| (i * 100 + t * D + k) as f32).collect()))
+            .collect(),
+        text_embeds: unit((0..D).map(|k| k as f32 - i as f32 + 0.5).collect()),
         frames,
         dim: D,
     }
@@ -274,6 +282,37 @@ fn merge_joins_job_array_parts() {
         .to_string();
     assert!(
         err.contains("--precision int8") && err.contains("--precision fp32"),
+        "{err}"
+    );
+}
+
+/// Every row a unit vector (`embedding_problem`): a store whose row was patched by hand
+/// fails its check by trajectory and row.
+#[test]
+fn check_finds_a_row_that_is_no_unit_vector() {
+    assert_eq!(vita_store::embedding_problem(&[0.6, 0.8]), None);
+    let off = vita_store::embedding_problem(&[1.0; 4]).unwrap();
+    assert!(off.contains("norm 2.0000, not 1"), "{off}");
+    assert!(vita_store::embedding_problem(&[f32::NAN, 1.0])
+        .unwrap()
+        .contains("value 0 is NaN"));
+    let dir = tempfile::tempdir().unwrap();
+    let store_dir = dir.path().join("s");
+    let mut w = StoreWriter::open(&store_dir, meta(None), small_shards()).unwrap();
+    w.add(entry(0), features(0, 2)).unwrap();
+    let mut patched = features(1, 3);
+    patched.image_embeds[D + 1] = 5.0;
+    w.add(entry(1), patched).unwrap();
+    w.finish().unwrap();
+    let err = Store::open(&store_dir)
+        .unwrap()
+        .check()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("'traj1'")
+            && err.contains("image_embeds row 1 has norm")
+            && err.contains("vita encode"),
         "{err}"
     );
 }

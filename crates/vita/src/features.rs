@@ -179,27 +179,13 @@ pub fn read_features(path: &Path) -> Result<TrajectoryFeatures> {
 /// embedding, and the models were trained on such features): the error names the row, so a
 /// user sees the features are at fault rather than the method's settings.
 fn check_normalized(input: &str, f: &TrajectoryFeatures) -> Result<()> {
-    let norm = |row: &[f32]| {
-        row.iter()
-            .map(|&x| f64::from(x).powi(2))
-            .sum::<f64>()
-            .sqrt()
-    };
-    let off = |n: f64| (n - 1.0).abs() > 1e-3;
-    let text = norm(&f.text_embeds);
-    if off(text) {
-        return Err(Error::invalid(input, format!("text_embeds has norm {text:.4}, not 1: the features are not CLIP embeddings as the encoder writes them; divide each embedding by its L2 norm")));
+    match f.embedding_problem() {
+        None => Ok(()),
+        Some(problem) => Err(Error::invalid(
+            input,
+            format!("{problem}: the features are not CLIP embeddings as the encoder writes them; divide each row by its L2 norm"),
+        )),
     }
-    if let Some((t, n)) = f
-        .image_embeds
-        .chunks(f.dim.max(1))
-        .map(norm)
-        .enumerate()
-        .find(|&(_, n)| off(n))
-    {
-        return Err(Error::invalid(input, format!("image_embeds row {t} has norm {n:.4}, not 1: the features are not CLIP embeddings as the encoder writes them; divide each row by its L2 norm")));
-    }
-    Ok(())
 }
 
 /// Encodes image files (in order) and the task text.

@@ -81,13 +81,13 @@ impl Episode {
     }
 }
 
-fn check_finite(what: &str, x: &[f32]) -> Result<()> {
-    match x.iter().position(|v| !v.is_finite()) {
+/// Refuses an embedding that is not what the encoder gives (finite, L2 norm 1:
+/// [`vita_store::embedding_problem`]); a vector of ones or zeros would otherwise move the
+/// value without a word.
+fn check_embedding(what: &str, x: &[f32]) -> Result<()> {
+    match vita_store::embedding_problem(x) {
         None => Ok(()),
-        Some(i) => Err(Error::invalid(
-            what,
-            format!("value {i} is NaN or infinite"),
-        )),
+        Some(problem) => Err(Error::invalid(what, problem)),
     }
 }
 
@@ -97,7 +97,8 @@ impl Method {
     /// The clock (it needs the episode's length) and `trajectory` mode (it needs every frame
     /// first) cannot stream.
     pub fn start_episode(&self, text: &[f32], options: &ScoreOptions) -> Result<Episode> {
-        check_finite("text embedding", text)?;
+        self.check_width(text)?;
+        check_embedding("text embedding", text)?;
         let (mode, inner) = self.resolve(options)?;
         self.start_episode_with(text, mode, &inner.unwrap_or_default())
     }
@@ -133,9 +134,10 @@ impl Method {
     }
 
     /// The value of `episode`'s next frame from its image embedding `[D]`. A frame of the
-    /// wrong width or with NaN is refused and leaves the episode as it was.
+    /// wrong width, with NaN or not a unit vector is refused and leaves the episode as it was.
     pub fn step_episode(&self, episode: &mut Episode, image: &[f32]) -> Result<StepValue> {
-        check_finite("image embedding", image)?;
+        self.check_width(image)?;
+        check_embedding("image embedding", image)?;
         self.step_values(episode, image)
     }
 

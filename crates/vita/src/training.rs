@@ -168,7 +168,7 @@ impl StoreTrajectories {
         let (k, at, id) = &self.taken[i];
         let (dir, index) = &self.stores[*k as usize];
         let f = index.read(*at as usize)?;
-        check_finite(dir, id, &f.image_embeds, &f.text_embeds)?;
+        check_embeddings(dir, id, &f.image_embeds, &f.text_embeds)?;
         Ok(f)
     }
 
@@ -208,7 +208,7 @@ impl vita_ttt::Trajectories for StoreTrajectories {
         let (dir, index) = &self.stores[*k as usize];
         let read = || -> Result<(Vec<f32>, Vec<f32>)> {
             let (image, text) = index.read_frame(*at as usize, t)?;
-            check_finite(dir, id, &image, &text)?;
+            check_embeddings(dir, id, &image, &text)?;
             Ok((image, text))
         };
         let (image, text) = read().map_err(|e| vita_ttt::Error::Data(Box::new(e)))?;
@@ -218,18 +218,26 @@ impl vita_ttt::Trajectories for StoreTrajectories {
     }
 }
 
-/// The error for a trajectory `id` of the store `dir` with a NaN or infinite feature.
-fn check_finite(dir: &Path, id: &str, image: &[f32], text: &[f32]) -> Result<()> {
-    if image.iter().chain(text).all(|x| x.is_finite()) {
-        return Ok(());
+/// The error for a trajectory `id` of the store `dir` whose features break the rule of every
+/// embedding (finite, unit rows: [`vita_store::embedding_problem`]).
+fn check_embeddings(dir: &Path, id: &str, image: &[f32], text: &[f32]) -> Result<()> {
+    let dim = text.len().max(1);
+    let problem = vita_store::embedding_problem(text)
+        .map(|p| format!("text_embeds {p}"))
+        .or_else(|| {
+            image.chunks(dim).enumerate().find_map(|(t, row)| {
+                vita_store::embedding_problem(row).map(|p| format!("image_embeds row {t} {p}"))
+            })
+        });
+    match problem {
+        None => Ok(()),
+        Some(problem) => Err(Error::invalid(
+            dir.display(),
+            format!(
+                "trajectory '{id}': {problem}; re-encode it (or leave it out with --dataset / --split)"
+            ),
+        )),
     }
-    Err(Error::invalid(
-        dir.display(),
-        format!(
-            "trajectory '{id}' has a NaN or infinite feature; re-encode it (or leave it out \
-             with --dataset / --split)"
-        ),
-    ))
 }
 
 /// Expert trajectories of `stores` that `selection` takes, as joint sequences in memory,

@@ -97,6 +97,17 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             let split = entry.split.as_deref();
             let read = || -> Result<Trajectory> {
                 let f = index.read(i)?;
+                // Bad features are the data's fault: named here, not counted as a method that
+                // diverged.
+                if let Some(problem) = f.embedding_problem() {
+                    return Err(Error::invalid(
+                        dir.display(),
+                        format!(
+                            "trajectory '{}': {problem}; re-encode it (or leave it out with --dataset / --split)",
+                            entry.id
+                        ),
+                    ));
+                }
                 Ok(Trajectory {
                     id: entry.id.clone(),
                     task: entry.task.clone(),
