@@ -3,26 +3,16 @@
 # trains it (lr 3e-3 x 40 epochs) with each order augmentation, and at the paper's budget
 # (lr 1e-4 x 5 epochs) without and with it, then every checkpoint evaluated with the probes.
 #   scripts/order_study.sh [DEMO_DIR] [OUT_DIR] [ENCODER_DIR]
-#   defaults: runs/demo, runs/order-study, and the encoder the demo made in DEMO_DIR (give the
-#   one of `scripts/demo.sh --encoder DIR` as ENCODER_DIR)
+#   defaults: runs/demo, runs/order-study, and the encoder the demo made in DEMO_DIR, else the
+#   shipped encoders/vita-synth-clip (give the one of `scripts/demo.sh --encoder DIR` as ENCODER_DIR)
 # Needs `scripts/demo.sh` to have run into DEMO_DIR (its store and checkpoints/vita).
 # A rerun skips the checkpoints that are done. About 7 minutes on 2 CPU cores.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 demo=${1:-runs/demo}
 out=${2:-runs/order-study}
-vita=${VITA_BIN:-"${CARGO_TARGET_DIR:-$root/target}/release/vita"}  # VITA_BIN: another build
-[ -x "$vita" ] || { echo "order_study: $vita missing: run scripts/demo.sh first" >&2; exit 2; }
-for f in "$demo/store" "$demo/train_config.json" "$demo/checkpoints/vita/config.json"; do
-    [ -e "$f" ] || { echo "order_study: $f missing: run scripts/demo.sh --out $demo first" >&2; exit 2; }
-done
-encoder=${3:-}
-if [ -z "$encoder" ]; then
-    for e in "$demo/encoder-synth-clip" "$demo/encoder-tiny"; do
-        [ -f "$e/encoder.json" ] && { encoder=$e; break; }
-    done
-fi
-[ -n "$encoder" ] || { echo "order_study: no encoder in $demo: give the demo's --encoder DIR as the third argument" >&2; exit 2; }
+. "$root/scripts/study_common.sh"
+study_setup order_study "$demo" "${3:-}" "$demo/checkpoints/vita/config.json"
 mkdir -p "$out"
 paper="$out/paper_config.json"
 printf '{"train": {"lr": 0.0001, "epochs": 5, "seed": 0}, "init_seed": 0}\n' > "$paper.tmp"

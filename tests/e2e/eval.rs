@@ -93,6 +93,10 @@ fn the_demo_protocol_end_to_end() {
     ];
     let first = ok(vita(&args));
     let table = String::from_utf8_lossy(&first.stdout).to_string();
+    assert!(
+        table.contains("VOC forward / reversed / shuffled") && table.contains(" / "),
+        "no probes printed:\n{table}"
+    );
     for name in EXPERT.iter().chain(&METHODS) {
         assert!(
             table.contains(name),
@@ -245,6 +249,7 @@ fn the_demo_protocol_end_to_end() {
     assert_eq!(String::from_utf8_lossy(&second.stdout), table);
 
     order_study(&out, &encoder);
+    seed_study(&out, &encoder);
 
     // Other settings: the demo starts over instead of reusing results made with others.
     let mut other = args.to_vec();
@@ -312,21 +317,28 @@ fn the_demo_encodes_its_store_in_the_precision_asked() {
     assert!(!out.join("world").exists());
 }
 
-/// `scripts/order_study.sh` on the demo's folder: VITA with each order augmentation at the
-/// demo's settings and at the paper's budget, every checkpoint through the probes.
-fn order_study(demo: &Path, encoder: &Path) {
-    let out = demo.parent().unwrap().join("order-study");
+/// Runs `scripts/<name>.sh DEMO OUT ENCODER` (OUT: `<name>` with a dash beside DEMO) with
+/// the test's `vita`; the output folder and what it printed, once it succeeded.
+fn study(name: &str, demo: &Path, encoder: &Path) -> (std::path::PathBuf, std::process::Output) {
+    let out = demo.parent().unwrap().join(name.replace('_', "-"));
     let run = Command::new("bash")
-        .arg(common::root().join("scripts/order_study.sh"))
+        .arg(common::root().join(format!("scripts/{name}.sh")))
         .args([demo, &out, encoder])
         .env("VITA_BIN", common::vita_exe())
         .output()
         .unwrap();
     assert!(
         run.status.success(),
-        "{}",
+        "{name}: {}",
         String::from_utf8_lossy(&run.stderr)
     );
+    (out, run)
+}
+
+/// `scripts/order_study.sh` on the demo's folder: VITA with each order augmentation at the
+/// demo's settings and at the paper's budget, every checkpoint through the probes.
+fn order_study(demo: &Path, encoder: &Path) {
+    let (out, run) = study("order_study", demo, encoder);
     for (name, augment, lr, epochs) in [
         ("demo-mixed", "mixed", 3e-3, 2),
         ("demo-reverse", "reverse", 3e-3, 2),
@@ -349,6 +361,40 @@ fn order_study(demo: &Path, encoder: &Path) {
     assert_eq!(rows.len(), 7 * EXPERT.len());
     let printed = String::from_utf8_lossy(&run.stdout);
     assert!(printed.contains("| synth_revisit |"), "{printed}");
+}
+
+/// `scripts/seed_study.sh` on the demo's folder: VITA and CLIP-FT at the demo's settings and
+/// VITA at the paper's budget with training seeds 0, 1 and 2, every checkpoint through the
+/// probes and the TTT ablation.
+fn seed_study(demo: &Path, encoder: &Path) {
+    let (out, _) = study("seed_study", demo, encoder);
+    for seed in 0..3u64 {
+        let cfg = json(&out.join(format!("paper-s{seed}/config.json")));
+        assert_eq!(cfg["train"]["lr"].as_f64().unwrap(), 1e-4);
+        assert_eq!(cfg["train"]["seed"], seed);
+        assert_eq!(cfg["epochs_done"], 5);
+    }
+    let weights = |dir: &Path| std::fs::read(dir.join("model.safetensors")).unwrap();
+    for name in ["vita", "clip-ft"] {
+        let s0 = weights(&demo.join("checkpoints").join(name));
+        for seed in 1..3u64 {
+            let dir = out.join(format!("{name}-s{seed}"));
+            let cfg = json(&dir.join("config.json"));
+            assert_eq!(cfg["train"]["seed"], seed, "{name}");
+            assert_eq!(cfg["train"]["lr"].as_f64().unwrap(), 3e-3, "{name}");
+            assert_eq!(cfg["epochs_done"], 2, "{name}");
+            assert_ne!(weights(&dir), s0, "{name} seed {seed} is seed 0's run");
+        }
+    }
+    let probes = json(&out.join("eval/probes_order.json"));
+    let rows = probes["results"].as_array().unwrap();
+    assert_eq!(rows.len(), 10 * EXPERT.len(), "9 checkpoints and the clock");
+    let ablation = std::fs::read_to_string(out.join("eval/ablation.md")).unwrap();
+    for label in [
+        "vita-s0", "vita-s1", "vita-s2", "paper-s0", "paper-s1", "paper-s2",
+    ] {
+        assert!(ablation.contains(label), "{label} not in\n{ablation}");
+    }
 }
 
 /// On the demo's store (train, val and test splits): runs that would mix splits are refused,

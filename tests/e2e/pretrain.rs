@@ -448,6 +448,70 @@ fn the_shipped_metaworld_encoder_loads_and_reproduces_its_check() {
     }
 }
 
+/// The encoder `scripts/demo.sh` uses by default, committed in `encoders/vita-synth-clip`:
+/// its files are the shipped ones, Rust reproduces its Python embeddings and its done-frame
+/// check on held-out frames of another seed, it was trained on world version 3 with texts
+/// of the states' own facts only, and the targets it records agree with its reports.
+#[test]
+fn the_shipped_synth_encoder_loads_and_reproduces_its_check() {
+    let dir = common::root().join("encoders/vita-synth-clip");
+    verify_shipped(&dir);
+    let corpus = json(&dir.join("corpus.json"));
+    assert_eq!(corpus["kind"], "vita-synth-corpus");
+    assert_eq!(corpus["world_version"], 3);
+    let report = json(&dir.join("pretrain.json"));
+    assert_eq!(report["corpus"]["config"], corpus["config"]);
+    assert_eq!(report["corpus"]["world_version"], 3);
+    assert_ne!(
+        report["heldout"]["config"]["seed"],
+        corpus["config"]["seed"]
+    );
+    // Texts of the states' facts and the tasks' instructions: no time, step or progress.
+    let texts = std::fs::read_to_string(dir.join("texts.txt")).unwrap();
+    let texts: Vec<&str> = texts.lines().collect();
+    assert_eq!(report["corpus"]["texts"].as_u64(), Some(texts.len() as u64));
+    for t in &texts {
+        let words: Vec<&str> = t.split(|c: char| !c.is_alphanumeric()).collect();
+        for banned in [
+            "step", "steps", "time", "progress", "percent", "frame", "episode", "second", "minute",
+            "start", "end", "first", "last", "done", "finished", "early", "late",
+        ] {
+            assert!(!words.contains(&banned), "{t:?} has {banned:?}");
+        }
+        assert!(!t.chars().any(|c| c.is_ascii_digit()), "{t:?} has a number");
+    }
+    // The targets table records the reports' own figures.
+    let check = json(&dir.join("check.json"));
+    let probe = json(&dir.join("probe.json"));
+    let targets = check["pretrain_figures"]["targets"].as_array().unwrap();
+    let value = |name: &str| {
+        targets
+            .iter()
+            .find(|t| t["figure"].as_str().unwrap().starts_with(name))
+            .unwrap_or_else(|| panic!("no {name:?} in {targets:?}"))["value"]
+            .clone()
+    };
+    let trained = &report["retrieval"]["trained"];
+    assert_eq!(
+        value("done-frame check"),
+        trained["done_frame_vs_not_done_frame"]["accuracy"]
+    );
+    assert_eq!(value("image → text"), trained["image_to_text"]["top5"]);
+    for fact in probe["facts"]["per_fact"].as_array().unwrap() {
+        let name = format!(
+            "linear probe AUC on the embeddings: {}",
+            fact["fact"].as_str().unwrap()
+        );
+        if let Some(t) = targets.iter().find(|t| t["figure"] == name.as_str()) {
+            assert_eq!(t["value"], fact["features_linear_auc"], "{name}");
+        }
+    }
+    for t in targets {
+        let (v, target) = (t["value"].as_f64().unwrap(), t["target"].as_f64().unwrap());
+        assert_eq!(t["met"].as_bool(), Some(v >= target), "{t}");
+    }
+}
+
 /// A shipped encoder folder (scripts/ship_encoder.py, scripts/metaworld/ship_encoder.py):
 /// every file is what SHA256SUMS says, Rust loads it, and on the check frames Rust's
 /// embeddings are Python's and give the same done-frame check.
@@ -596,9 +660,14 @@ fn ship_encoder_packs_a_synthetic_world_encoder_that_verifies() {
         "--heldout",
         s(&heldout),
         "--zero-unseen-tokens",
+        "--negative-texts",
+        "0.5",
+        "--multi-positive",
         "--out",
         s(&enc),
     ]);
+    let report = json(&enc.join("pretrain.json"));
+    assert_eq!(report["multi_positive"], true);
     let probe = dir.path().join("probe.json");
     run(&[
         s(&script("probe_done.py")),
@@ -640,6 +709,10 @@ fn ship_encoder_packs_a_synthetic_world_encoder_that_verifies() {
     assert_eq!(json(&shipped.join("probe.json")), json(&probe));
     let readme = std::fs::read_to_string(shipped.join("README.md")).unwrap();
     assert!(readme.contains("| target |") && readme.contains("--world-version 3"));
+    assert!(
+        readme.contains("--negative-texts 0.5 --multi-positive"),
+        "{readme}"
+    );
     // A probe report of another corpus is refused by name, and the folder stays as it was.
     let mut other = json(&probe);
     other["corpus"] = serde_json::json!(s(&corpus));

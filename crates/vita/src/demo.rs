@@ -63,8 +63,9 @@ pub struct DemoPlan {
     /// Anything but fp32 is recorded in `demo.json`, so changing it starts over.
     pub precision: PrecisionChoice,
     /// The synthetic world's version (`vita synth --world-version`) of the demo's world and
-    /// of its pretraining corpus. 2 until the encoder made for version 3 ships with the
-    /// project; recorded in `demo.json` when it is not 2, so changing it starts over.
+    /// of its pretraining corpus: 3, the world the shipped encoder (`encoders/vita-synth-clip`)
+    /// was trained on; 2 is the world of the demos before it. Recorded in `demo.json` when it
+    /// is not 2 (demos of version 2 recorded none), so changing it starts over.
     pub world_version: u32,
 }
 
@@ -84,7 +85,7 @@ impl Default for DemoPlan {
             full: false,
             order_augment: None,
             precision: PrecisionChoice::default(),
-            world_version: 2,
+            world_version: 3,
         }
     }
 }
@@ -1007,6 +1008,63 @@ fn encoder_markdown(encoder: &Path) -> String {
             cell("text_to_image", "top5"),
             f(&x["done_vs_not_done"]["accuracy"]),
             f(&x["done_frame_vs_not_done_frame"]["accuracy"]),
+        ));
+    }
+    md.push('\n');
+    md.push_str(&targets_markdown(encoder));
+    md
+}
+
+/// One row of a shipped encoder's `check.json` `pretrain_figures.targets` (written by
+/// `scripts/ship_encoder.py`): a held-out figure, its value on world version 2 before, the
+/// target and the shipped encoder's value.
+#[derive(serde::Deserialize)]
+struct TargetRow {
+    figure: String,
+    world_v2: f64,
+    target: f64,
+    value: Option<f64>,
+    met: bool,
+}
+
+/// For an encoder packed by `scripts/ship_encoder.py`: its held-out figures against the
+/// targets it was made for (nothing for any other encoder).
+fn targets_markdown(encoder: &Path) -> String {
+    #[derive(serde::Deserialize)]
+    struct Figures {
+        targets: Vec<TargetRow>,
+    }
+    #[derive(serde::Deserialize)]
+    struct Check {
+        pretrain_figures: Figures,
+    }
+    let Some(check) = std::fs::read_to_string(encoder.join("check.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<Check>(&t).ok())
+    else {
+        return String::new();
+    };
+    let mut md = String::from(
+        "Held-out figures of the shipped encoder against its targets (corpus states of another seed; `probe.json` and `check.json` beside it), beside the in-house CLIP of world version 2:\n\n| figure | world v2 | target | this encoder | met |\n|---|---:|---:|---:|:---:|\n",
+    );
+    for r in &check.pretrain_figures.targets {
+        let value = r.value.map_or("-".to_string(), |v| format!("{v:.3}"));
+        let met = if r.met { "yes" } else { "no" };
+        md.push_str(&format!(
+            "| {} | {:.3} | ≥ {:.2} | {value} | {met} |\n",
+            r.figure, r.world_v2, r.target
+        ));
+    }
+    let missed = check
+        .pretrain_figures
+        .targets
+        .iter()
+        .filter(|r| !r.met)
+        .count();
+    if missed > 0 {
+        md.push_str(&format!(
+            "\n{missed} of {} targets not met: how far each pretraining attempt got, and why, is in the project's `docs/FINDINGS.md` (§1).\n",
+            check.pretrain_figures.targets.len()
         ));
     }
     md.push('\n');

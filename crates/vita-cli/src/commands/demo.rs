@@ -68,7 +68,7 @@ pub struct Args {
     #[arg(long, default_value = "fp32", value_parser = crate::args::precision)]
     precision: vita::PrecisionChoice,
     /// The synthetic world's version for the demo's world and pretraining corpus (`vita synth
-    /// --world-version`): 2 (the default until the encoder made for 3 ships) or 3.
+    /// --world-version`): 3 (the default, the shipped encoder's world) or 2 (the demos before it).
     #[arg(long, value_name = "N", default_value_t = vita::DemoPlan::default().world_version,
           value_parser = clap::value_parser!(u32).range(2..=3))]
     world_version: u32,
@@ -110,5 +110,13 @@ pub fn run(args: Args) -> Result<()> {
     );
     let (header, rows) = report.eval.voc_summary();
     let header: Vec<&str> = header.iter().map(String::as_str).collect();
-    print_stdout(&table(&header, &rows))
+    print_stdout(&table(&header, &rows))?;
+    if let Some((header, rows)) = report.eval.order_probes_summary() {
+        let header: Vec<&str> = header.iter().map(String::as_str).collect();
+        print_stdout(&format!(
+            "\nVOC forward / reversed / shuffled (a frame reader flips reversed and falls to ~0 shuffled; a clock keeps its VOC):\n{}",
+            table(&header, &rows)
+        ))?;
+    }
+    Ok(())
 }

@@ -627,23 +627,16 @@ fn probes_table(r: &EvalReport) -> Option<Table> {
 /// elapsed time keeps its VOC reversed and shuffled, one that reads the frames flips reversed
 /// and falls to ~0 shuffled.
 fn order_probes_table(r: &EvalReport) -> Option<Table> {
-    if r.probes.is_empty() {
-        return None;
-    }
-    let mut md_header = vec!["dataset".to_string()];
-    md_header.extend(r.probes.iter().map(|p| p.label.clone()));
+    let (md_header, md_rows) = r.order_probes_summary()?;
     let mut csv = vec![header(&[
         "dataset", "method", "forward", "reversed", "shuffled",
     ])];
     let mut json = Vec::new();
-    let mut md_rows = Vec::new();
     for (ri, &di) in r.rows.iter().enumerate() {
         let name = &r.datasets[di].name;
-        let mut row = vec![name.clone()];
         for (mi, p) in r.probes.iter().enumerate() {
             let (f, c) = (r.voc[mi][di].voc, &p.rows[ri]);
             let (rev, shuf) = (c.reversed.voc, c.shuffled.voc);
-            row.push(format!("{f:.2} / {rev:.2} / {shuf:.2}"));
             csv.push(vec![
                 name.clone(),
                 p.label.clone(),
@@ -656,7 +649,6 @@ fn order_probes_table(r: &EvalReport) -> Option<Table> {
                 "forward": f, "reversed": rev, "shuffled": shuf,
             }));
         }
-        md_rows.push(row);
     }
     Some(Table {
         stem: "probes_order",

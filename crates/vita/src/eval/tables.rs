@@ -370,6 +370,35 @@ impl EvalReport {
         (header, rows)
     }
 
+    /// The time-order probes as text cells, `None` without probes: a header (`dataset`, then
+    /// the probed methods' labels) and per row dataset each method's VOC `forward / reversed /
+    /// shuffled` to 2 decimals (what `vita demo` prints under the VOC table, and the
+    /// markdown of `probes_order.md`).
+    pub fn order_probes_summary(&self) -> Option<(Vec<String>, Vec<Vec<String>>)> {
+        if self.probes.is_empty() {
+            return None;
+        }
+        let mut header = vec!["dataset".to_string()];
+        header.extend(self.probes.iter().map(|p| p.label.clone()));
+        let rows = self
+            .rows
+            .iter()
+            .enumerate()
+            .map(|(ri, &di)| {
+                let mut row = vec![self.datasets[di].name.clone()];
+                for (mi, p) in self.probes.iter().enumerate() {
+                    let (f, c) = (self.voc[mi][di].voc, &p.rows[ri]);
+                    row.push(format!(
+                        "{f:.2} / {:.2} / {:.2}",
+                        c.reversed.voc, c.shuffled.voc
+                    ));
+                }
+                row
+            })
+            .collect();
+        Some((header, rows))
+    }
+
     /// What `vita eval` prints under the VOC table: which datasets count as expert (and
     /// why), the BinVOC table in one line per method or why it was not made, and each VITA
     /// checkpoint's TTT-mode ablation as mean VOC over the table's datasets.
