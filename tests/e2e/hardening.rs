@@ -15,7 +15,7 @@ use vita_tests::{self as common, ok, s, vita};
 
 /// Asserts a refusal: exit code 1 (a vita error) or 2 (a usage error), no panic, and every
 /// one of `names` in the message. Returns stderr.
-fn refused(out: Output, names: &[&str]) -> String {
+pub(crate) fn refused(out: Output, names: &[&str]) -> String {
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     let code = out.status.code();
     assert!(matches!(code, Some(1 | 2)), "exit {code:?}: {err}");
@@ -74,7 +74,7 @@ fn encode(root: &Path, out: &Path) {
 
 /// A store written through the library, of `n` expert trajectories of 6 frames, with the
 /// encoder description `encoder_json` and `bad` put into one image feature of the first.
-fn library_store(dir: &Path, encoder_json: &[u8], n: usize, bad: Option<f32>) {
+pub(crate) fn library_store(dir: &Path, encoder_json: &[u8], n: usize, bad: Option<f32>) {
     let d = 8;
     let spec = SourceSpec {
         kind: "manifest".into(),
@@ -133,7 +133,7 @@ fn unit(row: &mut [f32]) {
 }
 
 /// An `encoder.json` for [`library_store`]; `model` tells two encoders apart.
-fn encoder_json(model: &str) -> Vec<u8> {
+pub(crate) fn encoder_json(model: &str) -> Vec<u8> {
     format!(
         r#"{{"schema_version": 1, "model": "{model}", "embed_dim": 8, "image_size": 32,
   "mean": [0.5, 0.5, 0.5], "std": [0.25, 0.25, 0.25], "interpolation": "bicubic",
@@ -146,7 +146,7 @@ fn encoder_json(model: &str) -> Vec<u8> {
 }
 
 /// The files of `dir`, recursively, relative to it, sorted.
-fn files(dir: &Path) -> Vec<String> {
+pub(crate) fn files(dir: &Path) -> Vec<String> {
     fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) {
         let Ok(entries) = std::fs::read_dir(dir) else {
             return;
@@ -1014,6 +1014,10 @@ fn long_work_reports_its_progress_and_a_small_run_says_how_small() {
         stderr.contains("4 trajectories: 2 epochs × 1 optimizer steps = 2 steps"),
         "{stderr}"
     );
+    assert!(
+        !stderr.contains("longer than every training trajectory"),
+        "{stderr}"
+    );
     assert!(stderr.contains("note: only 2 optimizer steps"), "{stderr}");
     // The validation line warns when the values barely vary, exactly when the logged
     // spread is under 0.02.
@@ -1039,7 +1043,12 @@ fn long_work_reports_its_progress_and_a_small_run_says_how_small() {
     );
     // A window longer than every trajectory is the whole trajectory, as a window of its
     // length is: the same weights (the batch is padded to its longest window).
-    let (long, _) = train("long", r#"{"train": {"sampler": {"window_len": 1000}}}"#);
+    // The run says so, rather than recording 1000 as if it changed the training.
+    let (long, stderr) = train("long", r#"{"train": {"sampler": {"window_len": 1000}}}"#);
+    assert!(
+        stderr.contains("train.sampler.window_len 1000 is longer than every training trajectory (the longest has 6 frames)"),
+        "{stderr}"
+    );
     let weights = |d: &Path| {
         let mut w = tch::Tensor::read_safetensors(d.join("model.safetensors")).unwrap();
         w.sort_by(|a, b| a.0.cmp(&b.0));

@@ -1,5 +1,5 @@
 //! The shape the project keeps: the `vita` binary is a thin layer over the `vita` library
-//! (at most 1,750 lines of non-test code besides doc comments, no command file over 250
+//! (at most 1,790 lines of non-test code besides doc comments, no command file over 250
 //! lines, no function over 80 lines), and only the binary knows clap. Doc comments are not
 //! counted in the total: a flag's doc comment is its `--help` text, which should not have to
 //! compete with code for room. (The total was 1,600 until `vita serve`, whose fourteen flags
@@ -106,9 +106,10 @@ fn the_cli_is_a_thin_layer() {
         }
     }
     // The budget grows only with flags and output columns (1750 until `metrics iqm --versus`
-    // and `--world-version` of `synth` and `demo`); logic belongs in the library.
+    // and `--world-version` of `synth` and `demo`; 1775 until `--max-pixels` of `score` and
+    // `relabel`); logic belongs in the library.
     assert!(
-        total <= 1775,
+        total <= 1790,
         "crates/vita-cli has {total} lines of non-test code besides doc comments"
     );
 }

@@ -5,6 +5,7 @@
 mod encode;
 mod eval;
 mod hardening;
+mod hostile;
 mod layout;
 mod lerobot;
 mod library;

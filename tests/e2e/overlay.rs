@@ -185,6 +185,7 @@ fn filmstrip_of_the_scored_frames() {
         encoder: PathBuf::from("unused"),
         stride: 1,
         max_frames: Some(10),
+        max_pixels: vita::crates::encoder::DEFAULT_MAX_PIXELS,
     };
     let frames = vita::overlay::load_frames(&source).unwrap();
     assert_eq!(frames.len(), 10);

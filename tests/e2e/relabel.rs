@@ -40,7 +40,7 @@ fn frame(episode: usize, t: usize) -> Vec<u8> {
 }
 
 /// The dataset's arrays; `frames` false stores `frame_paths` to PNGs in `dir` instead.
-fn dataset(dir: &Path, frames: bool) -> Vec<(String, Npy)> {
+pub(crate) fn dataset(dir: &Path, frames: bool) -> Vec<(String, Npy)> {
     let n: usize = LENGTHS.iter().sum();
     let (mut rgb, mut paths, mut tasks) = (Vec::new(), Vec::new(), Vec::new());
     let (mut terminals, mut timeouts) = (vec![false; n], vec![false; n]);
@@ -96,7 +96,7 @@ fn image_png(path: &Path, rgb: &[u8]) {
     img.save(path).unwrap();
 }
 
-fn write(path: &Path, arrays: &[(String, Npy)]) {
+pub(crate) fn write(path: &Path, arrays: &[(String, Npy)]) {
     let mut w = NpzWriter::new();
     for (name, a) in arrays {
         w.add(name, a.clone());

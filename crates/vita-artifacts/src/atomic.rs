@@ -58,7 +58,7 @@ pub fn build_dir_atomic<T, E: From<Error>>(
         .into());
     }
     let tmp = temporary(out);
-    remove_stale_builds(out)?;
+    remove_stale_temporaries(out)?;
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
     }
@@ -76,27 +76,60 @@ pub fn build_dir_atomic<T, E: From<Error>>(
     built
 }
 
-/// Deletes the temporary folders that builds of `out` by processes that crashed left beside
-/// it (`.tmp-<pid>-<name>`); called under the lock on `out`, so none is in use.
-fn remove_stale_builds(out: &Path) -> Result<()> {
-    let dir = parent(out);
-    let Some(name) = out.file_name().and_then(|n| n.to_str()) else {
+/// Deletes the temporaries (files or folders, `.tmp-<pid>-<name>`) that writes of `target` by
+/// other processes left beside it when they were killed. Call it while holding the lock on
+/// `target` ([`FolderLock::acquire_beside`]), so that none of them is in use.
+pub fn remove_stale_temporaries(target: &Path) -> Result<()> {
+    let dir = parent(target);
+    let Some(name) = target.file_name().and_then(|n| n.to_str()) else {
         return Ok(());
     };
+    let own = std::process::id().to_string();
     for entry in std::fs::read_dir(dir).map_err(io(dir))? {
         let entry = entry.map_err(io(dir))?;
         let file = entry.file_name();
         let Some(rest) = file.to_str().and_then(|f| f.strip_prefix(TMP_PREFIX)) else {
             continue;
         };
-        let stale = rest
-            .split_once('-')
-            .is_some_and(|(pid, n)| n == name && pid.bytes().all(|b| b.is_ascii_digit()));
-        if stale && entry.path().is_dir() {
-            std::fs::remove_dir_all(entry.path()).map_err(io(entry.path()))?;
+        let stale = rest.split_once('-').is_some_and(|(pid, n)| {
+            n == name && pid != own && pid.bytes().all(|b| b.is_ascii_digit())
+        });
+        if !stale {
+            continue;
         }
+        let path = entry.path();
+        let removed = match path.is_dir() {
+            true => std::fs::remove_dir_all(&path),
+            false => std::fs::remove_file(&path),
+        };
+        removed.map_err(io(&path))?;
     }
     Ok(())
+}
+
+/// Why a file cannot be written at `path`, checked before the work that makes it: its folder
+/// must exist (it is not created: a typo in a path should not make folders) and `path` must
+/// not be a folder. `None` when it can.
+pub fn output_file_problem(path: &Path) -> Option<String> {
+    let dir = parent(path);
+    if path.is_dir() {
+        return Some("is a folder; give the path of the file to write".to_string());
+    }
+    if path.file_name().is_none() {
+        return Some("has no file name; give the path of the file to write".to_string());
+    }
+    match std::fs::metadata(dir) {
+        Ok(m) if m.is_dir() => None,
+        Ok(_) => Some(format!(
+            "cannot be written: {} is a file, not a folder",
+            dir.display()
+        )),
+        Err(_) => Some(format!(
+            "cannot be written: its folder {} does not exist; create it first (mkdir -p {})",
+            dir.display(),
+            dir.display()
+        )),
+    }
 }
 
 /// Deletes the temporaries a crash left in `dir`.
@@ -108,6 +141,17 @@ pub fn remove_temporaries(dir: &Path) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Creates the output folder `dir` (and its parents) if missing; a file at that path is
+/// [`Error::NotAFolder`], not the OS's "File exists".
+pub fn create_output_dir(dir: &Path) -> Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::NotAFolder {
+            path: dir.to_path_buf(),
+        });
+    }
+    std::fs::create_dir_all(dir).map_err(io(dir))
 }
 
 /// The folder of `path` (`.` for a bare file name).
@@ -169,6 +213,35 @@ mod tests {
         .unwrap();
         assert_eq!(n, 7);
         assert_eq!(std::fs::read(out.join("a")).unwrap(), b"1");
+    }
+
+    #[test]
+    fn stale_temporaries_of_one_target_are_removed_and_others_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("out.npz");
+        std::fs::write(dir.path().join(".tmp-999999-out.npz"), b"half").unwrap();
+        std::fs::create_dir(dir.path().join(".tmp-999998-out.npz")).unwrap();
+        std::fs::write(dir.path().join(".tmp-999999-other.npz"), b"").unwrap();
+        remove_stale_temporaries(&out).unwrap();
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        assert_eq!(names, [".tmp-999999-other.npz"]);
+    }
+
+    #[test]
+    fn an_output_file_needs_its_folder_and_is_not_one() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(output_file_problem(&dir.path().join("a.npz")), None);
+        let why = output_file_problem(&dir.path().join("no/x/a.npz")).unwrap();
+        assert!(why.contains("no/x does not exist"), "{why}");
+        assert!(output_file_problem(dir.path())
+            .unwrap()
+            .contains("is a folder"));
+        std::fs::write(dir.path().join("f"), b"").unwrap();
+        let why = output_file_problem(&dir.path().join("f/a.npz")).unwrap();
+        assert!(why.contains("is a file, not a folder"), "{why}");
     }
 
     #[test]

@@ -15,6 +15,16 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// An output folder's path names a file.
+    #[error(
+        "{}: is a file, and this output is a folder: give the path of a folder (a new one, or \
+         the one an earlier run of the same command wrote)",
+        path.display()
+    )]
+    NotAFolder {
+        /// The path.
+        path: PathBuf,
+    },
     /// Another process holds the folder's lock ([`FolderLock`](crate::FolderLock)).
     #[error(
         "{}: in use by {holder}; wait for it to finish (or stop it), or write to another folder",

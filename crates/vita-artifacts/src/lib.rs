@@ -10,6 +10,8 @@
 //!   [`encoder_hash`] identifies an encoder by the sha256 of that file's bytes.
 //! - [`FolderLock`]: an exclusive OS lock on an output folder (a store, a training run, a
 //!   world), released however the process ends; a second writer is refused at once.
+//! - [`safetensors_problem`]: a truncated or damaged safetensors file named from its header,
+//!   before libtorch reads it.
 //! - [`TrainingData`]: the record of one feature store a checkpoint was trained on, which is
 //!   what ties a checkpoint to the encoder of its features.
 //!
@@ -30,9 +32,11 @@ mod encoder;
 mod error;
 mod lock;
 mod provenance;
+mod safetensors;
 
 pub use atomic::{
-    build_dir_atomic, remove_temporaries, write_atomic, write_atomic_with, TMP_PREFIX,
+    build_dir_atomic, create_output_dir, output_file_problem, remove_stale_temporaries,
+    remove_temporaries, write_atomic, write_atomic_with, TMP_PREFIX,
 };
 pub use encoder::{
     encoder_dir_hash, encoder_hash, is_fp32, EncoderConfig, EncoderFiles, ExportVersions,
@@ -41,3 +45,4 @@ pub use encoder::{
 pub use error::{Error, Result};
 pub use lock::{FolderLock, LOCK_FILE};
 pub use provenance::TrainingData;
+pub use safetensors::safetensors_problem;

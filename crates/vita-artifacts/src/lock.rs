@@ -57,10 +57,7 @@ impl FolderLock {
     /// Takes the lock on `dir` (created if missing) through `dir/`[`LOCK_FILE`], or fails at
     /// once with [`Error::Locked`] naming the process that holds it.
     pub fn acquire(dir: &Path) -> Result<FolderLock> {
-        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-            path: dir.to_path_buf(),
-            source,
-        })?;
+        crate::atomic::create_output_dir(dir)?;
         FolderLock::take(dir, dir.join(LOCK_FILE), false)
     }
 

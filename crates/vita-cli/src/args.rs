@@ -61,6 +61,9 @@ pub fn device(text: &str) -> Result<vita::Device, String> {
     }
 }
 
+/// The library's default pixel limit, as the default of every `--max-pixels`.
+pub const DEFAULT_MAX_PIXELS: usize = vita::DEFAULT_MAX_PIXELS as usize;
+
 /// Parses a count of at least one (`--batch`, `--threads`, `--epochs`, …).
 pub fn count(text: &str) -> Result<usize, String> {
     match text.parse::<usize>() {
@@ -111,11 +114,12 @@ pub struct SweepArgs {
         long,
         value_delimiter = ',',
         default_value = "5.0,1.0,0.1,0.05,0.01,0.001",
-        value_parser = positive
+        value_parser = positive,
+        allow_negative_numbers = true
     )]
     pub sweep_lr: Vec<f64>,
     /// Inner steps of the sweep and of the TTT variants' tuning.
-    #[arg(long, value_delimiter = ',', default_value = "1,5,10", value_parser = count)]
+    #[arg(long, value_delimiter = ',', default_value = "1,5,10", value_parser = count, allow_negative_numbers = true)]
     pub sweep_steps: Vec<usize>,
 }
 
@@ -138,10 +142,10 @@ pub struct TrainingArgs {
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Epochs (overrides the config; CLIP-FT runs 10x VITA's steps in each).
-    #[arg(long, value_parser = count)]
+    #[arg(long, value_parser = count, allow_negative_numbers = true)]
     pub epochs: Option<usize>,
     /// Seed of the initialization, shuffles and sampler (overrides the config).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub seed: Option<u64>,
 }
 
@@ -163,7 +167,7 @@ pub struct VlmRmArgs {
     #[arg(long = "vlm-rm-prompt", value_name = "TEXT", default_value_t = VlmRmConfig::default().baseline_prompt)]
     pub prompt: String,
     /// VLM-RM's α, the weight of the projection onto g − b, in [0, 1].
-    #[arg(long = "vlm-rm-alpha", value_name = "A", default_value_t = VlmRmConfig::default().alpha, value_parser = share)]
+    #[arg(long = "vlm-rm-alpha", value_name = "A", default_value_t = VlmRmConfig::default().alpha, value_parser = share, allow_negative_numbers = true)]
     pub alpha: f64,
 }
 
@@ -198,14 +202,14 @@ pub struct MethodArgs {
     #[arg(long, default_value = "vita", value_parser = mode())]
     pub mode: Mode,
     /// Inner learning rate η (default: the checkpoint's).
-    #[arg(long, value_parser = positive)]
+    #[arg(long, value_parser = positive, allow_negative_numbers = true)]
     pub inner_lr: Option<f64>,
     /// Inner steps per frame t_ep (default: the checkpoint's).
-    #[arg(long, value_parser = count)]
+    #[arg(long, value_parser = count, allow_negative_numbers = true)]
     pub inner_steps: Option<usize>,
     /// Frames of window mode's update (default: the checkpoint's training window w_tr, as the
     /// paper's TTT-EX).
-    #[arg(long, value_parser = count)]
+    #[arg(long, value_parser = count, allow_negative_numbers = true)]
     pub window: Option<usize>,
     #[command(flatten)]
     pub vlm_rm: VlmRmArgs,

@@ -51,9 +51,11 @@ pub use error::{Error, Result};
 pub use model::Encoder;
 pub use precision::{choose_precision, cpu_flags, PrecisionChoice, PrecisionPick};
 pub use preprocess::{
-    decode_image, decode_image_within, image_dimensions, load_image, load_image_within, preprocess,
-    resize_crop, to_chw, DEFAULT_MAX_PIXELS,
+    check_frame_size, decode_image, decode_image_within, image_dimensions, load_image,
+    load_image_within, preprocess, resize_crop, to_chw, DEFAULT_MAX_PIXELS, MAX_ASPECT,
 };
 pub use tokenizer::{ClipTokenizer, EOT_TOKEN, PAD_TOKEN, SOT_TOKEN};
-pub use video::{decode_video, decode_video_at, ffmpeg_command, TIMESTAMP_TOLERANCE_S};
+pub use video::{
+    decode_video, decode_video_at, ffmpeg_command, ffmpeg_problem, TIMESTAMP_TOLERANCE_S,
+};
 pub use vita_artifacts::{EncoderConfig, EncoderFiles, Precision, Weights, ENCODER_SCHEMA_VERSION};

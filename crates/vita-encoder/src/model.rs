@@ -136,11 +136,18 @@ impl Encoder {
         Ok(())
     }
 
-    /// The most pixels an image file may have for [`Encoder::preprocess_files`] (default
-    /// [`DEFAULT_MAX_PIXELS`]); larger ones are refused from their header, before decoding.
+    /// The most pixels a frame may have (default [`DEFAULT_MAX_PIXELS`]) in image files,
+    /// encoded pictures and videos; larger ones are refused from their header, before
+    /// decoding ([`crate::check_frame_size`]).
     pub fn with_max_pixels(mut self, max_pixels: u64) -> Self {
         self.max_pixels = max_pixels;
         self
+    }
+
+    /// The limit of [`Encoder::with_max_pixels`], for frames that reach the encoder as raw
+    /// arrays (check them with [`crate::check_frame_size`] before reading them).
+    pub fn max_pixels(&self) -> u64 {
+        self.max_pixels
     }
 
     /// The folder's `encoder.json`.
@@ -257,7 +264,7 @@ impl Encoder {
         max_frames: Option<usize>,
     ) -> Result<(Vec<f32>, usize)> {
         let mut pixels = Vec::new();
-        let frames = decode_video(video, stride, max_frames, |frame| {
+        let frames = decode_video(video, stride, max_frames, self.max_pixels, |frame| {
             pixels.extend(self.preprocess(&DynamicImage::ImageRgb8(frame)));
             Ok(())
         })?;
@@ -271,7 +278,7 @@ impl Encoder {
     /// → `times.len() · 3 · S · S` f32 as [`Encoder::preprocess_files`].
     pub fn preprocess_video_at(&self, video: &Path, times: &[f64]) -> Result<Vec<f32>> {
         let mut pixels = Vec::new();
-        decode_video_at(video, times, |frame| {
+        decode_video_at(video, times, self.max_pixels, |frame| {
             pixels.extend(self.preprocess(&DynamicImage::ImageRgb8(frame)));
             Ok(())
         })?;

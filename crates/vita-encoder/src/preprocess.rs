@@ -67,11 +67,49 @@ pub fn image_dimensions(data: &[u8]) -> std::result::Result<(u32, u32), String> 
         .map_err(|e| e.to_string())
 }
 
-/// The longest side an image may have, in units of its shortest.
-const MAX_ASPECT: u64 = 100;
+/// The longest side a frame may have, in units of its shortest.
+pub const MAX_ASPECT: u64 = 100;
+
+/// The one size rule for every frame source (image files, encoded pictures, video frames,
+/// dataset arrays, server uploads), applied to the size a header states **before** the pixels
+/// are allocated: at most `max_pixels` pixels and an aspect ratio within [`MAX_ASPECT`]:1
+/// (the short side is resized to the encoder's input, so a 1 × 16,000,000 strip would become
+/// terabytes). The error says `W × H pixels, …` and what to do; callers say whose size it is.
+pub fn check_frame_size(
+    width: u64,
+    height: u64,
+    max_pixels: u64,
+) -> std::result::Result<(), String> {
+    let (short, long) = (width.min(height), width.max(height));
+    if short == 0 {
+        return Err(format!(
+            "{width} × {height} pixels: a frame has no empty side"
+        ));
+    }
+    if long > MAX_ASPECT.saturating_mul(short) {
+        return Err(format!(
+            "{width} × {height} pixels, an aspect ratio beyond {MAX_ASPECT}:1; resizing its \
+             short side to the encoder's input would make it enormous"
+        ));
+    }
+    let pixels = width.saturating_mul(height);
+    if pixels > max_pixels {
+        let mega = match max_pixels >= 100_000 {
+            true => format!(" ({:.1} Mpixel)", max_pixels as f64 / 1e6),
+            false => String::new(),
+        };
+        return Err(format!(
+            "{width} × {height} = {pixels} pixels, more than the limit of {max_pixels}{mega}; a \
+             frame that large is likely a decompression bomb (raise the limit with --max-pixels \
+             if it is real)"
+        ));
+    }
+    Ok(())
+}
 
 /// Decodes the bytes of a JPEG or PNG image whose header says it has at most `max_pixels`
-/// pixels and an aspect ratio within 100:1; the error says why it cannot.
+/// pixels and an aspect ratio within 100:1 ([`check_frame_size`]); the error says why it
+/// cannot.
 pub fn decode_image_within(
     data: &[u8],
     max_pixels: u64,
@@ -80,25 +118,8 @@ pub fn decode_image_within(
         return Err("the file is empty (0 bytes)".to_string());
     }
     let (w, h) = image_dimensions(data)?;
-    // The short side is resized to the encoder's input: a 1 × 16,000,000 strip (a few KB as
-    // a PNG) would become terabytes.
-    let (short, long) = (w.min(h).max(1), w.max(h));
-    if u64::from(long) > MAX_ASPECT * u64::from(short) {
-        return Err(format!(
-            "its header says {w} × {h} pixels, an aspect ratio beyond {MAX_ASPECT}:1; resizing \
-             its short side to the encoder's input would make it enormous"
-        ));
-    }
-    let pixels = u64::from(w) * u64::from(h);
-    if pixels > max_pixels {
-        return Err(format!(
-            "its header says {w} × {h} pixels ({:.1} Mpixel), more than the limit of {:.1} \
-             Mpixel; a file this small that large is likely a decompression bomb (raise the \
-             limit with --max-pixels if the image is real)",
-            pixels as f64 / 1e6,
-            max_pixels as f64 / 1e6
-        ));
-    }
+    check_frame_size(u64::from(w), u64::from(h), max_pixels)
+        .map_err(|why| format!("its header says {why}"))?;
     if data.starts_with(&[0xFF, 0xD8]) {
         if let Some(image) = decode_jpeg(data)? {
             return Ok(image);

@@ -13,16 +13,43 @@ pub fn ffmpeg_command() -> PathBuf {
     std::env::var_os("VITA_FFMPEG").map_or_else(|| PathBuf::from("ffmpeg"), PathBuf::from)
 }
 
+/// Why the ffmpeg of [`ffmpeg_command`] cannot be used (it does not start: missing, not
+/// executable), with what to do; `None` when it starts. For a run over many videos, to stop at once
+/// rather than fail every video the same way.
+pub fn ffmpeg_problem() -> Option<String> {
+    let ffmpeg = ffmpeg_command();
+    let how =
+        "install ffmpeg (e.g. apt-get install ffmpeg) or set VITA_FFMPEG to an ffmpeg executable";
+    let from = match std::env::var_os("VITA_FFMPEG") {
+        Some(_) => format!("{} (VITA_FFMPEG)", ffmpeg.display()),
+        None => format!("{} (on the PATH)", ffmpeg.display()),
+    };
+    // Only whether it starts: what it can decode is each video's own error.
+    match Command::new(&ffmpeg)
+        .arg("-version")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+    {
+        Ok(_) => None,
+        Err(e) => Some(format!("cannot run {from} ({e}); {how}")),
+    }
+}
+
 /// Decodes `video`, calling `on_frame` with every `stride`-th frame (from the first), at most
 /// `max_frames` of them; returns how many were passed on. Stops ffmpeg early once enough
 /// frames are read.
 ///
 /// Errors: ffmpeg missing (says how to get it), a file ffmpeg cannot decode (with ffmpeg's
-/// message), or a video with no frames — each naming the file.
+/// message), a video with no frames, or frames over `max_pixels` or the aspect limit
+/// ([`crate::check_frame_size`], checked on each frame's header before its pixels are read) —
+/// each naming the file.
 pub fn decode_video(
     video: &Path,
     stride: usize,
     max_frames: Option<usize>,
+    max_pixels: u64,
     mut on_frame: impl FnMut(RgbImage) -> Result<()>,
 ) -> Result<usize> {
     let bad = |reason: String| Error::Video {
@@ -36,7 +63,7 @@ pub fn decode_video(
     let stride = stride.max(1);
     let mut failure = None;
     while kept < limit {
-        match read_ppm(&mut out) {
+        match read_ppm(&mut out, max_pixels) {
             Ok(Some(frame)) => {
                 if index % stride == 0 {
                     if let Err(e) = on_frame(frame) {
@@ -123,22 +150,26 @@ pub const TIMESTAMP_TOLERANCE_S: f64 = 1e-4;
 ///
 /// Errors, naming the file: ffmpeg missing, a codec this ffmpeg cannot decode (named, with
 /// where to get one that can), a time with no frame within [`TIMESTAMP_TOLERANCE_S`] (the
-/// nearest one given), a time past the video's last frame, times out of order.
+/// nearest one given), a time past the video's last frame, times out of order, frames over
+/// `max_pixels` or the aspect limit ([`crate::check_frame_size`]).
 pub fn decode_video_at(
     video: &Path,
     times: &[f64],
+    max_pixels: u64,
     on_frame: impl FnMut(RgbImage) -> Result<()>,
 ) -> Result<usize> {
-    match decode_at(video, times, "-fps_mode", on_frame) {
+    match decode_at(video, times, "-fps_mode", max_pixels, on_frame) {
         // ffmpeg before 5.1 knows the option by its old name (removed in ffmpeg 8).
-        Err(Retry::OldFfmpeg(on_frame)) => match decode_at(video, times, "-vsync", on_frame) {
-            Err(Retry::OldFfmpeg(_)) => Err(Error::Video {
-                path: video.to_path_buf(),
-                reason: "this ffmpeg knows neither -fps_mode nor -vsync".to_string(),
-            }),
-            Err(Retry::Failed(e)) => Err(e),
-            Ok(n) => Ok(n),
-        },
+        Err(Retry::OldFfmpeg(on_frame)) => {
+            match decode_at(video, times, "-vsync", max_pixels, on_frame) {
+                Err(Retry::OldFfmpeg(_)) => Err(Error::Video {
+                    path: video.to_path_buf(),
+                    reason: "this ffmpeg knows neither -fps_mode nor -vsync".to_string(),
+                }),
+                Err(Retry::Failed(e)) => Err(e),
+                Ok(n) => Ok(n),
+            }
+        }
         Err(Retry::Failed(e)) => Err(e),
         Ok(n) => Ok(n),
     }
@@ -204,6 +235,7 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
     video: &Path,
     times: &[f64],
     fps_option: &str,
+    max_pixels: u64,
     mut on_frame: F,
 ) -> std::result::Result<usize, Retry<F>> {
     let bad = |reason: String| {
@@ -270,7 +302,7 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
     let mut failure: Option<String> = None;
     let tol = TIMESTAMP_TOLERANCE_S;
     'frames: while want < times.len() {
-        let frame = match read_ppm(&mut out) {
+        let frame = match read_ppm(&mut out, max_pixels) {
             Ok(Some(frame)) => frame,
             Ok(None) => break,
             Err(reason) => {
@@ -397,8 +429,12 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
     }
 }
 
-/// Reads one binary PPM (`P6 W H 255\n` + RGB bytes); `None` at the end of the stream.
-fn read_ppm(r: &mut impl BufRead) -> std::result::Result<Option<RgbImage>, String> {
+/// Reads one binary PPM (`P6 W H 255\n` + RGB bytes); `None` at the end of the stream. The
+/// size in the header is checked ([`crate::check_frame_size`]) before the pixels are allocated.
+fn read_ppm(
+    r: &mut impl BufRead,
+    max_pixels: u64,
+) -> std::result::Result<Option<RgbImage>, String> {
     let mut fields = Vec::with_capacity(4);
     while fields.len() < 4 {
         let mut token = Vec::new();
@@ -429,6 +465,8 @@ fn read_ppm(r: &mut impl BufRead) -> std::result::Result<Option<RgbImage>, Strin
         ));
     }
     let (w, h) = (num(&fields[1])?, num(&fields[2])?);
+    crate::check_frame_size(u64::from(w), u64::from(h), max_pixels)
+        .map_err(|why| format!("its frames are {why}"))?;
     let mut data = vec![0u8; w as usize * h as usize * 3];
     r.read_exact(&mut data)
         .map_err(|e| format!("ffmpeg's frame stream ended inside a frame: {e}"))?;
@@ -446,11 +484,26 @@ mod tests {
         stream.extend(b"P6 1 1 255\n");
         stream.extend([7, 8, 9]);
         let mut r = std::io::Cursor::new(stream);
+        let max = crate::DEFAULT_MAX_PIXELS;
         assert_eq!(
-            read_ppm(&mut r).unwrap().unwrap().as_raw(),
+            read_ppm(&mut r, max).unwrap().unwrap().as_raw(),
             &[1, 2, 3, 4, 5, 6]
         );
-        assert_eq!(read_ppm(&mut r).unwrap().unwrap().as_raw(), &[7, 8, 9]);
-        assert!(read_ppm(&mut r).unwrap().is_none());
+        assert_eq!(read_ppm(&mut r, max).unwrap().unwrap().as_raw(), &[7, 8, 9]);
+        assert!(read_ppm(&mut r, max).unwrap().is_none());
+    }
+
+    #[test]
+    fn a_frame_header_over_the_limits_is_refused_before_its_pixels_are_read() {
+        // Headers alone: no pixel bytes follow, so reading them would fail differently.
+        let mut r = std::io::Cursor::new(b"P6 8000 8000 255\n".to_vec());
+        let err = read_ppm(&mut r, 1_000_000).unwrap_err();
+        assert!(
+            err.contains("8000 × 8000") && err.contains("--max-pixels"),
+            "{err}"
+        );
+        let mut r = std::io::Cursor::new(b"P6 60000 2 255\n".to_vec());
+        let err = read_ppm(&mut r, crate::DEFAULT_MAX_PIXELS).unwrap_err();
+        assert!(err.contains("aspect ratio"), "{err}");
     }
 }

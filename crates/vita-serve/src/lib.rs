@@ -176,7 +176,7 @@ pub enum Error {
         reason: String,
     },
     /// The address could not be bound.
-    #[error("cannot listen on {addr}: {source} (is another server on that port? pick another with --addr)")]
+    #[error("cannot listen on {addr} (is another server on that port? pick another with --addr)")]
     Bind {
         /// The address.
         addr: SocketAddr,

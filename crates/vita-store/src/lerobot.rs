@@ -332,6 +332,16 @@ fn malformed(path: &Path, reason: impl Into<String>) -> Error {
 /// Reads `meta/info.json` and resolves the camera (`observation.images.<name>`, or `<name>`
 /// alone; empty: the dataset's only video camera).
 fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
+    let folder = "--lerobot takes the folder of a LeRobot dataset (the one holding meta/, data/ and videos/)";
+    if root.is_file() {
+        return Err(malformed(
+            root,
+            format!("is a file, not a folder: {folder}"),
+        ));
+    }
+    if !root.exists() {
+        return Err(malformed(root, format!("no such folder: {folder}")));
+    }
     let path = root.join("meta/info.json");
     let bytes = match std::fs::read(&path) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
@@ -344,7 +354,22 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
         line: None,
         source,
     })?;
-    let version = info["codebase_version"].as_str().unwrap_or("");
+    let supported = "vita reads LeRobot datasets v2.0, v2.1 and v3.0 (written by LeRobot as a string such as \"v3.0\")";
+    let version = match &info["codebase_version"] {
+        Value::String(v) => v.as_str(),
+        Value::Null => {
+            return Err(malformed(
+                &path,
+                format!("has no field `codebase_version`: {supported}"),
+            ))
+        }
+        other => {
+            return Err(malformed(
+                &path,
+                format!("field `codebase_version` is {other}, not a string: {supported}"),
+            ))
+        }
+    };
     let major = version
         .trim_start_matches('v')
         .split('.')
@@ -355,7 +380,7 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
         _ => {
             return Err(malformed(
                 &path,
-                format!("field `codebase_version` is '{version}': vita reads LeRobot datasets v2.0, v2.1 and v3.0"),
+                format!("field `codebase_version` is '{version}': {supported}"),
             ))
         }
     };
@@ -692,12 +717,6 @@ pub fn resolve_camera(root: &Path, camera: &str) -> Result<String> {
 /// for the only one).
 pub fn list_lerobot(spec: &SourceSpec) -> Result<Vec<Listed>> {
     let root = Path::new(&spec.path);
-    if !root.is_dir() {
-        return Err(Error::Io {
-            path: root.to_path_buf(),
-            source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such folder"),
-        });
-    }
     let (info, camera) = read_info(root, &spec.camera)?;
     let tasks = read_tasks(root, info.major)?;
     let episodes = read_episodes(root, &info, &camera)?;

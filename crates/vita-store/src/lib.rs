@@ -46,7 +46,7 @@ pub use error::{Error, Result};
 pub use format::{
     Compute, ErrorRecord, ManifestEntry, ShardSpec, SourceSpec, StoreMeta, STORE_SCHEMA_VERSION,
 };
-pub use shard::{embedding_problem, TrajectoryFeatures, NORM_TOLERANCE};
+pub use shard::{embedding_problem, features_problem, TrajectoryFeatures, NORM_TOLERANCE};
 pub use sources::{
     image_files, list_trajectories, select_frames, FrameSource, Listed, TrajectorySource,
 };

@@ -82,7 +82,16 @@ impl Dtype {
             descr
         };
         let (kind, width) = code.split_at(code.len().min(1));
-        let width: usize = width.parse().map_err(|_| format!("element type {descr}"))?;
+        if kind == "O" {
+            return Err(format!(
+                "element type {descr} (Python objects, pickled) is not supported: NumPy stores \
+                 a list of str of varying length that way; convert it with \
+                 np.array(values, dtype=str) (fixed-width strings) before np.savez"
+            ));
+        }
+        let width: usize = width.parse().map_err(|_| {
+            format!("element type {descr} is not supported (bool, integers, float32, float64 or fixed-width strings are)")
+        })?;
         match (kind, width) {
             ("b", 1) => Ok(Dtype::Bool),
             ("u", 1 | 2 | 4 | 8) => Ok(Dtype::Uint(width)),
@@ -380,6 +389,21 @@ impl RowReader<'_> {
         }
         self.left -= n;
         Ok(buf)
+    }
+
+    /// Reads past the next `n` rows without keeping them (an error if fewer are left).
+    pub fn skip_rows(&mut self, n: usize) -> Result<()> {
+        if n > self.left {
+            return Err(self.malformed(format!("{n} more rows asked for, {} left", self.left)));
+        }
+        let want = (n * self.info.row_bytes()) as u64;
+        let got = std::io::copy(&mut (&mut self.reader).take(want), &mut std::io::sink())
+            .map_err(|e| self.malformed(format!("data cannot be read ({e})")))?;
+        if got < want {
+            return Err(self.malformed(format!("data cut short ({got} of {want} bytes)")));
+        }
+        self.left -= n;
+        Ok(())
     }
 
     fn malformed(&self, reason: String) -> Error {

@@ -53,19 +53,23 @@ pub fn embedding_problem(row: &[f32]) -> Option<String> {
     })
 }
 
+/// The first row of a trajectory's features (`image [T, D]` row-major, `text [D]`) that breaks
+/// [`embedding_problem`]'s rule, as "text_embeds has norm …" or "image_embeds row 3 value 0
+/// is NaN or infinite"; `None` when every row holds.
+pub fn features_problem(image: &[f32], text: &[f32]) -> Option<String> {
+    if let Some(p) = embedding_problem(text) {
+        return Some(format!("text_embeds {p}"));
+    }
+    image
+        .chunks(text.len().max(1))
+        .enumerate()
+        .find_map(|(t, row)| embedding_problem(row).map(|p| format!("image_embeds row {t} {p}")))
+}
+
 impl TrajectoryFeatures {
-    /// The first row that breaks [`embedding_problem`]'s rule, as "text_embeds has norm …"
-    /// or "image_embeds row 3 value 0 is NaN or infinite"; `None` when every row holds.
+    /// [`features_problem`] of these features.
     pub fn embedding_problem(&self) -> Option<String> {
-        if let Some(p) = embedding_problem(&self.text_embeds) {
-            return Some(format!("text_embeds {p}"));
-        }
-        self.image_embeds
-            .chunks(self.dim.max(1))
-            .enumerate()
-            .find_map(|(t, row)| {
-                embedding_problem(row).map(|p| format!("image_embeds row {t} {p}"))
-            })
+        features_problem(&self.image_embeds, &self.text_embeds)
     }
 }
 

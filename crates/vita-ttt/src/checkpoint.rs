@@ -62,8 +62,11 @@ fn write_tensors(path: &Path, named: &[(String, Tensor)]) -> Result<()> {
     })?)
 }
 
-/// Reads a safetensors file of the checkpoint.
+/// Reads a safetensors file of the checkpoint (a truncated one is named as such).
 fn read_tensors(path: &Path) -> Result<Vec<(String, Tensor)>> {
+    if let Some(why) = vita_artifacts::safetensors_problem(path) {
+        return Err(bad(path, why));
+    }
     Tensor::read_safetensors(path).map_err(|source| Error::Tensors {
         path: path.to_path_buf(),
         source,
@@ -234,6 +237,16 @@ pub fn load_variables(
             ),
         ));
     }
+    if let Some((name, magnitude)) = largest_weight(&tensors).filter(|(_, m)| *m > MAX_WEIGHT) {
+        return Err(bad(
+            &path,
+            format!(
+                "tensor '{name}' holds a weight of magnitude {magnitude:.1e} (more than \
+                 {MAX_WEIGHT:.0e}): the training that wrote it diverged, and its values would \
+                 be saturated constants; train again with a lower lr"
+            ),
+        ));
+    }
     tch::no_grad(|| -> Result<()> {
         for (name, t) in &tensors {
             let mut var = vars
@@ -254,6 +267,19 @@ pub fn load_variables(
         }
         Ok(())
     })
+}
+
+/// The largest weight magnitude a loaded model may hold: trained heads stay within a few
+/// units; 1e6 is far past any of them and well below the 1e15 of a run that diverged.
+pub const MAX_WEIGHT: f64 = 1e6;
+
+/// The tensor with the largest absolute weight, and that magnitude.
+fn largest_weight(named: &[(String, Tensor)]) -> Option<(&str, f64)> {
+    named
+        .iter()
+        .filter(|(_, t)| t.numel() > 0)
+        .map(|(n, t)| (n.as_str(), t.abs().max().double_value(&[])))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
 }
 
 /// Restores the optimizer state saved beside the model.

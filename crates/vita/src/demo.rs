@@ -532,7 +532,7 @@ pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     }
     let total = Instant::now();
     let out = &plan.out;
-    std::fs::create_dir_all(out).map_err(io(out))?;
+    vita_artifacts::create_output_dir(out)?;
     let mut steps = Steps {
         done: Vec::new(),
         on_event,

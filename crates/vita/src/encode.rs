@@ -229,6 +229,19 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
     let json_path = plan.encoder.join("encoder.json");
     let json = std::fs::read(&json_path).map_err(io(&json_path))?;
     let listed = list_trajectories(&source)?;
+    // Every video would fail the same way without an ffmpeg: stop before the store is begun.
+    let videos = listed.iter().any(|l| {
+        l.as_ref()
+            .is_ok_and(|t| matches!(t.frames, FrameSource::Video(_) | FrameSource::Clip { .. }))
+    });
+    if videos {
+        if let Some(why) = vita_encoder::ffmpeg_problem() {
+            return Err(Error::invalid(
+                source.path.as_str(),
+                format!("its frames are in videos, and ffmpeg is needed to decode them: {why}"),
+            ));
+        }
+    }
     let mut meta =
         StoreMeta::new(&json, encoder.embed_dim(), source.clone(), plan.shard).map_err(|e| {
             Error::Json {
@@ -434,10 +447,12 @@ impl Run<'_> {
     fn one(&mut self, prepared: Prepared, batch: usize, on_event: OnEvent<'_>) -> Result<()> {
         let (t, pixels, frames) = match prepared {
             Err(record) => {
-                log(
-                    on_event,
-                    &format!("skipped {}: {}: {}", record.id, record.path, record.message),
-                );
+                // The message names the file itself where the error came from reading it.
+                let text = match record.message.contains(&record.path) {
+                    true => format!("skipped {}: {}", record.id, record.message),
+                    false => format!("skipped {}: {}: {}", record.id, record.path, record.message),
+                };
+                log(on_event, &text);
                 self.writer.record_error(&record)?;
                 on_event(Event::Advance { n: 1, message: "" });
                 return Ok(());

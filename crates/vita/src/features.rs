@@ -37,6 +37,9 @@ pub enum FeatureSource {
         stride: usize,
         /// At most this many frames (after the stride).
         max_frames: Option<usize>,
+        /// The most pixels a frame may have ([`vita_encoder::check_frame_size`]; default
+        /// [`vita_encoder::DEFAULT_MAX_PIXELS`]).
+        max_pixels: u64,
     },
 }
 
@@ -95,9 +98,10 @@ impl FeatureSource {
                 encoder,
                 stride,
                 max_frames,
+                max_pixels,
             } => {
                 let hash = vita_artifacts::encoder_dir_hash(encoder)?;
-                let encoder = Encoder::load(encoder, device)?;
+                let encoder = Encoder::load(encoder, device)?.with_max_pixels(*max_pixels);
                 let features = if *video {
                     encode_video(&encoder, input, task, *stride, *max_frames)?
                 } else {
@@ -142,6 +146,9 @@ pub fn read_features(path: &Path) -> Result<TrajectoryFeatures> {
              text_embeds [D] (CLIP embeddings, each row L2-normalized)"
                 .to_string(),
         ));
+    }
+    if let Some(why) = vita_artifacts::safetensors_problem(path) {
+        return Err(bad(why));
     }
     let tensors = Tensor::read_safetensors(path).map_err(|e| {
         Error::from(e).context(format!("{}: not a safetensors file", path.display()))

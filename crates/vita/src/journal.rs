@@ -2,6 +2,10 @@
 //! run's settings, then one JSON line per finished unit of work (an episode), appended and
 //! flushed as each finishes. A rerun with the same settings takes the finished units back; a
 //! line cut by a crash is the last one and is done again; other settings start over.
+//!
+//! Each line carries a check (`sha256` of the settings and the unit), so a line edited by
+//! hand, or damaged, is done again rather than copied into the output. A run that stops with
+//! an error before it finishes any unit leaves no resume file.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -27,10 +31,57 @@ struct Header {
     settings: serde_json::Value,
 }
 
+/// One finished unit and its check.
+#[derive(Serialize, Deserialize)]
+struct Line<T> {
+    #[serde(flatten)]
+    unit: T,
+    check: String,
+}
+
+/// The check of `unit` under `settings`: sha256 of both as JSON.
+fn check_of(settings: &serde_json::Value, unit: &impl Serialize) -> String {
+    use sha2::Digest;
+    let mut hasher = sha2::Sha256::new();
+    hasher.update(settings.to_string().as_bytes());
+    hasher.update(b"\n");
+    hasher.update(serde_json::to_string(unit).expect("json").as_bytes());
+    hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// Prepares writing the file `output` (the `--out` of the run): its folder must exist and
+/// it must not be a folder (both refused before any work); takes the lock beside it, so a
+/// second run writing the same file is refused at once; and removes the temporary files a
+/// killed run left beside it. Hold the lock until the output is written.
+pub(crate) fn claim_output(output: &Path) -> Result<vita_artifacts::FolderLock> {
+    if let Some(why) = vita_artifacts::output_file_problem(output) {
+        return Err(crate::Error::setting("out", output.display(), why));
+    }
+    let lock = vita_artifacts::FolderLock::acquire_beside(output)?;
+    vita_artifacts::remove_stale_temporaries(output)?;
+    Ok(lock)
+}
+
 /// A resume file open for appending.
 pub(crate) struct Journal {
     path: PathBuf,
-    file: std::fs::File,
+    file: Option<std::fs::File>,
+    settings: serde_json::Value,
+    /// Units in the file (resumed and appended).
+    units: usize,
+}
+
+impl Drop for Journal {
+    /// A run that ends before finishing a unit leaves nothing to resume: the file goes.
+    fn drop(&mut self) {
+        if self.file.take().is_some() && self.units == 0 {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
 }
 
 impl Journal {
@@ -50,12 +101,15 @@ impl Journal {
             let mut lines = text.lines();
             let header: Option<Header> = lines.next().and_then(|l| serde_json::from_str(l).ok());
             if header.is_some_and(|h| h.settings == *settings) {
+                let mut damaged = 0;
                 for line in lines {
-                    let Ok(line) = serde_json::from_str::<T>(line) else {
+                    let Ok(line) = serde_json::from_str::<Line<T>>(line) else {
                         break;
                     };
-                    if keep(&line) {
-                        done.push(line);
+                    if line.check != check_of(settings, &line.unit) {
+                        damaged += 1;
+                    } else if keep(&line.unit) {
+                        done.push(line.unit);
                     }
                 }
                 let n = done.len();
@@ -64,6 +118,10 @@ impl Journal {
                     path.display()
                 );
                 log(on_event, &message);
+                if damaged > 0 {
+                    let message = format!("note: {damaged} line(s) of {} do not match their check (edited or damaged): those {unit} are done again", path.display());
+                    log(on_event, &message);
+                }
             } else {
                 let message = format!(
                     "note: {} was made with other settings or input; starting over",
@@ -76,8 +134,8 @@ impl Journal {
             settings: settings.clone(),
         };
         let mut text = serde_json::to_string(&header).expect("json") + "\n";
-        for line in &done {
-            text.push_str(&serde_json::to_string(line).expect("json"));
+        for unit in &done {
+            text.push_str(&line_of(settings, unit));
             text.push('\n');
         }
         vita_artifacts::write_atomic(path, text.as_bytes())?;
@@ -87,22 +145,46 @@ impl Journal {
             .map_err(io(path))?;
         let journal = Journal {
             path: path.to_path_buf(),
-            file,
+            file: Some(file),
+            settings: settings.clone(),
+            units: done.len(),
         };
         Ok((journal, done))
     }
 
     /// Appends one finished unit, flushed.
-    pub(crate) fn append<T: Serialize>(&mut self, line: &T) -> Result<()> {
-        let text = serde_json::to_string(line).expect("serializable");
-        writeln!(self.file, "{text}")
-            .and_then(|()| self.file.flush())
-            .map_err(io(&self.path))
+    pub(crate) fn append<T: Serialize>(&mut self, unit: &T) -> Result<()> {
+        let text = line_of(&self.settings, unit);
+        let file = self.file.as_mut().expect("open until dropped");
+        writeln!(file, "{text}")
+            .and_then(|()| file.flush())
+            .map_err(io(&self.path))?;
+        self.units += 1;
+        Ok(())
+    }
+
+    /// Finished units in the file (resumed and appended).
+    pub(crate) fn units(&self) -> usize {
+        self.units
+    }
+
+    /// The file's path.
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
     }
 
     /// Removes the file: the run's output is written.
-    pub(crate) fn finish(self) {
-        drop(self.file);
+    pub(crate) fn finish(mut self) {
+        self.file.take();
         let _ = std::fs::remove_file(&self.path);
     }
+}
+
+/// `unit` as a line of the file, with its check.
+fn line_of<T: Serialize>(settings: &serde_json::Value, unit: &T) -> String {
+    let line = Line {
+        unit,
+        check: check_of(settings, unit),
+    };
+    serde_json::to_string(&line).expect("serializable")
 }

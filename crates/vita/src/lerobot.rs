@@ -154,15 +154,8 @@ pub fn write_lerobot_table(
             return Err(Error::invalid(plan.store.display(), format!("trajectory '{}' holds {} of its episode's {} frames (stride {}): rewards need every frame; encode the dataset without --stride and --max-frames", e.id, e.frames, l.length, l.frame_stride)));
         }
     }
-    if let Some(dir) = plan.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        if !dir.is_dir() {
-            return Err(Error::setting(
-                "out",
-                plan.out.display(),
-                format!("its folder {} does not exist", dir.display()),
-            ));
-        }
-    }
+    // Before any work: the output's folder, the lock on it, what a killed run left.
+    let _lock = crate::journal::claim_output(&plan.out)?;
     let checkpoint_sha256 = match method.checkpoint() {
         Some(dir) => Some(crate::relabel::file_sha256(&dir.join("model.safetensors"))?),
         None => None,

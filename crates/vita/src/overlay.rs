@@ -20,6 +20,7 @@
 //!     encoder: "encoders/vit-b-32".into(),
 //!     stride: 1,
 //!     max_frames: None,
+//!     max_pixels: vita::crates::encoder::DEFAULT_MAX_PIXELS,
 //! };
 //! let method = Method::training_free(MethodKind::VlmCl, &MethodOptions::default())?;
 //! let scored =
@@ -66,6 +67,7 @@ pub fn load_frames(source: &FeatureSource) -> Result<Vec<RgbImage>> {
         video,
         stride,
         max_frames,
+        max_pixels,
         ..
     } = source
     else {
@@ -76,7 +78,7 @@ pub fn load_frames(source: &FeatureSource) -> Result<Vec<RgbImage>> {
     };
     if *video {
         let mut frames = Vec::new();
-        vita_encoder::decode_video(input, *stride, *max_frames, |frame| {
+        vita_encoder::decode_video(input, *stride, *max_frames, *max_pixels, |frame| {
             frames.push(frame);
             Ok(())
         })?;
@@ -88,7 +90,7 @@ pub fn load_frames(source: &FeatureSource) -> Result<Vec<RgbImage>> {
     }
     vita_store::select_frames(files, *stride, *max_frames)
         .par_iter()
-        .map(|file| Ok(vita_encoder::load_image(file)?.to_rgb8()))
+        .map(|file| Ok(vita_encoder::load_image_within(file, *max_pixels)?.to_rgb8()))
         .collect()
 }
 

@@ -375,6 +375,8 @@ pub fn relabel(
             "is the input: write the relabelled dataset to another file (the input stays as it is)",
         ));
     }
+    // Before any work: the output's folder, the lock on it, what a killed run left.
+    let _lock = crate::journal::claim_output(&plan.output)?;
     let (encoder, store) = match embeddings {
         Embeddings::Encode { encoder, dir } => (Some((encoder, dir)), None),
         Embeddings::Store(dir) => (None, Some((Store::open(dir)?, dir))),
@@ -411,6 +413,12 @@ pub fn relabel(
         }
     }
     let (n, episodes, frames) = read_layout(&mut npz, plan, store.is_some())?;
+    // The frames' size, from the array's header, against the encoder's limits (the rule of
+    // every frame source) before any frame is read.
+    if let (Frames::Array { height, width }, Some((encoder, _))) = (&frames, &encoder) {
+        vita_encoder::check_frame_size(*width as u64, *height as u64, encoder.max_pixels())
+            .map_err(|why| invalid(&plan.input, format!("array 'frames' holds frames of {why}")))?;
+    }
     if let (Frames::Store(ids), Some((store, dir))) = (&frames, &store) {
         for (e, (id, ep)) in ids.iter().zip(&episodes).enumerate() {
             let entry = store.entry(id).ok_or_else(|| {
@@ -476,14 +484,24 @@ pub fn relabel(
         _ => None,
     };
     let mut text_cache: Option<(String, Vec<f32>)> = None;
+    // An error after some episodes are done says that a rerun keeps them.
+    let stopped = |err: Error, journal: &Journal| {
+        match journal.units() {
+        0 => err,
+        n => err.context(format!(
+            "relabel stopped ({n} finished episode(s) are kept in {}; a rerun with the same settings resumes from there)",
+            journal.path().display()
+        )),
+    }
+    };
     for (e, episode) in episodes.iter().enumerate() {
         let len = episode.end - episode.start;
-        // The frames array is read in order, also past the episodes done earlier.
-        let rgb = match rows.as_mut() {
-            Some(rows) => Some(rows.next_rows(len)?),
-            None => None,
-        };
         if values[e].is_some() {
+            // The frames array is read in order, also past the episodes done earlier.
+            if let Some(rows) = rows.as_mut() {
+                rows.skip_rows(len)
+                    .map_err(|err| stopped(err.into(), &journal))?;
+            }
             continue;
         }
         let at = || format!("episode {e} (rows {}..{})", episode.start, episode.end);
@@ -492,12 +510,22 @@ pub fn relabel(
             (_, Some((encoder, _)), _) => Source::Encode(encoder, &mut text_cache),
             _ => unreachable!("an encoder for frames, a store for ids"),
         };
-        let (image, text) = embed_episode(source, &frames, rgb, plan, &dataset_dir, episode, e)?;
+        let (image, text) = embed_episode(
+            source,
+            &frames,
+            rows.as_mut(),
+            plan,
+            &dataset_dir,
+            episode,
+            e,
+        )
+        .map_err(|err| stopped(err, &journal))?;
         let v = method
             .score_embeddings(&image, &text, mode, &inner.unwrap_or_default())
-            .map_err(|err| err.context(at()))?;
+            .map_err(|err| stopped(err.context(at()), &journal))?;
         if let Some(t) = v.iter().position(|x| !x.is_finite()) {
-            return Err(invalid(&plan.input, format!("episode {e}: the value at row {} is not finite; check the checkpoint and the frames", episode.start + t)));
+            let err = invalid(&plan.input, format!("episode {e}: the value at row {} is not finite; check the checkpoint and the frames", episode.start + t));
+            return Err(stopped(err, &journal));
         }
         journal.append(&ResumeLine {
             episode: e,
@@ -568,12 +596,14 @@ enum Source<'a> {
     Encode(&'a Encoder, &'a mut Option<(String, Vec<f32>)>),
 }
 
-/// The image embeddings `[T, D]` and the text embedding of episode `e`; `rgb` holds its rows
-/// of a frames array.
+/// The image embeddings `[T, D]` and the text embedding of episode `e`; `rows` reads the
+/// frames array at the episode's first row. The frames are read, preprocessed and encoded
+/// `plan.batch` at a time, so an episode of any length needs the memory of one batch of
+/// pixels and its `T × D` embeddings.
 fn embed_episode(
     source: Source<'_>,
     frames: &Frames,
-    rgb: Option<Vec<u8>>,
+    mut rows: Option<&mut vita_store::npz::RowReader<'_>>,
     plan: &RelabelPlan,
     dataset_dir: &Path,
     episode: &Episode,
@@ -586,19 +616,26 @@ fn embed_episode(
             Ok((f.image_embeds, f.text_embeds))
         }
         Source::Encode(encoder, text_cache) => {
-            let pixels = match (frames, rgb) {
-                (Frames::Array { height, width }, Some(rgb)) => {
-                    encoder.preprocess_rgb(&rgb, *height, *width)
-                }
-                (Frames::Paths(paths), _) => {
-                    let files = frame_files(&plan.input, dataset_dir, paths, episode, e)?;
-                    encoder
-                        .preprocess_files(&files)
-                        .map_err(|err| Error::from(err).context(at()))?
-                }
-                _ => unreachable!("rows exist for an array"),
+            let batch = plan.batch.max(1);
+            let files = match frames {
+                Frames::Paths(paths) => frame_files(&plan.input, dataset_dir, paths, episode, e)?,
+                _ => Vec::new(),
             };
-            let image = encoder.encode_preprocessed(&pixels, plan.batch.max(1))?;
+            let len = episode.end - episode.start;
+            let mut image = Vec::with_capacity(len * encoder.embed_dim());
+            for chunk in (0..len).step_by(batch) {
+                let k = batch.min(len - chunk);
+                let pixels = match (frames, rows.as_deref_mut()) {
+                    (Frames::Array { height, width }, Some(rows)) => {
+                        encoder.preprocess_rgb(&rows.next_rows(k)?, *height, *width)
+                    }
+                    (Frames::Paths(_), _) => encoder
+                        .preprocess_files(&files[chunk..chunk + k])
+                        .map_err(|err| Error::from(err).context(at()))?,
+                    _ => unreachable!("rows exist for an array"),
+                };
+                image.extend(encoder.encode_preprocessed(&pixels, batch)?);
+            }
             let text = match text_cache.as_ref() {
                 Some((t, embeds)) if *t == episode.task => embeds.clone(),
                 _ => {

@@ -208,8 +208,17 @@ impl vita_ttt::Trajectories for StoreTrajectories {
         let (dir, index) = &self.stores[*k as usize];
         let read = || -> Result<(Vec<f32>, Vec<f32>)> {
             let (image, text) = index.read_frame(*at as usize, t)?;
-            check_embeddings(dir, id, &image, &text)?;
-            Ok((image, text))
+            // One frame's row: named by its frame index in the trajectory.
+            let problem = vita_store::embedding_problem(&text)
+                .map(|p| format!("text_embeds {p}"))
+                .or_else(|| {
+                    vita_store::embedding_problem(&image)
+                        .map(|p| format!("image_embeds row {t} {p}"))
+                });
+            match problem {
+                Some(problem) => Err(bad_trajectory(dir, id, &problem)),
+                None => Ok((image, text)),
+            }
         };
         let (image, text) = read().map_err(|e| vita_ttt::Error::Data(Box::new(e)))?;
         out.extend_from_slice(&image);
@@ -218,26 +227,24 @@ impl vita_ttt::Trajectories for StoreTrajectories {
     }
 }
 
-/// The error for a trajectory `id` of the store `dir` whose features break the rule of every
-/// embedding (finite, unit rows: [`vita_store::embedding_problem`]).
+/// Refuses a trajectory `id` of the store `dir` whose features break the rule of every
+/// embedding (finite, unit rows: [`vita_store::features_problem`]).
 fn check_embeddings(dir: &Path, id: &str, image: &[f32], text: &[f32]) -> Result<()> {
-    let dim = text.len().max(1);
-    let problem = vita_store::embedding_problem(text)
-        .map(|p| format!("text_embeds {p}"))
-        .or_else(|| {
-            image.chunks(dim).enumerate().find_map(|(t, row)| {
-                vita_store::embedding_problem(row).map(|p| format!("image_embeds row {t} {p}"))
-            })
-        });
-    match problem {
+    match vita_store::features_problem(image, text) {
         None => Ok(()),
-        Some(problem) => Err(Error::invalid(
-            dir.display(),
-            format!(
-                "trajectory '{id}': {problem}; re-encode it (or leave it out with --dataset / --split)"
-            ),
-        )),
+        Some(problem) => Err(bad_trajectory(dir, id, &problem)),
     }
+}
+
+/// The error for a trajectory `id` of the store `dir` whose features have `problem`: the
+/// data's fault, named, with what to do (not counted as a method that diverged).
+pub(crate) fn bad_trajectory(dir: &Path, id: &str, problem: &str) -> Error {
+    Error::invalid(
+        dir.display(),
+        format!(
+            "trajectory '{id}': {problem}; re-encode it (or leave it out with --dataset / --split)"
+        ),
+    )
 }
 
 /// Expert trajectories of `stores` that `selection` takes, as joint sequences in memory,
@@ -521,6 +528,9 @@ pub fn run_training(plan: &TrainPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Re
         )
     })?;
     run.inner.validate()?;
+    if let Some(note) = window_len_note(&run.train.sampler, &data.sequences) {
+        log(on_event, &note);
+    }
     let out = &plan.out;
     // Held to the end: a second `vita train` into this folder is refused at once.
     let _lock = vita_artifacts::FolderLock::acquire(out)?;
@@ -547,6 +557,27 @@ pub fn run_training(plan: &TrainPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Re
             train_learned(plan, method, &run, &data, start, on_event)
         }
     }
+}
+
+/// The note for a training window longer than every training trajectory: each window is
+/// then a whole trajectory (what `--sampler full` does), so meta-training is the same as with
+/// a window of the longest trajectory's length, while the checkpoint records the setting (and
+/// TTT-EX at test time uses it).
+fn window_len_note(
+    sampler: &vita_sampling::SamplerConfig,
+    train: &impl Trajectories,
+) -> Option<String> {
+    let longest = (0..train.len()).map(|i| train.frames(i)).max().unwrap_or(0);
+    (sampler.kind != SamplerKind::Full && longest > 0 && sampler.window_len > longest).then(|| {
+        format!(
+            "note: train.sampler.window_len {} is longer than every training trajectory (the \
+             longest has {longest} frames): every window is a whole trajectory, as with \
+             --sampler full, so training is what window_len {longest} gives; the checkpoint \
+             records {} as its TTT-EX window (--mode window), so set window_len to at most \
+             {longest} unless that is meant",
+            sampler.window_len, sampler.window_len
+        )
+    })
 }
 
 /// How a run starts: from a checkpoint to resume, or from an initialization seed.
@@ -715,6 +746,9 @@ impl Fit<'_> {
         };
         let reversed_val: Vec<Sequence> =
             self.val.unwrap_or_default().iter().map(reversed).collect();
+        // The notes of the last epoch (elapsed time, near-constant): each is said when its
+        // reading changes, not again every epoch.
+        let mut said = (false, false);
         let on_epoch = |epoch: usize, m: &M, opt: &AdamW| {
             let mut line = serde_json::json!({"epoch_done": epoch + 1});
             if let Some(val) = self.val {
@@ -728,12 +762,18 @@ impl Fit<'_> {
                     "epoch {}: validation VOC {voc:.4} (the same videos reversed: {back:.4})",
                     epoch + 1
                 );
-                if counts_time(voc, back) {
-                    message.push_str("; note: reversed videos score about as high as forward ones, so the value follows elapsed time, not the frames (train longer or at a higher lr)");
+                let now = (counts_time(voc, back), spread < FLAT_SPREAD);
+                match (said.0, now.0) {
+                    (false, true) => message.push_str("; note: reversed videos score about as high as forward ones, so the value follows elapsed time, not the frames (train longer or at a higher lr; said again only when that changes)"),
+                    (true, false) => message.push_str("; reversed videos now score lower than forward ones: the value no longer follows elapsed time alone"),
+                    _ => {}
                 }
-                if spread < FLAT_SPREAD {
-                    message.push_str(&format!("; note: the values vary by only {spread:.4} over a validation trajectory on average: the head is still near-constant (train longer or at a higher lr)"));
+                match (said.1, now.1) {
+                    (false, true) => message.push_str(&format!("; note: the values vary by only {spread:.4} over a validation trajectory on average: the head is still near-constant (train longer or at a higher lr)")),
+                    (true, false) => message.push_str(&format!("; the values now vary by {spread:.4} over a validation trajectory: no longer near-constant")),
+                    _ => {}
                 }
+                said = now;
                 line["val_value_spread"] = serde_json::json!(spread);
                 log(*on_event.borrow_mut(), &message);
                 line["val_voc"] = serde_json::json!(voc);

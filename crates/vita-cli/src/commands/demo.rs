@@ -27,31 +27,31 @@ pub struct Args {
     #[arg(long, conflicts_with = "encoder")]
     random_init_encoder: bool,
     /// Frames of the pretraining corpus.
-    #[arg(long, default_value_t = 20_000, value_name = "N", value_parser = crate::args::count)]
+    #[arg(long, default_value_t = 20_000, value_name = "N", value_parser = crate::args::count, allow_negative_numbers = true)]
     corpus_pairs: usize,
     /// Model preset of scripts/pretrain_clip.py: small, or tiny (seconds; for tests).
     #[arg(long, default_value = "small", value_name = "NAME")]
     pretrain_preset: String,
     /// Pretraining optimizer steps [default: the preset's].
-    #[arg(long, value_name = "N", value_parser = crate::args::count)]
+    #[arg(long, value_name = "N", value_parser = crate::args::count, allow_negative_numbers = true)]
     pretrain_steps: Option<usize>,
     /// Training trajectories of the synthetic world.
-    #[arg(long, default_value_t = 200, value_parser = crate::args::count)]
+    #[arg(long, default_value_t = 200, value_parser = crate::args::count, allow_negative_numbers = true)]
     train: usize,
     /// Trajectories of each held-out dataset (validation and test).
-    #[arg(long, default_value_t = 40, value_parser = crate::args::count)]
+    #[arg(long, default_value_t = 40, value_parser = crate::args::count, allow_negative_numbers = true)]
     eval: usize,
     /// Training epochs (CLIP-FT runs 10x VITA's steps in each).
-    #[arg(long, default_value_t = 40, value_parser = crate::args::count)]
+    #[arg(long, default_value_t = 40, value_parser = crate::args::count, allow_negative_numbers = true)]
     epochs: usize,
     /// Outer learning rate of the demo's training.
-    #[arg(long, default_value_t = 3e-3, value_parser = crate::args::positive)]
+    #[arg(long, default_value_t = 3e-3, value_parser = crate::args::positive, allow_negative_numbers = true)]
     lr: f64,
     /// Seed of the world, the training runs and the bootstrap.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
     /// Bootstrap resamples of the confidence intervals.
-    #[arg(long, default_value_t = 10_000, value_parser = crate::args::count)]
+    #[arg(long, default_value_t = 10_000, value_parser = crate::args::count, allow_negative_numbers = true)]
     bootstrap_reps: usize,
     #[command(flatten)]
     sweep: SweepArgs,
@@ -70,7 +70,7 @@ pub struct Args {
     /// The synthetic world's version for the demo's world and pretraining corpus (`vita synth
     /// --world-version`): 3 (the default, the shipped encoder's world) or 2 (the demos before it).
     #[arg(long, value_name = "N", default_value_t = vita::DemoPlan::default().world_version,
-          value_parser = clap::value_parser!(u32).range(2..=3))]
+          value_parser = clap::value_parser!(u32).range(2..=3), allow_negative_numbers = true)]
     world_version: u32,
 }
 

@@ -35,10 +35,10 @@ pub struct Args {
     #[arg(long)]
     camera: Option<String>,
     /// Keep every N-th frame.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
     stride: u64,
     /// Keep at most N frames per trajectory (after the stride).
-    #[arg(long, value_name = "N", value_parser = args::count)]
+    #[arg(long, value_name = "N", value_parser = args::count, allow_negative_numbers = true)]
     max_frames: Option<usize>,
     /// Dataset name for every trajectory (default: from the path or the manifest).
     #[arg(long)]
@@ -56,7 +56,7 @@ pub struct Args {
     #[arg(long, value_name = "I/N")]
     shard: Option<String>,
     /// Frames per forward pass of the image tower.
-    #[arg(long, default_value_t = 32, value_parser = args::count)]
+    #[arg(long, default_value_t = 32, value_parser = args::count, allow_negative_numbers = true)]
     batch: usize,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu", value_parser = args::device)]
@@ -73,23 +73,18 @@ pub struct Args {
     #[arg(long, default_value = "auto", value_parser = args::overlap)]
     overlap: vita::Overlap,
     /// Trajectories per shard file (a crash loses at most one shard's work, and at most 30 s).
-    #[arg(long, default_value_t = FlushPolicy::default().max_trajectories as u64, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = FlushPolicy::default().max_trajectories as u64, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
     shard_trajectories: u64,
     /// CPU threads for libtorch and for image decoding (default: libtorch's choice).
-    #[arg(long, value_name = "N", value_parser = args::count)]
+    #[arg(long, value_name = "N", value_parser = args::count, allow_negative_numbers = true)]
     threads: Option<usize>,
     /// Largest image to decode, in pixels (read from the file's header first; larger frames
     /// skip their trajectory, recorded in errors.jsonl).
-    #[arg(long, value_name = "N", default_value_t = vita_encoder_max_pixels(), value_parser = args::count)]
+    #[arg(long, value_name = "N", default_value_t = args::DEFAULT_MAX_PIXELS, value_parser = args::count, allow_negative_numbers = true)]
     max_pixels: usize,
     /// Exit with status 1 at the end if any trajectory was skipped.
     #[arg(long)]
     strict: bool,
-}
-
-/// The library's default pixel limit, as a flag default.
-const fn vita_encoder_max_pixels() -> usize {
-    vita::DEFAULT_MAX_PIXELS as usize
 }
 
 /// Runs `vita encode`.

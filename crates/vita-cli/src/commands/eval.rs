@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use vita::{BootstrapConfig, EvalPlan, MethodSpec, Selection, StoreSpec};
 
 use crate::args::{self, SweepArgs, VlmRmArgs};
@@ -68,16 +68,16 @@ pub struct Args {
     #[arg(long)]
     probes: bool,
     /// Trajectories per dataset whose value curves are plotted.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, allow_negative_numbers = true)]
     plot_trajectories: usize,
     /// Bootstrap resamples of the confidence intervals.
-    #[arg(long, default_value_t = 10_000, value_parser = args::count)]
+    #[arg(long, default_value_t = 10_000, value_parser = args::count, allow_negative_numbers = true)]
     bootstrap_reps: usize,
     /// Coverage of the intervals.
-    #[arg(long, default_value_t = 0.95, value_parser = args::confidence)]
+    #[arg(long, default_value_t = 0.95, value_parser = args::confidence, allow_negative_numbers = true)]
     confidence: f64,
     /// Seed of the bootstrap.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
     /// Folder for the tables (markdown, CSV, JSON) and plots.
     #[arg(long, value_name = "DIR")]
@@ -119,8 +119,11 @@ pub fn run(args: Args) -> Result<()> {
         device: args.device,
         ..EvalPlan::new(methods, stores)
     };
-    // A folder that cannot be made is an error before the scoring, not after.
-    std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
+    // A file at --out is an error before the scoring, not after (the folder is made after).
+    if args.out.exists() && !args.out.is_dir() {
+        let path = args.out.clone();
+        return Err(vita::crates::artifacts::Error::NotAFolder { path }.into());
+    }
     let mut printer = Printer::default();
     let report = vita::evaluate(&plan, &mut |e| printer.show(e))?;
     let files = vita::write_report(&report, &args.out)?;

@@ -38,7 +38,7 @@ pub struct Args {
     #[command(flatten)]
     training: args::TrainingArgs,
     /// Bootstrap resamples of the VOC tables' intervals.
-    #[arg(long, default_value_t = 10_000, value_parser = crate::args::count)]
+    #[arg(long, default_value_t = 10_000, value_parser = crate::args::count, allow_negative_numbers = true)]
     bootstrap_reps: usize,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu", value_parser = args::device)]

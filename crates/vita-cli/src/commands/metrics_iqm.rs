@@ -17,13 +17,13 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     input: PathBuf,
     /// Bootstrap resamples.
-    #[arg(long, default_value_t = BootstrapConfig::default().reps, value_parser = crate::args::count)]
+    #[arg(long, default_value_t = BootstrapConfig::default().reps, value_parser = crate::args::count, allow_negative_numbers = true)]
     reps: usize,
     /// Seed of the bootstrap; the same seed gives the same interval.
-    #[arg(long, default_value_t = BootstrapConfig::default().seed)]
+    #[arg(long, default_value_t = BootstrapConfig::default().seed, allow_negative_numbers = true)]
     seed: u64,
     /// Coverage of the confidence interval, in (0, 1).
-    #[arg(long, default_value_t = BootstrapConfig::default().confidence, value_parser = crate::args::confidence)]
+    #[arg(long, default_value_t = BootstrapConfig::default().confidence, value_parser = crate::args::confidence, allow_negative_numbers = true)]
     confidence: f64,
     /// Also each other method's IQM minus this method's, with its stratified bootstrap
     /// interval (both methods resampled): e.g. `--versus bc` says whether and by how much a

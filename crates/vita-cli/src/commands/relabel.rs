@@ -42,9 +42,14 @@ pub struct Args {
     /// value (r_t = V_t) or delta (r_t = V_{t+1} − V_t, 0 at an episode's last step).
     #[arg(long, value_enum, default_value = "value")]
     reward: Reward,
-    /// Frames per forward pass of the image tower.
-    #[arg(long, default_value_t = 32, value_parser = args::count)]
+    /// Frames per forward pass of the image tower (also the frames read at a time: an
+    /// episode of any length needs one batch of pixels in memory).
+    #[arg(long, default_value_t = 32, value_parser = args::count, allow_negative_numbers = true)]
     batch: usize,
+    /// Largest frame to read, in pixels (the frames array's header or each image file's,
+    /// checked before reading; larger frames stop the run with an error).
+    #[arg(long, value_name = "N", default_value_t = args::DEFAULT_MAX_PIXELS, value_parser = args::count, allow_negative_numbers = true)]
+    max_pixels: usize,
     /// Input arrays to leave out of the output, comma-separated (e.g. frames, once the rewards
     /// are in: IQL needs only states and actions); every other array is copied.
     #[arg(long, value_name = "NAME", value_delimiter = ',')]
@@ -95,7 +100,8 @@ pub fn run(args: Args) -> Result<()> {
     let encoder = match (&args.encoder, &args.store) {
         (Some(dir), None) => Some(vita::Encoder::load(dir, args.device)?),
         _ => None,
-    };
+    }
+    .map(|e| e.with_max_pixels(args.max_pixels as u64));
     let embeddings = match (&encoder, &args.encoder, &args.store) {
         (_, _, Some(store)) => Embeddings::Store(store),
         (Some(encoder), Some(dir), None) => Embeddings::Encode { encoder, dir },

@@ -32,14 +32,18 @@ pub struct Args {
     #[arg(long, value_name = "FILE", requires_all = ["task", "encoder"])]
     video: Option<PathBuf>,
     /// Every N-th frame of --frames or --video.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..), conflicts_with_all = ["features", "store"])]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..), conflicts_with_all = ["features", "store"], allow_negative_numbers = true)]
     stride: u64,
     /// At most this many frames of --frames or --video (after --stride).
-    #[arg(long, value_parser = args::count, conflicts_with_all = ["features", "store"])]
+    #[arg(long, value_parser = args::count, conflicts_with_all = ["features", "store"], allow_negative_numbers = true)]
     max_frames: Option<usize>,
     /// The task text of --frames or --video (stored features carry their own text).
     #[arg(long, value_parser = args::text, conflicts_with_all = ["features", "store"])]
     task: Option<String>,
+    /// Largest frame of --frames or --video to decode, in pixels (read from each file's or
+    /// the video's frame header first; larger frames stop with an error).
+    #[arg(long, value_name = "N", default_value_t = args::DEFAULT_MAX_PIXELS, value_parser = args::count, conflicts_with_all = ["features", "store"], allow_negative_numbers = true)]
+    max_pixels: usize,
     /// The encoder folder of --frames or --video (and of vlm-rm's baseline prompt).
     #[arg(long, value_name = "DIR")]
     encoder: Option<PathBuf>,
@@ -56,7 +60,7 @@ pub struct Args {
     #[arg(long, value_name = "FILE.mp4", conflicts_with_all = ["features", "store"])]
     overlay: Option<PathBuf>,
     /// Frames per second of --overlay.
-    #[arg(long, default_value_t = 10.0, requires = "overlay", value_parser = args::positive)]
+    #[arg(long, default_value_t = 10.0, requires = "overlay", value_parser = args::positive, allow_negative_numbers = true)]
     overlay_fps: f64,
     /// cpu, cuda or cuda:N.
     #[arg(long, default_value = "cpu", value_parser = args::device)]
@@ -115,6 +119,7 @@ fn source(args: &Args) -> Result<FeatureSource> {
             encoder: encoder.clone(),
             stride: args.stride as usize,
             max_frames: args.max_frames,
+            max_pixels: args.max_pixels as u64,
         });
     }
     bail!("give --features FILE, --store DIR --id ID, or --frames DIR | --video FILE with --task TEXT --encoder DIR")

@@ -24,35 +24,35 @@ pub struct Args {
     #[arg(long, default_value = "cpu", value_parser = args::device)]
     device: vita::Device,
     /// Open episodes at most (creating one more answers 429).
-    #[arg(long, default_value_t = 1024, value_parser = args::count)]
+    #[arg(long, default_value_t = 1024, value_parser = args::count, allow_negative_numbers = true)]
     max_episodes: usize,
     /// Bytes of one image at most (413 above).
-    #[arg(long, default_value_t = 8 << 20, value_parser = args::count)]
+    #[arg(long, default_value_t = 8 << 20, value_parser = args::count, allow_negative_numbers = true)]
     max_frame_bytes: usize,
     /// Pixels of one image at most, from its header before decoding.
-    #[arg(long, default_value_t = 16_000_000, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 16_000_000, value_parser = clap::value_parser!(u64).range(1..), allow_negative_numbers = true)]
     max_pixels: u64,
     /// Frames of one `POST /v1/frames:batch` at most.
-    #[arg(long, default_value_t = 256, value_parser = args::count)]
+    #[arg(long, default_value_t = 256, value_parser = args::count, allow_negative_numbers = true)]
     max_request_frames: usize,
     /// Bytes of one `POST /v1/frames:batch` body at most.
-    #[arg(long, default_value_t = 64 << 20, value_parser = args::count)]
+    #[arg(long, default_value_t = 64 << 20, value_parser = args::count, allow_negative_numbers = true)]
     max_request_bytes: usize,
     /// Seconds without a frame after which an episode is evicted (then 404).
-    #[arg(long, default_value_t = 300.0, value_parser = args::positive)]
+    #[arg(long, default_value_t = 300.0, value_parser = args::positive, allow_negative_numbers = true)]
     idle_timeout: f64,
     /// Seconds a frame may wait in the queue; later it is answered 503, not applied.
-    #[arg(long, default_value_t = 30.0, value_parser = args::positive)]
+    #[arg(long, default_value_t = 30.0, value_parser = args::positive, allow_negative_numbers = true)]
     request_timeout: f64,
     /// Requests waiting for the model at most (429 beyond).
-    #[arg(long, default_value_t = 256, value_parser = args::count)]
+    #[arg(long, default_value_t = 256, value_parser = args::count, allow_negative_numbers = true)]
     queue_depth: usize,
     /// Frames encoded together at most (16: on CPUs larger batches cost more per frame; on a
     /// GPU raise it).
-    #[arg(long, default_value_t = 16, value_parser = args::count)]
+    #[arg(long, default_value_t = 16, value_parser = args::count, allow_negative_numbers = true)]
     max_batch: usize,
     /// Milliseconds the model waits for more frames before it runs a batch.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, allow_negative_numbers = true)]
     max_wait_ms: u64,
     /// Require `Authorization: Bearer TOKEN` on every request but /healthz (or set
     /// VITA_SERVE_TOKEN, which keeps it out of the process list).

@@ -15,26 +15,26 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// Seed of the world [default: 0], or of the corpus [default: 1].
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     seed: Option<u64>,
     /// Write a pretraining corpus of N captioned frames of random world states instead of
     /// the trajectories (for scripts/pretrain_clip.py).
-    #[arg(long, value_name = "N", value_parser = crate::args::count)]
+    #[arg(long, value_name = "N", value_parser = crate::args::count, allow_negative_numbers = true)]
     corpus: Option<usize>,
     /// Trajectories of the training split.
-    #[arg(long, default_value_t = SynthConfig::default().train_trajectories)]
+    #[arg(long, default_value_t = SynthConfig::default().train_trajectories, allow_negative_numbers = true)]
     train: usize,
     /// Trajectories of each held-out split.
-    #[arg(long, default_value_t = SynthConfig::default().eval_trajectories)]
+    #[arg(long, default_value_t = SynthConfig::default().eval_trajectories, allow_negative_numbers = true)]
     eval: usize,
     /// Frame width in pixels (square frames in world version 3; height = 3/4 in 2).
-    #[arg(long, default_value_t = SynthConfig::default().width)]
+    #[arg(long, default_value_t = SynthConfig::default().width, allow_negative_numbers = true)]
     width: usize,
     /// The world's version: 3 (objects several encoder patches across, "in", "on", "held"
     /// and "stacked" drawn as clear geometry) or 2 (the world through vita 0.2, rendered
     /// bit-identically, for its stores and results).
     #[arg(long, value_name = "N", default_value_t = SynthConfig::default().world_version,
-          value_parser = clap::value_parser!(u32).range(2..=3))]
+          value_parser = clap::value_parser!(u32).range(2..=3), allow_negative_numbers = true)]
     world_version: u32,
 }
 

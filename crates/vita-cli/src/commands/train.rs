@@ -40,7 +40,7 @@ pub struct Args {
     #[arg(long, value_name = "KIND")]
     order_augment: Option<vita::OrderAugment>,
     /// The fraction of the windows --order-augment changes [default: 0.5].
-    #[arg(long, value_name = "F", value_parser = crate::args::share)]
+    #[arg(long, value_name = "F", value_parser = crate::args::share, allow_negative_numbers = true)]
     order_augment_frac: Option<f64>,
     /// How VITA's meta-gradient is computed: fused (by hand, no autograd graph; the default
     /// on the CPU) or autograd (the reference; always on a GPU). The same gradient up to

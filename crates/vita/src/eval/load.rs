@@ -100,13 +100,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
                 // Bad features are the data's fault: named here, not counted as a method that
                 // diverged.
                 if let Some(problem) = f.embedding_problem() {
-                    return Err(Error::invalid(
-                        dir.display(),
-                        format!(
-                            "trajectory '{}': {problem}; re-encode it (or leave it out with --dataset / --split)",
-                            entry.id
-                        ),
-                    ));
+                    return Err(crate::training::bad_trajectory(dir, &entry.id, &problem));
                 }
                 Ok(Trajectory {
                     id: entry.id.clone(),

@@ -11,7 +11,7 @@ use serde_json::{json, Value};
 use vita_ttt::{InnerConfig, Mode};
 
 use super::{Cell, DataRole, EvalReport, SweepTable, ABLATION_MODES};
-use crate::error::{io, Error, Result};
+use crate::error::{Error, Result};
 
 /// What [`write_report`] wrote.
 #[derive(Debug, Clone, PartialEq)]
@@ -87,7 +87,7 @@ fn header(cells: &[&str]) -> Vec<String> {
 /// Writes every table, plot and `eval.json` of `report` into `out` (created if needed).
 pub fn write_report(report: &EvalReport, out: &Path) -> Result<ReportFiles> {
     report.check_shapes()?;
-    std::fs::create_dir_all(out).map_err(io(out))?;
+    vita_artifacts::create_output_dir(out)?;
     let version = env!("CARGO_PKG_VERSION");
     let boot = &report.bootstrap;
     let header_json = json!({
