@@ -70,7 +70,9 @@ impl Dtype {
     }
 
     fn parse(descr: &str) -> std::result::Result<Dtype, String> {
-        let (order, code) = descr.split_at(descr.len().min(1));
+        // Split after the first character, whatever its width (a damaged header may hold any).
+        let first = |s: &str| s.chars().next().map_or(0, char::len_utf8);
+        let (order, code) = descr.split_at(first(descr));
         if order == ">" {
             return Err(format!(
                 "big-endian {descr}: convert it with arr.astype(arr.dtype.newbyteorder('<'))"
@@ -81,7 +83,7 @@ impl Dtype {
         } else {
             descr
         };
-        let (kind, width) = code.split_at(code.len().min(1));
+        let (kind, width) = code.split_at(first(code));
         if kind == "O" {
             return Err(format!(
                 "element type {descr} (Python objects, pickled) is not supported: NumPy stores \
@@ -646,6 +648,9 @@ mod tests {
             parse_header("{'descr': [('a', '<f4')], 'fortran_order': False, 'shape': (2,), }");
         assert!(err.unwrap_err().contains("structured"));
         assert!(Dtype::parse("<c8").unwrap_err().contains("not supported"));
+        // Found by the fuzz test: a multi-byte first character.
+        assert!(Dtype::parse("é4").unwrap_err().contains("not supported"));
+        assert!(Dtype::parse("<é").unwrap_err().contains("not supported"));
     }
 
     #[test]
