@@ -97,11 +97,6 @@ pub(crate) fn library_store(dir: &Path, encoder_json: &[u8], n: usize, bad: Opti
         for row in image.chunks_mut(d) {
             unit(row);
         }
-        if i == 0 {
-            if let Some(x) = bad {
-                image[5] = x;
-            }
-        }
         let entry = ManifestEntry {
             id: format!("traj{i}"),
             dataset: "lab".into(),
@@ -124,6 +119,27 @@ pub(crate) fn library_store(dir: &Path, encoder_json: &[u8], n: usize, bad: Opti
         w.add(entry, features).unwrap();
     }
     w.finish().unwrap();
+    // The writer refuses such rows, so a damaged store is made by patching the shard.
+    if let Some(x) = bad {
+        patch_shard_value(dir, "traj0", 5, x);
+    }
+}
+
+/// Overwrites value `index` of trajectory `id`'s `image_embeds` in the store's shard with
+/// `x`, found through the safetensors header (8-byte length, JSON, data), as damage on disk
+/// or a hand-made store would leave it.
+pub(crate) fn patch_shard_value(store: &Path, id: &str, index: usize, x: f32) {
+    let shards = store.join("shards");
+    let shard = std::fs::read_dir(&shards).unwrap().next().unwrap().unwrap().path();
+    let mut bytes = std::fs::read(&shard).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let begin = header[format!("{id}.image_embeds")]["data_offsets"][0]
+        .as_u64()
+        .unwrap() as usize;
+    let at = 8 + n + begin + 4 * index;
+    bytes[at..at + 4].copy_from_slice(&x.to_le_bytes());
+    std::fs::write(&shard, bytes).unwrap();
 }
 
 /// Divides `row` by its L2 norm.

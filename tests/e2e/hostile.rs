@@ -601,3 +601,52 @@ fn training_notes_are_said_when_they_change() {
     // Six epochs of a 4-trajectory store: at least one note is due, so the check has teeth.
     assert!(flat.iter().chain(&timed).any(|&b| b), "{stderr}");
 }
+
+/// A run killed with SIGKILL part-way (blocked reading episode 2's frame, a FIFO nobody
+/// writes, so the kill lands at a known point): the rerun resumes from the two episodes its
+/// journal kept, gives the values of an uninterrupted run, and leaves no journal, lock or
+/// temporary behind.
+#[test]
+fn a_relabel_killed_part_way_is_resumed_and_cleaned_by_the_rerun() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("data.npz");
+    write(&input, &dataset(dir.path(), false));
+    let fresh = dir.path().join("fresh.npz");
+    ok(relabel(&input, &fresh, &[]));
+    let before = files(dir.path());
+    let frame = dir.path().join("frames/e2_00.png");
+    let keep = std::fs::read(&frame).unwrap();
+    std::fs::remove_file(&frame).unwrap();
+    let made = Command::new("mkfifo").arg(&frame).status().expect("run mkfifo");
+    assert!(made.success());
+    let out = dir.path().join("out.npz");
+    let encoder = &shared().encoder;
+    let mut child = Command::new(common::vita_exe())
+        .args(["relabel", "--input", s(&input), "--out", s(&out)])
+        .args(["--method", "vlm-cl", "--encoder", s(encoder)])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start vita relabel");
+    let journal = resume_file(&out);
+    let kept = |p: &Path| std::fs::read_to_string(p).map_or(0, |t| t.lines().count());
+    let start = std::time::Instant::now();
+    while kept(&journal) < 3 {
+        assert!(child.try_wait().unwrap().is_none(), "relabel ended before the FIFO");
+        assert!(start.elapsed().as_secs() < 120, "episodes 0 and 1 not journalled");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    std::fs::remove_file(&frame).unwrap();
+    std::fs::write(&frame, keep).unwrap();
+    let run = ok(relabel(&input, &out, &[]));
+    let told = String::from_utf8_lossy(&run.stderr);
+    assert!(told.contains("resuming: 2 of 3 episodes"), "{told}");
+    let values = |p: &Path| NpzReader::open(p).unwrap().read("values").unwrap();
+    assert_eq!(values(&out), values(&fresh));
+    let mut want = before;
+    want.push("out.npz".into());
+    want.sort();
+    assert_eq!(files(dir.path()), want, "no journal, lock or temporary left");
+}

@@ -249,6 +249,20 @@ fn relabel_gives_vita_scores_values_as_rewards_and_copies_the_rest() {
         "episode 0 (rows 0..5): 'episode_ids' row 3",
     );
     assert!(!err.contains("panicked"));
+    // A store row damaged on disk (no unit vector) is refused, naming the trajectory,
+    // and no output is written.
+    by_id.last_mut().unwrap().1 = Npy::strings(&ids);
+    write(&by_id_in, &by_id);
+    crate::hardening::patch_shard_value(&store, "ep0", 3, 5.0);
+    let damaged = dir.path().join("damaged.npz");
+    let mut args = args;
+    args[4] = s(&damaged);
+    let err = fails(
+        vita(&[&args[..], &["--store", s(&store)]].concat()),
+        "image_embeds row 0 has norm",
+    );
+    assert!(err.contains("#ep0"), "{err}");
+    assert!(!damaged.exists() && !resume_file(&damaged).exists());
     // delta: the change to the next step within an episode, 0 at its last step.
     let delta_out = dir.path().join("delta.npz");
     ok(relabel(&input, &delta_out, &ckpt, &["--reward", "delta"]));

@@ -371,6 +371,9 @@ impl Encoder {
                 got: out.size(),
             });
         }
+        // Normalized in f32 whatever the tower's precision, so every row is a unit vector to
+        // f32 rounding (the rule every reader of embeddings checks).
+        let out = out.to_kind(Kind::Float);
         let norm = out.f_norm_scalaropt_dim(2, [-1].as_slice(), true)?;
         Ok((out / norm.clamp_min(1e-12)).to_device(Device::Cpu))
     }

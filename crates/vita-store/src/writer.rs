@@ -210,8 +210,9 @@ impl StoreWriter {
     }
 
     /// Adds one trajectory; writes a shard when the flush policy says so. `entry.shard` is set
-    /// here. Errors on a duplicate id or features whose size does not match `entry.frames`
-    /// and the store's width.
+    /// here. Errors on a duplicate id, features whose size does not match `entry.frames`
+    /// and the store's width, or a row that is not a finite unit vector
+    /// ([`crate::features_problem`]): a store holds only what an encoder writes.
     pub fn add(&mut self, mut entry: ManifestEntry, features: TrajectoryFeatures) -> Result<()> {
         let dim = self.meta.embed_dim;
         if features.dim != dim || features.image_embeds.len() != entry.frames * dim {
@@ -228,6 +229,15 @@ impl StoreWriter {
                 what: "text_embeds",
                 expected: dim,
                 got: features.text_embeds.len(),
+            });
+        }
+        if let Some(problem) = features.embedding_problem() {
+            return Err(Error::Invalid {
+                dir: self.dir.clone(),
+                reason: format!(
+                    "trajectory '{}': {problem}; divide each row by its L2 norm before adding it",
+                    entry.id
+                ),
             });
         }
         if !self.done.insert(entry.id.clone()) {

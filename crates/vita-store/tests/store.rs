@@ -300,10 +300,32 @@ fn check_finds_a_row_that_is_no_unit_vector() {
     let store_dir = dir.path().join("s");
     let mut w = StoreWriter::open(&store_dir, meta(None), small_shards()).unwrap();
     w.add(entry(0), features(0, 2)).unwrap();
+    // The writer refuses such a row, naming it ...
     let mut patched = features(1, 3);
     patched.image_embeds[D + 1] = 5.0;
-    w.add(entry(1), patched).unwrap();
+    let refused = w.add(entry(1), patched).unwrap_err().to_string();
+    assert!(
+        refused.contains("'traj1'") && refused.contains("image_embeds row 1 has norm"),
+        "{refused}"
+    );
+    w.add(entry(1), features(1, 3)).unwrap();
     w.finish().unwrap();
+    // ... so the damaged row is patched into the shard on disk, through its header.
+    let shard = std::fs::read_dir(store_dir.join("shards"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| {
+            let bytes = std::fs::read(p).unwrap();
+            String::from_utf8_lossy(&bytes).contains("traj1.image_embeds")
+        })
+        .unwrap();
+    let mut bytes = std::fs::read(&shard).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let begin = header["traj1.image_embeds"]["data_offsets"][0].as_u64().unwrap() as usize;
+    let at = 8 + n + begin + 4 * (D + 1);
+    bytes[at..at + 4].copy_from_slice(&5.0f32.to_le_bytes());
+    std::fs::write(&shard, bytes).unwrap();
     let err = Store::open(&store_dir)
         .unwrap()
         .check()

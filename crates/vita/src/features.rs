@@ -185,7 +185,7 @@ pub fn read_features(path: &Path) -> Result<TrajectoryFeatures> {
 /// Refuses features whose rows are not unit vectors (the encoder L2-normalizes every
 /// embedding, and the models were trained on such features): the error names the row, so a
 /// user sees the features are at fault rather than the method's settings.
-fn check_normalized(input: &str, f: &TrajectoryFeatures) -> Result<()> {
+pub(crate) fn check_normalized(input: &str, f: &TrajectoryFeatures) -> Result<()> {
     match f.embedding_problem() {
         None => Ok(()),
         Some(problem) => Err(Error::invalid(

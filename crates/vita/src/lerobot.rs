@@ -206,6 +206,10 @@ pub fn write_lerobot_table(
             continue;
         }
         let f = store.features(entry)?;
+        crate::features::check_normalized(
+            &format!("{}#{}", plan.store.display(), entry.id),
+            &f,
+        )?;
         let values = method
             .score_embeddings(&f.image_embeds, &f.text_embeds, mode, &inner)
             .map_err(|e| e.context(format!("trajectory '{}'", entry.id)))?;

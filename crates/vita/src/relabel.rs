@@ -613,6 +613,7 @@ fn embed_episode(
     match source {
         Source::Store(store, id) => {
             let f = store.features(store.entry(id).expect("checked before"))?;
+            crate::features::check_normalized(&format!("{}#{id}", store.dir().display()), &f)?;
             Ok((f.image_embeds, f.text_embeds))
         }
         Source::Encode(encoder, text_cache) => {
