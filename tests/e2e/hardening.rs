@@ -130,7 +130,12 @@ pub(crate) fn library_store(dir: &Path, encoder_json: &[u8], n: usize, bad: Opti
 /// or a hand-made store would leave it.
 pub(crate) fn patch_shard_value(store: &Path, id: &str, index: usize, x: f32) {
     let shards = store.join("shards");
-    let shard = std::fs::read_dir(&shards).unwrap().next().unwrap().unwrap().path();
+    let shard = std::fs::read_dir(&shards)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
     let mut bytes = std::fs::read(&shard).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();

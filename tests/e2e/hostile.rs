@@ -617,7 +617,10 @@ fn a_relabel_killed_part_way_is_resumed_and_cleaned_by_the_rerun() {
     let frame = dir.path().join("frames/e2_00.png");
     let keep = std::fs::read(&frame).unwrap();
     std::fs::remove_file(&frame).unwrap();
-    let made = Command::new("mkfifo").arg(&frame).status().expect("run mkfifo");
+    let made = Command::new("mkfifo")
+        .arg(&frame)
+        .status()
+        .expect("run mkfifo");
     assert!(made.success());
     let out = dir.path().join("out.npz");
     let encoder = &shared().encoder;
@@ -632,8 +635,14 @@ fn a_relabel_killed_part_way_is_resumed_and_cleaned_by_the_rerun() {
     let kept = |p: &Path| std::fs::read_to_string(p).map_or(0, |t| t.lines().count());
     let start = std::time::Instant::now();
     while kept(&journal) < 3 {
-        assert!(child.try_wait().unwrap().is_none(), "relabel ended before the FIFO");
-        assert!(start.elapsed().as_secs() < 120, "episodes 0 and 1 not journalled");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "relabel ended before the FIFO"
+        );
+        assert!(
+            start.elapsed().as_secs() < 120,
+            "episodes 0 and 1 not journalled"
+        );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     child.kill().unwrap(); // SIGKILL
@@ -648,5 +657,9 @@ fn a_relabel_killed_part_way_is_resumed_and_cleaned_by_the_rerun() {
     let mut want = before;
     want.push("out.npz".into());
     want.sort();
-    assert_eq!(files(dir.path()), want, "no journal, lock or temporary left");
+    assert_eq!(
+        files(dir.path()),
+        want,
+        "no journal, lock or temporary left"
+    );
 }

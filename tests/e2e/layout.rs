@@ -1,11 +1,12 @@
 //! The shape the project keeps: the `vita` binary is a thin layer over the `vita` library
-//! (at most 1,790 lines of non-test code besides doc comments, no command file over 250
-//! lines, no function over 80 lines), and only the binary knows clap. Doc comments are not
-//! counted in the total: a flag's doc comment is its `--help` text, which should not have to
-//! compete with code for room. (The total was 1,600 until `vita serve`, whose fourteen flags
-//! and their mapping onto `vita_serve::ServeConfig` took the CLI from ~1,560 to ~1,650; 1,700
-//! until the LeRobot formats, `encode --lerobot` and `score` / `relabel --format lerobot`,
-//! took it to ~1,705.)
+//! ([`CLI_BUDGET`] lines of non-test code besides doc comments, its demo application aside,
+//! no command file over 250 lines), every crate within its recorded size with functions of
+//! at most [`FN_MAX`] lines (numeric kernels named in [`KERNELS`]; the orchestration still to
+//! split in [`TO_SPLIT`], none growing), the facade only re-exports, `vita-serve` on the core
+//! alone, and only the binary knows clap. Doc comments are not counted: a flag's doc comment
+//! is its `--help` text, which should not have to compete with code for room. (The CLI's
+//! total was 1,600 until `vita serve`, whose fourteen flags and their mapping onto
+//! `vita_serve::ServeConfig` took it to ~1,650; 1,700 until the LeRobot formats.)
 
 use std::path::{Path, PathBuf};
 
@@ -82,17 +83,121 @@ fn functions<'a>(lines: &[&'a str]) -> Vec<(&'a str, usize)> {
     found
 }
 
+/// Lines of non-test code besides doc comments the `vita` binary may hold, its demo
+/// application (`src/demo.rs`) aside. It grows only with flags and output columns; logic
+/// belongs in the libraries. (1,750 until `metrics iqm --versus` and `--world-version`; 1,775
+/// until `--max-pixels` of `score` and `relabel`; 1,790 until the commands' plan functions,
+/// through which the demo runs every command it records.)
+const CLI_BUDGET: usize = 1850;
+
+/// The same for the demo application, `crates/vita-cli/src/demo.rs`.
+const DEMO_BUDGET: usize = 1100;
+
+/// The same for each library crate: today's size and a little room, so that growth is a
+/// decision made here rather than a drift.
+const CRATE_BUDGETS: &[(&str, usize)] = &[
+    ("vita", 100),
+    ("vita-artifacts", 700),
+    ("vita-baselines", 650),
+    ("vita-core", 1300),
+    ("vita-datasets", 1700),
+    ("vita-encoder", 1750),
+    ("vita-metrics", 650),
+    ("vita-protocol", 5000),
+    ("vita-sampling", 250),
+    ("vita-serve", 1500),
+    ("vita-store", 3100),
+    ("vita-synth", 1950),
+    ("vita-ttt", 3650),
+];
+
+/// The longest a source file may be (non-test lines), but for the ones named here.
+const FILE_MAX: usize = 1100;
+const LONG_FILES: &[(&str, usize)] = &[
+    ("crates/vita-synth/src/world.rs", 1450),
+    ("crates/vita-cli/src/demo.rs", 1200),
+];
+
+/// The longest a function may be, in lines.
+const FN_MAX: usize = 80;
+
+/// Numeric kernels allowed over [`FN_MAX`]: one pass over tensors or pixels whose steps read
+/// best in order (the fused meta-gradient, the training step, frame decoding, the world's
+/// renderer).
+const KERNELS: &[(&str, &str)] = &[
+    ("crates/vita-ttt/src/fused.rs", "window"),
+    ("crates/vita-ttt/src/fused.rs", "fused"),
+    ("crates/vita-ttt/src/train.rs", "train_with"),
+    ("crates/vita-encoder/src/video.rs", "decode_at"),
+    ("crates/vita-synth/src/world.rs", "setup"),
+    ("crates/vita-synth/src/world.rs", "random_state"),
+    ("crates/vita-synth/src/world.rs", "draw_v3"),
+];
+
+/// Orchestration functions still over [`FN_MAX`] (validation, I/O and compute in one body),
+/// each with today's length as its ceiling: they are to be split, none may grow, and no
+/// other may join them.
+const TO_SPLIT: &[(&str, &str, usize)] = &[
+    ("crates/vita-datasets/src/relabel.rs", "relabel", 228),
+    ("crates/vita-store/src/lerobot.rs", "read_info", 164),
+    ("crates/vita-protocol/src/eval/mod.rs", "evaluate", 144),
+    (
+        "crates/vita-datasets/src/lerobot.rs",
+        "write_lerobot_table",
+        139,
+    ),
+    ("crates/vita-datasets/src/relabel.rs", "read_layout", 135),
+    ("crates/vita-datasets/src/encode.rs", "open", 121),
+    ("crates/vita-store/src/lerobot.rs", "read_episodes", 116),
+    ("crates/vita-protocol/src/training.rs", "run", 111),
+    ("crates/vita-store/src/lerobot.rs", "list_lerobot", 110),
+    (
+        "crates/vita-protocol/src/eval/report.rs",
+        "probes_table",
+        105,
+    ),
+    (
+        "crates/vita-protocol/src/training.rs",
+        "select_trajectories",
+        102,
+    ),
+    ("crates/vita-store/src/sources.rs", "bridge_trajectory", 90),
+    ("crates/vita-ttt/src/checkpoint.rs", "load_variables", 89),
+    ("crates/vita-datasets/src/encode.rs", "encode_dataset", 89),
+    ("crates/vita-store/src/lerobot.rs", "read_images", 88),
+    ("crates/vita-protocol/src/training.rs", "load_data", 85),
+    ("crates/vita-store/src/store.rs", "merge_stores", 82),
+];
+
+/// Lines of `lines` that count: all but doc comments.
+fn counted(lines: &[&str]) -> usize {
+    lines
+        .iter()
+        .filter(|l| !l.trim_start().starts_with("///") && !l.trim_start().starts_with("//!"))
+        .count()
+}
+
+/// Thousands with a comma, as the README writes them.
+fn thousands(n: usize) -> String {
+    match n {
+        0..1000 => n.to_string(),
+        _ => format!("{},{:03}", n / 1000, n % 1000),
+    }
+}
+
 #[test]
 fn the_cli_is_a_thin_layer() {
-    let src = vita_tests::root().join("crates/vita-cli/src");
-    let mut total = 0;
+    let root = vita_tests::root();
+    let src = root.join("crates/vita-cli/src");
+    let (mut total, mut demo) = (0, 0);
     for file in rust_files(&src) {
         let text = std::fs::read_to_string(&file).unwrap();
         let lines = non_test_lines(&text);
-        total += lines
-            .iter()
-            .filter(|l| !l.trim_start().starts_with("///") && !l.trim_start().starts_with("//!"))
-            .count();
+        if file.ends_with("demo.rs") && file.parent().unwrap() == src {
+            demo = counted(&lines);
+            continue;
+        }
+        total += counted(&lines);
         if file.parent().unwrap().ends_with("commands") {
             assert!(
                 lines.len() <= 250,
@@ -101,17 +206,133 @@ fn the_cli_is_a_thin_layer() {
                 lines.len()
             );
         }
-        for (name, n) in functions(&lines) {
-            assert!(n <= 80, "{}: fn {name} has {n} lines", file.display());
+    }
+    assert!(
+        total <= CLI_BUDGET,
+        "crates/vita-cli has {total} lines of non-test code besides doc comments (demo.rs aside)"
+    );
+    assert!(
+        demo > 0 && demo <= DEMO_BUDGET,
+        "crates/vita-cli/src/demo.rs: {demo} lines"
+    );
+    // The README states the budget this test keeps.
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    let claim = format!("at most {} lines", thousands(CLI_BUDGET));
+    assert!(readme.contains(&claim), "README.md should say '{claim}'");
+}
+
+#[test]
+fn every_crate_keeps_its_size_and_short_functions() {
+    let root = vita_tests::root();
+    let mut crates: Vec<String> = std::fs::read_dir(root.join("crates"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|name| name != "vita-cli")
+        .collect();
+    crates.sort();
+    let budgeted: Vec<&str> = CRATE_BUDGETS.iter().map(|(c, _)| *c).collect();
+    assert_eq!(crates, budgeted, "every library crate has a budget here");
+    let mut still_long = Vec::new();
+    for name in std::iter::once("vita-cli").chain(budgeted.iter().copied()) {
+        let mut total = 0;
+        for file in rust_files(&root.join("crates").join(name).join("src")) {
+            let rel = file.strip_prefix(&root).unwrap().display().to_string();
+            let text = std::fs::read_to_string(&file).unwrap();
+            let lines = non_test_lines(&text);
+            total += counted(&lines);
+            let max = LONG_FILES
+                .iter()
+                .find(|(f, _)| *f == rel)
+                .map_or(FILE_MAX, |(_, n)| *n);
+            assert!(
+                lines.len() <= max,
+                "{rel}: {} lines (at most {max})",
+                lines.len()
+            );
+            for (f, n) in functions(&lines) {
+                if n <= FN_MAX || KERNELS.contains(&(rel.as_str(), f)) {
+                    continue;
+                }
+                match TO_SPLIT.iter().find(|(r, g, _)| *r == rel && *g == f) {
+                    Some((_, _, ceiling)) => {
+                        assert!(
+                            n <= *ceiling,
+                            "{rel}: fn {f} grew to {n} lines (was {ceiling})"
+                        );
+                        still_long.push((rel.clone(), f.to_string()));
+                    }
+                    None => panic!("{rel}: fn {f} has {n} lines (at most {FN_MAX})"),
+                }
+            }
+        }
+        if let Some((_, budget)) = CRATE_BUDGETS.iter().find(|(c, _)| *c == name) {
+            assert!(
+                total <= *budget,
+                "crates/{name}: {total} lines (budget {budget})"
+            );
         }
     }
-    // The budget grows only with flags and output columns (1750 until `metrics iqm --versus`
-    // and `--world-version` of `synth` and `demo`; 1775 until `--max-pixels` of `score` and
-    // `relabel`); logic belongs in the library.
+    // A function split below the limit leaves the list.
+    for (rel, f, _) in TO_SPLIT {
+        assert!(
+            still_long.iter().any(|(r, g)| r == rel && g == f),
+            "{rel}: fn {f} is no longer over {FN_MAX} lines: remove it from TO_SPLIT"
+        );
+    }
+}
+
+/// The facade is only re-exports, and `vita-serve` needs the core alone: no plotting,
+/// Parquet, CSV or synthetic world in its dependencies.
+#[test]
+fn the_facade_reexports_and_serve_needs_only_the_core() {
+    let root = vita_tests::root();
+    let lib = std::fs::read_to_string(root.join("crates/vita/src/lib.rs")).unwrap();
+    for line in lib.lines().map(str::trim_start) {
+        assert!(
+            !(line.starts_with("fn ") || line.starts_with("pub fn ") || line.starts_with("impl ")),
+            "crates/vita/src/lib.rs holds logic: {line}"
+        );
+    }
+    let out = std::process::Command::new(env!("CARGO"))
+        .args([
+            "tree",
+            "--offline",
+            "--locked",
+            "-p",
+            "vita-serve",
+            "-e",
+            "normal",
+        ])
+        .args(["--prefix", "none", "--format", "{p}"])
+        .current_dir(&root)
+        .output()
+        .expect("run cargo tree");
     assert!(
-        total <= 1790,
-        "crates/vita-cli has {total} lines of non-test code besides doc comments"
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
     );
+    let tree = String::from_utf8(out.stdout).unwrap();
+    let names: Vec<&str> = tree
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    assert!(names.contains(&"vita-core"), "{tree}");
+    for heavy in [
+        "plotters",
+        "parquet",
+        "arrow-array",
+        "csv",
+        "vita-synth",
+        "vita-protocol",
+        "vita-datasets",
+        "vita",
+    ] {
+        assert!(
+            !names.contains(&heavy),
+            "vita-serve depends on {heavy}:\n{tree}"
+        );
+    }
 }
 
 #[test]

@@ -44,5 +44,5 @@ pub use encoder::{
 };
 pub use error::{Error, Result};
 pub use lock::{FolderLock, LOCK_FILE};
-pub use provenance::TrainingData;
+pub use provenance::{date_utc, TrainingData};
 pub use safetensors::safetensors_problem;

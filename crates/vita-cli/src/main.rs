@@ -6,6 +6,7 @@
 
 mod args;
 mod commands;
+mod demo;
 mod output;
 mod progress;
 
@@ -21,8 +22,16 @@ struct Cli {
     command: Command,
 }
 
+/// `vita args…` parsed as the command line would be (the demo's recorded commands are run
+/// through this, so each one it prints is one `vita` takes).
+pub(crate) fn parse_command<I: IntoIterator<Item = String>>(
+    args: I,
+) -> Result<Command, clap::Error> {
+    Cli::try_parse_from(std::iter::once("vita".to_string()).chain(args)).map(|cli| cli.command)
+}
+
 #[derive(Debug, Subcommand)]
-enum Command {
+pub(crate) enum Command {
     /// The whole protocol offline: in-house CLIP, synthetic world, training, evaluation, report.
     Demo(Box<commands::demo::Args>),
     /// Evaluation metrics (VOC, IQM with bootstrap CIs) on values or scores you already have.
@@ -61,7 +70,7 @@ enum StoreCommand {
 }
 
 #[derive(Debug, Subcommand)]
-enum ExperimentCommand {
+pub(crate) enum ExperimentCommand {
     /// Meta-train VITA with the five samplers of the paper's Table 5 and write Disc@VOC.
     Samplers(Box<commands::experiment_samplers::Args>),
 }

@@ -16,10 +16,10 @@ use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use vita::crates::ttt::{
+use vita_core::crates::ttt::{
     save_checkpoint, AdamW, CheckpointMeta, HeadConfig, InnerConfig, TrainConfig, ValueHead,
 };
-use vita::{Device, Encoder, Method, MethodOptions, ScoreOptions};
+use vita_core::{Device, Encoder, Method, MethodOptions, ScoreOptions};
 
 /// An untrained VITA checkpoint of width `dim` in `dir`.
 fn checkpoint(dir: &Path, dim: usize) -> PathBuf {
@@ -137,13 +137,13 @@ fn sequential(method: &Method, encoder: &Encoder, images: &[Vec<u8>], n: usize) 
     let (mut latencies, mut encode_s, mut step_s) = (Vec::new(), 0.0, 0.0);
     // TorchScript's first calls optimize the graph: not part of a steady state.
     for image in &images[..4] {
-        let pixels = encoder.preprocess(&vita::crates::encoder::decode_image(image).unwrap());
+        let pixels = encoder.preprocess(&vita_core::crates::encoder::decode_image(image).unwrap());
         encoder.encode_preprocessed(&pixels, 1).unwrap();
     }
     let start = Instant::now();
     for t in 0..n {
         let t0 = Instant::now();
-        let image = vita::crates::encoder::decode_image(&images[t % images.len()]).unwrap();
+        let image = vita_core::crates::encoder::decode_image(&images[t % images.len()]).unwrap();
         let pixels = encoder.preprocess(&image);
         let t1 = Instant::now();
         let embedding = encoder.encode_preprocessed(&pixels, 1).unwrap();
@@ -227,7 +227,7 @@ fn bench(encoder_dir: &Path, total: usize, work: &Path) {
     // Episodes of a batch, encoded together: the encoder's time per frame at batch 64.
     let pixels: Vec<f32> = (0..64)
         .flat_map(|i| {
-            encoder.preprocess(&vita::crates::encoder::decode_image(&images[i % 16]).unwrap())
+            encoder.preprocess(&vita_core::crates::encoder::decode_image(&images[i % 16]).unwrap())
         })
         .collect();
     let per_frame = |batch: usize| {

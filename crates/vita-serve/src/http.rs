@@ -18,7 +18,7 @@ use axum::{Json, Router};
 use base64::Engine;
 use serde::Deserialize;
 use tokio::sync::oneshot;
-use vita::{Encoder, Method, ScoreOptions};
+use vita_core::{Encoder, Method, ScoreOptions};
 
 use crate::metrics::Metrics;
 use crate::worker::{EpisodeInfo, Frame, FrameInput, FrameValue, Job, Reply};
@@ -71,7 +71,9 @@ impl State {
             }
         });
         let embed_dim = method.embed_dim().or(encoder.map(|e| e.embed_dim()));
-        let (mode, inner) = method.resolve(options).unwrap_or((vita::Mode::Vita, None));
+        let (mode, inner) = method
+            .resolve(options)
+            .unwrap_or((vita_core::Mode::Vita, None));
         let health = serde_json::json!({
             "status": "ok",
             "vita_version": env!("CARGO_PKG_VERSION"),
@@ -384,7 +386,7 @@ fn check_embedding(state: &State, x: &[f32], what: &str) -> Result<(), ApiError>
     }
     // The encoder's embeddings are finite unit vectors; anything else would move the value
     // without a word (docs/SERVE.md: L2-normalized).
-    match vita::crates::store::embedding_problem(x) {
+    match vita_core::crates::store::embedding_problem(x) {
         Some(problem) => Err(ApiError::unprocessable(format!(
             "{what}: {problem}; divide it by its L2 norm"
         ))),
@@ -406,9 +408,9 @@ fn image_input(state: &State, bytes: &[u8]) -> Result<FrameInput, ApiError> {
             state.config.max_frame_bytes
         )));
     }
-    let image = vita::crates::encoder::decode_image_within(bytes, state.config.max_pixels)
+    let image = vita_core::crates::encoder::decode_image_within(bytes, state.config.max_pixels)
         .map_err(|e| ApiError::unprocessable(format!("the image cannot be decoded: {e}")))?;
-    Ok(FrameInput::Pixels(vita::crates::encoder::preprocess(
+    Ok(FrameInput::Pixels(vita_core::crates::encoder::preprocess(
         &image, p.size, p.mean, p.std,
     )))
 }

@@ -6,7 +6,7 @@
 //! One model thread owns the method, the encoder and every episode. Frames of concurrent
 //! episodes that arrive within [`ServeConfig::max_wait`] are encoded in one encoder call (up
 //! to [`ServeConfig::max_batch`]), then stepped in arrival order; values equal `vita score`'s
-//! on the same frames bit for bit on the CPU (both run [`vita::Method::step_episode`]).
+//! on the same frames bit for bit on the CPU (both run [`vita_core::Method::step_episode`]).
 //!
 //! The API (`docs/SERVE.md` has it whole, with `curl` lines):
 //!
@@ -23,8 +23,8 @@
 //! problem (and 429 when the queue is full); they never touch other episodes.
 //!
 //! ```no_run
-//! let method = vita::Method::open("runs/vita", &vita::MethodOptions::default())?;
-//! let encoder = vita::Encoder::load("encoders/vit-b-32".as_ref(), vita::Device::Cpu)?;
+//! let method = vita_core::Method::open("runs/vita", &vita_core::MethodOptions::default())?;
+//! let encoder = vita_core::Encoder::load("encoders/vit-b-32".as_ref(), vita_core::Device::Cpu)?;
 //! let config = vita_serve::ServeConfig::default();
 //! let server = vita_serve::start(method, Some(encoder), Default::default(), config)?;
 //! println!("listening on http://{}", server.addr());
@@ -41,7 +41,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 pub use metrics::Metrics;
-use vita::{Encoder, Method, ScoreOptions};
+use vita_core::{Encoder, Method, ScoreOptions};
 
 /// The server's limits and batching; every field is a `vita serve` flag.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -298,7 +298,7 @@ pub fn start(
         })
         .map_err(|e| Error::Config {
             flag: match method.kind() {
-                vita::MethodKind::Clock => "--method",
+                vita_core::MethodKind::Clock => "--method",
                 _ => "--mode",
             },
             reason: e.to_string(),

@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use tokio::sync::oneshot;
-use vita::{Encoder, Episode, Method, ScoreOptions, StepValue};
+use vita_core::{Encoder, Episode, Method, ScoreOptions, StepValue};
 
 use crate::metrics::Metrics;
 use crate::{ApiError, ServeConfig};

@@ -161,7 +161,7 @@ pub struct ManifestEntry {
     /// For an episode of a LeRobot dataset: its `episode_index`, `task_index`, the global
     /// `index` of its first frame and the frame stride (absent for other datasets).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub lerobot: Option<crate::lerobot::LeRobotFrames>,
+    pub lerobot: Option<LeRobotFrames>,
 }
 
 impl ManifestEntry {
@@ -186,4 +186,36 @@ pub struct ErrorRecord {
     pub path: String,
     /// What went wrong.
     pub message: String,
+}
+
+/// Where a stored trajectory sits in the LeRobot dataset it was read from (kept in the store's
+/// manifest, so that values can be written back keyed the dataset's way).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeRobotFrames {
+    /// The episode's `episode_index`.
+    pub episode_index: i64,
+    /// The `task_index` of its first frame.
+    pub task_index: i64,
+    /// The global `index` of its first frame.
+    pub index: i64,
+    /// Stored frame `k` is the episode's frame `k · frame_stride` (`vita encode --stride`).
+    pub frame_stride: usize,
+    /// The episode's frames in the dataset (more than are stored with a stride or
+    /// `--max-frames`).
+    pub length: usize,
+}
+
+impl LeRobotFrames {
+    /// `(frame_index, index)` of stored frame `k` (the reader checked that the episode's
+    /// indices fit in an `i64`).
+    pub fn frame(&self, k: usize) -> (i64, i64) {
+        let f = (k * self.frame_stride) as i64;
+        (f, self.index.saturating_add(f))
+    }
+
+    /// Whether every frame of the episode is stored (no stride, no cut).
+    pub fn is_whole(&self, stored: usize) -> bool {
+        self.frame_stride == 1 && stored == self.length
+    }
 }

@@ -36,44 +36,14 @@ use arrow_array::{Array, RecordBatch};
 use arrow_schema::DataType;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ProjectionMask;
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 use serde_json::Value;
 
 use crate::error::{io, Error, Result};
 use crate::format::{ErrorRecord, SourceSpec};
 use crate::sources::{select_frames, FrameSource, Listed, TrajectorySource};
 
-/// Where a stored trajectory sits in the LeRobot dataset it was read from (kept in the store's
-/// manifest, so that values can be written back keyed the dataset's way).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LeRobotFrames {
-    /// The episode's `episode_index`.
-    pub episode_index: i64,
-    /// The `task_index` of its first frame.
-    pub task_index: i64,
-    /// The global `index` of its first frame.
-    pub index: i64,
-    /// Stored frame `k` is the episode's frame `k · frame_stride` (`vita encode --stride`).
-    pub frame_stride: usize,
-    /// The episode's frames in the dataset (more than are stored with a stride or
-    /// `--max-frames`).
-    pub length: usize,
-}
-
-impl LeRobotFrames {
-    /// `(frame_index, index)` of stored frame `k` (the reader checked that the episode's
-    /// indices fit in an `i64`).
-    pub fn frame(&self, k: usize) -> (i64, i64) {
-        let f = (k * self.frame_stride) as i64;
-        (f, self.index.saturating_add(f))
-    }
-
-    /// Whether every frame of the episode is stored (no stride, no cut).
-    pub fn is_whole(&self, stored: usize) -> bool {
-        self.frame_stride == 1 && stored == self.length
-    }
-}
+pub use crate::format::LeRobotFrames;
 
 /// A Parquet file opened for reading (its footer read); a damaged file is said so.
 fn open_parquet(path: &Path) -> std::result::Result<ParquetRecordBatchReaderBuilder<File>, String> {

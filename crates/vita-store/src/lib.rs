@@ -35,6 +35,7 @@
 mod atomic;
 mod error;
 mod format;
+#[cfg(feature = "lerobot")]
 pub mod lerobot;
 pub mod npz;
 mod shard;
@@ -44,7 +45,8 @@ mod writer;
 
 pub use error::{Error, Result};
 pub use format::{
-    Compute, ErrorRecord, ManifestEntry, ShardSpec, SourceSpec, StoreMeta, STORE_SCHEMA_VERSION,
+    Compute, ErrorRecord, LeRobotFrames, ManifestEntry, ShardSpec, SourceSpec, StoreMeta,
+    STORE_SCHEMA_VERSION,
 };
 pub use shard::{embedding_problem, features_problem, TrajectoryFeatures, NORM_TOLERANCE};
 pub use sources::{

@@ -38,7 +38,7 @@ pub enum FrameSource {
     },
     /// Pictures inside a LeRobot data table (a camera of dtype `image`): column `column` of
     /// the Parquet file `table` at these row positions (stride and limit applied), read with
-    /// [`crate::lerobot::read_images`]; a picture stored by path is relative to `root`.
+    /// `lerobot::read_images`; a picture stored by path is relative to `root`.
     TableImages {
         /// The data table.
         table: PathBuf,
@@ -69,7 +69,7 @@ pub struct TrajectorySource {
     /// The trajectory's folder, video or manifest line, for the manifest's `source`.
     pub source: String,
     /// Where it sits in the LeRobot dataset it came from (`None` for other readers).
-    pub lerobot: Option<crate::lerobot::LeRobotFrames>,
+    pub lerobot: Option<crate::format::LeRobotFrames>,
 }
 
 /// A listed trajectory, or why it cannot be encoded.
@@ -81,7 +81,14 @@ pub fn list_trajectories(spec: &SourceSpec) -> Result<Vec<Listed>> {
     match spec.kind.as_str() {
         "bridge" => list_bridge(spec),
         "manifest" => list_manifest(spec),
+        #[cfg(feature = "lerobot")]
         "lerobot" => crate::lerobot::list_lerobot(spec),
+        #[cfg(not(feature = "lerobot"))]
+        "lerobot" => Err(Error::Malformed {
+            path: PathBuf::from(&spec.path),
+            line: None,
+            reason: "this build of vita-store reads no LeRobot datasets (its `lerobot` feature is off); build it with that feature".into(),
+        }),
         other => Err(Error::Malformed {
             path: PathBuf::from(&spec.path),
             line: None,

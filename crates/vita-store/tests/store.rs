@@ -322,7 +322,9 @@ fn check_finds_a_row_that_is_no_unit_vector() {
     let mut bytes = std::fs::read(&shard).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-    let begin = header["traj1.image_embeds"]["data_offsets"][0].as_u64().unwrap() as usize;
+    let begin = header["traj1.image_embeds"]["data_offsets"][0]
+        .as_u64()
+        .unwrap() as usize;
     let at = 8 + n + begin + 4 * (D + 1);
     bytes[at..at + 4].copy_from_slice(&5.0f32.to_le_bytes());
     std::fs::write(&shard, bytes).unwrap();

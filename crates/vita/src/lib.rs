@@ -22,7 +22,11 @@
 //!   test split, the sweep and the tuning of the TTT variants on validation data.
 //! - [`run_sampler_experiment`] ([`SamplerExperiment`]): the sampler ablation, five training
 //!   runs and their Disc@VOC table.
-//! - [`run_demo`] ([`DemoPlan`]): the whole protocol offline on a synthetic world.
+//!
+//! Three crates behind this one facade, each usable alone: `vita-core` (the API that
+//! scores: [`Method`], features, [`Episode`], [`Error`], [`Event`]; what `vita serve`
+//! depends on), `vita-protocol` (training, evaluation, experiments, reports, plots, the
+//! synthetic world) and `vita-datasets` (encode, relabel, LeRobot tables).
 //!
 //! Long work reports through an `on_event` callback ([`Event`]; [`quiet`] ignores it); the
 //! library never prints. Every error is a [`vita::Error`](Error).
@@ -54,62 +58,31 @@
 //! # Ok::<(), vita::Error>(())
 //! ```
 
-mod cuda;
-mod demo;
-mod encode;
-mod error;
-mod eval;
-mod event;
-mod experiment;
-mod features;
-mod journal;
-pub mod lerobot;
-mod memory;
-mod method;
+pub use vita_core::{
+    check_normalized, encode_frames, encode_video, error_chain, keep_freed_memory, load_cuda,
+    quiet, read_features, require_device, score_store, score_trajectory, Episode, Error, Event,
+    FeatureSource, LoadedFeatures, Method, MethodKind, MethodOptions, Result, ScoreOptions,
+    ScoredTrajectory, StepValue,
+};
+pub use vita_datasets::{encode_dataset, lerobot, relabel, EncodePlan, EncodeSummary, Overlap};
+pub use vita_protocol::{
+    check_one_split, disclaimer, evaluate, iqm_of_scores, load_sequences, opposite_instruction,
+    read_json, run_sampler_experiment, run_training, select_trajectories, synthesize,
+    synthesize_corpus, validation_voc, variant_config, voc_of_values, write_report, Ablation,
+    BinVocRow, Cell, DataRole, DatasetRecord, DatasetRow, EvalPlan, EvalReport, InstructionSwap,
+    IqmDifference, MethodIqm, MethodRecord, MethodSpec, ProbeCells, Probes, ReportFiles,
+    SamplerExperiment, SamplerReport, SamplerVariant, Selection, SplitCounts, StoreRecord,
+    StoreSpec, StoreTrajectories, Sweep, SweepPoint, SweepTable, TrainPlan, TrainSummary,
+    TrainingConfig, TrajectoryRow, TunedAblation, TunedMode, ValidationData, ABLATION_MODES,
+    DEFAULT_GROUP, SAMPLER_VARIANTS,
+};
 #[cfg(feature = "plot")]
-pub mod overlay;
-pub mod relabel;
-mod scores;
-mod selection;
-mod stream;
-mod training;
-
-pub use cuda::load_cuda;
-pub use demo::{date_utc, disclaimer, run_demo, DemoEncoder, DemoPlan, DemoReport, DemoStep};
-pub use encode::{encode_dataset, EncodePlan, EncodeSummary, Overlap};
-pub use error::{Error, Result};
-#[cfg(feature = "plot")]
-pub use eval::plot;
-pub use eval::{
-    evaluate, opposite_instruction, write_report, Ablation, BinVocRow, Cell, DataRole,
-    DatasetRecord, EvalPlan, EvalReport, InstructionSwap, MethodRecord, MethodSpec, ProbeCells,
-    Probes, ReportFiles, StoreRecord, StoreSpec, Sweep, SweepPoint, SweepTable, TunedAblation,
-    TunedMode, ValidationData, ABLATION_MODES,
-};
-pub use event::{quiet, Event};
-pub use experiment::{
-    run_sampler_experiment, variant_config, SamplerExperiment, SamplerReport, SamplerVariant,
-    SAMPLER_VARIANTS,
-};
-pub use features::{
-    encode_frames, encode_video, read_features, score_store, score_trajectory, FeatureSource,
-    LoadedFeatures, ScoredTrajectory,
-};
-pub use memory::keep_freed_memory;
-pub use method::{Method, MethodKind, MethodOptions, ScoreOptions};
-pub use scores::{
-    iqm_of_scores, read_json, voc_of_values, DatasetRow, IqmDifference, MethodIqm, TrajectoryRow,
-    DEFAULT_GROUP,
-};
-pub use selection::{check_one_split, Selection, SplitCounts};
-pub use stream::{Episode, StepValue};
-pub use training::{
-    load_sequences, run_training, select_trajectories, validation_voc, StoreTrajectories,
-    TrainPlan, TrainSummary, TrainingConfig,
-};
+pub use vita_protocol::{overlay, plot};
 
 pub use tch::Device;
-pub use vita_artifacts::{encoder_dir_hash, write_atomic, EncoderConfig, TrainingData, Weights};
+pub use vita_artifacts::{
+    date_utc, encoder_dir_hash, write_atomic, EncoderConfig, TrainingData, Weights,
+};
 pub use vita_baselines::learned::{LearnedConfig, LearnedMethod};
 pub use vita_baselines::VlmRmConfig;
 pub use vita_encoder::{Encoder, Precision, PrecisionChoice, DEFAULT_MAX_PIXELS};
@@ -128,90 +101,13 @@ pub use vita_ttt::{
 pub mod crates {
     pub use vita_artifacts as artifacts;
     pub use vita_baselines as baselines;
+    pub use vita_core as core;
+    pub use vita_datasets as datasets;
     pub use vita_encoder as encoder;
     pub use vita_metrics as metrics;
+    pub use vita_protocol as protocol;
     pub use vita_sampling as sampling;
     pub use vita_store as store;
     pub use vita_synth as synth;
     pub use vita_ttt as ttt;
-}
-
-/// Writes the procedural benchmark world into `out` (or finds it there already), reporting
-/// progress (trajectories) and a summary through `on_event`.
-pub fn synthesize(
-    out: &std::path::Path,
-    config: &SynthConfig,
-    on_event: &mut dyn FnMut(Event<'_>),
-) -> Result<vita_synth::Summary> {
-    let total = vita_synth::total_trajectories(config) as u64;
-    on_event(Event::Begin {
-        total,
-        unit: "trajectories",
-    });
-    let started = std::time::Instant::now();
-    let summary = vita_synth::generate(out, config, |_, _| {
-        on_event(Event::Advance { n: 1, message: "" })
-    })?;
-    on_event(Event::End);
-    let line = if summary.trajectories == 0 {
-        format!("{}: already holds this world", out.display())
-    } else {
-        let secs = started.elapsed().as_secs_f64();
-        format!(
-            "{}: {} trajectories, {} frames in {secs:.1} s ({:.0} trajectories/s)",
-            out.display(),
-            summary.trajectories,
-            summary.frames,
-            summary.trajectories as f64 / secs.max(1e-9)
-        )
-    };
-    on_event(Event::Log(&line));
-    Ok(summary)
-}
-
-/// Writes the pretraining corpus into `out` (or finds it there already), reporting progress
-/// (frames) and a summary through `on_event`.
-pub fn synthesize_corpus(
-    out: &std::path::Path,
-    config: &CorpusConfig,
-    on_event: &mut dyn FnMut(Event<'_>),
-) -> Result<vita_synth::CorpusSummary> {
-    on_event(Event::Begin {
-        total: config.pairs as u64,
-        unit: "frames",
-    });
-    let started = std::time::Instant::now();
-    let summary = vita_synth::generate_corpus(out, config, |_, _| {
-        on_event(Event::Advance { n: 1, message: "" })
-    })?;
-    on_event(Event::End);
-    let line = if summary.pairs == 0 {
-        format!("{}: already holds this corpus", out.display())
-    } else {
-        format!(
-            "{}: {} frames, {} captions in {:.1} s (seed {})",
-            out.display(),
-            summary.pairs,
-            summary.captions,
-            started.elapsed().as_secs_f64(),
-            config.seed
-        )
-    };
-    on_event(Event::Log(&line));
-    Ok(summary)
-}
-
-/// An error and its sources as one line: `what: cause: cause`.
-pub fn error_chain(error: &dyn std::error::Error) -> String {
-    let mut text = error.to_string();
-    let mut source = error.source();
-    while let Some(e) = source {
-        let shown = e.to_string();
-        if !shown.is_empty() {
-            text.push_str(": ");
-            text.push_str(&shown);
-        }
-        source = e.source();
-    }
-    text
 }

@@ -1,12 +1,12 @@
-//! `vita demo`: the whole protocol offline in one command (`vita::run_demo`): the in-house
+//! `vita demo`: the whole protocol offline in one command (`crate::demo::run_demo`): the in-house
 //! CLIP pretrained on the world's caption corpus (unless `--encoder` or
 //! `--random-init-encoder`), the synthetic world, its features, VITA and the learned
 //! baselines, every method evaluated with the shortcut probes, `runs/demo/report.md`.
 
 use std::path::PathBuf;
 
+use crate::demo::{DemoEncoder, DemoPlan};
 use anyhow::Result;
-use vita::{DemoEncoder, DemoPlan};
 
 use crate::args::SweepArgs;
 use crate::output::{print_stdout, table};
@@ -69,7 +69,7 @@ pub struct Args {
     precision: vita::PrecisionChoice,
     /// The synthetic world's version for the demo's world and pretraining corpus (`vita synth
     /// --world-version`): 3 (the default, the shipped encoder's world) or 2 (the demos before it).
-    #[arg(long, value_name = "N", default_value_t = vita::DemoPlan::default().world_version,
+    #[arg(long, value_name = "N", default_value_t = DemoPlan::default().world_version,
           value_parser = clap::value_parser!(u32).range(2..=3), allow_negative_numbers = true)]
     world_version: u32,
 }
@@ -101,7 +101,7 @@ pub fn run(args: Args) -> Result<()> {
         world_version: args.world_version,
     };
     let mut printer = Printer::default();
-    let report = vita::run_demo(&plan, &mut |e| printer.show(e))?;
+    let report = crate::demo::run_demo(&plan, &mut |e| printer.show(e))?;
     eprintln!(
         "\n{}: report.md, eval/ (tables as .md/.csv/.json, plots/) in {:.0} s\n{}\n",
         plan.out.display(),

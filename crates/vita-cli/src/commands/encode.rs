@@ -87,8 +87,8 @@ pub struct Args {
     strict: bool,
 }
 
-/// Runs `vita encode`.
-pub fn run(args: Args) -> Result<()> {
+/// The plan of `vita encode` from its flags.
+pub fn plan(args: Args) -> Result<EncodePlan> {
     let shard = match &args.shard {
         None => None,
         Some(text) => Some(
@@ -134,6 +134,12 @@ pub fn run(args: Args) -> Result<()> {
         strict: args.strict,
         max_pixels: args.max_pixels as u64,
     };
+    Ok(plan)
+}
+
+/// Runs `vita encode`.
+pub fn run(args: Args) -> Result<()> {
+    let plan = plan(args)?;
     let mut printer = Printer::default();
     vita::encode_dataset(&plan, &mut |e| printer.show(e))?;
     Ok(())

@@ -90,21 +90,21 @@ pub struct Args {
     strict: bool,
 }
 
-/// Runs `vita eval`.
-pub fn run(args: Args) -> Result<()> {
+/// The plan of `vita eval` from its flags, and its `--out`.
+pub fn plan(args: &Args) -> (EvalPlan, PathBuf) {
     let methods = args.methods.iter().map(|m| MethodSpec::parse(m)).collect();
     let stores = args.stores.iter().map(|s| StoreSpec::parse(s)).collect();
     let plan = EvalPlan {
-        datasets: args.datasets,
-        split: args.split,
+        datasets: args.datasets.clone(),
+        split: args.split.clone(),
         validation: Selection {
-            split: args.val_split,
-            datasets: args.val_datasets,
+            split: args.val_split.clone(),
+            datasets: args.val_datasets.clone(),
         },
-        expert_dataset: args.expert_dataset,
-        scripted: args.scripted,
-        expert: args.expert,
-        encoder: args.encoder,
+        expert_dataset: args.expert_dataset.clone(),
+        scripted: args.scripted.clone(),
+        expert: args.expert.clone(),
+        encoder: args.encoder.clone(),
         vlm_rm: args.vlm_rm.config(),
         sweep: args.sweep.then(|| args.grid.sweep()),
         ablation: !args.no_ablation,
@@ -119,6 +119,12 @@ pub fn run(args: Args) -> Result<()> {
         device: args.device,
         ..EvalPlan::new(methods, stores)
     };
+    (plan, args.out.clone())
+}
+
+/// Runs `vita eval`.
+pub fn run(args: Args) -> Result<()> {
+    let (plan, _) = plan(&args);
     // A file at --out is an error before the scoring, not after (the folder is made after).
     if args.out.exists() && !args.out.is_dir() {
         let path = args.out.clone();

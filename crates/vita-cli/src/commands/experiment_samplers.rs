@@ -45,9 +45,9 @@ pub struct Args {
     device: vita::Device,
 }
 
-/// Runs `vita experiment samplers`.
-pub fn run(args: Args) -> Result<()> {
-    let plan = SamplerExperiment {
+/// The plan of `vita experiment samplers` from its flags (reading `--config`).
+pub fn plan(args: Args) -> Result<SamplerExperiment> {
+    Ok(SamplerExperiment {
         stores: args.stores,
         train: Selection {
             split: args.split,
@@ -63,7 +63,12 @@ pub fn run(args: Args) -> Result<()> {
             ..BootstrapConfig::default()
         },
         device: args.device,
-    };
+    })
+}
+
+/// Runs `vita experiment samplers`.
+pub fn run(args: Args) -> Result<()> {
+    let plan = plan(args)?;
     let mut printer = Printer::default();
     let report = vita::run_sampler_experiment(&plan, &mut |e| printer.show(e))?;
     print_stdout(&report.markdown)

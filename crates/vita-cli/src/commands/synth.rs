@@ -38,28 +38,51 @@ pub struct Args {
     world_version: u32,
 }
 
+/// What `vita synth` writes: the world or a corpus, into `out`.
+pub enum Plan {
+    /// The benchmark world's trajectories.
+    World(PathBuf, SynthConfig),
+    /// A pretraining corpus of captioned frames.
+    Corpus(PathBuf, CorpusConfig),
+}
+
+/// The plan of `vita synth` from its flags.
+pub fn plan(args: Args) -> Plan {
+    match args.corpus {
+        Some(pairs) => Plan::Corpus(
+            args.out,
+            CorpusConfig {
+                seed: args.seed.unwrap_or(CorpusConfig::default().seed),
+                pairs,
+                width: args.width,
+                world_version: args.world_version,
+                ..CorpusConfig::default()
+            },
+        ),
+        None => Plan::World(
+            args.out,
+            SynthConfig {
+                seed: args.seed.unwrap_or(SynthConfig::default().seed),
+                train_trajectories: args.train,
+                eval_trajectories: args.eval,
+                width: args.width,
+                world_version: args.world_version,
+                ..SynthConfig::default()
+            },
+        ),
+    }
+}
+
 /// Runs `vita synth`.
 pub fn run(args: Args) -> Result<()> {
     let mut printer = Printer::default();
-    if let Some(pairs) = args.corpus {
-        let config = CorpusConfig {
-            seed: args.seed.unwrap_or(CorpusConfig::default().seed),
-            pairs,
-            width: args.width,
-            world_version: args.world_version,
-            ..CorpusConfig::default()
-        };
-        vita::synthesize_corpus(&args.out, &config, &mut |e| printer.show(e))?;
-        return Ok(());
+    match plan(args) {
+        Plan::Corpus(out, config) => {
+            vita::synthesize_corpus(&out, &config, &mut |e| printer.show(e))?;
+        }
+        Plan::World(out, config) => {
+            vita::synthesize(&out, &config, &mut |e| printer.show(e))?;
+        }
     }
-    let config = SynthConfig {
-        seed: args.seed.unwrap_or(SynthConfig::default().seed),
-        train_trajectories: args.train,
-        eval_trajectories: args.eval,
-        width: args.width,
-        world_version: args.world_version,
-        ..SynthConfig::default()
-    };
-    vita::synthesize(&args.out, &config, &mut |e| printer.show(e))?;
     Ok(())
 }

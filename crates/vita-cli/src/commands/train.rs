@@ -64,8 +64,8 @@ pub struct Args {
     device: vita::Device,
 }
 
-/// Runs `vita train`.
-pub fn run(args: Args) -> Result<()> {
+/// The plan of `vita train` from its flags (reading `--config`).
+pub fn plan(args: Args) -> Result<TrainPlan> {
     let mut config = args.training.resolve(args.sampler)?;
     if let Some(kind) = args.order_augment {
         config.train.order_augment = kind;
@@ -93,6 +93,12 @@ pub fn run(args: Args) -> Result<()> {
         resume: args.resume,
         device: args.device,
     };
+    Ok(plan)
+}
+
+/// Runs `vita train`.
+pub fn run(args: Args) -> Result<()> {
+    let plan = plan(args)?;
     let mut printer = Printer::default();
     vita::run_training(&plan, &mut |e| printer.show(e))?;
     Ok(())

@@ -8,8 +8,8 @@ use vita_baselines::VlmRmConfig;
 use vita_metrics::BootstrapConfig;
 use vita_ttt::InnerConfig;
 
-use crate::error::{Error, Result};
 use crate::selection::Selection;
+use vita_core::{Error, Result};
 
 /// A store to evaluate on; with a `name`, all its trajectories form that dataset.
 #[derive(Debug, Clone, PartialEq)]

@@ -21,16 +21,16 @@ use vita_ttt::{InnerConfig, Mode};
 use load::{load_datasets, load_methods, Column, Dataset, Loaded};
 pub use plan::{EvalPlan, MethodSpec, StoreSpec, Sweep};
 pub use probes::{opposite_instruction, InstructionSwap, ProbeCells, Probes};
-pub use report::{write_report, ReportFiles};
+pub use report::{disclaimer, write_report, ReportFiles};
 pub use tables::{
     Ablation, BinVocRow, Cell, DataRole, DatasetRecord, EvalReport, MethodRecord, StoreRecord,
     SweepPoint, SweepTable, TunedAblation, TunedMode, ValidationData, ABLATION_MODES,
 };
 
-use crate::error::{Error, Result};
-use crate::event::{log, Event, OnEvent};
-use crate::method::{Method, MethodKind};
 use crate::selection::Selection;
+use vita_core::{log, Event, OnEvent};
+use vita_core::{Error, Result};
+use vita_core::{Method, MethodKind};
 
 /// The VOCs of one dataset's trajectories under one method and setting.
 struct Scored {
@@ -137,7 +137,7 @@ fn cell(scored: &Scored, boot: &BootstrapConfig, what: &str) -> Result<Cell> {
 /// Checks the settings that do not need the stores: the bootstrap and the sweep's grid
 /// (every point, before any scoring).
 fn check_plan(plan: &EvalPlan) -> Result<()> {
-    crate::cuda::require(plan.device)?;
+    vita_core::require_device(plan.device)?;
     let boot = &plan.bootstrap;
     boot.validate().map_err(|e| {
         let (setting, value) = match &e {
@@ -371,7 +371,7 @@ fn opposite_table(
     let mut embed = |text: &str| -> Result<Vec<f32>> {
         let dir = plan.encoder.as_ref().expect("only called with an encoder");
         if encoder.is_none() {
-            crate::cuda::require(plan.device)?;
+            vita_core::require_device(plan.device)?;
             encoder = Some(vita_encoder::Encoder::load(dir, plan.device)?);
         }
         Ok(encoder.as_ref().expect("loaded").encode_text(text)?)

@@ -31,11 +31,11 @@ use vita_encoder::Encoder;
 use vita_store::npz::{Dtype, Npy, NpzReader, NpzWriter};
 use vita_store::Store;
 
-use crate::error::{Error, Result};
-use crate::event::OnEvent;
 use crate::journal::Journal;
-use crate::method::{Method, ScoreOptions};
-use crate::Event;
+use vita_core::Event;
+use vita_core::OnEvent;
+use vita_core::{Error, Result};
+use vita_core::{Method, ScoreOptions};
 
 /// How values become rewards.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -186,9 +186,9 @@ fn episodes_of(ends: &[bool]) -> Vec<(usize, usize)> {
 /// sha256 of a file, streamed.
 pub(crate) fn file_sha256(path: &Path) -> Result<String> {
     use sha2::Digest;
-    let mut file = std::fs::File::open(path).map_err(crate::error::io(path))?;
+    let mut file = std::fs::File::open(path).map_err(vita_core::io(path))?;
     let mut hasher = sha2::Sha256::new();
-    std::io::copy(&mut file, &mut hasher).map_err(crate::error::io(path))?;
+    std::io::copy(&mut file, &mut hasher).map_err(vita_core::io(path))?;
     Ok(hasher
         .finalize()
         .iter()
@@ -553,7 +553,7 @@ pub fn relabel(
     let provenance = serde_json::json!({
         "kind": "vita-relabel",
         "vita_version": env!("CARGO_PKG_VERSION"),
-        "created": crate::date_utc(),
+        "created": vita_artifacts::date_utc(),
         "reward": plan.reward,
         "rewards_env": "the input's rewards",
         "episodes": episodes.len(),
@@ -613,7 +613,7 @@ fn embed_episode(
     match source {
         Source::Store(store, id) => {
             let f = store.features(store.entry(id).expect("checked before"))?;
-            crate::features::check_normalized(&format!("{}#{id}", store.dir().display()), &f)?;
+            vita_core::check_normalized(&format!("{}#{id}", store.dir().display()), &f)?;
             Ok((f.image_embeds, f.text_embeds))
         }
         Source::Encode(encoder, text_cache) => {

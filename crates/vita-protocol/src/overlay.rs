@@ -43,9 +43,9 @@ use plotters::prelude::*;
 use rayon::prelude::*;
 use vita_encoder::ffmpeg_command;
 
-use crate::error::{Error, Result};
 use crate::eval::plot::{frame_label, register_font, value_range, FONT_FAMILY};
-use crate::features::{FeatureSource, ScoredTrajectory};
+use vita_core::{Error, Result};
+use vita_core::{FeatureSource, ScoredTrajectory};
 
 /// Frames narrower than this many pixels are scaled up to it.
 pub const MIN_WIDTH: u32 = 384;
@@ -143,7 +143,7 @@ pub fn overlay_video(
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(crate::error::io(dir))?;
+    std::fs::create_dir_all(dir).map_err(vita_core::io(dir))?;
     let ffmpeg = ffmpeg_command();
     let codec = video_codec(&ffmpeg, out)?;
     register_font();

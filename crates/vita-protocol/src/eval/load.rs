@@ -5,10 +5,10 @@ use vita_store::Store;
 
 use super::tables::{DatasetRecord, StoreRecord};
 use super::EvalPlan;
-use crate::error::{Error, Result};
-use crate::event::{log, OnEvent};
-use crate::method::{Method, MethodOptions};
 use crate::selection::{check_one_split, SplitCounts};
+use vita_core::{log, OnEvent};
+use vita_core::{Error, Result};
+use vita_core::{Method, MethodOptions};
 
 /// One trajectory to score.
 pub(super) struct Trajectory {

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use vita_store::ManifestEntry;
 
-use crate::error::{Error, Result};
+use vita_core::{Error, Result};
 
 /// A split and/or datasets of the stores. Empty: everything (then the trajectories must
 /// carry at most one split, see [`check_one_split`]).

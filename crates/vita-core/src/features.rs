@@ -78,7 +78,7 @@ impl FeatureSource {
 
     /// Loads (or encodes) the features on `device`.
     pub fn load(&self, device: Device) -> Result<LoadedFeatures> {
-        crate::cuda::require(device)?;
+        crate::cuda::require_device(device)?;
         let (features, input, encoder_hash) = match self {
             FeatureSource::File(path) => (read_features(path)?, path.display().to_string(), None),
             FeatureSource::Store { dir, id } => {
@@ -185,7 +185,7 @@ pub fn read_features(path: &Path) -> Result<TrajectoryFeatures> {
 /// Refuses features whose rows are not unit vectors (the encoder L2-normalizes every
 /// embedding, and the models were trained on such features): the error names the row, so a
 /// user sees the features are at fault rather than the method's settings.
-pub(crate) fn check_normalized(input: &str, f: &TrajectoryFeatures) -> Result<()> {
+pub fn check_normalized(input: &str, f: &TrajectoryFeatures) -> Result<()> {
     match f.embedding_problem() {
         None => Ok(()),
         Some(problem) => Err(Error::invalid(
@@ -315,7 +315,7 @@ pub fn score_store(
     options: &ScoreOptions,
     device: Device,
 ) -> Result<Vec<ScoredTrajectory>> {
-    crate::cuda::require(device)?;
+    crate::cuda::require_device(device)?;
     let store = Store::open(dir)?;
     method.check_encoder(&store.meta().encoder_hash)?;
     let entries = ids

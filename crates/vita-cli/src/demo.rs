@@ -8,26 +8,20 @@
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::Instant;
 
-use tch::Device;
-use vita_artifacts::{write_atomic, EncoderConfig, Precision, Weights};
-use vita_baselines::VlmRmConfig;
-use vita_encoder::PrecisionChoice;
-use vita_metrics::BootstrapConfig;
-use vita_store::{FlushPolicy, SourceSpec};
-use vita_synth::SynthConfig;
+use vita::crates::core::{io, log, OnEvent};
+use vita::crates::encoder::decode_image;
+use vita::{date_utc, disclaimer, write_report};
 
-use crate::encode::{encode_dataset, EncodePlan};
-use crate::error::{io, Error, Result};
-use crate::eval::{evaluate, write_report, EvalPlan, EvalReport, MethodSpec, StoreSpec, Sweep};
-use crate::event::{log, Event, OnEvent};
-use crate::experiment::{run_sampler_experiment, SamplerExperiment, SamplerReport};
-use crate::method::MethodKind;
-use crate::selection::Selection;
-use crate::training::{run_training, TrainPlan, TrainingConfig};
-use vita_ttt::OrderAugment;
+use crate::commands::{self, synth};
+use crate::{Command, ExperimentCommand};
+use vita::{
+    encode_dataset, evaluate, run_sampler_experiment, run_training, write_atomic, Error,
+    EvalReport, Event, MethodKind, OrderAugment, Precision, PrecisionChoice, Result, SamplerReport,
+    Sweep, Weights,
+};
 
 /// The demo's settings (the flags of `vita demo`).
 #[derive(Debug, Clone, PartialEq)]
@@ -55,7 +49,7 @@ pub struct DemoPlan {
     /// Also the sampler ablation (five more VITA runs, the Disc@VOC table).
     pub full: bool,
     /// Also meta-train a second VITA with this order augmentation
-    /// ([`vita_ttt::OrderAugment`]; `checkpoints/vita-<kind>`, column `vita-<kind>`) and
+    /// ([`vita::crates::ttt::OrderAugment`]; `checkpoints/vita-<kind>`, column `vita-<kind>`) and
     /// evaluate it beside the paper's VITA, whose windows all run forward.
     pub order_augment: Option<OrderAugment>,
     /// The image tower's precision for the store (`vita encode --precision`). The demo's own
@@ -214,7 +208,7 @@ impl Steps<'_, '_> {
         self.run(what, shown, args, |on_event| {
             // Its output reaches the caller line by line: stderr as it comes, stdout (read
             // beside it so that neither pipe fills) after.
-            let mut child = Command::new(program)
+            let mut child = std::process::Command::new(program)
                 .args(args)
                 .current_dir(cwd)
                 .stdout(Stdio::piped())
@@ -295,80 +289,81 @@ fn encoder(plan: &DemoPlan, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
         DemoEncoder::RandomInitTiny => "encoder-tiny",
     };
     let dir = plan.out.join(name);
-    if dir.join("encoder.json").is_file() {
-        if made_by(&dir, plan) {
-            return Ok(dir);
-        }
-        log(
-            steps.on_event,
-            &format!(
-                "note: {} was made with other settings; making it again",
-                dir.display()
-            ),
-        );
-        for sub in [name, "corpus", "corpus-heldout"] {
-            let d = plan.out.join(sub);
-            if d.exists() {
-                std::fs::remove_dir_all(&d).map_err(io(&d))?;
-            }
-        }
+    if reusable(plan, &dir, name, steps)? {
+        return Ok(dir);
     }
     let root = project_root()?;
     let python = python(&root, steps)?;
-    let abs = |p: &Path| std::path::absolute(p).map_err(io(p));
-    if let DemoEncoder::Pretrain {
-        pairs,
-        preset,
-        steps: n_steps,
-    } = &plan.make_encoder
-    {
-        corpora(plan, *pairs, steps)?;
-        let mut args = strings(&[
-            "scripts/pretrain_clip.py",
-            "--corpus",
-            &s(&abs(&plan.out.join("corpus"))?),
-            "--heldout",
-            &s(&abs(&plan.out.join("corpus-heldout"))?),
-            "--preset",
+    let abs = |p: &Path| std::path::absolute(p).map_err(io(p)).map(|p| s(&p));
+    let (what, args) = match &plan.make_encoder {
+        DemoEncoder::Pretrain {
+            pairs,
             preset,
-            "--seed",
-            &plan.seed.to_string(),
-            "--precision",
-            DEMO_PRECISIONS,
-            "--out",
-            &s(&abs(&dir)?),
-        ]);
-        if let Some(n) = n_steps {
-            args.extend(["--steps".to_string(), n.to_string()]);
+            steps: n_steps,
+        } => {
+            corpora(plan, *pairs, steps)?;
+            let mut args = strings(&[
+                "scripts/pretrain_clip.py",
+                "--corpus",
+                &abs(&plan.out.join("corpus"))?,
+                "--heldout",
+                &abs(&plan.out.join("corpus-heldout"))?,
+                "--preset",
+                preset,
+                "--seed",
+                &plan.seed.to_string(),
+                "--precision",
+                DEMO_PRECISIONS,
+                "--out",
+                &abs(&dir)?,
+            ]);
+            if let Some(n) = n_steps {
+                args.extend(["--steps".to_string(), n.to_string()]);
+            }
+            ("pretrain the in-house CLIP on the corpus", args)
         }
-        steps.external(
-            "pretrain the in-house CLIP on the corpus",
-            &python,
-            ".venv/bin/python",
-            &args,
-            &root,
-        )?;
-        return Ok(dir);
-    }
-    let args = strings(&[
-        "scripts/export_openclip.py",
-        "--preset",
-        "tiny",
-        "--seed",
-        "0",
-        "--precision",
-        DEMO_PRECISIONS,
-        "--out",
-        &s(&abs(&dir)?),
-    ]);
-    steps.external(
-        "export the tiny encoder (random-init)",
-        &python,
-        ".venv/bin/python",
-        &args,
-        &root,
-    )?;
+        DemoEncoder::RandomInitTiny => (
+            "export the tiny encoder (random-init)",
+            strings(&[
+                "scripts/export_openclip.py",
+                "--preset",
+                "tiny",
+                "--seed",
+                "0",
+                "--precision",
+                DEMO_PRECISIONS,
+                "--out",
+                &abs(&dir)?,
+            ]),
+        ),
+    };
+    steps.external(what, &python, ".venv/bin/python", &args, &root)?;
     Ok(dir)
+}
+
+/// Whether the encoder in `dir` was made with the plan's settings; one made with others is
+/// removed, with the corpora it was trained on, so that it is made again.
+fn reusable(plan: &DemoPlan, dir: &Path, name: &str, steps: &mut Steps<'_, '_>) -> Result<bool> {
+    if !dir.join("encoder.json").is_file() {
+        return Ok(false);
+    }
+    if made_by(dir, plan) {
+        return Ok(true);
+    }
+    log(
+        steps.on_event,
+        &format!(
+            "note: {} was made with other settings; making it again",
+            dir.display()
+        ),
+    );
+    for sub in [name, "corpus", "corpus-heldout"] {
+        let d = plan.out.join(sub);
+        if d.exists() {
+            std::fs::remove_dir_all(&d).map_err(io(&d))?;
+        }
+    }
+    Ok(false)
 }
 
 /// The pretraining corpus (`out/corpus`, `pairs` frames, seed + 1) and the held-out one
@@ -380,12 +375,6 @@ fn corpora(plan: &DemoPlan, pairs: usize, steps: &mut Steps<'_, '_>) -> Result<(
     ];
     for (sub, pairs, seed) in corpora {
         let out = plan.out.join(sub);
-        let config = vita_synth::CorpusConfig {
-            seed,
-            pairs,
-            world_version: plan.world_version,
-            ..vita_synth::CorpusConfig::default()
-        };
         let args = strings(&[
             "synth",
             "--corpus",
@@ -397,11 +386,14 @@ fn corpora(plan: &DemoPlan, pairs: usize, steps: &mut Steps<'_, '_>) -> Result<(
             "--out",
             &s(&out),
         ]);
+        let synth::Plan::Corpus(out, config) = synth_plan(&args)? else {
+            return Err(not_the_command(&args, "vita synth --corpus"));
+        };
         steps.run(
             "synthesize a caption corpus of the world's states",
             "vita",
             &args,
-            |on_event| crate::synthesize_corpus(&out, &config, on_event),
+            |on_event| vita::synthesize_corpus(&out, &config, on_event),
         )?;
     }
     Ok(())
@@ -409,7 +401,7 @@ fn corpora(plan: &DemoPlan, pairs: usize, steps: &mut Steps<'_, '_>) -> Result<(
 
 /// Whether the encoder in `dir` is what `plan` would make.
 fn made_by(dir: &Path, plan: &DemoPlan) -> bool {
-    let Ok(config) = vita_encoder::read_config(dir) else {
+    let Ok(config) = vita::crates::encoder::read_config(dir) else {
         return false;
     };
     // Folders of vita 0.2.0 hold only the fp32 tower.
@@ -442,23 +434,6 @@ fn made_by(dir: &Path, plan: &DemoPlan) -> bool {
         }
         (Weights::RandomInit { .. }, DemoEncoder::RandomInitTiny) => true,
         _ => false,
-    }
-}
-
-/// The first line of the report: what the numbers can and cannot mean.
-pub fn disclaimer(encoder: &EncoderConfig) -> String {
-    let model = &encoder.model;
-    match &encoder.weights {
-        Weights::RandomInit { seed, .. } => format!(
-            "> **Encoder `{model}` with random-init weights (seed {seed}): pretrained weights cannot be downloaded here, so these numbers test the pipeline on a synthetic world; they are not the paper's results.**"
-        ),
-        Weights::PretrainedInHouse { description, .. } => format!(
-            "> **Encoder `{model}` {description}: it has seen only this synthetic world, so these numbers test the method on a synthetic benchmark; they are not the paper's BridgeData V2 results.**"
-        ),
-        weights => format!(
-            "> **Encoder `{model}` with weights {} on the synthetic world of `vita synth`: a protocol check, not the paper's BridgeData V2 results.**",
-            serde_json::to_string(weights).unwrap_or_default()
-        ),
     }
 }
 
@@ -532,21 +507,21 @@ pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     }
     let total = Instant::now();
     let out = &plan.out;
-    vita_artifacts::create_output_dir(out)?;
+    vita::crates::artifacts::create_output_dir(out)?;
     let mut steps = Steps {
         done: Vec::new(),
         on_event,
     };
     let encoder = encoder(plan, &mut steps)?;
-    let config = vita_encoder::read_config(&encoder)?;
+    let config = vita::crates::encoder::read_config(&encoder)?;
     if let PrecisionChoice::Exactly(precision) = plan.precision {
         // Before the world is made: a folder without the tower asked cannot encode the store.
-        vita_encoder::image_tower_file(&encoder, &config, precision)?;
+        vita::crates::encoder::image_tower_file(&encoder, &config, precision)?;
     }
     let disclaimer = disclaimer(&config);
     let mut settings = serde_json::json!({
         "vita_version": env!("CARGO_PKG_VERSION"),
-        "encoder_hash": vita_artifacts::encoder_dir_hash(&encoder)?,
+        "encoder_hash": vita::crates::artifacts::encoder_dir_hash(&encoder)?,
         "seed": plan.seed,
         "train": plan.train,
         "eval": plan.eval,
@@ -587,13 +562,6 @@ pub fn run_demo(plan: &DemoPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
 /// Steps 2 and 3: the world, and its features in one store.
 fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -> Result<PathBuf> {
     let world = plan.out.join("world");
-    let synth = SynthConfig {
-        seed: plan.seed,
-        train_trajectories: plan.train,
-        eval_trajectories: plan.eval,
-        world_version: plan.world_version,
-        ..SynthConfig::default()
-    };
     let args = strings(&[
         "synth",
         "--out",
@@ -607,36 +575,16 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
         "--world-version",
         &plan.world_version.to_string(),
     ]);
+    let synth::Plan::World(world, synth) = synth_plan(&args)? else {
+        return Err(not_the_command(&args, "vita synth"));
+    };
     steps.run(
         "synthesize the benchmark world",
         "vita",
         &args,
-        |on_event| crate::synthesize(&world, &synth, on_event),
+        |on_event| vita::synthesize(&world, &synth, on_event),
     )?;
     let store = plan.out.join("store");
-    let encode = EncodePlan {
-        encoder: encoder.to_path_buf(),
-        out: store.clone(),
-        source: SourceSpec {
-            kind: "manifest".into(),
-            path: s(&world.join("manifest.jsonl")),
-            camera: "images0".into(),
-            stride: 1,
-            max_frames: None,
-            dataset: None,
-            expert: None,
-            split: None,
-        },
-        shard: None,
-        batch: 32,
-        device: Device::Cpu,
-        precision: plan.precision,
-        overlap: crate::Overlap::default(),
-        flush: FlushPolicy::default(),
-        threads: None,
-        strict: true,
-        max_pixels: vita_encoder::DEFAULT_MAX_PIXELS,
-    };
     let mut args = strings(&[
         "encode",
         "--encoder",
@@ -650,6 +598,10 @@ fn world_and_store(plan: &DemoPlan, encoder: &Path, steps: &mut Steps<'_, '_>) -
     if plan.precision != PrecisionChoice::default() {
         args.extend(["--precision".to_string(), plan.precision.name().to_string()]);
     }
+    let encode = parsed(&args, |c| match c {
+        Command::Encode(a) => Some(commands::encode::plan(*a)),
+        _ => None,
+    })?;
     steps.run(
         "encode every split (train, val, test) into one feature store",
         "vita",
@@ -670,8 +622,6 @@ fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Re
             "init_seed": plan.seed,
         }),
     )?;
-    // Read back as `vita train --config train_config.json` reads it.
-    let config: TrainingConfig = crate::read_json(&config_path)?;
     let checkpoints = plan.out.join("checkpoints");
     let mut runs = vec![
         (MethodKind::Vita, "meta-train VITA on the train split", None),
@@ -690,25 +640,8 @@ fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Re
         ));
     }
     for (method, what, augment) in runs {
-        let mut config = config.clone();
-        let name = match augment {
-            Some(kind) => {
-                config.train.order_augment = kind;
-                augmented_name(kind)
-            }
-            None => method.name().to_string(),
-        };
-        let train = TrainPlan {
-            method,
-            stores: vec![store.to_path_buf()],
-            data: Selection::split("train"),
-            out: checkpoints.join(&name),
-            config,
-            val_store: None,
-            val: Selection::split("val"),
-            resume: true,
-            device: Device::Cpu,
-        };
+        let name = augment.map_or(method.name().to_string(), augmented_name);
+        let out = checkpoints.join(&name);
         let mut args = strings(&[
             "train",
             "--method",
@@ -722,12 +655,16 @@ fn train_methods(plan: &DemoPlan, store: &Path, steps: &mut Steps<'_, '_>) -> Re
             "--config",
             &s(&config_path),
             "--out",
-            &s(&train.out),
+            &s(&out),
             "--resume",
         ]);
         if let Some(kind) = augment {
             args.extend(["--order-augment".to_string(), kind.name().to_string()]);
         }
+        let train = parsed(&args, |c| match c {
+            Command::Train(a) => Some(commands::train::plan(*a)),
+            _ => None,
+        })?;
         steps.run(what, "vita", &args, |on_event| {
             run_training(&train, on_event)
         })?;
@@ -750,45 +687,65 @@ fn evaluation(
     steps: &mut Steps<'_, '_>,
 ) -> Result<EvalReport> {
     let eval_dir = plan.out.join("eval");
-    let spec = |label: Option<String>, spec: String| MethodSpec { label, spec };
-    let mut specs: Vec<MethodSpec> = MethodKind::ALL[..1]
-        .iter()
-        .map(|m| spec(None, s(&checkpoints.join(m.name()))))
-        .collect();
+    let mut methods: Vec<String> = vec![s(&checkpoints.join(MethodKind::Vita.name()))];
     // The augmented VITA beside the paper's.
     if let Some(kind) = plan.order_augment {
         let name = augmented_name(kind);
-        specs.push(spec(Some(name.clone()), s(&checkpoints.join(&name))));
+        methods.push(format!("{name}={}", s(&checkpoints.join(&name))));
     }
-    specs.extend(
-        MethodKind::ALL[1..3]
+    methods.extend(
+        [MethodKind::ClipFt, MethodKind::ClipGru]
             .iter()
-            .map(|m| spec(None, s(&checkpoints.join(m.name())))),
+            .map(|m| s(&checkpoints.join(m.name()))),
     );
     // The clock (value = t/T) shows what counting frames alone scores on every table.
-    specs.extend(["vlm-cl", "vlm-rm", "clock"].map(|m| spec(None, m.to_string())));
-    let mut eval = EvalPlan::new(
-        specs,
-        vec![StoreSpec {
-            name: None,
-            dir: store.to_path_buf(),
-        }],
-    );
-    // The test split's datasets come in vita-synth's order (the paper's table's).
-    eval.split = Some("test".into());
-    eval.validation = Selection::split("val");
-    eval.tuning_grid = plan.sweep.clone();
-    eval.encoder = Some(encoder.to_path_buf());
-    eval.expert_dataset = Some("synth_test_id".into());
-    eval.sweep = Some(plan.sweep.clone());
-    eval.probes = true;
-    eval.vlm_rm = VlmRmConfig::default();
-    eval.bootstrap = BootstrapConfig {
-        reps: plan.bootstrap_reps,
-        seed: plan.seed,
-        ..BootstrapConfig::default()
-    };
-    let args = eval_command(&eval, &eval_dir);
+    methods.extend(["vlm-cl", "vlm-rm", "clock"].map(String::from));
+    let mut args = vec!["eval".to_string()];
+    for m in methods {
+        args.extend(["--method".to_string(), m]);
+    }
+    let lrs: Vec<String> = plan
+        .sweep
+        .inner_lrs
+        .iter()
+        .map(|x| format!("{x:?}"))
+        .collect();
+    let inner: Vec<String> = plan
+        .sweep
+        .inner_steps
+        .iter()
+        .map(|x| x.to_string())
+        .collect();
+    // The test split's datasets come in vita-synth's order (the paper's table's); the sweep
+    // and the tuning of the TTT variants on the val split.
+    args.extend(strings(&[
+        "--encoder",
+        &s(encoder),
+        "--store",
+        &s(store),
+        "--split",
+        "test",
+        "--val-split",
+        "val",
+        "--expert-dataset",
+        "synth_test_id",
+        "--probes",
+        "--sweep",
+        "--sweep-lr",
+        &lrs.join(","),
+        "--sweep-steps",
+        &inner.join(","),
+        "--bootstrap-reps",
+        &plan.bootstrap_reps.to_string(),
+        "--seed",
+        &plan.seed.to_string(),
+        "--out",
+        &s(&eval_dir),
+    ]));
+    let (eval, eval_dir) = parsed(&args, |c| match c {
+        Command::Eval(a) => Some(Ok(commands::eval::plan(&a))),
+        _ => None,
+    })?;
     steps.run("evaluate every method", "vita", &args, |on_event| {
         let report = evaluate(&eval, on_event)?;
         let files = write_report(&report, &eval_dir)?;
@@ -804,24 +761,6 @@ fn sampler_ablation(
     steps: &mut Steps<'_, '_>,
 ) -> Result<SamplerReport> {
     let config_path = plan.out.join("train_config.json");
-    let config: TrainingConfig = crate::read_json(&config_path)?;
-    let out = plan.out.join("samplers");
-    let experiment = SamplerExperiment {
-        stores: vec![store.to_path_buf()],
-        train: Selection::split("train"),
-        test_split: Some("test".into()),
-        expert_dataset: "synth_test_id".into(),
-        out: out.clone(),
-        config,
-        bootstrap: BootstrapConfig {
-            reps: plan.bootstrap_reps,
-            seed: plan.seed,
-            ..BootstrapConfig::default()
-        },
-        device: Device::Cpu,
-    };
-    let reps = plan.bootstrap_reps.to_string();
-    let seed = plan.seed.to_string();
     let args = strings(&[
         "experiment",
         "samplers",
@@ -836,12 +775,18 @@ fn sampler_ablation(
         "--config",
         &s(&config_path),
         "--bootstrap-reps",
-        &reps,
+        &plan.bootstrap_reps.to_string(),
         "--seed",
-        &seed,
+        &plan.seed.to_string(),
         "--out",
-        &s(&out),
+        &s(&plan.out.join("samplers")),
     ]);
+    let experiment = parsed(&args, |c| match c {
+        Command::Experiment(ExperimentCommand::Samplers(a)) => {
+            Some(commands::experiment_samplers::plan(*a))
+        }
+        _ => None,
+    })?;
     steps.run(
         "the sampler ablation (5 VITA runs)",
         "vita",
@@ -850,63 +795,50 @@ fn sampler_ablation(
     )
 }
 
-/// The `vita eval` command line of the demo's evaluation.
-fn eval_command(eval: &EvalPlan, out: &Path) -> Vec<String> {
-    let mut args = vec!["eval".to_string()];
-    for m in &eval.methods {
-        let spec = match &m.label {
-            Some(label) => format!("{label}={}", m.spec),
-            None => m.spec.clone(),
-        };
-        args.extend(["--method".into(), spec]);
+/// `vita args…` through the command line's own parser and the command's own plan: what a
+/// step runs is what its recorded command runs. `pick` takes the plan of the one command
+/// expected.
+fn parsed<T>(
+    args: &[String],
+    pick: impl FnOnce(Command) -> Option<anyhow::Result<T>>,
+) -> Result<T> {
+    let line = || command_line("vita", args);
+    let command = crate::parse_command(args.iter().cloned()).map_err(|e| {
+        let first = e.to_string().lines().next().unwrap_or_default().to_string();
+        Error::invalid(
+            line(),
+            format!("the demo's command does not parse: {first}"),
+        )
+    })?;
+    match pick(command) {
+        Some(plan) => plan.map_err(|e| Error::invalid(line(), format!("{e:#}"))),
+        None => Err(Error::invalid(
+            line(),
+            "the demo parsed another command than it wrote",
+        )),
     }
-    let encoder = eval.encoder.as_deref().map(s).unwrap_or_default();
-    args.extend([
-        "--encoder".into(),
-        encoder,
-        "--store".into(),
-        s(&eval.stores[0].dir),
-    ]);
-    args.extend(strings(&[
-        "--split",
-        "test",
-        "--val-split",
-        "val",
-        "--expert-dataset",
-        "synth_test_id",
-        "--probes",
-        "--sweep",
-    ]));
-    if let Some(sweep) = &eval.sweep {
-        let lrs: Vec<String> = sweep.inner_lrs.iter().map(|x| format!("{x:?}")).collect();
-        let steps: Vec<String> = sweep.inner_steps.iter().map(|x| x.to_string()).collect();
-        args.extend([
-            "--sweep-lr".into(),
-            lrs.join(","),
-            "--sweep-steps".into(),
-            steps.join(","),
-        ]);
-    }
-    let (reps, seed) = (
-        eval.bootstrap.reps.to_string(),
-        eval.bootstrap.seed.to_string(),
-    );
-    args.extend(strings(&[
-        "--bootstrap-reps",
-        &reps,
-        "--seed",
-        &seed,
-        "--out",
-        &s(out),
-    ]));
-    args
+}
+
+/// The plan of a `vita synth` command line.
+fn synth_plan(args: &[String]) -> Result<synth::Plan> {
+    parsed(args, |c| match c {
+        Command::Synth(a) => Some(Ok(synth::plan(a))),
+        _ => None,
+    })
+}
+
+/// The error of a command line that parsed as another form of its command.
+fn not_the_command(args: &[String], want: &str) -> Error {
+    Error::invalid(
+        command_line("vita", args),
+        format!("not a `{want}` command"),
+    )
 }
 
 /// Filmstrips per dataset of the test tables: the frames of its first two plotted
 /// trajectories under the value curves of every method, as `filmstrips/<dataset>_<k>.png`
-/// (files relative to `out`; none without the `plot` feature).
+/// (files relative to `out`).
 fn filmstrips(plan: &DemoPlan, eval: &EvalReport) -> Result<Vec<String>> {
-    #[cfg(feature = "plot")]
     {
         let manifest = plan.out.join("world/manifest.jsonl");
         let text = std::fs::read_to_string(&manifest).map_err(io(&manifest))?;
@@ -931,19 +863,20 @@ fn filmstrips(plan: &DemoPlan, eval: &EvalReport) -> Result<Vec<String>> {
                     .map(|t| dir.join(format!("im_{t}.jpg")))
                     .take_while(|p| p.is_file())
                     .map(|p| {
-                        image::open(&p)
+                        let bytes = std::fs::read(&p).map_err(io(&p))?;
+                        decode_image(&bytes)
                             .map(|i| i.to_rgb8())
-                            .map_err(|e| Error::invalid(p.display(), e.to_string()))
+                            .map_err(|e| Error::invalid(p.display(), e))
                     })
                     .collect::<Result<Vec<_>>>()?;
-                let labels = crate::plot::curve_labels(eval, di, id);
-                let curves = crate::plot::curves_of(eval, di, k, &labels);
+                let labels = vita::plot::curve_labels(eval, di, id);
+                let curves = vita::plot::curves_of(eval, di, k, &labels);
                 let name = format!("filmstrips/{}_{k}.png", ds.name);
                 let path = plan.out.join(&name);
                 if let Some(parent) = path.parent() {
                     std::fs::create_dir_all(parent).map_err(io(parent))?;
                 }
-                crate::plot::filmstrip(
+                vita::plot::filmstrip(
                     &path,
                     &format!("{}: \"{task}\"", ds.name),
                     &frames,
@@ -953,11 +886,6 @@ fn filmstrips(plan: &DemoPlan, eval: &EvalReport) -> Result<Vec<String>> {
             }
         }
         Ok(files)
-    }
-    #[cfg(not(feature = "plot"))]
-    {
-        let _ = (plan, eval);
-        Ok(Vec::new())
     }
 }
 
@@ -977,42 +905,106 @@ fn encoder_markdown(encoder: &Path) -> String {
         ));
         return md;
     };
-    let doc: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-    let r = &doc["retrieval"];
-    let f = |v: &serde_json::Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.3}"));
+    let doc: PretrainReport = match serde_json::from_str(&text) {
+        Ok(doc) => doc,
+        Err(e) => {
+            md.push_str(&format!(
+                "`{}`: its `pretrain.json` cannot be read ({e}).\n\n",
+                encoder.display()
+            ));
+            return md;
+        }
+    };
+    let r = &doc.retrieval;
     md.push_str(&format!(
-        "`{}`: open_clip `{}` pretrained by `scripts/pretrain_clip.py` (open_clip's ClipLoss) for {} steps of {} pairs on a caption corpus of {} frames of random world states (seed {}), in {} s. Held-out retrieval on {} frames of another seed ({} distinct descriptions), before and after pretraining; chance in brackets. Done vs not done: how often a frame is closer to the instruction of a task it shows done than to one it shows not done; done frame vs not: how often, for one instruction, a frame that shows it done is closer to it than a frame that shows it not done (this one cannot be won by preferring some wording; chance 0.5 for both).\n\n",
+        "`{}`: open_clip `{}` pretrained by `scripts/pretrain_clip.py` (open_clip's ClipLoss) for {} steps of {} pairs on a caption corpus of {} frames of random world states (seed {}), in {:.3} s. Held-out retrieval on {} frames of another seed ({} distinct descriptions), before and after pretraining; chance in brackets. Done vs not done: how often a frame is closer to the instruction of a task it shows done than to one it shows not done; done frame vs not: how often, for one instruction, a frame that shows it done is closer to it than a frame that shows it not done (this one cannot be won by preferring some wording; chance 0.5 for both).\n\n",
         encoder.display(),
-        doc["model"].as_str().unwrap_or("?"),
-        doc["steps"],
-        doc["batch"],
-        doc["corpus"]["pairs"],
-        doc["corpus"]["config"]["seed"],
-        f(&doc["elapsed_s"]["train"]),
-        r["trained"]["images"],
-        r["trained"]["texts"],
+        doc.model,
+        doc.steps,
+        doc.batch,
+        doc.corpus.pairs,
+        doc.corpus.config.seed,
+        doc.elapsed_s.train,
+        r.trained.images,
+        r.trained.texts,
     ));
     md.push_str("| | image→text top-1 | top-5 | text→image top-1 | top-5 | done vs not done | done frame vs not |\n|---|---:|---:|---:|---:|---:|---:|\n");
-    for (name, x) in [
-        ("untrained", &r["untrained"]),
-        ("pretrained", &r["trained"]),
-    ] {
-        let cell = |dir: &str, k: &str| {
-            format!("{} ({})", f(&x[dir][k]), f(&x[dir][format!("chance_{k}")]))
+    for (name, x) in [("untrained", &r.untrained), ("pretrained", &r.trained)] {
+        let cell = |k: &TopK, top5: bool| match top5 {
+            false => format!("{:.3} ({:.3})", k.top1, k.chance_top1),
+            true => format!("{:.3} ({:.3})", k.top5, k.chance_top5),
         };
         md.push_str(&format!(
-            "| {name} | {} | {} | {} | {} | {} | {} |\n",
-            cell("image_to_text", "top1"),
-            cell("image_to_text", "top5"),
-            cell("text_to_image", "top1"),
-            cell("text_to_image", "top5"),
-            f(&x["done_vs_not_done"]["accuracy"]),
-            f(&x["done_frame_vs_not_done_frame"]["accuracy"]),
+            "| {name} | {} | {} | {} | {} | {:.3} | {:.3} |\n",
+            cell(&x.image_to_text, false),
+            cell(&x.image_to_text, true),
+            cell(&x.text_to_image, false),
+            cell(&x.text_to_image, true),
+            x.done_vs_not_done.accuracy,
+            x.done_frame_vs_not_done_frame.accuracy,
         ));
     }
     md.push('\n');
     md.push_str(&targets_markdown(encoder));
     md
+}
+
+/// What the demo reads of `scripts/pretrain_clip.py`'s `pretrain.json` (its other fields
+/// are left unread).
+#[derive(serde::Deserialize)]
+struct PretrainReport {
+    model: String,
+    steps: u64,
+    batch: u64,
+    corpus: PretrainCorpus,
+    elapsed_s: PretrainTimes,
+    retrieval: PretrainRetrieval,
+}
+
+#[derive(serde::Deserialize)]
+struct PretrainCorpus {
+    pairs: u64,
+    config: PretrainSeed,
+}
+
+#[derive(serde::Deserialize)]
+struct PretrainSeed {
+    seed: u64,
+}
+
+#[derive(serde::Deserialize)]
+struct PretrainTimes {
+    train: f64,
+}
+
+/// Held-out retrieval before and after pretraining.
+#[derive(serde::Deserialize)]
+struct PretrainRetrieval {
+    untrained: Retrieval,
+    trained: Retrieval,
+}
+
+#[derive(serde::Deserialize)]
+struct Retrieval {
+    images: u64,
+    texts: u64,
+    image_to_text: TopK,
+    text_to_image: TopK,
+    done_vs_not_done: Accuracy,
+    done_frame_vs_not_done_frame: Accuracy,
+}
+
+#[derive(serde::Deserialize)]
+struct TopK {
+    top1: f64,
+    chance_top1: f64,
+    top5: f64,
+    chance_top5: f64,
+}
+
+#[derive(serde::Deserialize)]
+struct Accuracy {
+    accuracy: f64,
 }
 
 /// One row of a shipped encoder's `check.json` `pretrain_figures.targets` (written by
@@ -1084,7 +1076,7 @@ fn write_markdown(
     let tables = std::fs::read_to_string(&tables_path).map_err(io(&tables_path))?;
     let mut md = format!("{}\n\n# VITA demo\n\n", report.disclaimer);
     let store = plan.out.join("store");
-    let precision = vita_store::read_meta(&store)?.precision();
+    let precision = vita::crates::store::read_meta(&store)?.precision();
     md.push_str(&format!(
         "vita {}, seed {}, {}. Features from the image tower in {precision}{}. Training on the train split: lr {} for {} epochs (VITA, CLIP-GRU: batch 32 trajectories x 8 windows; CLIP-FT: 10x the steps on batches of 2048 frames), the paper's other settings; the paper trains at lr 1e-4 for 5 epochs on far more data. Resolved configs: `eval/eval.json`, `checkpoints/*/config.json`.\n\n",
         env!("CARGO_PKG_VERSION"),
@@ -1152,23 +1144,4 @@ fn write_markdown(
         md.push_str("\n![VOC per dataset](eval/plots/voc.png)\n");
     }
     Ok(write_atomic(&plan.out.join("report.md"), md.as_bytes())?)
-}
-
-/// Today's date (UTC) as YYYY-MM-DD, from the system clock.
-pub fn date_utc() -> String {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    // Days since 1970-01-01 to a civil date (Howard Hinnant's algorithm).
-    let z = (secs / 86_400) as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!("{year:04}-{month:02}-{day:02}")
 }

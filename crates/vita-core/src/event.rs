@@ -36,9 +36,9 @@ pub enum Event<'a> {
 pub fn quiet(_: Event<'_>) {}
 
 /// `on_event` as the functions take it.
-pub(crate) type OnEvent<'f> = &'f mut dyn FnMut(Event<'_>);
+pub type OnEvent<'f> = &'f mut dyn FnMut(Event<'_>);
 
 /// Sends `Event::Log(text)`.
-pub(crate) fn log(on_event: &mut dyn FnMut(Event<'_>), text: &str) {
+pub fn log(on_event: &mut dyn FnMut(Event<'_>), text: &str) {
     on_event(Event::Log(text));
 }

@@ -7,9 +7,9 @@ use vita_artifacts::Weights;
 use vita_metrics::BootstrapConfig;
 use vita_ttt::{InnerConfig, Mode};
 
-use crate::error::Result;
-use crate::method::MethodKind;
 use crate::selection::Selection;
+use vita_core::MethodKind;
+use vita_core::Result;
 
 /// The VOC of one dataset under one method (or mode, or sweep point).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -247,7 +247,7 @@ impl EvalReport {
     pub fn check_shapes(&self) -> Result<()> {
         let (methods, datasets, rows) = (self.methods.len(), self.datasets.len(), self.rows.len());
         let bad = |what: &str| {
-            Err(crate::Error::invalid(
+            Err(vita_core::Error::invalid(
                 "evaluation report",
                 format!(
                     "{what} do not fit its {methods} methods, {datasets} datasets and {rows} rows"

@@ -8,10 +8,11 @@ use std::path::{Path, PathBuf};
 
 use serde_json::{json, Value};
 
+use vita_artifacts::{EncoderConfig, Weights};
 use vita_ttt::{InnerConfig, Mode};
 
 use super::{Cell, DataRole, EvalReport, SweepTable, ABLATION_MODES};
-use crate::error::{Error, Result};
+use vita_core::{Error, Result};
 
 /// What [`write_report`] wrote.
 #[derive(Debug, Clone, PartialEq)]
@@ -741,4 +742,22 @@ fn sweep_table(r: &EvalReport) -> Option<Table> {
             DataRole::Test => "test",
         },
     })
+}
+
+/// The first line of a report on features of `encoder`: what its numbers can and cannot
+/// mean (random-init or in-house weights are no reproduction of the paper's results).
+pub fn disclaimer(encoder: &EncoderConfig) -> String {
+    let model = &encoder.model;
+    match &encoder.weights {
+        Weights::RandomInit { seed, .. } => format!(
+            "> **Encoder `{model}` with random-init weights (seed {seed}): pretrained weights cannot be downloaded here, so these numbers test the pipeline on a synthetic world; they are not the paper's results.**"
+        ),
+        Weights::PretrainedInHouse { description, .. } => format!(
+            "> **Encoder `{model}` {description}: it has seen only this synthetic world, so these numbers test the method on a synthetic benchmark; they are not the paper's BridgeData V2 results.**"
+        ),
+        weights => format!(
+            "> **Encoder `{model}` with weights {} on the synthetic world of `vita synth`: a protocol check, not the paper's BridgeData V2 results.**",
+            serde_json::to_string(weights).unwrap_or_default()
+        ),
+    }
 }

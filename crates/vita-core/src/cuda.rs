@@ -37,7 +37,7 @@ pub fn load_cuda() -> bool {
 
 /// An error unless `device` is usable: the CPU always is, a CUDA device when
 /// [`load_cuda`] finds CUDA.
-pub(crate) fn require(device: tch::Device) -> Result<()> {
+pub fn require_device(device: tch::Device) -> Result<()> {
     match device {
         tch::Device::Cuda(_) if !load_cuda() => Err(Error::setting(
             "device",

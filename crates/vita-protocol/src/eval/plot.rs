@@ -12,7 +12,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::EvalReport;
-use crate::error::{Error, Result};
+use vita_core::{Error, Result};
 
 static FONT: Once = Once::new();
 
@@ -422,7 +422,7 @@ pub fn bar_chart(path: &Path, title: &str, groups: &[String], series: &[Bars]) -
 }
 
 /// Each method's legend entry for trajectory `id` of dataset `di`: "label (VOC x.xx)".
-pub(crate) fn curve_labels(report: &EvalReport, di: usize, id: &str) -> Vec<String> {
+pub fn curve_labels(report: &EvalReport, di: usize, id: &str) -> Vec<String> {
     report
         .methods
         .iter()
@@ -440,7 +440,7 @@ pub(crate) fn curve_labels(report: &EvalReport, di: usize, id: &str) -> Vec<Stri
 
 /// Every method's value curve of the `k`-th plotted trajectory of dataset `di`, under
 /// `labels` ([`curve_labels`]).
-pub(crate) fn curves_of<'a>(
+pub fn curves_of<'a>(
     report: &'a EvalReport,
     di: usize,
     k: usize,

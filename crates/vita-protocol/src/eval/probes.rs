@@ -16,9 +16,9 @@ use serde::Serialize;
 
 use super::load::{Dataset, Trajectory};
 use super::{cell, score_dataset, Cell, Scoring};
-use crate::error::Result;
-use crate::event::OnEvent;
-use crate::method::Method;
+use vita_core::Method;
+use vita_core::OnEvent;
+use vita_core::Result;
 
 /// The trajectories of a dataset scored with another instruction than their own.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -11,8 +11,8 @@ use vita_metrics::{
     dataset_voc, iqm_interval_with_progress, voc, BootstrapConfig, DatasetVoc, TrajectoryVoc,
 };
 
-use crate::error::{Error, Result};
-use crate::event::Event;
+use vita_core::Event;
+use vita_core::{Error, Result};
 
 /// The dataset of trajectories that name none, and the method of rows without a `method`.
 pub const DEFAULT_GROUP: &str = "default";

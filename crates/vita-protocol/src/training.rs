@@ -21,10 +21,10 @@ use vita_ttt::{
     Trajectories, ValueHead,
 };
 
-use crate::error::{io, Error, Result};
-use crate::event::{log, Event, OnEvent};
-use crate::method::MethodKind;
 use crate::selection::{check_one_split, Selection, SplitCounts};
+use vita_core::MethodKind;
+use vita_core::{io, Error, Result};
+use vita_core::{log, Event, OnEvent};
 
 /// The `--config` file of `vita train`: any part may be left out.
 ///
@@ -512,7 +512,7 @@ fn load_data(plan: &TrainPlan) -> Result<Data> {
 /// `train_log.jsonl`), and reports progress, validation VOC and a summary through
 /// `on_event`.
 pub fn run_training(plan: &TrainPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<TrainSummary> {
-    crate::cuda::require(plan.device)?;
+    vita_core::require_device(plan.device)?;
     let mut run = plan.config.clone();
     let data = load_data(plan)?;
     run.head.embed_dim = data.dim;
@@ -754,7 +754,7 @@ impl Fit<'_> {
             if let Some(val) = self.val {
                 let as_config = |e: Error| vita_ttt::Error::InvalidConfig {
                     field: "val_store",
-                    reason: crate::error_chain(&e),
+                    reason: vita_core::error_chain(&e),
                 };
                 let (voc, spread) = validation_stats(val, |s| score(m, s)).map_err(as_config)?;
                 let back = validation_voc(&reversed_val, |s| score(m, s)).map_err(as_config)?;
@@ -869,7 +869,7 @@ impl Fit<'_> {
                 .map(|l| format!("{l}\n"))
                 .collect();
             if keep.len() != text.len() {
-                crate::write_atomic(&path, keep.as_bytes())?;
+                vita_artifacts::write_atomic(&path, keep.as_bytes())?;
             }
         }
         let open = || {

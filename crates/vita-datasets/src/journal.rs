@@ -13,8 +13,8 @@ use std::path::{Path, PathBuf};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{io, Result};
-use crate::event::{log, OnEvent};
+use vita_core::{io, Result};
+use vita_core::{log, OnEvent};
 
 /// The resume file of `output`: `.<name>.<kind>.jsonl` beside it.
 pub(crate) fn resume_file(output: &Path, kind: &str) -> PathBuf {
@@ -59,7 +59,7 @@ fn check_of(settings: &serde_json::Value, unit: &impl Serialize) -> String {
 /// killed run left beside it. Hold the lock until the output is written.
 pub(crate) fn claim_output(output: &Path) -> Result<vita_artifacts::FolderLock> {
     if let Some(why) = vita_artifacts::output_file_problem(output) {
-        return Err(crate::Error::setting("out", output.display(), why));
+        return Err(vita_core::Error::setting("out", output.display(), why));
     }
     let lock = vita_artifacts::FolderLock::acquire_beside(output)?;
     vita_artifacts::remove_stale_temporaries(output)?;

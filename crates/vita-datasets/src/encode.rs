@@ -14,8 +14,8 @@ use vita_store::{
     SourceSpec, StoreMeta, StoreWriter, TrajectoryFeatures, TrajectorySource,
 };
 
-use crate::error::{io, Error, Result};
-use crate::event::{log, Event, OnEvent};
+use vita_core::{io, Error, Result};
+use vita_core::{log, Event, OnEvent};
 
 /// One `vita encode` run.
 #[derive(Debug, Clone)]
@@ -48,7 +48,7 @@ pub struct EncodePlan {
     pub strict: bool,
     /// The most pixels an image file may have (its header is read first); a trajectory with
     /// a larger frame is skipped and recorded in `errors.jsonl`. Default
-    /// [`DEFAULT_MAX_PIXELS`](crate::DEFAULT_MAX_PIXELS).
+    /// [`DEFAULT_MAX_PIXELS`](vita_core::DEFAULT_MAX_PIXELS).
     pub max_pixels: u64,
 }
 
@@ -167,7 +167,7 @@ struct Opened {
 
 /// Sets the threads, loads the encoder, lists the input and opens (or resumes) the store.
 fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
-    crate::cuda::require(plan.device)?;
+    vita_core::require_device(plan.device)?;
     plan.validate()?;
     if let Some(n) = plan.threads {
         tch::set_num_threads(n as i32);
@@ -540,8 +540,12 @@ fn prepare(encoder: &Encoder, t: TrajectorySource, source: &SourceSpec) -> Prepa
                 id: t.id.clone(),
                 path,
                 message: match &t.lerobot {
-                    Some(l) => format!("episode {}: {}", l.episode_index, crate::error_chain(&e)),
-                    None => crate::error_chain(&e),
+                    Some(l) => format!(
+                        "episode {}: {}",
+                        l.episode_index,
+                        vita_core::error_chain(&e)
+                    ),
+                    None => vita_core::error_chain(&e),
                 },
             })
         }

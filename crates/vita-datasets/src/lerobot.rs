@@ -31,12 +31,12 @@ use parquet::file::properties::WriterProperties;
 use serde::{Deserialize, Serialize};
 use vita_store::{ManifestEntry, Store};
 
-use crate::error::{Error, Result};
-use crate::event::{log, OnEvent};
 use crate::journal::Journal;
-use crate::method::{Method, ScoreOptions};
 use crate::relabel::RewardKind;
-use crate::Event;
+use vita_core::Event;
+use vita_core::{log, OnEvent};
+use vita_core::{Error, Result};
+use vita_core::{Method, ScoreOptions};
 
 /// Which columns beside the keys.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -206,10 +206,7 @@ pub fn write_lerobot_table(
             continue;
         }
         let f = store.features(entry)?;
-        crate::features::check_normalized(
-            &format!("{}#{}", plan.store.display(), entry.id),
-            &f,
-        )?;
+        vita_core::check_normalized(&format!("{}#{}", plan.store.display(), entry.id), &f)?;
         let values = method
             .score_embeddings(&f.image_embeds, &f.text_embeds, mode, &inner)
             .map_err(|e| e.context(format!("trajectory '{}'", entry.id)))?;

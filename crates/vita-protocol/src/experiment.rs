@@ -9,12 +9,12 @@ use tch::Device;
 use vita_metrics::BootstrapConfig;
 use vita_sampling::{SamplerConfig, SamplerKind};
 
-use crate::error::{Error, Result};
 use crate::eval::{evaluate, write_report, EvalPlan, EvalReport, MethodSpec, StoreSpec};
-use crate::event::{log, Event};
-use crate::method::MethodKind;
 use crate::selection::{check_one_split, Selection, SplitCounts};
 use crate::training::{run_training, TrainPlan, TrainingConfig};
+use vita_core::MethodKind;
+use vita_core::{log, Event};
+use vita_core::{Error, Result};
 
 /// One sampler of the ablation: its label (the paper's), kind, `w_tr` and `k`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

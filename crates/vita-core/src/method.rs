@@ -181,7 +181,7 @@ impl Method {
 
     /// Loads the checkpoint in `dir`, whichever method wrote it.
     pub fn from_checkpoint(dir: &Path, device: Device) -> Result<Method> {
-        crate::cuda::require(device)?;
+        crate::cuda::require_device(device)?;
         let method = vita_ttt::read_method(dir)?;
         let model = match method.parse::<MethodKind>() {
             Ok(MethodKind::Vita) => {
@@ -227,7 +227,7 @@ impl Method {
                 if !(alpha.is_finite() && (0.0..=1.0).contains(&alpha)) {
                     return Err(Error::setting("vlm_rm_alpha", alpha, "must be in [0, 1]"));
                 }
-                crate::cuda::require(options.device)?;
+                crate::cuda::require_device(options.device)?;
                 let encoder = vita_encoder::Encoder::load(dir, options.device)?;
                 Model::VlmRm {
                     baseline: encoder.encode_text(&options.vlm_rm.baseline_prompt)?,

@@ -1,4 +1,4 @@
-//! One error type for everything the facade does: each crate's error wrapped as it is, plus
+//! One error type for everything VITA's libraries do: each crate's error wrapped as it is, plus
 //! the protocol's own (a setting that cannot work, features of another encoder, values that
 //! diverged).
 
@@ -24,9 +24,10 @@ pub enum Error {
     /// A metric.
     #[error(transparent)]
     Metrics(#[from] vita_metrics::Error),
-    /// The synthetic world.
+    /// An error of a crate this one does not depend on (the synthetic world of
+    /// `vita-protocol`), as it is: see [`Error::other`].
     #[error(transparent)]
-    Synth(#[from] vita_synth::Error),
+    Other(Box<dyn std::error::Error + Send + Sync + 'static>),
     /// A crash-safe write.
     #[error(transparent)]
     Artifact(#[from] vita_artifacts::Error),
@@ -116,7 +117,7 @@ pub type Result<T> = std::result::Result<T, Error>;
 
 impl Error {
     /// `Error::Setting`.
-    pub(crate) fn setting(
+    pub fn setting(
         setting: &'static str,
         value: impl std::fmt::Display,
         reason: impl Into<String>,
@@ -129,7 +130,7 @@ impl Error {
     }
 
     /// `Error::Invalid`.
-    pub(crate) fn invalid(what: impl std::fmt::Display, reason: impl Into<String>) -> Error {
+    pub fn invalid(what: impl std::fmt::Display, reason: impl Into<String>) -> Error {
         Error::Invalid {
             what: what.to_string(),
             reason: reason.into(),
@@ -137,15 +138,20 @@ impl Error {
     }
 
     /// Wraps `self` as the cause of `what`.
-    pub(crate) fn context(self, what: impl Into<String>) -> Error {
+    pub fn context(self, what: impl Into<String>) -> Error {
         Error::Context {
             what: what.into(),
             source: Box::new(self),
         }
     }
 
+    /// [`Error::Other`] holding `error`.
+    pub fn other(error: impl std::error::Error + Send + Sync + 'static) -> Error {
+        Error::Other(Box::new(error))
+    }
+
     /// Wraps `self` as what went wrong with `setting` `value`.
-    pub(crate) fn in_setting(self, setting: &'static str, value: impl std::fmt::Display) -> Error {
+    pub fn in_setting(self, setting: &'static str, value: impl std::fmt::Display) -> Error {
         Error::InSetting {
             setting,
             value: value.to_string(),
@@ -155,7 +161,22 @@ impl Error {
 }
 
 /// `Error::Io` for `path`.
-pub(crate) fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Error {
+pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Error {
     let path = path.into();
     move |source| Error::Io { path, source }
+}
+
+/// An error and its sources as one line: `what: cause: cause`.
+pub fn error_chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(e) = source {
+        let shown = e.to_string();
+        if !shown.is_empty() {
+            text.push_str(": ");
+            text.push_str(&shown);
+        }
+        source = e.source();
+    }
+    text
 }
