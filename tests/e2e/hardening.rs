@@ -77,7 +77,7 @@ fn encode(root: &Path, out: &Path) {
 pub(crate) fn library_store(dir: &Path, encoder_json: &[u8], n: usize, bad: Option<f32>) {
     let d = 8;
     let spec = SourceSpec {
-        kind: "manifest".into(),
+        kind: vita::crates::store::SourceKind::Manifest,
         path: "in.jsonl".into(),
         camera: "images0".into(),
         stride: 1,

@@ -1,9 +1,8 @@
 //! The shape the project keeps: the `vita` binary is a thin layer over the `vita` library
 //! ([`CLI_BUDGET`] lines of non-test code besides doc comments, its demo application aside,
 //! no command file over 250 lines), every crate within its recorded size with functions of
-//! at most [`FN_MAX`] lines (numeric kernels named in [`KERNELS`]; the orchestration still to
-//! split in [`TO_SPLIT`], none growing), the facade only re-exports, `vita-serve` on the core
-//! alone, and only the binary knows clap. Doc comments are not counted: a flag's doc comment
+//! at most [`FN_MAX`] lines (but the numeric kernels named in [`KERNELS`]), the facade only
+//! re-exports, `vita-serve` on the core alone, and only the binary knows clap. Doc comments are not counted: a flag's doc comment
 //! is its `--help` text, which should not have to compete with code for room. (The CLI's
 //! total was 1,600 until `vita serve`, whose fourteen flags and their mapping onto
 //! `vita_serve::ServeConfig` took it to ~1,650; 1,700 until the LeRobot formats.)
@@ -93,20 +92,20 @@ const CLI_BUDGET: usize = 1850;
 /// The same for the demo application, `crates/vita-cli/src/demo.rs`.
 const DEMO_BUDGET: usize = 1100;
 
-/// The same for each library crate: today's size and a little room, so that growth is a
-/// decision made here rather than a drift.
+/// The same for each library crate: its size once the orchestration over [`FN_MAX`] was split
+/// (issue 36), and a little room, so that growth is a decision made here rather than a drift.
 const CRATE_BUDGETS: &[(&str, usize)] = &[
     ("vita", 100),
     ("vita-artifacts", 700),
     ("vita-baselines", 650),
     ("vita-core", 1300),
-    ("vita-datasets", 1700),
-    ("vita-encoder", 1750),
+    ("vita-datasets", 1950),
+    ("vita-encoder", 1850),
     ("vita-metrics", 650),
-    ("vita-protocol", 5000),
+    ("vita-protocol", 5100),
     ("vita-sampling", 250),
     ("vita-serve", 1500),
-    ("vita-store", 3100),
+    ("vita-store", 3200),
     ("vita-synth", 1950),
     ("vita-ttt", 3650),
 ];
@@ -121,52 +120,15 @@ const LONG_FILES: &[(&str, usize)] = &[
 /// The longest a function may be, in lines.
 const FN_MAX: usize = 80;
 
-/// Numeric kernels allowed over [`FN_MAX`]: one pass over tensors or pixels whose steps read
-/// best in order (the fused meta-gradient, the training step, frame decoding, the world's
-/// renderer).
+/// Numeric kernels allowed over [`FN_MAX`]: one pass over arrays whose steps read best in
+/// order (the fused meta-gradient's forward and backward of a window and its driver, the
+/// synthetic world's scene layout, state sampling and renderer).
 const KERNELS: &[(&str, &str)] = &[
     ("crates/vita-ttt/src/fused.rs", "window"),
     ("crates/vita-ttt/src/fused.rs", "fused"),
-    ("crates/vita-ttt/src/train.rs", "train_with"),
-    ("crates/vita-encoder/src/video.rs", "decode_at"),
     ("crates/vita-synth/src/world.rs", "setup"),
     ("crates/vita-synth/src/world.rs", "random_state"),
     ("crates/vita-synth/src/world.rs", "draw_v3"),
-];
-
-/// Orchestration functions still over [`FN_MAX`] (validation, I/O and compute in one body),
-/// each with today's length as its ceiling: they are to be split, none may grow, and no
-/// other may join them.
-const TO_SPLIT: &[(&str, &str, usize)] = &[
-    ("crates/vita-datasets/src/relabel.rs", "relabel", 228),
-    ("crates/vita-store/src/lerobot.rs", "read_info", 164),
-    ("crates/vita-protocol/src/eval/mod.rs", "evaluate", 144),
-    (
-        "crates/vita-datasets/src/lerobot.rs",
-        "write_lerobot_table",
-        139,
-    ),
-    ("crates/vita-datasets/src/relabel.rs", "read_layout", 135),
-    ("crates/vita-datasets/src/encode.rs", "open", 121),
-    ("crates/vita-store/src/lerobot.rs", "read_episodes", 116),
-    ("crates/vita-protocol/src/training.rs", "run", 111),
-    ("crates/vita-store/src/lerobot.rs", "list_lerobot", 110),
-    (
-        "crates/vita-protocol/src/eval/report.rs",
-        "probes_table",
-        105,
-    ),
-    (
-        "crates/vita-protocol/src/training.rs",
-        "select_trajectories",
-        102,
-    ),
-    ("crates/vita-store/src/sources.rs", "bridge_trajectory", 90),
-    ("crates/vita-ttt/src/checkpoint.rs", "load_variables", 89),
-    ("crates/vita-datasets/src/encode.rs", "encode_dataset", 89),
-    ("crates/vita-store/src/lerobot.rs", "read_images", 88),
-    ("crates/vita-protocol/src/training.rs", "load_data", 85),
-    ("crates/vita-store/src/store.rs", "merge_stores", 82),
 ];
 
 /// Lines of `lines` that count: all but doc comments.
@@ -232,7 +194,6 @@ fn every_crate_keeps_its_size_and_short_functions() {
     crates.sort();
     let budgeted: Vec<&str> = CRATE_BUDGETS.iter().map(|(c, _)| *c).collect();
     assert_eq!(crates, budgeted, "every library crate has a budget here");
-    let mut still_long = Vec::new();
     for name in std::iter::once("vita-cli").chain(budgeted.iter().copied()) {
         let mut total = 0;
         for file in rust_files(&root.join("crates").join(name).join("src")) {
@@ -250,19 +211,10 @@ fn every_crate_keeps_its_size_and_short_functions() {
                 lines.len()
             );
             for (f, n) in functions(&lines) {
-                if n <= FN_MAX || KERNELS.contains(&(rel.as_str(), f)) {
-                    continue;
-                }
-                match TO_SPLIT.iter().find(|(r, g, _)| *r == rel && *g == f) {
-                    Some((_, _, ceiling)) => {
-                        assert!(
-                            n <= *ceiling,
-                            "{rel}: fn {f} grew to {n} lines (was {ceiling})"
-                        );
-                        still_long.push((rel.clone(), f.to_string()));
-                    }
-                    None => panic!("{rel}: fn {f} has {n} lines (at most {FN_MAX})"),
-                }
+                assert!(
+                    n <= FN_MAX || KERNELS.contains(&(rel.as_str(), f)),
+                    "{rel}: fn {f} has {n} lines (at most {FN_MAX} outside the named kernels)"
+                );
             }
         }
         if let Some((_, budget)) = CRATE_BUDGETS.iter().find(|(c, _)| *c == name) {
@@ -271,13 +223,6 @@ fn every_crate_keeps_its_size_and_short_functions() {
                 "crates/{name}: {total} lines (budget {budget})"
             );
         }
-    }
-    // A function split below the limit leaves the list.
-    for (rel, f, _) in TO_SPLIT {
-        assert!(
-            still_long.iter().any(|(r, g)| r == rel && g == f),
-            "{rel}: fn {f} is no longer over {FN_MAX} lines: remove it from TO_SPLIT"
-        );
     }
 }
 

@@ -21,12 +21,15 @@ const MAIN: &str = r#"fn main() -> Result<(), vita::Error> {
 "#;
 
 /// The workspace's crates and their opt-level in its dev profile (the root Cargo.toml).
-const VITA_CRATES: [(&str, u8); 9] = [
+const VITA_CRATES: [(&str, u8); 12] = [
     ("vita", 0),
     ("vita-artifacts", 0),
     ("vita-baselines", 0),
+    ("vita-core", 0),
+    ("vita-datasets", 0),
     ("vita-encoder", 3),
     ("vita-metrics", 0),
+    ("vita-protocol", 0),
     ("vita-sampling", 0),
     ("vita-store", 0),
     ("vita-synth", 3),

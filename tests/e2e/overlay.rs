@@ -179,8 +179,7 @@ fn filmstrip_of_the_scored_frames() {
     let input = dir.path().join("frames");
     frames(&common::ffmpeg(), &input, 11);
     let source = vita::FeatureSource::Encode {
-        input: input.clone(),
-        video: false,
+        input: vita::FrameInput::Folder(input.clone()),
         task: "open the drawer".into(),
         encoder: PathBuf::from("unused"),
         stride: 1,

@@ -177,34 +177,15 @@ pub enum Precision {
     Int8,
 }
 
-impl Precision {
-    /// Every precision, fp32 first.
-    pub const ALL: [Precision; 3] = [Precision::Fp32, Precision::Bf16, Precision::Int8];
-
-    /// `fp32`, `bf16` or `int8`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Precision::Fp32 => "fp32",
-            Precision::Bf16 => "bf16",
-            Precision::Int8 => "int8",
-        }
-    }
-
-    /// Parses [`Precision::name`].
-    pub fn parse(text: &str) -> Option<Precision> {
-        Precision::ALL.into_iter().find(|p| p.name() == text)
-    }
-}
+crate::names!(Precision, "precision", {
+    Fp32 => "fp32",
+    Bf16 => "bf16",
+    Int8 => "int8",
+});
 
 /// Whether `p` is fp32 (serde's `skip_serializing_if` of optional precision fields).
 pub fn is_fp32(p: &Precision) -> bool {
     *p == Precision::Fp32
-}
-
-impl std::fmt::Display for Precision {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
 }
 
 impl EncoderConfig {

@@ -12,6 +12,8 @@
 //!   world), released however the process ends; a second writer is refused at once.
 //! - [`safetensors_problem`]: a truncated or damaged safetensors file named from its header,
 //!   before libtorch reads it.
+//! - [`names!`]: `ALL`, `name`, `parse`, `Display` and `FromStr` of a fieldless enum from
+//!   one list; [`method_names`], the names of the methods every crate reads.
 //! - [`TrainingData`]: the record of one feature store a checkpoint was trained on, which is
 //!   what ties a checkpoint to the encoder of its features.
 //!
@@ -31,6 +33,7 @@ mod atomic;
 mod encoder;
 mod error;
 mod lock;
+mod names;
 mod provenance;
 mod safetensors;
 
@@ -44,5 +47,6 @@ pub use encoder::{
 };
 pub use error::{Error, Result};
 pub use lock::{FolderLock, LOCK_FILE};
+pub use names::method_names;
 pub use provenance::{date_utc, TrainingData};
 pub use safetensors::safetensors_problem;

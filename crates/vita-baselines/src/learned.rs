@@ -33,15 +33,12 @@ pub enum LearnedMethod {
     ClipGru,
 }
 
-impl LearnedMethod {
-    /// The name in `config.json` and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            LearnedMethod::ClipFt => "clip-ft",
-            LearnedMethod::ClipGru => "clip-gru",
-        }
-    }
+vita_artifacts::names!(LearnedMethod, "learned baseline", {
+    ClipFt => vita_artifacts::method_names::CLIP_FT,
+    ClipGru => vita_artifacts::method_names::CLIP_GRU,
+});
 
+impl LearnedMethod {
     /// Parses [`LearnedMethod::name`].
     pub fn from_name(name: &str) -> Option<Self> {
         name.parse().ok()
@@ -64,26 +61,6 @@ impl LearnedMethod {
                 step_factor: self.step_factor(),
             },
             LearnedMethod::ClipGru => Batching::Windows,
-        }
-    }
-}
-
-impl std::fmt::Display for LearnedMethod {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for LearnedMethod {
-    type Err = String;
-
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "clip-ft" => Ok(LearnedMethod::ClipFt),
-            "clip-gru" => Ok(LearnedMethod::ClipGru),
-            other => Err(format!(
-                "unknown learned baseline '{other}' (clip-ft, clip-gru)"
-            )),
         }
     }
 }
@@ -453,29 +430,40 @@ pub fn save_learned(
 
 /// Reads a learned baseline's `config.json` (a VITA checkpoint is an error naming it).
 pub fn read_learned_meta(dir: &Path) -> Result<LearnedMeta> {
-    let method = vita_ttt::read_method(dir)?;
-    let path = dir.join("config.json");
-    let bad = |reason: String| Error::Checkpoint {
-        path: path.clone(),
-        reason,
-    };
-    if LearnedMethod::from_name(&method).is_none() {
-        return Err(bad(format!(
-            "method '{method}' is not a learned baseline (clip-ft, clip-gru)"
-        )));
+    learned_meta(&vita_ttt::CheckpointHeader::read(dir)?)
+}
+
+/// The meta of a learned baseline's checkpoint from its header (a VITA checkpoint is an
+/// error naming it).
+pub fn learned_meta(header: &vita_ttt::CheckpointHeader) -> Result<LearnedMeta> {
+    let method = header.method();
+    if LearnedMethod::from_name(method).is_none() {
+        return Err(Error::Checkpoint {
+            path: header.path(),
+            reason: format!("method '{method}' is not a learned baseline (clip-ft, clip-gru)"),
+        });
     }
-    vita_ttt::read_meta(&path)
+    header.meta()
 }
 
 /// Loads a learned baseline's checkpoint onto `device` in `kind`.
 pub fn load_learned(dir: &Path, device: Device, kind: Kind) -> Result<(LearnedModel, LearnedMeta)> {
-    let meta = read_learned_meta(dir)?;
+    load_learned_from(&vita_ttt::CheckpointHeader::read(dir)?, device, kind)
+}
+
+/// [`load_learned`] of a header already read.
+pub fn load_learned_from(
+    header: &vita_ttt::CheckpointHeader,
+    device: Device,
+    kind: Kind,
+) -> Result<(LearnedModel, LearnedMeta)> {
+    let meta = learned_meta(header)?;
     let mut model = LearnedModel::new(meta.method, meta.model, device, kind, meta.init_seed)
         .map_err(|e| Error::Checkpoint {
-            path: dir.join("config.json"),
+            path: header.path(),
             reason: e.to_string(),
         })?;
-    vita_ttt::load_variables(dir, model.var_store_mut(), device, kind)?;
+    vita_ttt::load_variables(header.dir(), model.var_store_mut(), device, kind)?;
     Ok((model, meta))
 }
 

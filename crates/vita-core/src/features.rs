@@ -26,9 +26,7 @@ pub enum FeatureSource {
     /// Frames (a folder of images in natural order, or a video file) encoded now.
     Encode {
         /// The folder or video.
-        input: PathBuf,
-        /// Whether `input` is a video (decoded by ffmpeg).
-        video: bool,
+        input: FrameInput,
         /// The task text.
         task: String,
         /// The encoder folder.
@@ -41,6 +39,24 @@ pub enum FeatureSource {
         /// [`vita_encoder::DEFAULT_MAX_PIXELS`]).
         max_pixels: u64,
     },
+}
+
+/// Where the frames of [`FeatureSource::Encode`] are.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum FrameInput {
+    /// A folder of `.jpg`/`.jpeg`/`.png` frames, in natural order.
+    Folder(PathBuf),
+    /// A video file, decoded by ffmpeg.
+    Video(PathBuf),
+}
+
+impl FrameInput {
+    /// The folder or the video file.
+    pub fn path(&self) -> &Path {
+        match self {
+            FrameInput::Folder(p) | FrameInput::Video(p) => p,
+        }
+    }
 }
 
 /// Features loaded from a [`FeatureSource`].
@@ -93,7 +109,6 @@ impl FeatureSource {
             }
             FeatureSource::Encode {
                 input,
-                video,
                 task,
                 encoder,
                 stride,
@@ -102,20 +117,23 @@ impl FeatureSource {
             } => {
                 let hash = vita_artifacts::encoder_dir_hash(encoder)?;
                 let encoder = Encoder::load(encoder, device)?.with_max_pixels(*max_pixels);
-                let features = if *video {
-                    encode_video(&encoder, input, task, *stride, *max_frames)?
-                } else {
-                    let files = vita_store::image_files(input)?;
-                    if files.is_empty() {
-                        return Err(Error::invalid(input.display(), "no .jpg/.jpeg/.png frames"));
+                let features = match input {
+                    FrameInput::Video(path) => {
+                        encode_video(&encoder, path, task, *stride, *max_frames)?
                     }
-                    encode_frames(
-                        &encoder,
-                        &vita_store::select_frames(files, *stride, *max_frames),
-                        task,
-                    )?
+                    FrameInput::Folder(dir) => {
+                        let files = vita_store::image_files(dir)?;
+                        if files.is_empty() {
+                            return Err(Error::invalid(dir.display(), "no .jpg/.jpeg/.png frames"));
+                        }
+                        encode_frames(
+                            &encoder,
+                            &vita_store::select_frames(files, *stride, *max_frames),
+                            task,
+                        )?
+                    }
                 };
-                (features, input.display().to_string(), Some(hash))
+                (features, input.path().display().to_string(), Some(hash))
             }
         };
         Ok(LoadedFeatures {

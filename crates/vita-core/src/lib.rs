@@ -43,7 +43,7 @@ pub use error::{error_chain, io, Error, Result};
 pub use event::{log, quiet, Event, OnEvent};
 pub use features::{
     check_normalized, encode_frames, encode_video, read_features, score_store, score_trajectory,
-    FeatureSource, LoadedFeatures, ScoredTrajectory,
+    FeatureSource, FrameInput, LoadedFeatures, ScoredTrajectory,
 };
 pub use memory::keep_freed_memory;
 pub use method::{Method, MethodKind, MethodOptions, ScoreOptions};

@@ -2,18 +2,18 @@
 //! (CLIP-FT, CLIP-GRU) and the training-free baselines (VLM-CL, VLM-RM). `vita score`,
 //! `vita eval` and library users all end in [`Method::score_embeddings`].
 
-use std::fmt;
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 
 use tch::{Device, Kind};
 use vita_artifacts::{Precision, TrainingData};
 use vita_baselines::learned::{
-    load_learned, LearnedMeta, LearnedMethod, LearnedModel, PlainLearned,
+    load_learned_from, LearnedMeta, LearnedMethod, LearnedModel, PlainLearned,
 };
 use vita_baselines::VlmRmConfig;
 use vita_store::TrajectoryFeatures;
-use vita_ttt::{load_checkpoint, CheckpointMeta, InnerConfig, Mode, PlainHead, ValueHead};
+use vita_ttt::{
+    load_checkpoint_from, CheckpointHeader, CheckpointMeta, InnerConfig, Mode, PlainHead, ValueHead,
+};
 
 use crate::error::{Error, Result};
 
@@ -36,29 +36,16 @@ pub enum MethodKind {
     Clock,
 }
 
+vita_artifacts::names!(MethodKind, "method", {
+    Vita => vita_artifacts::method_names::VITA,
+    ClipFt => vita_artifacts::method_names::CLIP_FT,
+    ClipGru => vita_artifacts::method_names::CLIP_GRU,
+    VlmCl => vita_artifacts::method_names::VLM_CL,
+    VlmRm => vita_artifacts::method_names::VLM_RM,
+    Clock => vita_artifacts::method_names::CLOCK,
+});
+
 impl MethodKind {
-    /// Every method, in the order of the paper's tables.
-    pub const ALL: [MethodKind; 6] = [
-        MethodKind::Vita,
-        MethodKind::ClipFt,
-        MethodKind::ClipGru,
-        MethodKind::VlmCl,
-        MethodKind::VlmRm,
-        MethodKind::Clock,
-    ];
-
-    /// `vita`, `clip-ft`, `clip-gru`, `vlm-cl`, `vlm-rm` or `clock`.
-    pub fn name(self) -> &'static str {
-        match self {
-            MethodKind::Vita => "vita",
-            MethodKind::ClipFt => "clip-ft",
-            MethodKind::ClipGru => "clip-gru",
-            MethodKind::VlmCl => "vlm-cl",
-            MethodKind::VlmRm => "vlm-rm",
-            MethodKind::Clock => "clock",
-        }
-    }
-
     /// Whether the method has nothing to train (VLM-CL, VLM-RM, the clock).
     pub fn is_training_free(self) -> bool {
         matches!(
@@ -74,25 +61,6 @@ impl MethodKind {
             MethodKind::ClipGru => Some(LearnedMethod::ClipGru),
             _ => None,
         }
-    }
-}
-
-impl fmt::Display for MethodKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for MethodKind {
-    type Err = String;
-
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        MethodKind::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .ok_or_else(|| {
-                format!("unknown method '{s}' (vita, clip-ft, clip-gru, vlm-cl, vlm-rm, clock)")
-            })
     }
 }
 
@@ -182,10 +150,11 @@ impl Method {
     /// Loads the checkpoint in `dir`, whichever method wrote it.
     pub fn from_checkpoint(dir: &Path, device: Device) -> Result<Method> {
         crate::cuda::require_device(device)?;
-        let method = vita_ttt::read_method(dir)?;
-        let model = match method.parse::<MethodKind>() {
+        // config.json read once; its method says which loader takes the header.
+        let header = CheckpointHeader::read(dir)?;
+        let model = match header.method().parse::<MethodKind>() {
             Ok(MethodKind::Vita) => {
-                let (head, meta) = load_checkpoint(dir, device, Kind::Float)?;
+                let (head, meta) = load_checkpoint_from(&header, device, Kind::Float)?;
                 Model::Vita {
                     plain: Box::new(PlainHead::new(&head)?),
                     head,
@@ -193,7 +162,7 @@ impl Method {
                 }
             }
             Ok(MethodKind::ClipFt | MethodKind::ClipGru) => {
-                let (model, meta) = load_learned(dir, device, Kind::Float)?;
+                let (model, meta) = load_learned_from(&header, device, Kind::Float)?;
                 Model::Learned {
                     plain: Box::new(PlainLearned::new(&model)?),
                     model,
@@ -202,8 +171,11 @@ impl Method {
             }
             _ => {
                 return Err(Error::invalid(
-                    dir.join("config.json").display(),
-                    format!("unknown method '{method}' (this vita knows vita, clip-ft, clip-gru)"),
+                    header.path().display(),
+                    format!(
+                        "unknown method '{}' (this vita knows vita, clip-ft, clip-gru)",
+                        header.method()
+                    ),
                 ))
             }
         };

@@ -6,7 +6,7 @@
 //! whose last bits differ).
 //!
 //! ```
-//! use vita::{Method, MethodKind, MethodOptions, ScoreOptions};
+//! use vita_core::{Method, MethodKind, MethodOptions, ScoreOptions};
 //!
 //! let method = Method::training_free(MethodKind::VlmCl, &MethodOptions::default())?;
 //! let mut episode = method.start_episode(&[1.0, 0.0], &ScoreOptions::default())?;
@@ -14,7 +14,7 @@
 //! let second = method.step_episode(&mut episode, &[0.6, 0.8])?;
 //! assert_eq!((first.t, second.t), (0, 1));
 //! assert!((second.value - 0.6).abs() < 1e-6 && (second.delta - 0.6).abs() < 1e-6);
-//! # Ok::<(), vita::Error>(())
+//! # Ok::<(), vita_core::Error>(())
 //! ```
 
 use vita_baselines::learned::LearnedStream;

@@ -69,23 +69,13 @@ pub enum Overlap {
     Off,
 }
 
+vita_artifacts::names!(Overlap, "overlap", {
+    Auto => "auto",
+    On => "on",
+    Off => "off",
+});
+
 impl Overlap {
-    /// `auto`, `on` or `off`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Overlap::Auto => "auto",
-            Overlap::On => "on",
-            Overlap::Off => "off",
-        }
-    }
-
-    /// Parses `auto`, `on` or `off`.
-    pub fn parse(text: &str) -> Option<Overlap> {
-        [Overlap::Auto, Overlap::On, Overlap::Off]
-            .into_iter()
-            .find(|o| o.name() == text)
-    }
-
     /// Whether to overlap when the tower runs on `device`.
     pub fn resolve(self, device: Device) -> bool {
         match self {
@@ -176,7 +166,52 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
             .num_threads(n)
             .build_global();
     }
-    let mut source = plan.source.clone();
+    let source = resolved_source(&plan.source)?;
+    let (precision, timed_int8) = precision_of(plan, on_event)?;
+    let encoder = Encoder::load_precision(&plan.encoder, plan.device, precision)?
+        .with_max_pixels(plan.max_pixels);
+    if precision == Precision::Int8 || timed_int8 {
+        // libtorch 2.13 prints its own warning when it loads quantized weights; say what it
+        // means for this run.
+        log(
+            on_event,
+            "note: libtorch may warn that its quantized (int8) tensors are deprecated: that is \
+             about a future libtorch; the 2.13 this build links runs the int8 tower",
+        );
+    }
+    let json_path = plan.encoder.join("encoder.json");
+    let json = std::fs::read(&json_path).map_err(io(&json_path))?;
+    let listed = list_trajectories(&source)?;
+    check_ffmpeg(&listed, &source)?;
+    let mut meta =
+        StoreMeta::new(&json, encoder.embed_dim(), source.clone(), plan.shard).map_err(|e| {
+            Error::Json {
+                path: json_path,
+                source: e,
+            }
+        })?;
+    let compute = vita_store::Compute {
+        batch: plan.batch,
+        device: match plan.device {
+            Device::Cuda(n) => format!("cuda:{n}"),
+            _ => "cpu".to_string(),
+        },
+        precision,
+    };
+    meta.compute = Some(compute.clone());
+    let writer = open_writer(plan, meta, &compute, on_event)?;
+    Ok(Opened {
+        encoder,
+        source,
+        writer,
+        listed,
+    })
+}
+
+/// The input of `spec` made absolute (and a LeRobot camera resolved to its video key), as
+/// the store records it.
+fn resolved_source(spec: &SourceSpec) -> Result<SourceSpec> {
+    let mut source = spec.clone();
     let input = PathBuf::from(&source.path);
     let input = input.canonicalize().map_err(|e| {
         let what = format!("{} input", source.kind);
@@ -187,10 +222,16 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
         .context(what)
     })?;
     source.path = input.display().to_string();
-    if source.kind == "lerobot" {
+    if source.kind == vita_store::SourceKind::Lerobot {
         // The store records the video key itself (`--camera top` or none given).
         source.camera = vita_store::lerobot::resolve_camera(&input, &source.camera)?;
     }
+    Ok(source)
+}
+
+/// The tower's precision for this run (`auto` decided here or by the store being resumed),
+/// and whether deciding loaded the int8 tower to time it.
+fn precision_of(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<(Precision, bool)> {
     // Whether `auto` loaded the int8 tower to time it.
     let mut timed_int8 = false;
     let precision = match plan.precision {
@@ -215,21 +256,12 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
             }
         },
     };
-    let encoder = Encoder::load_precision(&plan.encoder, plan.device, precision)?
-        .with_max_pixels(plan.max_pixels);
-    if precision == Precision::Int8 || timed_int8 {
-        // libtorch 2.13 prints its own warning when it loads quantized weights; say what it
-        // means for this run.
-        log(
-            on_event,
-            "note: libtorch may warn that its quantized (int8) tensors are deprecated: that is \
-             about a future libtorch; the 2.13 this build links runs the int8 tower",
-        );
-    }
-    let json_path = plan.encoder.join("encoder.json");
-    let json = std::fs::read(&json_path).map_err(io(&json_path))?;
-    let listed = list_trajectories(&source)?;
-    // Every video would fail the same way without an ffmpeg: stop before the store is begun.
+    Ok((precision, timed_int8))
+}
+
+/// Stops before the store is begun when the frames are in videos and no ffmpeg runs.
+fn check_ffmpeg(listed: &[Listed], source: &SourceSpec) -> Result<()> {
+    // Every video would fail the same way without an ffmpeg.
     let videos = listed.iter().any(|l| {
         l.as_ref()
             .is_ok_and(|t| matches!(t.frames, FrameSource::Video(_) | FrameSource::Clip { .. }))
@@ -242,22 +274,18 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
             ));
         }
     }
-    let mut meta =
-        StoreMeta::new(&json, encoder.embed_dim(), source.clone(), plan.shard).map_err(|e| {
-            Error::Json {
-                path: json_path,
-                source: e,
-            }
-        })?;
-    let compute = vita_store::Compute {
-        batch: plan.batch,
-        device: match plan.device {
-            Device::Cuda(n) => format!("cuda:{n}"),
-            _ => "cpu".to_string(),
-        },
-        precision,
-    };
-    meta.compute = Some(compute.clone());
+    Ok(())
+}
+
+/// Opens (or resumes) the store: a store begun in another precision is an error, one begun
+/// with another batch or device a note.
+fn open_writer(
+    plan: &EncodePlan,
+    meta: StoreMeta,
+    compute: &vita_store::Compute,
+    on_event: OnEvent<'_>,
+) -> Result<StoreWriter> {
+    let precision = compute.precision;
     let writer = StoreWriter::open(&plan.out, meta, plan.flush)?;
     let first = writer
         .first_compute()
@@ -280,12 +308,7 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
     {
         log(on_event, &format!("note: {} was begun with --batch {} on {}, this run uses --batch {} on {}: the embeddings of the two runs may differ at the level of float rounding (up to ~1e-7); resume with the first run's flags for a store that is bit for bit one run's", plan.out.display(), first.batch, first.device, compute.batch, compute.device));
     }
-    Ok(Opened {
-        encoder,
-        source,
-        writer,
-        listed,
-    })
+    Ok(writer)
 }
 
 /// The precision a store folder `out` was begun with, if it holds a store (fp32 for one that
@@ -326,24 +349,7 @@ pub fn encode_dataset(
             ),
         );
     }
-    let total_frames: usize = todo
-        .iter()
-        .map(|l| match l {
-            Ok(TrajectorySource {
-                frames: FrameSource::Files(f),
-                ..
-            }) => f.len(),
-            Ok(TrajectorySource {
-                frames: FrameSource::Clip { times, .. },
-                ..
-            }) => times.len(),
-            Ok(TrajectorySource {
-                frames: FrameSource::TableImages { rows, .. },
-                ..
-            }) => rows.len(),
-            _ => 1,
-        })
-        .sum();
+    let total_frames: usize = todo.iter().map(frame_count).sum();
     on_event(Event::Begin {
         total: total_frames as u64,
         unit: "frames",
@@ -384,6 +390,25 @@ pub fn encode_dataset(
     let frames = run.frames;
     on_event(Event::End);
     finish(plan, writer, frames, started, on_event)
+}
+
+/// The frames a listed trajectory holds (1 for what will be skipped or read later).
+fn frame_count(listed: &Listed) -> usize {
+    match listed {
+        Ok(TrajectorySource {
+            frames: FrameSource::Files(f),
+            ..
+        }) => f.len(),
+        Ok(TrajectorySource {
+            frames: FrameSource::Clip { times, .. },
+            ..
+        }) => times.len(),
+        Ok(TrajectorySource {
+            frames: FrameSource::TableImages { rows, .. },
+            ..
+        }) => rows.len(),
+        _ => 1,
+    }
 }
 
 /// Closes the store and reports what the run did; with `strict`, skipped trajectories are

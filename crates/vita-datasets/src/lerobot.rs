@@ -144,38 +144,10 @@ pub fn write_lerobot_table(
     method.check_encoder(&store.meta().encoder_hash)?;
     let (mode, inner) = method.resolve(&plan.options)?;
     let chosen = entries(&store, plan)?;
-    if let Columns::Rewards(_) = plan.columns {
-        // A reward is for the step to the next frame: every frame must be there.
-        if let Some(e) = chosen
-            .iter()
-            .find(|e| !e.lerobot.as_ref().expect("checked").is_whole(e.frames))
-        {
-            let l = e.lerobot.as_ref().expect("checked");
-            return Err(Error::invalid(plan.store.display(), format!("trajectory '{}' holds {} of its episode's {} frames (stride {}): rewards need every frame; encode the dataset without --stride and --max-frames", e.id, e.frames, l.length, l.frame_stride)));
-        }
-    }
+    check_whole_episodes(&chosen, plan)?;
     // Before any work: the output's folder, the lock on it, what a killed run left.
     let _lock = crate::journal::claim_output(&plan.out)?;
-    let checkpoint_sha256 = match method.checkpoint() {
-        Some(dir) => Some(crate::relabel::file_sha256(&dir.join("model.safetensors"))?),
-        None => None,
-    };
-    let settings = serde_json::json!({
-        "vita_version": env!("CARGO_PKG_VERSION"),
-        "method": method.describe(),
-        "checkpoint_sha256": checkpoint_sha256,
-        "encoder": format!("{} ({})", store.meta().encoder.model, store.meta().encoder.weights.label()),
-        "encoder_hash": store.meta().encoder_hash,
-        "store": std::fs::canonicalize(&plan.store).unwrap_or(plan.store.clone()),
-        "camera": store.meta().source.camera,
-        "mode": mode,
-        "inner": inner,
-        "columns": match plan.columns {
-            Columns::Values => "value, delta".to_string(),
-            Columns::Rewards(kind) => format!("reward ({kind}), value"),
-        },
-        "ids": chosen.iter().map(|e| e.id.as_str()).collect::<Vec<_>>(),
-    });
+    let settings = settings_of(method, &store, plan, &chosen, mode, inner)?;
     // The shards as they are now: an episode whose shard has changed since (a store encoded
     // again in place) is scored again.
     let stamps = shard_stamps(&plan.store, &chosen);
@@ -191,66 +163,19 @@ pub fn write_lerobot_table(
     let mut done: HashMap<String, Vec<f64>> =
         earlier.into_iter().map(|d| (d.id, d.values)).collect();
     let resumed = done.len();
-    let todo: u64 = chosen
-        .iter()
-        .filter(|e| !done.contains_key(&e.id))
-        .map(|e| e.frames as u64)
-        .sum();
-    on_event(Event::Begin {
-        total: todo,
-        unit: "frames",
-    });
-    let inner = inner.unwrap_or_default();
-    for entry in &chosen {
-        if done.contains_key(&entry.id) {
-            continue;
-        }
-        let f = store.features(entry)?;
-        vita_core::check_normalized(&format!("{}#{}", plan.store.display(), entry.id), &f)?;
-        let values = method
-            .score_embeddings(&f.image_embeds, &f.text_embeds, mode, &inner)
-            .map_err(|e| e.context(format!("trajectory '{}'", entry.id)))?;
-        if let Some(t) = values.iter().position(|v| !v.is_finite()) {
-            return Err(Error::invalid(plan.store.display(), format!("trajectory '{}': the value of frame {t} is not finite; check the checkpoint and the features", entry.id)));
-        }
-        journal.append(&Done {
-            id: entry.id.clone(),
-            values: values.clone(),
-            shard: stamps[&entry.shard].clone(),
-        })?;
-        done.insert(entry.id.clone(), values);
-        on_event(Event::Advance {
-            n: entry.frames as u64,
-            message: &entry.id,
-        });
-    }
-    on_event(Event::End);
+    let scoring = Scoring {
+        method,
+        mode,
+        inner: inner.unwrap_or_default(),
+        store: &store,
+        plan,
+        stamps: &stamps,
+    };
+    scoring.score_entries(&chosen, &mut done, &mut journal, on_event)?;
     let table = Table::build(&chosen, &done, plan.columns);
     let mut provenance = settings;
     provenance["rows"] = table.rows.into();
-    let props = WriterProperties::builder()
-        .set_compression(Compression::SNAPPY)
-        .set_key_value_metadata(Some(vec![KeyValue::new(
-            "vita".to_string(),
-            provenance.to_string(),
-        )]))
-        .build();
-    // In the footer's key-value metadata (for any Parquet reader) and on the Arrow schema
-    // (pyarrow: `table.schema.metadata[b"vita"]`).
-    let meta = HashMap::from([("vita".to_string(), provenance.to_string())]);
-    let schema = Arc::new(table.batch.schema().as_ref().clone().with_metadata(meta));
-    let batch = table
-        .batch
-        .with_schema(schema)
-        .expect("the same fields with metadata");
-    vita_artifacts::write_atomic_with(&plan.out, |tmp| {
-        let file = std::fs::File::create(tmp)?;
-        let mut writer = ArrowWriter::try_new(file, batch.schema(), Some(props))
-            .map_err(std::io::Error::other)?;
-        writer.write(&batch).map_err(std::io::Error::other)?;
-        writer.close().map_err(std::io::Error::other)?;
-        Ok(())
-    })?;
+    write_table(&plan.out, table.batch, &provenance)?;
     journal.finish();
     let earlier = match resumed {
         0 => String::new(),
@@ -273,6 +198,140 @@ pub fn write_lerobot_table(
         mean_value: table.mean_value,
         provenance,
     })
+}
+
+/// Refuses rewards on trajectories that hold only some of their episode's frames.
+fn check_whole_episodes(chosen: &[&ManifestEntry], plan: &LeRobotPlan) -> Result<()> {
+    if let Columns::Rewards(_) = plan.columns {
+        // A reward is for the step to the next frame: every frame must be there.
+        if let Some(e) = chosen
+            .iter()
+            .find(|e| !e.lerobot.as_ref().expect("checked").is_whole(e.frames))
+        {
+            let l = e.lerobot.as_ref().expect("checked");
+            return Err(Error::invalid(plan.store.display(), format!("trajectory '{}' holds {} of its episode's {} frames (stride {}): rewards need every frame; encode the dataset without --stride and --max-frames", e.id, e.frames, l.length, l.frame_stride)));
+        }
+    }
+    Ok(())
+}
+
+/// The settings a resume journal must match (and the table's provenance records).
+fn settings_of(
+    method: &Method,
+    store: &Store,
+    plan: &LeRobotPlan,
+    chosen: &[&ManifestEntry],
+    mode: vita_core::Mode,
+    inner: Option<vita_core::InnerConfig>,
+) -> Result<serde_json::Value> {
+    let checkpoint_sha256 = match method.checkpoint() {
+        Some(dir) => Some(crate::relabel::file_sha256(&dir.join("model.safetensors"))?),
+        None => None,
+    };
+    Ok(serde_json::json!({
+        "vita_version": env!("CARGO_PKG_VERSION"),
+        "method": method.describe(),
+        "checkpoint_sha256": checkpoint_sha256,
+        "encoder": format!("{} ({})", store.meta().encoder.model, store.meta().encoder.weights.label()),
+        "encoder_hash": store.meta().encoder_hash,
+        "store": std::fs::canonicalize(&plan.store).unwrap_or(plan.store.clone()),
+        "camera": store.meta().source.camera,
+        "mode": mode,
+        "inner": inner,
+        "columns": match plan.columns {
+            Columns::Values => "value, delta".to_string(),
+            Columns::Rewards(kind) => format!("reward ({kind}), value"),
+        },
+        "ids": chosen.iter().map(|e| e.id.as_str()).collect::<Vec<_>>(),
+    }))
+}
+
+/// What scoring the chosen trajectories one by one needs.
+struct Scoring<'a> {
+    method: &'a Method,
+    mode: vita_core::Mode,
+    inner: vita_core::InnerConfig,
+    store: &'a Store,
+    plan: &'a LeRobotPlan,
+    stamps: &'a HashMap<String, serde_json::Value>,
+}
+
+impl Scoring<'_> {
+    /// Scores every chosen trajectory not `done` yet, each journalled as it is done
+    /// (progress in frames).
+    fn score_entries(
+        &self,
+        chosen: &[&ManifestEntry],
+        done: &mut HashMap<String, Vec<f64>>,
+        journal: &mut Journal,
+        on_event: OnEvent<'_>,
+    ) -> Result<()> {
+        let todo: u64 = chosen
+            .iter()
+            .filter(|e| !done.contains_key(&e.id))
+            .map(|e| e.frames as u64)
+            .sum();
+        on_event(Event::Begin {
+            total: todo,
+            unit: "frames",
+        });
+        for entry in chosen {
+            if done.contains_key(&entry.id) {
+                continue;
+            }
+            let f = self.store.features(entry)?;
+            vita_core::check_normalized(
+                &format!("{}#{}", self.plan.store.display(), entry.id),
+                &f,
+            )?;
+            let values = self
+                .method
+                .score_embeddings(&f.image_embeds, &f.text_embeds, self.mode, &self.inner)
+                .map_err(|e| e.context(format!("trajectory '{}'", entry.id)))?;
+            if let Some(t) = values.iter().position(|v| !v.is_finite()) {
+                return Err(Error::invalid(self.plan.store.display(), format!("trajectory '{}': the value of frame {t} is not finite; check the checkpoint and the features", entry.id)));
+            }
+            journal.append(&Done {
+                id: entry.id.clone(),
+                values: values.clone(),
+                shard: self.stamps[&entry.shard].clone(),
+            })?;
+            done.insert(entry.id.clone(), values);
+            on_event(Event::Advance {
+                n: entry.frames as u64,
+                message: &entry.id,
+            });
+        }
+        on_event(Event::End);
+        Ok(())
+    }
+}
+
+/// Writes `batch` with `provenance` as the Parquet file `out` (atomically): in the footer's
+/// key-value metadata (for any Parquet reader) and on the Arrow schema (pyarrow:
+/// `table.schema.metadata[b"vita"]`).
+fn write_table(out: &Path, batch: RecordBatch, provenance: &serde_json::Value) -> Result<()> {
+    let props = WriterProperties::builder()
+        .set_compression(Compression::SNAPPY)
+        .set_key_value_metadata(Some(vec![KeyValue::new(
+            "vita".to_string(),
+            provenance.to_string(),
+        )]))
+        .build();
+    let meta = HashMap::from([("vita".to_string(), provenance.to_string())]);
+    let schema = Arc::new(batch.schema().as_ref().clone().with_metadata(meta));
+    let batch = batch
+        .with_schema(schema)
+        .expect("the same fields with metadata");
+    vita_artifacts::write_atomic_with(out, |tmp| {
+        let file = std::fs::File::create(tmp)?;
+        let mut writer = ArrowWriter::try_new(file, batch.schema(), Some(props))
+            .map_err(std::io::Error::other)?;
+        writer.write(&batch).map_err(std::io::Error::other)?;
+        writer.close().map_err(std::io::Error::other)?;
+        Ok(())
+    })?;
+    Ok(())
 }
 
 /// Size and modification time of every shard `chosen` lives in.

@@ -35,7 +35,7 @@ use crate::journal::Journal;
 use vita_core::Event;
 use vita_core::OnEvent;
 use vita_core::{Error, Result};
-use vita_core::{Method, ScoreOptions};
+use vita_core::{InnerConfig, Method, Mode, ScoreOptions};
 
 /// How values become rewards.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -225,14 +225,27 @@ fn read_layout(
     plan: &RelabelPlan,
     from_store: bool,
 ) -> Result<(usize, Vec<Episode>, Frames)> {
-    let path = plan.input.clone();
+    let path = &plan.input;
+    let n = step_count(npz, path)?;
+    let ends = episode_ends(npz, path, n)?;
+    let episodes = episodes_with_tasks(npz, plan, from_store, &ends)?;
+    let frames = if from_store {
+        Frames::Store(store_ids(npz, path, &episodes)?)
+    } else {
+        frames_of(npz, path, &episodes)?
+    };
+    Ok((n, episodes, frames))
+}
+
+/// The steps `N` (the rows of `rewards`), with every per-step array checked to have `N` rows.
+fn step_count(npz: &mut NpzReader, path: &Path) -> Result<usize> {
     if !npz.contains("rewards") {
-        return Err(invalid(&path, "no 'rewards' array: an offline-RL dataset has rewards [N] (and terminals, timeouts) per step"));
+        return Err(invalid(path, "no 'rewards' array: an offline-RL dataset has rewards [N] (and terminals, timeouts) per step"));
     }
     let n = npz.info("rewards")?.shape.first().copied().unwrap_or(0);
     if n == 0 {
         return Err(invalid(
-            &path,
+            path,
             "'rewards' is empty or 0-d: there are no steps to relabel",
         ));
     }
@@ -244,9 +257,14 @@ fn read_layout(
         let info = npz.info(&name)?;
         let rows = info.shape.first().copied();
         if rows != Some(n) {
-            return Err(invalid(&path, format!("array '{name}' has {} rows, 'rewards' has {n}: every per-step array needs one row per step", rows.map_or("no".to_string(), |r| r.to_string()))));
+            return Err(invalid(path, format!("array '{name}' has {} rows, 'rewards' has {n}: every per-step array needs one row per step", rows.map_or("no".to_string(), |r| r.to_string()))));
         }
     }
+    Ok(n)
+}
+
+/// Whether each of the `n` steps ends its episode (`terminals` or `timeouts`).
+fn episode_ends(npz: &mut NpzReader, path: &Path, n: usize) -> Result<Vec<bool>> {
     let flag = |npz: &mut NpzReader, name: &str| -> Result<Option<Vec<bool>>> {
         if !npz.contains(name) {
             return Ok(None);
@@ -254,22 +272,33 @@ fn read_layout(
         let values = npz
             .read(name)?
             .to_f64()
-            .map_err(|e| invalid(&path, format!("array '{name}' {e}")))?;
+            .map_err(|e| invalid(path, format!("array '{name}' {e}")))?;
         Ok(Some(values.iter().map(|&v| v != 0.0).collect()))
     };
     let terminals = flag(npz, "terminals")?;
     let timeouts = flag(npz, "timeouts")?;
     if terminals.is_none() && timeouts.is_none() {
         return Err(invalid(
-            &path,
+            path,
             "neither 'terminals' nor 'timeouts': without them the episodes' ends are unknown",
         ));
     }
-    let ends: Vec<bool> = (0..n)
+    Ok((0..n)
         .map(|i| {
             terminals.as_ref().is_some_and(|t| t[i]) || timeouts.as_ref().is_some_and(|t| t[i])
         })
-        .collect();
+        .collect())
+}
+
+/// The episodes cut at `ends`, each with its task (`--task`, its `tasks` rows, or none when
+/// a store gives it).
+fn episodes_with_tasks(
+    npz: &mut NpzReader,
+    plan: &RelabelPlan,
+    from_store: bool,
+    ends: &[bool],
+) -> Result<Vec<Episode>> {
+    let path = &plan.input;
     let tasks: Option<Vec<String>> = match (&plan.task, npz.contains("tasks")) {
         (Some(_), _) => None,
         // The store's trajectories carry their own task text.
@@ -277,24 +306,24 @@ fn read_layout(
         (None, true) => Some(
             npz.read("tasks")?
                 .to_strings()
-                .map_err(|e| invalid(&path, format!("array 'tasks' {e}: it holds each step's task text")))?,
+                .map_err(|e| invalid(path, format!("array 'tasks' {e}: it holds each step's task text")))?,
         ),
         (None, false) => {
-            return Err(invalid(&path, "no 'tasks' array: give the task text of every episode with --task, or store tasks [N] (one string per step)"))
+            return Err(invalid(path, "no 'tasks' array: give the task text of every episode with --task, or store tasks [N] (one string per step)"))
         }
     };
     let mut episodes = Vec::new();
-    for (e, (start, end)) in episodes_of(&ends).into_iter().enumerate() {
+    for (e, (start, end)) in episodes_of(ends).into_iter().enumerate() {
         let task = match (&plan.task, &tasks) {
             (Some(t), _) => t.clone(),
             (None, None) if from_store => String::new(),
             (None, Some(tasks)) => {
                 let task = tasks[start].trim().to_string();
                 if task.is_empty() {
-                    return Err(invalid(&path, format!("episode {e} (rows {start}..{end}) has no task: 'tasks' row {start} is blank; fill it or give --task")));
+                    return Err(invalid(path, format!("episode {e} (rows {start}..{end}) has no task: 'tasks' row {start} is blank; fill it or give --task")));
                 }
                 if let Some(i) = (start..end).find(|&i| tasks[i].trim() != task) {
-                    return Err(invalid(&path, format!("episode {e} (rows {start}..{end}) changes task at row {i} ('{task}' then '{}'): one episode has one task; check terminals/timeouts", tasks[i].trim())));
+                    return Err(invalid(path, format!("episode {e} (rows {start}..{end}) changes task at row {i} ('{task}' then '{}'): one episode has one task; check terminals/timeouts", tasks[i].trim())));
                 }
                 task
             }
@@ -302,58 +331,63 @@ fn read_layout(
         };
         episodes.push(Episode { start, end, task });
     }
-    let frames = if from_store {
-        if !npz.contains("episode_ids") {
-            return Err(invalid(&path, "no 'episode_ids' array: with a store, each step needs the store id of its episode (episode_ids [N], one string per step)"));
+    Ok(episodes)
+}
+
+/// Each episode's store id (`episode_ids`, one per step, the same within an episode).
+fn store_ids(npz: &mut NpzReader, path: &Path, episodes: &[Episode]) -> Result<Vec<String>> {
+    if !npz.contains("episode_ids") {
+        return Err(invalid(path, "no 'episode_ids' array: with a store, each step needs the store id of its episode (episode_ids [N], one string per step)"));
+    }
+    let ids = npz
+        .read("episode_ids")?
+        .to_strings()
+        .map_err(|e| invalid(path, format!("array 'episode_ids' {e}")))?;
+    let mut per_episode = Vec::new();
+    for (e, ep) in episodes.iter().enumerate() {
+        let id = ids[ep.start].trim();
+        if let Some(i) = (ep.start..ep.end).find(|&i| ids[i].trim() != id || id.is_empty()) {
+            return Err(invalid(path, format!("episode {e} (rows {}..{}): 'episode_ids' row {i} is '{}', not the episode's one id '{id}'", ep.start, ep.end, ids[i].trim())));
         }
-        let ids = npz
-            .read("episode_ids")?
-            .to_strings()
-            .map_err(|e| invalid(&path, format!("array 'episode_ids' {e}")))?;
-        let mut per_episode = Vec::new();
-        for (e, ep) in episodes.iter().enumerate() {
-            let id = ids[ep.start].trim();
-            if let Some(i) = (ep.start..ep.end).find(|&i| ids[i].trim() != id || id.is_empty()) {
-                return Err(invalid(&path, format!("episode {e} (rows {}..{}): 'episode_ids' row {i} is '{}', not the episode's one id '{id}'", ep.start, ep.end, ids[i].trim())));
-            }
-            per_episode.push(id.to_string());
-        }
-        Frames::Store(per_episode)
-    } else if npz.contains("frames") {
+        per_episode.push(id.to_string());
+    }
+    Ok(per_episode)
+}
+
+/// Where the frames are: a `frames` array (its size from the header) or `frame_paths`.
+fn frames_of(npz: &mut NpzReader, path: &Path, episodes: &[Episode]) -> Result<Frames> {
+    if npz.contains("frames") {
         let info = npz.info("frames")?;
-        match (info.dtype, &info.shape[..]) {
-            (Dtype::Uint(1), [_, h, w, 3]) if *h > 0 && *w > 0 => Frames::Array {
+        return match (info.dtype, &info.shape[..]) {
+            (Dtype::Uint(1), [_, h, w, 3]) if *h > 0 && *w > 0 => Ok(Frames::Array {
                 height: *h,
                 width: *w,
-            },
-            _ => {
-                return Err(invalid(
-                    &path,
-                    format!(
-                        "array 'frames' is {} {:?}: frames are uint8 [N, H, W, 3] (RGB)",
-                        info.dtype.descr(),
-                        info.shape
-                    ),
-                ))
-            }
-        }
-    } else if npz.contains("frame_paths") {
-        let paths = npz
-            .read("frame_paths")?
-            .to_strings()
-            .map_err(|e| invalid(&path, format!("array 'frame_paths' {e}")))?;
-        if let Some(i) = paths.iter().position(|p| p.trim().is_empty()) {
-            let e = episodes.iter().position(|ep| i < ep.end).unwrap_or(0);
-            return Err(invalid(
-                &path,
-                format!("episode {e}: 'frame_paths' row {i} is blank: every step needs its frame"),
-            ));
-        }
-        Frames::Paths(paths)
-    } else {
-        return Err(invalid(&path, "no frames: store frames [N, H, W, 3] uint8 or frame_paths [N] (image files relative to the dataset's folder)"));
-    };
-    Ok((n, episodes, frames))
+            }),
+            _ => Err(invalid(
+                path,
+                format!(
+                    "array 'frames' is {} {:?}: frames are uint8 [N, H, W, 3] (RGB)",
+                    info.dtype.descr(),
+                    info.shape
+                ),
+            )),
+        };
+    }
+    if !npz.contains("frame_paths") {
+        return Err(invalid(path, "no frames: store frames [N, H, W, 3] uint8 or frame_paths [N] (image files relative to the dataset's folder)"));
+    }
+    let paths = npz
+        .read("frame_paths")?
+        .to_strings()
+        .map_err(|e| invalid(path, format!("array 'frame_paths' {e}")))?;
+    if let Some(i) = paths.iter().position(|p| p.trim().is_empty()) {
+        let e = episodes.iter().position(|ep| i < ep.end).unwrap_or(0);
+        return Err(invalid(
+            path,
+            format!("episode {e}: 'frame_paths' row {i} is blank: every step needs its frame"),
+        ));
+    }
+    Ok(Frames::Paths(paths))
 }
 
 /// Relabels `plan.input` with `method`'s values, writing `plan.output`; `encoder` embeds the
@@ -365,16 +399,7 @@ pub fn relabel(
     plan: &RelabelPlan,
     on_event: OnEvent<'_>,
 ) -> Result<RelabelSummary> {
-    let same = std::fs::canonicalize(&plan.input)
-        .ok()
-        .zip(std::fs::canonicalize(&plan.output).ok());
-    if plan.input == plan.output || same.is_some_and(|(a, b)| a == b) {
-        return Err(Error::setting(
-            "out",
-            plan.output.display(),
-            "is the input: write the relabelled dataset to another file (the input stays as it is)",
-        ));
-    }
+    check_not_the_input(plan)?;
     // Before any work: the output's folder, the lock on it, what a killed run left.
     let _lock = crate::journal::claim_output(&plan.output)?;
     let (encoder, store) = match embeddings {
@@ -389,6 +414,250 @@ pub fn relabel(
     method.check_encoder(&encoder_hash)?;
     let (mode, inner) = method.resolve(&plan.options)?;
     let mut npz = NpzReader::open(&plan.input)?;
+    check_drop(&npz, plan)?;
+    let (n, episodes, frames) = read_layout(&mut npz, plan, store.is_some())?;
+    // The frames' size, from the array's header, against the encoder's limits (the rule of
+    // every frame source) before any frame is read.
+    if let (Frames::Array { height, width }, Some((encoder, _))) = (&frames, &encoder) {
+        vita_encoder::check_frame_size(*width as u64, *height as u64, encoder.max_pixels())
+            .map_err(|why| invalid(&plan.input, format!("array 'frames' holds frames of {why}")))?;
+    }
+    if let (Frames::Store(ids), Some((store, dir))) = (&frames, &store) {
+        check_store_episodes(ids, &episodes, store, dir, &plan.input)?;
+    }
+    let store_dir = store.as_ref().map(|(_, dir)| *dir);
+    let settings = settings_of(method, plan, &encoder_hash, store_dir, mode, inner)?;
+    // Values of episodes an interrupted run finished.
+    let (mut journal, mut values, resumed) =
+        resume_values(&episodes, &settings, &plan.output, on_event)?;
+    let rows = match &frames {
+        Frames::Array { .. } => Some(npz.rows("frames")?),
+        _ => None,
+    };
+    let scoring = Scoring {
+        method,
+        mode,
+        inner: inner.unwrap_or_default(),
+        plan,
+        frames: &frames,
+        encoder: encoder.map(|(encoder, _)| encoder),
+        store: store.as_ref().map(|(store, _)| store),
+        dataset_dir: plan
+            .input
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_default(),
+    };
+    scoring.score_episodes(&episodes, &mut values, &mut journal, rows, on_event)?;
+    let columns = Columns::of(&episodes, &values, n, plan.reward);
+    let provenance = serde_json::json!({
+        "kind": "vita-relabel",
+        "vita_version": env!("CARGO_PKG_VERSION"),
+        "created": vita_artifacts::date_utc(),
+        "reward": plan.reward,
+        "rewards_env": "the input's rewards",
+        "episodes": episodes.len(),
+        "steps": n,
+        "encoder": encoder.map(|(encoder, _)| serde_json::to_value(encoder.config()).unwrap_or_default()),
+        "settings": settings,
+    });
+    write_output(&mut npz, plan, &columns, &provenance)?;
+    journal.finish();
+    let mean_reward = columns.rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / n as f64;
+    Ok(RelabelSummary {
+        episodes: episodes.len(),
+        steps: n,
+        resumed,
+        mean_reward,
+        provenance,
+    })
+}
+
+/// The resume journal of `output` and the values of the episodes it holds (an episode's
+/// line kept only where it fits the episode, once), with how many there are.
+fn resume_values(
+    episodes: &[Episode],
+    settings: &serde_json::Value,
+    output: &Path,
+    on_event: OnEvent<'_>,
+) -> Result<(Journal, EpisodeValues, usize)> {
+    let mut values: EpisodeValues = vec![None; episodes.len()];
+    let mut seen = vec![false; episodes.len()];
+    let keep = |done: &ResumeLine| {
+        let fits = episodes
+            .get(done.episode)
+            .is_some_and(|e| e.start == done.start && e.end - e.start == done.values.len());
+        fits && !std::mem::replace(&mut seen[done.episode], true)
+    };
+    let total = (episodes.len(), "episodes");
+    let (journal, earlier) = Journal::open(&resume_file(output), settings, keep, total, on_event)?;
+    let resumed = earlier.len();
+    for done in earlier {
+        values[done.episode] = Some(done.values);
+    }
+    Ok((journal, values, resumed))
+}
+
+/// Each episode's values, `None` until it is scored.
+type EpisodeValues = Vec<Option<Vec<f64>>>;
+
+/// What scoring the episodes one by one needs.
+struct Scoring<'a> {
+    method: &'a Method,
+    mode: Mode,
+    inner: InnerConfig,
+    plan: &'a RelabelPlan,
+    frames: &'a Frames,
+    encoder: Option<&'a Encoder>,
+    store: Option<&'a Store>,
+    dataset_dir: PathBuf,
+}
+
+impl Scoring<'_> {
+    /// Scores every episode without a value yet, in order, each journalled as it is done
+    /// (progress in frames).
+    fn score_episodes(
+        &self,
+        episodes: &[Episode],
+        values: &mut [Option<Vec<f64>>],
+        journal: &mut Journal,
+        mut rows: Option<vita_store::npz::RowReader<'_>>,
+        on_event: OnEvent<'_>,
+    ) -> Result<()> {
+        let todo: u64 = episodes
+            .iter()
+            .zip(values.iter())
+            .filter(|(_, v)| v.is_none())
+            .map(|(e, _)| (e.end - e.start) as u64)
+            .sum();
+        on_event(Event::Begin {
+            total: todo,
+            unit: "frames",
+        });
+        let mut text_cache: Option<(String, Vec<f32>)> = None;
+        for (e, episode) in episodes.iter().enumerate() {
+            let len = episode.end - episode.start;
+            if values[e].is_some() {
+                // The frames array is read in order, also past the episodes done earlier.
+                if let Some(rows) = rows.as_mut() {
+                    rows.skip_rows(len)
+                        .map_err(|err| stopped(err.into(), journal))?;
+                }
+                continue;
+            }
+            let source = match (self.frames, self.encoder, self.store) {
+                (Frames::Store(ids), _, Some(store)) => Source::Store(store, &ids[e]),
+                (_, Some(encoder), _) => Source::Encode(encoder, &mut text_cache),
+                _ => unreachable!("an encoder for frames, a store for ids"),
+            };
+            let v = self
+                .score_episode(source, rows.as_mut(), episode, e)
+                .map_err(|err| stopped(err, journal))?;
+            journal.append(&ResumeLine {
+                episode: e,
+                start: episode.start,
+                values: v.clone(),
+            })?;
+            values[e] = Some(v);
+            on_event(Event::Advance {
+                n: len as u64,
+                message: &episode.task,
+            });
+        }
+        on_event(Event::End);
+        Ok(())
+    }
+
+    /// The values of episode `e`, checked to be finite.
+    fn score_episode(
+        &self,
+        source: Source<'_>,
+        rows: Option<&mut vita_store::npz::RowReader<'_>>,
+        episode: &Episode,
+        e: usize,
+    ) -> Result<Vec<f64>> {
+        let plan = self.plan;
+        let (image, text) = embed_episode(
+            source,
+            self.frames,
+            rows,
+            plan,
+            &self.dataset_dir,
+            episode,
+            e,
+        )?;
+        let v = self
+            .method
+            .score_embeddings(&image, &text, self.mode, &self.inner)
+            .map_err(|err| {
+                err.context(format!(
+                    "episode {e} (rows {}..{})",
+                    episode.start, episode.end
+                ))
+            })?;
+        if let Some(t) = v.iter().position(|x| !x.is_finite()) {
+            return Err(invalid(&plan.input, format!("episode {e}: the value at row {} is not finite; check the checkpoint and the frames", episode.start + t)));
+        }
+        Ok(v)
+    }
+}
+
+/// An error after some episodes are done says that a rerun keeps them.
+fn stopped(err: Error, journal: &Journal) -> Error {
+    match journal.units() {
+        0 => err,
+        n => err.context(format!(
+            "relabel stopped ({n} finished episode(s) are kept in {}; a rerun with the same settings resumes from there)",
+            journal.path().display()
+        )),
+    }
+}
+
+/// Refuses an output that is the input file.
+fn check_not_the_input(plan: &RelabelPlan) -> Result<()> {
+    let same = std::fs::canonicalize(&plan.input)
+        .ok()
+        .zip(std::fs::canonicalize(&plan.output).ok());
+    if plan.input == plan.output || same.is_some_and(|(a, b)| a == b) {
+        return Err(Error::setting(
+            "out",
+            plan.output.display(),
+            "is the input: write the relabelled dataset to another file (the input stays as it is)",
+        ));
+    }
+    Ok(())
+}
+
+/// The settings a resume journal must match (and the provenance records): the input, the
+/// method and its checkpoint's hash, the features' encoder, the scoring settings.
+fn settings_of(
+    method: &Method,
+    plan: &RelabelPlan,
+    encoder_hash: &str,
+    store: Option<&Path>,
+    mode: Mode,
+    inner: Option<InnerConfig>,
+) -> Result<serde_json::Value> {
+    let checkpoint_sha256 = match method.checkpoint() {
+        Some(dir) => Some(file_sha256(&dir.join("model.safetensors"))?),
+        None => None,
+    };
+    Ok(serde_json::json!({
+        "input": std::fs::canonicalize(&plan.input).unwrap_or(plan.input.clone()),
+        "input_bytes": std::fs::metadata(&plan.input).map(|m| m.len()).unwrap_or(0),
+        "method": method.describe(),
+        "checkpoint_sha256": checkpoint_sha256,
+        "encoder_hash": encoder_hash,
+        "store": store.map(|dir| std::fs::canonicalize(dir).unwrap_or(dir.to_path_buf())),
+        "mode": mode,
+        "inner": inner,
+        "task": plan.task,
+        "dropped": plan.drop,
+    }))
+}
+
+/// Refuses a `--drop` of an array the output needs or the input lacks.
+fn check_drop(npz: &NpzReader, plan: &RelabelPlan) -> Result<()> {
     for name in &plan.drop {
         if KEPT.contains(&name.as_str()) {
             return Err(Error::setting(
@@ -412,155 +681,69 @@ pub fn relabel(
             ));
         }
     }
-    let (n, episodes, frames) = read_layout(&mut npz, plan, store.is_some())?;
-    // The frames' size, from the array's header, against the encoder's limits (the rule of
-    // every frame source) before any frame is read.
-    if let (Frames::Array { height, width }, Some((encoder, _))) = (&frames, &encoder) {
-        vita_encoder::check_frame_size(*width as u64, *height as u64, encoder.max_pixels())
-            .map_err(|why| invalid(&plan.input, format!("array 'frames' holds frames of {why}")))?;
-    }
-    if let (Frames::Store(ids), Some((store, dir))) = (&frames, &store) {
-        for (e, (id, ep)) in ids.iter().zip(&episodes).enumerate() {
-            let entry = store.entry(id).ok_or_else(|| {
-                invalid(
-                    dir,
-                    format!("no trajectory '{id}' (episode_ids of episode {e}) in manifest.jsonl"),
-                )
-            })?;
-            if entry.frames != ep.end - ep.start {
-                return Err(invalid(&plan.input, format!("episode {e} (rows {}..{}) has {} steps, its store trajectory '{id}' {} frames: encode the episode's every frame (no --stride)", ep.start, ep.end, ep.end - ep.start, entry.frames)));
-            }
-        }
-    }
-    let checkpoint_sha256 = match method.checkpoint() {
-        Some(dir) => Some(file_sha256(&dir.join("model.safetensors"))?),
-        None => None,
-    };
-    let settings = serde_json::json!({
-        "input": std::fs::canonicalize(&plan.input).unwrap_or(plan.input.clone()),
-        "input_bytes": std::fs::metadata(&plan.input).map(|m| m.len()).unwrap_or(0),
-        "method": method.describe(),
-        "checkpoint_sha256": checkpoint_sha256,
-        "encoder_hash": encoder_hash,
-        "store": store.as_ref().map(|(_, dir)| std::fs::canonicalize(dir).unwrap_or(dir.to_path_buf())),
-        "mode": mode,
-        "inner": inner,
-        "task": plan.task,
-        "dropped": plan.drop,
-    });
-    // Values of episodes an interrupted run finished.
-    let resume = resume_file(&plan.output);
-    let mut values: Vec<Option<Vec<f64>>> = vec![None; episodes.len()];
-    let mut seen = vec![false; episodes.len()];
-    let keep = |done: &ResumeLine| {
-        let fits = episodes
-            .get(done.episode)
-            .is_some_and(|e| e.start == done.start && e.end - e.start == done.values.len());
-        fits && !std::mem::replace(&mut seen[done.episode], true)
-    };
-    let total = (episodes.len(), "episodes");
-    let (mut journal, earlier) = Journal::open(&resume, &settings, keep, total, on_event)?;
-    let resumed = earlier.len();
-    for done in earlier {
-        values[done.episode] = Some(done.values);
-    }
-    let todo: u64 = episodes
-        .iter()
-        .zip(&values)
-        .filter(|(_, v)| v.is_none())
-        .map(|(e, _)| (e.end - e.start) as u64)
-        .sum();
-    on_event(Event::Begin {
-        total: todo,
-        unit: "frames",
-    });
-    let dataset_dir = plan
-        .input
-        .parent()
-        .map(Path::to_path_buf)
-        .unwrap_or_default();
-    let mut rows = match &frames {
-        Frames::Array { .. } => Some(npz.rows("frames")?),
-        _ => None,
-    };
-    let mut text_cache: Option<(String, Vec<f32>)> = None;
-    // An error after some episodes are done says that a rerun keeps them.
-    let stopped = |err: Error, journal: &Journal| {
-        match journal.units() {
-        0 => err,
-        n => err.context(format!(
-            "relabel stopped ({n} finished episode(s) are kept in {}; a rerun with the same settings resumes from there)",
-            journal.path().display()
-        )),
-    }
-    };
-    for (e, episode) in episodes.iter().enumerate() {
-        let len = episode.end - episode.start;
-        if values[e].is_some() {
-            // The frames array is read in order, also past the episodes done earlier.
-            if let Some(rows) = rows.as_mut() {
-                rows.skip_rows(len)
-                    .map_err(|err| stopped(err.into(), &journal))?;
-            }
-            continue;
-        }
-        let at = || format!("episode {e} (rows {}..{})", episode.start, episode.end);
-        let source = match (&frames, encoder, &store) {
-            (Frames::Store(ids), _, Some((store, _))) => Source::Store(store, &ids[e]),
-            (_, Some((encoder, _)), _) => Source::Encode(encoder, &mut text_cache),
-            _ => unreachable!("an encoder for frames, a store for ids"),
-        };
-        let (image, text) = embed_episode(
-            source,
-            &frames,
-            rows.as_mut(),
-            plan,
-            &dataset_dir,
-            episode,
-            e,
-        )
-        .map_err(|err| stopped(err, &journal))?;
-        let v = method
-            .score_embeddings(&image, &text, mode, &inner.unwrap_or_default())
-            .map_err(|err| stopped(err.context(at()), &journal))?;
-        if let Some(t) = v.iter().position(|x| !x.is_finite()) {
-            let err = invalid(&plan.input, format!("episode {e}: the value at row {} is not finite; check the checkpoint and the frames", episode.start + t));
-            return Err(stopped(err, &journal));
-        }
-        journal.append(&ResumeLine {
-            episode: e,
-            start: episode.start,
-            values: v.clone(),
+    Ok(())
+}
+
+/// Checks that every episode's store trajectory exists and has one frame per step.
+fn check_store_episodes(
+    ids: &[String],
+    episodes: &[Episode],
+    store: &Store,
+    dir: &Path,
+    input: &Path,
+) -> Result<()> {
+    for (e, (id, ep)) in ids.iter().zip(episodes).enumerate() {
+        let entry = store.entry(id).ok_or_else(|| {
+            invalid(
+                dir,
+                format!("no trajectory '{id}' (episode_ids of episode {e}) in manifest.jsonl"),
+            )
         })?;
-        values[e] = Some(v);
-        on_event(Event::Advance {
-            n: len as u64,
-            message: &episode.task,
-        });
-    }
-    drop(rows);
-    on_event(Event::End);
-    // Assemble the columns.
-    let mut all_values = vec![0f32; n];
-    let mut rewards = vec![0f32; n];
-    for (episode, v) in episodes.iter().zip(&values) {
-        let v = v.as_ref().expect("every episode scored");
-        for (i, (value, reward)) in v.iter().zip(plan.reward.rewards(v)).enumerate() {
-            all_values[episode.start + i] = *value as f32;
-            rewards[episode.start + i] = reward as f32;
+        if entry.frames != ep.end - ep.start {
+            return Err(invalid(input, format!("episode {e} (rows {}..{}) has {} steps, its store trajectory '{id}' {} frames: encode the episode's every frame (no --stride)", ep.start, ep.end, ep.end - ep.start, entry.frames)));
         }
     }
-    let provenance = serde_json::json!({
-        "kind": "vita-relabel",
-        "vita_version": env!("CARGO_PKG_VERSION"),
-        "created": vita_artifacts::date_utc(),
-        "reward": plan.reward,
-        "rewards_env": "the input's rewards",
-        "episodes": episodes.len(),
-        "steps": n,
-        "encoder": encoder.map(|(encoder, _)| serde_json::to_value(encoder.config()).unwrap_or_default()),
-        "settings": settings,
-    });
+    Ok(())
+}
+
+/// The `values` and `rewards` columns of every row, from each episode's values.
+struct Columns {
+    values: Vec<f32>,
+    rewards: Vec<f32>,
+}
+
+impl Columns {
+    fn of(
+        episodes: &[Episode],
+        values: &[Option<Vec<f64>>],
+        n: usize,
+        reward: RewardKind,
+    ) -> Columns {
+        let mut all_values = vec![0f32; n];
+        let mut rewards = vec![0f32; n];
+        for (episode, v) in episodes.iter().zip(values) {
+            let v = v.as_ref().expect("every episode scored");
+            for (i, (value, r)) in v.iter().zip(reward.rewards(v)).enumerate() {
+                all_values[episode.start + i] = *value as f32;
+                rewards[episode.start + i] = r as f32;
+            }
+        }
+        Columns {
+            values: all_values,
+            rewards,
+        }
+    }
+}
+
+/// The relabelled archive: the input's arrays (but those dropped or rewritten), the old
+/// rewards as `rewards_env`, the new `rewards` and `values`, and the provenance.
+fn write_output(
+    npz: &mut NpzReader,
+    plan: &RelabelPlan,
+    columns: &Columns,
+    provenance: &serde_json::Value,
+) -> Result<()> {
+    let n = columns.values.len();
     let mut out = NpzWriter::new();
     for name in npz.names() {
         if !WRITTEN.contains(&name.as_str()) && !plan.drop.contains(&name) {
@@ -570,22 +753,14 @@ pub fn relabel(
     if !npz.contains("rewards_env") {
         out.copy("rewards_env", "rewards");
     }
-    out.add("rewards", Npy::from_f32(vec![n], &rewards));
-    out.add("values", Npy::from_f32(vec![n], &all_values));
+    out.add("rewards", Npy::from_f32(vec![n], &columns.rewards));
+    out.add("values", Npy::from_f32(vec![n], &columns.values));
     out.add(
         "vita_relabel",
-        Npy::text(&serde_json::to_string(&provenance).expect("json")),
+        Npy::text(&serde_json::to_string(provenance).expect("json")),
     );
-    out.write(&plan.output, Some(&mut npz))?;
-    journal.finish();
-    let mean_reward = rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / n as f64;
-    Ok(RelabelSummary {
-        episodes: episodes.len(),
-        steps: n,
-        resumed,
-        mean_reward,
-        provenance,
-    })
+    out.write(&plan.output, Some(npz))?;
+    Ok(())
 }
 
 /// Where one episode's embeddings come from.

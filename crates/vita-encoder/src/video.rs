@@ -247,23 +247,146 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
     if times.is_empty() {
         return Ok(0);
     }
-    let increasing =
-        |i: usize| times[i].partial_cmp(&times[i - 1]) == Some(std::cmp::Ordering::Greater);
-    if let Some(i) = (1..times.len()).find(|&i| !increasing(i)) {
-        return Err(bad(format!(
-            "frame times out of order: {} s then {} s (frame {i})",
-            times[i - 1],
-            times[i]
-        )));
-    }
-    if !times[0].is_finite() || times[0] < 0.0 || !times[times.len() - 1].is_finite() {
-        return Err(bad(format!(
-            "frame time {} s is not a time in the video",
-            times[0]
-        )));
-    }
+    check_times(times).map_err(bad)?;
     // A little before the first time, so that a frame shown just before it can be the nearest.
     let start = (times[0] - 0.25).max(0.0);
+    let mut decoder = TimedDecoder::start(video, start, fps_option).map_err(bad)?;
+    let mut near = Nearest {
+        times,
+        want: 0,
+        previous: None,
+    };
+    let mut failure: Option<String> = None;
+    while near.want < times.len() {
+        let (pts, frame) = match decoder.next_frame(max_pixels) {
+            Ok(Some(next)) => next,
+            Ok(None) => break,
+            Err(reason) => {
+                failure = Some(reason);
+                break;
+            }
+        };
+        match near.offer(pts, frame, &mut on_frame) {
+            Ok(()) => {}
+            Err(Missed::Time(reason)) => {
+                failure = Some(reason);
+                break;
+            }
+            Err(Missed::Callback(e)) => {
+                decoder.finish(true);
+                return Err(Retry::Failed(e));
+            }
+        }
+    }
+    if failure.is_none() {
+        if let Err(e) = near.last(&mut on_frame) {
+            decoder.finish(true);
+            return Err(Retry::Failed(e));
+        }
+    }
+    let (want, previous) = (near.want, near.previous);
+    let done = want == times.len();
+    let (failed, messages) = decoder.finish(done || failure.is_some());
+    if let Some(reason) = failure {
+        return Err(bad(reason));
+    }
+    if done {
+        return Ok(want);
+    }
+    let last = previous.as_ref().map(|(p, _)| *p);
+    match why_it_stopped(&messages, failed, fps_option, last.is_some()) {
+        Stopped::OldFfmpeg => Err(Retry::OldFfmpeg(on_frame)),
+        Stopped::Because(reason) => Err(bad(reason)),
+        Stopped::Short => match last {
+            None => Err(bad(format!(
+                "no frames at or after {start:.3} s: the video ends before frame time {:.6} s",
+                times[0]
+            ))),
+            Some(last) => Err(bad(format!(
+                "frame time {:.6} s (frame {want} of {} asked for) is past the end of the video: its last frame is at {last:.6} s",
+                times[want],
+                times.len()
+            ))),
+        },
+    }
+}
+
+/// A running ffmpeg of [`spawn_timed_decoder`]: its frames, the presentation times read from
+/// its messages on another thread, and the other messages kept for the diagnosis.
+struct TimedDecoder {
+    child: std::process::Child,
+    out: BufReader<std::process::ChildStdout>,
+    said: std::sync::mpsc::Receiver<Said>,
+    reader: std::thread::JoinHandle<()>,
+    messages: Vec<String>,
+}
+
+impl TimedDecoder {
+    /// Starts ffmpeg on `video` from `start` s.
+    fn start(video: &Path, start: f64, fps_option: &str) -> std::result::Result<Self, String> {
+        let mut child = spawn_timed_decoder(video, start, fps_option)?;
+        let (tx, said) = std::sync::mpsc::channel();
+        let stderr = child.stderr.take().expect("piped stderr");
+        let reader = std::thread::spawn(move || read_messages(stderr, tx));
+        let out = BufReader::new(child.stdout.take().expect("piped stdout"));
+        Ok(TimedDecoder {
+            child,
+            out,
+            said,
+            reader,
+            messages: Vec::new(),
+        })
+    }
+
+    /// The next frame and its presentation time; `None` at the end of the stream.
+    fn next_frame(
+        &mut self,
+        max_pixels: u64,
+    ) -> std::result::Result<Option<(f64, RgbImage)>, String> {
+        let Some(frame) = read_ppm(&mut self.out, max_pixels)? else {
+            return Ok(None);
+        };
+        loop {
+            match self.said.recv() {
+                Ok(Said::Pts(Some(pts))) => return Ok(Some((pts, frame))),
+                Ok(Said::Pts(None)) => return Err("a frame has no presentation time".to_string()),
+                Ok(Said::Message(m)) => self.messages.push(m),
+                Err(_) => return Err("ffmpeg wrote a frame without its showinfo line".to_string()),
+            }
+        }
+    }
+
+    /// Waits for ffmpeg to end (killing it first with `kill`): whether it failed, and all
+    /// its messages (why it stopped, when it did).
+    fn finish(self, kill: bool) -> (bool, Vec<String>) {
+        let TimedDecoder {
+            mut child,
+            out,
+            said,
+            reader,
+            mut messages,
+        } = self;
+        drop(out);
+        if kill {
+            let _ = child.kill();
+        }
+        let status = child.wait();
+        messages.extend(said.iter().filter_map(|said| match said {
+            Said::Message(m) => Some(m),
+            Said::Pts(_) => None,
+        }));
+        let _ = reader.join();
+        (status.map(|s| !s.success()).unwrap_or(true), messages)
+    }
+}
+
+/// ffmpeg decoding `video` from `start` s to PPM frames on stdout, each frame's presentation
+/// time in a `showinfo` line on stderr, every frame as it is (`fps_option` passthrough).
+fn spawn_timed_decoder(
+    video: &Path,
+    start: f64,
+    fps_option: &str,
+) -> std::result::Result<std::process::Child, String> {
     let seek = format!("{start:.6}");
     let input = [
         "-hide_banner",
@@ -283,99 +406,85 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
         fps_option,
         "passthrough",
     ];
-    let mut child = spawn_ppm_decoder(&input, video, &output).map_err(bad)?;
-    let (tx, rx) = std::sync::mpsc::channel();
-    let stderr = child.stderr.take().expect("piped stderr");
-    let reader = std::thread::spawn(move || read_messages(stderr, tx));
-    let mut out = BufReader::new(child.stdout.take().expect("piped stdout"));
-    let mut messages: Vec<String> = Vec::new();
-    // The next frame's presentation time, from the messages (None: the stream has ended).
-    let next_pts = |messages: &mut Vec<String>| loop {
-        match rx.recv() {
-            Ok(Said::Pts(pts)) => return Some(pts),
-            Ok(Said::Message(m)) => messages.push(m),
-            Err(_) => return None,
-        }
-    };
-    let mut want = 0;
-    let mut previous: Option<(f64, RgbImage)> = None;
-    let mut failure: Option<String> = None;
-    let tol = TIMESTAMP_TOLERANCE_S;
-    'frames: while want < times.len() {
-        let frame = match read_ppm(&mut out, max_pixels) {
-            Ok(Some(frame)) => frame,
-            Ok(None) => break,
-            Err(reason) => {
-                failure = Some(reason);
-                break;
-            }
-        };
-        let pts = match next_pts(&mut messages) {
-            Some(Some(pts)) => pts,
-            Some(None) => {
-                failure = Some("a frame has no presentation time".to_string());
-                break;
-            }
-            None => {
-                failure = Some("ffmpeg wrote a frame without its showinfo line".to_string());
-                break;
-            }
-        };
-        while want < times.len() && pts >= times[want] {
-            let t = times[want];
-            let (at, image) = match &previous {
+    spawn_ppm_decoder(&input, video, &output)
+}
+
+/// Gives each asked time its nearest decoded frame: the one before it or the one at or after
+/// it, whichever is closer, within [`TIMESTAMP_TOLERANCE_S`].
+struct Nearest<'t> {
+    times: &'t [f64],
+    /// The next time asked for.
+    want: usize,
+    /// The last frame decoded, with its presentation time.
+    previous: Option<(f64, RgbImage)>,
+}
+
+/// Why [`Nearest::offer`] stopped.
+enum Missed {
+    /// A time has no frame near it: the reason.
+    Time(String),
+    /// The caller's callback failed.
+    Callback(Error),
+}
+
+impl Nearest<'_> {
+    /// The frame decoded at `pts`: every asked time up to it is settled, each frame passed to
+    /// `on_frame`.
+    fn offer<F: FnMut(RgbImage) -> Result<()>>(
+        &mut self,
+        pts: f64,
+        frame: RgbImage,
+        on_frame: &mut F,
+    ) -> std::result::Result<(), Missed> {
+        let (times, tol) = (self.times, TIMESTAMP_TOLERANCE_S);
+        while self.want < times.len() && pts >= times[self.want] {
+            let (t, want) = (times[self.want], self.want);
+            let (at, image) = match &self.previous {
                 Some((p, image)) if t - p <= pts - t => (*p, image),
                 _ => (pts, &frame),
             };
             if (at - t).abs() > tol {
-                failure = Some(format!(
+                return Err(Missed::Time(format!(
                     "no frame within {tol} s of {t:.6} s (frame {want} asked for; the nearest is at {at:.6} s): the timestamps do not match the video"
-                ));
-                break 'frames;
+                )));
             }
-            if let Err(e) = on_frame(image.clone()) {
-                let _ = child.kill();
-                let _ = child.wait();
-                return Err(Retry::Failed(e));
-            }
-            want += 1;
+            on_frame(image.clone()).map_err(Missed::Callback)?;
+            self.want += 1;
         }
-        previous = Some((pts, frame));
+        self.previous = Some((pts, frame));
+        Ok(())
     }
-    // A last time a hair after the last frame is that frame.
-    if failure.is_none() && want < times.len() {
-        if let Some((p, image)) = &previous {
+
+    /// At the end of the stream: a last time a hair after the last frame is that frame.
+    fn last<F: FnMut(RgbImage) -> Result<()>>(&mut self, on_frame: &mut F) -> Result<()> {
+        let (times, tol, want) = (self.times, TIMESTAMP_TOLERANCE_S, self.want);
+        if want >= times.len() {
+            return Ok(());
+        }
+        if let Some((p, image)) = &self.previous {
             if (times[want] - p).abs() <= tol
                 && (want + 1 == times.len() || times[want + 1] > p + tol)
             {
-                if let Err(e) = on_frame(image.clone()) {
-                    let _ = child.kill();
-                    let _ = child.wait();
-                    return Err(Retry::Failed(e));
-                }
-                want += 1;
+                on_frame(image.clone())?;
+                self.want += 1;
             }
         }
+        Ok(())
     }
-    let done = want == times.len();
-    drop(out);
-    if done || failure.is_some() {
-        let _ = child.kill();
-    }
-    let status = child.wait();
-    // ffmpeg has ended: the rest of its messages (why it stopped, when it did).
-    messages.extend(rx.iter().filter_map(|said| match said {
-        Said::Message(m) => Some(m),
-        Said::Pts(_) => None,
-    }));
-    let _ = reader.join();
-    if let Some(reason) = failure {
-        return Err(bad(reason));
-    }
-    if done {
-        return Ok(want);
-    }
-    let failed = status.map(|s| !s.success()).unwrap_or(true);
+}
+
+/// Why ffmpeg stopped before every frame asked for was found.
+enum Stopped {
+    /// It does not know the `-fps_mode` option: try the old one.
+    OldFfmpeg,
+    /// It could not decode the video: the reason.
+    Because(String),
+    /// The video ended first.
+    Short,
+}
+
+/// [`Stopped`] from ffmpeg's `messages`, whether it `failed`, and whether it gave any frame.
+fn why_it_stopped(messages: &[String], failed: bool, fps_option: &str, any: bool) -> Stopped {
     let first_error = messages
         .iter()
         .find(|l| {
@@ -389,7 +498,7 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
         .cloned();
     if let Some(line) = &first_error {
         if line.contains("Unrecognized option") && line.contains(&fps_option[1..]) {
-            return Err(Retry::OldFfmpeg(on_frame));
+            return Stopped::OldFfmpeg;
         }
     }
     // No decoder for the codec, or only ffmpeg's native AV1 decoder, which needs a GPU.
@@ -398,14 +507,14 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
         l.contains("decoder") && (l.contains("not found") || l.contains("no decoder"))
             || m.contains("hardware accelerated AV1")
     });
-    if previous.is_none() {
+    if !any {
         if let Some(line) = no_decoder {
-            return Err(bad(format!(
+            return Stopped::Because(format!(
                 "this ffmpeg cannot decode the video's codec ({line}); LeRobot records AV1 by default: use an ffmpeg built with libdav1d or libaom (e.g. `pip install imageio-ffmpeg` and set VITA_FFMPEG to the path `python -c 'import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())'` prints)"
-            )));
+            ));
         }
     }
-    if failed && previous.is_none() {
+    if failed && !any {
         let line = first_error.unwrap_or_else(|| {
             messages
                 .iter()
@@ -414,19 +523,29 @@ fn decode_at<F: FnMut(RgbImage) -> Result<()>>(
                 .cloned()
                 .unwrap_or_else(|| "no message".to_string())
         });
-        return Err(bad(format!("ffmpeg cannot decode it: {line}")));
+        return Stopped::Because(format!("ffmpeg cannot decode it: {line}"));
     }
-    match &previous {
-        None => Err(bad(format!(
-            "no frames at or after {start:.3} s: the video ends before frame time {:.6} s",
+    Stopped::Short
+}
+
+/// Frame times must rise strictly and lie in the video (finite, not negative).
+fn check_times(times: &[f64]) -> std::result::Result<(), String> {
+    let increasing =
+        |i: usize| times[i].partial_cmp(&times[i - 1]) == Some(std::cmp::Ordering::Greater);
+    if let Some(i) = (1..times.len()).find(|&i| !increasing(i)) {
+        return Err(format!(
+            "frame times out of order: {} s then {} s (frame {i})",
+            times[i - 1],
+            times[i]
+        ));
+    }
+    if !times[0].is_finite() || times[0] < 0.0 || !times[times.len() - 1].is_finite() {
+        return Err(format!(
+            "frame time {} s is not a time in the video",
             times[0]
-        ))),
-        Some((last, _)) => Err(bad(format!(
-            "frame time {:.6} s (frame {want} of {} asked for) is past the end of the video: its last frame is at {last:.6} s",
-            times[want],
-            times.len()
-        ))),
+        ));
     }
+    Ok(())
 }
 
 /// Reads one binary PPM (`P6 W H 255\n` + RGB bytes); `None` at the end of the stream. The

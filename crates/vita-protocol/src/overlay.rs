@@ -11,27 +11,26 @@
 //! complete.
 //!
 //! ```no_run
-//! use vita::{FeatureSource, Method, MethodKind, MethodOptions, ScoreOptions};
+//! use vita_core::{FeatureSource, Method, MethodKind, MethodOptions, ScoreOptions};
 //!
 //! let source = FeatureSource::Encode {
-//!     input: "episode/frames".into(),
-//!     video: false,
+//!     input: vita_core::FrameInput::Folder("episode/frames".into()),
 //!     task: "put the spoon in the pot".into(),
 //!     encoder: "encoders/vit-b-32".into(),
 //!     stride: 1,
 //!     max_frames: None,
-//!     max_pixels: vita::crates::encoder::DEFAULT_MAX_PIXELS,
+//!     max_pixels: vita_core::DEFAULT_MAX_PIXELS,
 //! };
 //! let method = Method::training_free(MethodKind::VlmCl, &MethodOptions::default())?;
 //! let scored =
-//!     vita::score_trajectory(&method, &source, &ScoreOptions::default(), vita::Device::Cpu)?;
+//!     vita_core::score_trajectory(&method, &source, &ScoreOptions::default(), vita_core::Device::Cpu)?;
 //! // The frames that were scored, their values, the method's name as the label.
-//! let frames = vita::overlay::load_frames(&source)?;
+//! let frames = vita_protocol::overlay::load_frames(&source)?;
 //! let out = std::path::Path::new("episode.mp4");
-//! vita::overlay::overlay_video(out, &frames, &scored.values, scored.method, 10.0)?;
+//! vita_protocol::overlay::overlay_video(out, &frames, &scored.values, scored.method, 10.0)?;
 //! // The same in one call.
-//! vita::overlay::overlay_scored(out, &source, &scored, 10.0)?;
-//! # Ok::<(), vita::Error>(())
+//! vita_protocol::overlay::overlay_scored(out, &source, &scored, 10.0)?;
+//! # Ok::<(), vita_core::Error>(())
 //! ```
 
 use std::io::{Read, Write};
@@ -45,7 +44,7 @@ use vita_encoder::ffmpeg_command;
 
 use crate::eval::plot::{frame_label, register_font, value_range, FONT_FAMILY};
 use vita_core::{Error, Result};
-use vita_core::{FeatureSource, ScoredTrajectory};
+use vita_core::{FeatureSource, FrameInput, ScoredTrajectory};
 
 /// Frames narrower than this many pixels are scaled up to it.
 pub const MIN_WIDTH: u32 = 384;
@@ -64,7 +63,6 @@ type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
 pub fn load_frames(source: &FeatureSource) -> Result<Vec<RgbImage>> {
     let FeatureSource::Encode {
         input,
-        video,
         stride,
         max_frames,
         max_pixels,
@@ -76,17 +74,20 @@ pub fn load_frames(source: &FeatureSource) -> Result<Vec<RgbImage>> {
             "features (a safetensors file or a store) hold no frames; give a folder of frames or a video",
         ));
     };
-    if *video {
-        let mut frames = Vec::new();
-        vita_encoder::decode_video(input, *stride, *max_frames, *max_pixels, |frame| {
-            frames.push(frame);
-            Ok(())
-        })?;
-        return Ok(frames);
-    }
-    let files = vita_store::image_files(input)?;
+    let dir = match input {
+        FrameInput::Folder(dir) => dir,
+        FrameInput::Video(video) => {
+            let mut frames = Vec::new();
+            vita_encoder::decode_video(video, *stride, *max_frames, *max_pixels, |frame| {
+                frames.push(frame);
+                Ok(())
+            })?;
+            return Ok(frames);
+        }
+    };
+    let files = vita_store::image_files(dir)?;
     if files.is_empty() {
-        return Err(Error::invalid(input.display(), "no .jpg/.jpeg/.png frames"));
+        return Err(Error::invalid(dir.display(), "no .jpg/.jpeg/.png frames"));
     }
     vita_store::select_frames(files, *stride, *max_frames)
         .par_iter()

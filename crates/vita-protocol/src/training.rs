@@ -273,72 +273,22 @@ pub fn select_trajectories(
         stores: Vec::new(),
         taken: Vec::new(),
     };
-    let mut dim = None;
     let mut record = Vec::new();
     let mut splits = SplitCounts::default();
-    let mut encoder: Option<(&PathBuf, String)> = None;
-    let mut precision: Option<(&PathBuf, vita_store::Precision)> = None;
+    let mut first: Option<FirstStore<'_>> = None;
     for dir in stores {
         let store = Store::open(dir)?;
-        let hash = &store.meta().encoder_hash;
-        match &encoder {
-            None => encoder = Some((dir, hash.clone())),
-            Some((first, h)) if h != hash => {
-                return Err(Error::invalid(
-                    dir.display(),
-                    format!(
-                        "encoded with another encoder (encoder_hash {}…) than {} ({}…); a model \
-                         trained on both could score neither: train on stores of one encoder",
-                        &hash[..hash.len().min(12)],
-                        first.display(),
-                        &h[..h.len().min(12)]
-                    ),
-                ))
-            }
-            Some(_) => {}
+        let this = FirstStore {
+            dir,
+            hash: store.meta().encoder_hash.clone(),
+            precision: store.meta().precision(),
+            dim: store.meta().embed_dim,
+        };
+        match &first {
+            Some(first) => first.check(&this)?,
+            None => first = Some(this),
         }
-        let p = store.meta().precision();
-        if let Some((first, q)) = &precision {
-            if *q != p {
-                return Err(Error::invalid(
-                    dir.display(),
-                    format!(
-                        "encoded with --precision {p}, {} with --precision {q}: train on \
-                         features of one precision",
-                        first.display()
-                    ),
-                ));
-            }
-        }
-        precision.get_or_insert((dir, p));
-        let d = store.meta().embed_dim;
-        if *dim.get_or_insert(d) != d {
-            let first = dim.unwrap_or(0);
-            return Err(Error::invalid(
-                dir.display(),
-                format!("embeddings are {d} wide, the other stores' {first}"),
-            ));
-        }
-        // Cut trajectories have wrong labels; validation VOC uses none.
-        let limit = store
-            .meta()
-            .source
-            .max_frames
-            .filter(|_| setting == "split");
-        let taken: Vec<(usize, &vita_store::ManifestEntry)> = store
-            .entries()
-            .iter()
-            .enumerate()
-            .filter(|(_, e)| e.expert && selection.matches_entry(e))
-            .collect();
-        if let Some(max) = limit {
-            let cut = taken.iter().filter(|(_, e)| e.frames >= max).count();
-            if cut > 0 {
-                return Err(Error::invalid(dir.display(), format!(
-                    "encoded with --max-frames {max}, and {cut} of the trajectories to train on have {max} frames: they may have been cut short, and progress labels t/T would give the cut frame 1; encode the training data without --max-frames (or with a larger one)"
-                )));
-            }
-        }
+        let taken = expert_entries(&store, dir, selection, setting)?;
         let k = out.stores.len() as u32;
         for (at, entry) in &taken {
             splits.add(entry.split.as_deref());
@@ -364,7 +314,87 @@ pub fn select_trajectories(
         };
         check_one_split(&splits, setting, purpose)?;
     }
-    Ok((out, dim.unwrap_or(0), record))
+    Ok((out, first.map_or(0, |f| f.dim), record))
+}
+
+/// What every store of one training run must share with the first: the encoder, the
+/// precision and the embedding width.
+struct FirstStore<'a> {
+    dir: &'a PathBuf,
+    hash: String,
+    precision: vita_store::Precision,
+    dim: usize,
+}
+
+impl FirstStore<'_> {
+    /// An error naming `other`'s folder when it differs from this first store.
+    fn check(&self, other: &FirstStore<'_>) -> Result<()> {
+        let (dir, hash, h) = (other.dir, &other.hash, &self.hash);
+        if h != hash {
+            return Err(Error::invalid(
+                dir.display(),
+                format!(
+                    "encoded with another encoder (encoder_hash {}…) than {} ({}…); a model \
+                     trained on both could score neither: train on stores of one encoder",
+                    &hash[..hash.len().min(12)],
+                    self.dir.display(),
+                    &h[..h.len().min(12)]
+                ),
+            ));
+        }
+        let (p, q) = (other.precision, self.precision);
+        if q != p {
+            return Err(Error::invalid(
+                dir.display(),
+                format!(
+                    "encoded with --precision {p}, {} with --precision {q}: train on \
+                     features of one precision",
+                    self.dir.display()
+                ),
+            ));
+        }
+        if other.dim != self.dim {
+            return Err(Error::invalid(
+                dir.display(),
+                format!(
+                    "embeddings are {} wide, the other stores' {}",
+                    other.dim, self.dim
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The expert trajectories of `store` that `selection` takes, with their manifest positions;
+/// for training (`setting` "split"), none that `--max-frames` may have cut short.
+fn expert_entries<'s>(
+    store: &'s Store,
+    dir: &Path,
+    selection: &Selection,
+    setting: &str,
+) -> Result<Vec<(usize, &'s vita_store::ManifestEntry)>> {
+    // Cut trajectories have wrong labels; validation VOC uses none.
+    let limit = store
+        .meta()
+        .source
+        .max_frames
+        .filter(|_| setting == "split");
+    let taken: Vec<(usize, &vita_store::ManifestEntry)> = store
+        .entries()
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| e.expert && selection.matches_entry(e))
+        .collect();
+    if let Some(max) = limit {
+        let cut = taken.iter().filter(|(_, e)| e.frames >= max).count();
+        if cut > 0 {
+            return Err(Error::invalid(dir.display(), format!(
+                "encoded with --max-frames {max}, and {cut} of the trajectories to train on have {max} frames: they may have been cut short, and progress labels t/T would give the cut frame 1; encode the training data without --max-frames (or with a larger one)"
+            )));
+        }
+    }
+    Ok(taken)
 }
 
 /// How many expert trajectories of `stores` both selections take.
@@ -425,21 +455,7 @@ struct Data {
 fn load_data(plan: &TrainPlan) -> Result<Data> {
     let (sequences, dim, record) = select_trajectories(&plan.stores, &plan.data, "split")?;
     if sequences.is_empty() {
-        return Err(match (&plan.data.split, plan.data.datasets.is_empty()) {
-            (None, true) => {
-                Error::invalid("stores", "they hold no expert trajectories to train on")
-            }
-            (Some(split), _) => Error::setting(
-                "split",
-                split,
-                "the stores hold no expert trajectories of this split (of the --dataset names)",
-            ),
-            (None, false) => Error::setting(
-                "dataset",
-                plan.data.datasets.join(", "),
-                "the stores hold no expert trajectories of it",
-            ),
-        });
+        return Err(nothing_to_train_on(&plan.data));
     }
     // The flag errors about the validation data name: the filter when there is one.
     let (setting, shown) = match (
@@ -481,6 +497,39 @@ fn load_data(plan: &TrainPlan) -> Result<Data> {
             "no expert trajectories to validate on",
         ));
     }
+    check_like_training((setting, &shown), (val_dim, &val_record), (dim, &record))?;
+    Ok(Data {
+        sequences,
+        dim,
+        record,
+        val: Some(val),
+    })
+}
+
+/// The error of a training selection that takes no expert trajectory, naming its filter.
+fn nothing_to_train_on(data: &Selection) -> Error {
+    match (&data.split, data.datasets.is_empty()) {
+        (None, true) => Error::invalid("stores", "they hold no expert trajectories to train on"),
+        (Some(split), _) => Error::setting(
+            "split",
+            split,
+            "the stores hold no expert trajectories of this split (of the --dataset names)",
+        ),
+        (None, false) => Error::setting(
+            "dataset",
+            data.datasets.join(", "),
+            "the stores hold no expert trajectories of it",
+        ),
+    }
+}
+
+/// Refuses validation data of another width, encoder or precision than the training data
+/// (`setting` and `shown` name the flag that chose it).
+fn check_like_training(
+    (setting, shown): (&'static str, &str),
+    (val_dim, val_record): (usize, &[TrainingData]),
+    (dim, record): (usize, &[TrainingData]),
+) -> Result<()> {
     if val_dim != dim {
         return Err(Error::setting(setting, shown, format!("embeddings are {val_dim} wide, the training stores' {dim}; validate on features of the same encoder")));
     }
@@ -500,12 +549,54 @@ fn load_data(plan: &TrainPlan) -> Result<Data> {
             format!("encoded with --precision {v}, the training stores with --precision {t}; validate on features of the same precision"),
         ));
     }
-    Ok(Data {
-        sequences,
-        dim,
-        record,
-        val: Some(val),
-    })
+    Ok(())
+}
+
+/// Validation VOC on `val` and on the same trajectories `reversed`, and the mean spread of
+/// the values over a trajectory; an error as the training loop reports one.
+fn validate(
+    val: &[Sequence],
+    reversed: &[Sequence],
+    score: impl Fn(&Sequence) -> vita_ttt::Result<Vec<f64>>,
+) -> vita_ttt::Result<(f64, f64, f64)> {
+    let as_config = |e: Error| vita_ttt::Error::InvalidConfig {
+        field: "val_store",
+        reason: vita_core::error_chain(&e),
+    };
+    let (voc, spread) = validation_stats(val, &score).map_err(as_config)?;
+    let back = validation_voc(reversed, &score).map_err(as_config)?;
+    Ok((voc, back, spread))
+}
+
+/// The notes of the last epoch's validation (the value follows elapsed time, the head is
+/// near-constant): each is said when its reading changes, not again every epoch.
+#[derive(Default)]
+struct EpochNotes {
+    time: bool,
+    flat: bool,
+}
+
+impl EpochNotes {
+    /// The validation line of `epoch` (0-based), with the notes whose reading changed.
+    fn message(&mut self, epoch: usize, voc: f64, back: f64, spread: f64) -> String {
+        let mut message = format!(
+            "epoch {}: validation VOC {voc:.4} (the same videos reversed: {back:.4})",
+            epoch + 1
+        );
+        let (time, flat) = (counts_time(voc, back), spread < FLAT_SPREAD);
+        match (self.time, time) {
+            (false, true) => message.push_str("; note: reversed videos score about as high as forward ones, so the value follows elapsed time, not the frames (train longer or at a higher lr; said again only when that changes)"),
+            (true, false) => message.push_str("; reversed videos now score lower than forward ones: the value no longer follows elapsed time alone"),
+            _ => {}
+        }
+        match (self.flat, flat) {
+            (false, true) => message.push_str(&format!("; note: the values vary by only {spread:.4} over a validation trajectory on average: the head is still near-constant (train longer or at a higher lr)")),
+            (true, false) => message.push_str(&format!("; the values now vary by {spread:.4} over a validation trajectory: no longer near-constant")),
+            _ => {}
+        }
+        (self.time, self.flat) = (time, flat);
+        message
+    }
 }
 
 /// Runs `plan`: trains, writes a checkpoint into `plan.out` after every epoch (and
@@ -717,16 +808,7 @@ impl Fit<'_> {
         }
         let (log_path, mut steps_log, mut epochs_log) = self.open_log()?;
         let per_epoch = self.batching.steps_per_epoch(self.sequences.len(), config);
-        let total = per_epoch * config.epochs;
-        let mut plan_line = format!(
-            "{} trajectories: {} epochs × {per_epoch} optimizer steps = {total} steps",
-            self.sequences.len(),
-            config.epochs
-        );
-        if total < FEW_STEPS {
-            plan_line.push_str(&format!("; note: only {total} optimizer steps: the head will stay near its initialization, and a near-constant head's VOC follows elapsed time (more epochs, more data or a higher lr)"));
-        }
-        log(on_event, &plan_line);
+        log(on_event, &self.plan_line(per_epoch));
         on_event(Event::Begin {
             total: (per_epoch * (config.epochs - start)) as u64,
             unit: "steps",
@@ -746,34 +828,12 @@ impl Fit<'_> {
         };
         let reversed_val: Vec<Sequence> =
             self.val.unwrap_or_default().iter().map(reversed).collect();
-        // The notes of the last epoch (elapsed time, near-constant): each is said when its
-        // reading changes, not again every epoch.
-        let mut said = (false, false);
+        let mut notes = EpochNotes::default();
         let on_epoch = |epoch: usize, m: &M, opt: &AdamW| {
             let mut line = serde_json::json!({"epoch_done": epoch + 1});
             if let Some(val) = self.val {
-                let as_config = |e: Error| vita_ttt::Error::InvalidConfig {
-                    field: "val_store",
-                    reason: vita_core::error_chain(&e),
-                };
-                let (voc, spread) = validation_stats(val, |s| score(m, s)).map_err(as_config)?;
-                let back = validation_voc(&reversed_val, |s| score(m, s)).map_err(as_config)?;
-                let mut message = format!(
-                    "epoch {}: validation VOC {voc:.4} (the same videos reversed: {back:.4})",
-                    epoch + 1
-                );
-                let now = (counts_time(voc, back), spread < FLAT_SPREAD);
-                match (said.0, now.0) {
-                    (false, true) => message.push_str("; note: reversed videos score about as high as forward ones, so the value follows elapsed time, not the frames (train longer or at a higher lr; said again only when that changes)"),
-                    (true, false) => message.push_str("; reversed videos now score lower than forward ones: the value no longer follows elapsed time alone"),
-                    _ => {}
-                }
-                match (said.1, now.1) {
-                    (false, true) => message.push_str(&format!("; note: the values vary by only {spread:.4} over a validation trajectory on average: the head is still near-constant (train longer or at a higher lr)")),
-                    (true, false) => message.push_str(&format!("; the values now vary by {spread:.4} over a validation trajectory: no longer near-constant")),
-                    _ => {}
-                }
-                said = now;
+                let (voc, back, spread) = validate(val, &reversed_val, |s| score(m, s))?;
+                let message = notes.message(epoch, voc, back, spread);
                 line["val_value_spread"] = serde_json::json!(spread);
                 log(*on_event.borrow_mut(), &message);
                 line["val_voc"] = serde_json::json!(voc);
@@ -802,16 +862,31 @@ impl Fit<'_> {
                 source: e,
             });
         }
-        let n = self.sequences.len();
         log(
             on_event,
             &format!(
-                "{}: trained {} epochs on {n} trajectories",
+                "{}: trained {} epochs on {} trajectories",
                 out.display(),
-                config.epochs
+                config.epochs,
+                self.sequences.len()
             ),
         );
         Ok(summary)
+    }
+
+    /// The line that says how many steps the run takes (and that too few leave the head
+    /// near its initialization).
+    fn plan_line(&self, per_epoch: usize) -> String {
+        let epochs = self.config.epochs;
+        let total = per_epoch * epochs;
+        let mut line = format!(
+            "{} trajectories: {epochs} epochs × {per_epoch} optimizer steps = {total} steps",
+            self.sequences.len(),
+        );
+        if total < FEW_STEPS {
+            line.push_str(&format!("; note: only {total} optimizer steps: the head will stay near its initialization, and a near-constant head's VOC follows elapsed time (more epochs, more data or a higher lr)"));
+        }
+        line
     }
 
     /// What the run does, before any validation.

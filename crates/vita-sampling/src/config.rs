@@ -14,40 +14,11 @@ pub enum SamplerKind {
     Full,
 }
 
-impl SamplerKind {
-    /// Every sampler.
-    pub const ALL: [SamplerKind; 3] = [
-        SamplerKind::Dissimilarity,
-        SamplerKind::Random,
-        SamplerKind::Full,
-    ];
-
-    /// `dissimilarity`, `random` or `full`.
-    pub fn name(self) -> &'static str {
-        match self {
-            SamplerKind::Dissimilarity => "dissimilarity",
-            SamplerKind::Random => "random",
-            SamplerKind::Full => "full",
-        }
-    }
-}
-
-impl std::fmt::Display for SamplerKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for SamplerKind {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        SamplerKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| format!("unknown sampler '{s}' (dissimilarity, random, full)"))
-    }
-}
+vita_artifacts::names!(SamplerKind, "sampler", {
+    Dissimilarity => "dissimilarity",
+    Random => "random",
+    Full => "full",
+});
 
 /// Sampler settings; the defaults are the paper's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -131,7 +131,7 @@ fn encoder_json(dim: usize) -> Vec<u8> {
 
 fn run(args: Args) -> Result<(), String> {
     let source = SourceSpec {
-        kind: "manifest".into(),
+        kind: vita_store::SourceKind::Manifest,
         path: format!("random-unit-features:seed={}", args.seed),
         camera: "none".into(),
         stride: 1,

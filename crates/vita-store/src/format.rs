@@ -90,13 +90,30 @@ impl StoreMeta {
     }
 }
 
+/// What a store's input is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceKind {
+    /// A BridgeData V2 raw download.
+    Bridge,
+    /// A JSONL manifest, one trajectory per line.
+    Manifest,
+    /// A LeRobot dataset (v2.0, v2.1 or v3.0).
+    Lerobot,
+}
+
+vita_artifacts::names!(SourceKind, "input kind", {
+    Bridge => "bridge",
+    Manifest => "manifest",
+    Lerobot => "lerobot",
+});
+
 /// The input of `vita encode` and its options.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SourceSpec {
-    /// `bridge` (BridgeData V2 raw layout), `manifest` (JSONL) or `lerobot` (a LeRobot
-    /// dataset).
-    pub kind: String,
+    /// What the input is.
+    pub kind: SourceKind,
     /// The folder or manifest file, as given.
     pub path: String,
     /// Camera folder of BridgeData (`images0`, ...), or a LeRobot dataset's video key

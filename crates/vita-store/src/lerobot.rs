@@ -32,7 +32,7 @@ use std::path::{Path, PathBuf};
 
 use arrow_array::cast::AsArray;
 use arrow_array::types::{Float32Type, Float64Type, Int32Type, Int64Type};
-use arrow_array::{Array, RecordBatch};
+use arrow_array::{Array, BinaryArray, LargeBinaryArray, RecordBatch, StructArray};
 use arrow_schema::DataType;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ProjectionMask;
@@ -155,7 +155,6 @@ pub fn read_images(
     rows: &[usize],
     root: &Path,
 ) -> std::result::Result<Vec<Vec<u8>>, String> {
-    use arrow_array::{BinaryArray, LargeBinaryArray};
     use parquet::arrow::arrow_reader::{RowSelection, RowSelector};
     let builder = open_parquet(table)?;
     let root_index = builder
@@ -192,40 +191,9 @@ pub fn read_images(
             ));
         };
         let image = col.as_struct();
-        let bytes = image.column_by_name("bytes");
-        let paths = image.column_by_name("path");
         for i in 0..image.len() {
-            let k = out.len();
-            let at = rows.get(k).copied().unwrap_or(0);
-            let data = bytes.and_then(|b| {
-                if b.is_null(i) {
-                    return None;
-                }
-                if let Some(b) = b.as_any().downcast_ref::<BinaryArray>() {
-                    return Some(b.value(i).to_vec());
-                }
-                b.as_any()
-                    .downcast_ref::<LargeBinaryArray>()
-                    .map(|b| b.value(i).to_vec())
-            });
-            let data = match data {
-                Some(d) => d,
-                None => {
-                    let path = paths
-                        .filter(|p| !p.is_null(i))
-                        .and_then(|p| match p.data_type() {
-                            DataType::Utf8 => Some(p.as_string::<i32>().value(i).to_string()),
-                            DataType::LargeUtf8 => Some(p.as_string::<i64>().value(i).to_string()),
-                            _ => None,
-                        })
-                        .ok_or_else(|| format!("row {at} of column '{column}' holds no image (neither bytes nor a path)"))?;
-                    let file = root.join(&path);
-                    std::fs::read(&file).map_err(|e| {
-                        format!("row {at} of column '{column}': {}: {e}", file.display())
-                    })?
-                }
-            };
-            out.push(data);
+            let at = rows.get(out.len()).copied().unwrap_or(0);
+            out.push(image_bytes(image, i, at, column, root)?);
         }
     }
     if out.len() != rows.len() {
@@ -236,6 +204,45 @@ pub fn read_images(
         ));
     }
     Ok(out)
+}
+
+/// The picture in row `i` of the image struct `image` (row `at` of column `column`): its
+/// `bytes`, or where it has none the file its `path` names under `root`.
+fn image_bytes(
+    image: &StructArray,
+    i: usize,
+    at: usize,
+    column: &str,
+    root: &Path,
+) -> std::result::Result<Vec<u8>, String> {
+    let data = image.column_by_name("bytes").and_then(|b| {
+        if b.is_null(i) {
+            return None;
+        }
+        if let Some(b) = b.as_any().downcast_ref::<BinaryArray>() {
+            return Some(b.value(i).to_vec());
+        }
+        b.as_any()
+            .downcast_ref::<LargeBinaryArray>()
+            .map(|b| b.value(i).to_vec())
+    });
+    if let Some(d) = data {
+        return Ok(d);
+    }
+    let path = image
+        .column_by_name("path")
+        .filter(|p| !p.is_null(i))
+        .and_then(|p| match p.data_type() {
+            DataType::Utf8 => Some(p.as_string::<i32>().value(i).to_string()),
+            DataType::LargeUtf8 => Some(p.as_string::<i64>().value(i).to_string()),
+            _ => None,
+        })
+        .ok_or_else(|| {
+            format!("row {at} of column '{column}' holds no image (neither bytes nor a path)")
+        })?;
+    let file = root.join(&path);
+    std::fs::read(&file)
+        .map_err(|e| format!("row {at} of column '{column}': {}: {e}", file.display()))
 }
 
 /// Fills a LeRobot path template (`data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet`):
@@ -302,6 +309,54 @@ fn malformed(path: &Path, reason: impl Into<String>) -> Error {
 /// Reads `meta/info.json` and resolves the camera (`observation.images.<name>`, or `<name>`
 /// alone; empty: the dataset's only video camera).
 fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
+    let (path, info) = load_info_json(root)?;
+    let major = codebase_major(&path, &info)?;
+    info["fps"]
+        .as_f64()
+        .filter(|f| *f > 0.0)
+        .ok_or_else(|| malformed(&path, "field `fps` is missing or not a positive number"))?;
+    let features = info["features"]
+        .as_object()
+        .ok_or_else(|| malformed(&path, "field `features` is missing or not an object"))?;
+    let (key, images) = resolve_key(&path, features, camera)?;
+    let text = |field: &str, default: &str| {
+        info[field]
+            .as_str()
+            .filter(|s| !s.is_empty())
+            .unwrap_or(default)
+            .to_string()
+    };
+    let (data_default, video_default) = if major == 3 {
+        (
+            "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+            "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
+        )
+    } else {
+        (
+            "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
+            "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
+        )
+    };
+    let splits = parse_splits(&path, &info)?;
+    Ok((
+        Info {
+            major,
+            images,
+            data_path: text("data_path", data_default),
+            video_path: text("video_path", video_default),
+            chunks_size: info["chunks_size"]
+                .as_i64()
+                .filter(|c| *c > 0)
+                .unwrap_or(1000),
+            splits,
+        },
+        key,
+    ))
+}
+
+/// The path of the dataset's `meta/info.json` and its parsed contents; an error if `root` is
+/// not a dataset folder or the file is missing or not JSON.
+fn load_info_json(root: &Path) -> Result<(PathBuf, Value)> {
     let folder = "--lerobot takes the folder of a LeRobot dataset (the one holding meta/, data/ and videos/)";
     if root.is_file() {
         return Err(malformed(
@@ -319,23 +374,28 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
         }
         other => other.map_err(io(&path))?,
     };
-    let info: Value = serde_json::from_slice(&bytes).map_err(|source| Error::Json {
+    let info = serde_json::from_slice(&bytes).map_err(|source| Error::Json {
         path: path.clone(),
         line: None,
         source,
     })?;
+    Ok((path, info))
+}
+
+/// The major version (2 or 3) of `info.json`'s `codebase_version` (`info` read from `path`).
+fn codebase_major(path: &Path, info: &Value) -> Result<u32> {
     let supported = "vita reads LeRobot datasets v2.0, v2.1 and v3.0 (written by LeRobot as a string such as \"v3.0\")";
     let version = match &info["codebase_version"] {
         Value::String(v) => v.as_str(),
         Value::Null => {
             return Err(malformed(
-                &path,
+                path,
                 format!("has no field `codebase_version`: {supported}"),
             ))
         }
         other => {
             return Err(malformed(
-                &path,
+                path,
                 format!("field `codebase_version` is {other}, not a string: {supported}"),
             ))
         }
@@ -345,22 +405,22 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
         .split('.')
         .next()
         .and_then(|m| m.parse::<u32>().ok());
-    let major = match major {
-        Some(m @ (2 | 3)) => m,
-        _ => {
-            return Err(malformed(
-                &path,
-                format!("field `codebase_version` is '{version}': {supported}"),
-            ))
-        }
-    };
-    info["fps"]
-        .as_f64()
-        .filter(|f| *f > 0.0)
-        .ok_or_else(|| malformed(&path, "field `fps` is missing or not a positive number"))?;
-    let features = info["features"]
-        .as_object()
-        .ok_or_else(|| malformed(&path, "field `features` is missing or not an object"))?;
+    match major {
+        Some(m @ (2 | 3)) => Ok(m),
+        _ => Err(malformed(
+            path,
+            format!("field `codebase_version` is '{version}': {supported}"),
+        )),
+    }
+}
+
+/// The feature key of the camera `camera` names among `features` (of `info.json` at `path`)
+/// and whether it is an image camera (`true`) or a video one.
+fn resolve_key(
+    path: &Path,
+    features: &serde_json::Map<String, Value>,
+    camera: &str,
+) -> Result<(String, bool)> {
     // Cameras: video features (MP4s) and image features (pictures inside the data tables).
     let cameras: Vec<&String> = features
         .iter()
@@ -376,7 +436,7 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
     };
     if cameras.is_empty() {
         return Err(malformed(
-            &path,
+            path,
             "the dataset has no camera (no feature with dtype \"video\" or \"image\")",
         ));
     }
@@ -385,7 +445,7 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
             [one] => one.clone(),
             _ => {
                 return Err(malformed(
-                    &path,
+                    path,
                     format!(
                         "the dataset has {} cameras: choose one with --camera ({})",
                         cameras.len(),
@@ -407,29 +467,16 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
         Some("image") => true,
         _ => {
             return Err(malformed(
-                &path,
+                path,
                 format!("no camera '{camera}' (the dataset's: {})", listed()),
             ))
         }
     };
-    let text = |field: &str, default: &str| {
-        info[field]
-            .as_str()
-            .filter(|s| !s.is_empty())
-            .unwrap_or(default)
-            .to_string()
-    };
-    let (data_default, video_default) = if major == 3 {
-        (
-            "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
-            "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
-        )
-    } else {
-        (
-            "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-            "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
-        )
-    };
+    Ok((key, images))
+}
+
+/// The `(name, from, to)` episode ranges of `info.json`'s `splits` (`"train": "0:40"`).
+fn parse_splits(path: &Path, info: &Value) -> Result<Vec<(String, i64, i64)>> {
     let mut splits = Vec::new();
     if let Some(map) = info["splits"].as_object() {
         for (name, range) in map {
@@ -441,7 +488,7 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
                 Some((a, b)) => splits.push((name.clone(), a, b)),
                 None => {
                     return Err(malformed(
-                        &path,
+                        path,
                         format!(
                         "field `splits.{name}` is {range}, expected \"FROM:TO\" (episode indices)"
                     ),
@@ -450,20 +497,7 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
             }
         }
     }
-    Ok((
-        Info {
-            major,
-            images,
-            data_path: text("data_path", data_default),
-            video_path: text("video_path", video_default),
-            chunks_size: info["chunks_size"]
-                .as_i64()
-                .filter(|c| *c > 0)
-                .unwrap_or(1000),
-            splits,
-        },
-        key,
-    ))
+    Ok(splits)
 }
 
 /// `task_index` → task text.
@@ -520,109 +554,15 @@ struct EpisodeMeta {
 
 /// The episodes of the dataset, sorted by `episode_index`.
 fn read_episodes(root: &Path, info: &Info, camera: &str) -> Result<Vec<EpisodeMeta>> {
-    let mut out = Vec::new();
-    if info.major == 3 {
-        let dir = root.join("meta/episodes");
-        let mut files = Vec::new();
-        for chunk in crate::sources::read_dir_sorted(&dir)? {
-            if chunk.is_dir() {
-                files.extend(
-                    crate::sources::read_dir_sorted(&chunk)?
-                        .into_iter()
-                        .filter(|p| p.extension().is_some_and(|e| e == "parquet")),
-                );
-            }
+    let mut out = if info.major == 3 {
+        let mut out = Vec::new();
+        for path in episode_tables(root)? {
+            out.extend(read_episode_table(root, info, camera, &path)?);
         }
-        if files.is_empty() {
-            return Err(malformed(
-                &dir,
-                "no episode tables (meta/episodes/chunk-*/file-*.parquet)",
-            ));
-        }
-        let v = |c: &str| format!("videos/{camera}/{c}");
-        let names = [
-            "episode_index".to_string(),
-            "length".to_string(),
-            "data/chunk_index".to_string(),
-            "data/file_index".to_string(),
-            "dataset_from_index".to_string(),
-            "dataset_to_index".to_string(),
-            v("chunk_index"),
-            v("file_index"),
-            v("from_timestamp"),
-        ];
-        let refs: Vec<&str> = names.iter().map(String::as_str).collect();
-        for path in files {
-            let bad = |e: String| malformed(&path, format!("cannot read the episode table: {e}"));
-            let batches = read_columns(&path, &refs).map_err(bad)?;
-            let col = |n: &str| ints(&batches, n).map_err(bad);
-            let (episode, length) = (col(&names[0])?, col(&names[1])?);
-            let (data_chunk, data_file) = (col(&names[2])?, col(&names[3])?);
-            let (from, to) = (col(&names[4])?, col(&names[5])?);
-            // An image camera has no video columns (its frames are in the data tables).
-            let (video_chunk, video_file, from_ts) = if info.images {
-                let n = episode.len();
-                (vec![0; n], vec![0; n], vec![0.0; n])
-            } else {
-                let ts = floats(&batches, &names[8]).map_err(bad)?;
-                (col(&names[6])?, col(&names[7])?, ts)
-            };
-            for i in 0..episode.len() {
-                let data = fill(
-                    &info.data_path,
-                    &[
-                        ("chunk_index", Field::Int(data_chunk[i])),
-                        ("file_index", Field::Int(data_file[i])),
-                    ],
-                )
-                .map_err(|e| malformed(&root.join("meta/info.json"), e))?;
-                let video = if info.images {
-                    String::new()
-                } else {
-                    fill(
-                        &info.video_path,
-                        &[
-                            ("video_key", Field::Text(camera)),
-                            ("chunk_index", Field::Int(video_chunk[i])),
-                            ("file_index", Field::Int(video_file[i])),
-                        ],
-                    )
-                    .map_err(|e| malformed(&root.join("meta/info.json"), e))?
-                };
-                out.push(EpisodeMeta {
-                    index: episode[i],
-                    length: length[i].max(0) as usize,
-                    data_file: root.join(data),
-                    video: root.join(video),
-                    from_timestamp: from_ts[i],
-                    range: Some((from[i], to[i])),
-                });
-            }
-        }
+        out
     } else {
-        #[derive(Deserialize)]
-        struct Line {
-            episode_index: i64,
-            length: usize,
-        }
-        for line in read_jsonl::<Line>(&root.join("meta/episodes.jsonl"))? {
-            let e = line.episode_index;
-            let fields = [
-                ("episode_chunk", Field::Int(e / info.chunks_size)),
-                ("episode_index", Field::Int(e)),
-                ("video_key", Field::Text(camera)),
-            ];
-            let bad = |e: String| malformed(&root.join("meta/info.json"), e);
-            out.push(EpisodeMeta {
-                index: e,
-                length: line.length,
-                data_file: root.join(fill(&info.data_path, &fields).map_err(bad)?),
-                video: root.join(fill(&info.video_path, &fields).map_err(bad)?),
-                from_timestamp: 0.0,
-                range: None,
-            });
-        }
-    }
+        read_episodes_v2(root, info, camera)?
+    };
     out.sort_by_key(|e| e.index);
     if let Some(w) = out.windows(2).find(|w| w[0].index == w[1].index) {
         return Err(malformed(
@@ -632,6 +572,125 @@ fn read_episodes(root: &Path, info: &Info, camera: &str) -> Result<Vec<EpisodeMe
                 w[0].index
             ),
         ));
+    }
+    Ok(out)
+}
+
+/// The v3 episode tables, `meta/episodes/chunk-*/file-*.parquet`, in name order (at least one).
+fn episode_tables(root: &Path) -> Result<Vec<PathBuf>> {
+    let dir = root.join("meta/episodes");
+    let mut files = Vec::new();
+    for chunk in crate::sources::read_dir_sorted(&dir)? {
+        if chunk.is_dir() {
+            files.extend(
+                crate::sources::read_dir_sorted(&chunk)?
+                    .into_iter()
+                    .filter(|p| p.extension().is_some_and(|e| e == "parquet")),
+            );
+        }
+    }
+    if files.is_empty() {
+        return Err(malformed(
+            &dir,
+            "no episode tables (meta/episodes/chunk-*/file-*.parquet)",
+        ));
+    }
+    Ok(files)
+}
+
+/// The episodes one v3 episode table (at `path`) lists, in its order.
+fn read_episode_table(
+    root: &Path,
+    info: &Info,
+    camera: &str,
+    path: &Path,
+) -> Result<Vec<EpisodeMeta>> {
+    let v = |c: &str| format!("videos/{camera}/{c}");
+    let names = [
+        "episode_index".to_string(),
+        "length".to_string(),
+        "data/chunk_index".to_string(),
+        "data/file_index".to_string(),
+        "dataset_from_index".to_string(),
+        "dataset_to_index".to_string(),
+        v("chunk_index"),
+        v("file_index"),
+        v("from_timestamp"),
+    ];
+    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+    let bad = |e: String| malformed(path, format!("cannot read the episode table: {e}"));
+    let batches = read_columns(path, &refs).map_err(bad)?;
+    let col = |n: &str| ints(&batches, n).map_err(bad);
+    let (episode, length) = (col(&names[0])?, col(&names[1])?);
+    let (data_chunk, data_file) = (col(&names[2])?, col(&names[3])?);
+    let (from, to) = (col(&names[4])?, col(&names[5])?);
+    // An image camera has no video columns (its frames are in the data tables).
+    let (video_chunk, video_file, from_ts) = if info.images {
+        let n = episode.len();
+        (vec![0; n], vec![0; n], vec![0.0; n])
+    } else {
+        let ts = floats(&batches, &names[8]).map_err(bad)?;
+        (col(&names[6])?, col(&names[7])?, ts)
+    };
+    let mut out = Vec::with_capacity(episode.len());
+    for i in 0..episode.len() {
+        let data = fill(
+            &info.data_path,
+            &[
+                ("chunk_index", Field::Int(data_chunk[i])),
+                ("file_index", Field::Int(data_file[i])),
+            ],
+        )
+        .map_err(|e| malformed(&root.join("meta/info.json"), e))?;
+        let video = if info.images {
+            String::new()
+        } else {
+            fill(
+                &info.video_path,
+                &[
+                    ("video_key", Field::Text(camera)),
+                    ("chunk_index", Field::Int(video_chunk[i])),
+                    ("file_index", Field::Int(video_file[i])),
+                ],
+            )
+            .map_err(|e| malformed(&root.join("meta/info.json"), e))?
+        };
+        out.push(EpisodeMeta {
+            index: episode[i],
+            length: length[i].max(0) as usize,
+            data_file: root.join(data),
+            video: root.join(video),
+            from_timestamp: from_ts[i],
+            range: Some((from[i], to[i])),
+        });
+    }
+    Ok(out)
+}
+
+/// The episodes `meta/episodes.jsonl` (v2) lists, in its order.
+fn read_episodes_v2(root: &Path, info: &Info, camera: &str) -> Result<Vec<EpisodeMeta>> {
+    #[derive(Deserialize)]
+    struct Line {
+        episode_index: i64,
+        length: usize,
+    }
+    let mut out = Vec::new();
+    for line in read_jsonl::<Line>(&root.join("meta/episodes.jsonl"))? {
+        let e = line.episode_index;
+        let fields = [
+            ("episode_chunk", Field::Int(e / info.chunks_size)),
+            ("episode_index", Field::Int(e)),
+            ("video_key", Field::Text(camera)),
+        ];
+        let bad = |e: String| malformed(&root.join("meta/info.json"), e);
+        out.push(EpisodeMeta {
+            index: e,
+            length: line.length,
+            data_file: root.join(fill(&info.data_path, &fields).map_err(bad)?),
+            video: root.join(fill(&info.video_path, &fields).map_err(bad)?),
+            from_timestamp: 0.0,
+            range: None,
+        });
     }
     Ok(out)
 }
@@ -696,16 +755,18 @@ pub fn list_lerobot(spec: &SourceSpec) -> Result<Vec<Listed>> {
             .unwrap_or("lerobot")
             .to_string()
     });
+    let listing = Listing {
+        spec,
+        root,
+        info: &info,
+        camera: &camera,
+        tasks: &tasks,
+        dataset: &dataset,
+    };
     // Each data table read once, however many episodes it holds.
     let mut tables: HashMap<PathBuf, std::result::Result<Rows, String>> = HashMap::new();
     let mut out = Vec::with_capacity(episodes.len());
     for ep in &episodes {
-        let id = format!("{dataset}/episode_{:06}", ep.index);
-        let record = |path: &Path, message: String| ErrorRecord {
-            id: id.clone(),
-            path: path.display().to_string(),
-            message: format!("episode {}: {message}", ep.index),
-        };
         let rows = tables.entry(ep.data_file.clone()).or_insert_with(|| {
             if ep.data_file.is_file() {
                 read_rows(&ep.data_file)
@@ -713,74 +774,77 @@ pub fn list_lerobot(spec: &SourceSpec) -> Result<Vec<Listed>> {
                 Err("the data table is missing".to_string())
             }
         });
-        let rows = match rows {
+        out.push(listing.episode(ep, rows));
+    }
+    if out.is_empty() {
+        return Err(malformed(root, "the episode tables list no episodes"));
+    }
+    Ok(out)
+}
+
+/// What listing the episodes of one LeRobot dataset needs.
+struct Listing<'a> {
+    spec: &'a SourceSpec,
+    root: &'a Path,
+    info: &'a Info,
+    /// The camera's feature key.
+    camera: &'a str,
+    tasks: &'a HashMap<i64, String>,
+    dataset: &'a str,
+}
+
+impl Listing<'_> {
+    /// Episode `ep` as a trajectory (`table`: the rows of its data table, or why they cannot
+    /// be read), or the record of what is wrong with it.
+    fn episode(&self, ep: &EpisodeMeta, table: &std::result::Result<Rows, String>) -> Listed {
+        let (spec, dataset) = (self.spec, self.dataset);
+        let id = format!("{dataset}/episode_{:06}", ep.index);
+        let record = |path: &Path, message: String| ErrorRecord {
+            id: id.clone(),
+            path: path.display().to_string(),
+            message: format!("episode {}: {message}", ep.index),
+        };
+        let rows = match table {
             Err(e) => {
-                out.push(Err(record(
+                return Err(record(
                     &ep.data_file,
                     format!("cannot read the data table: {e}"),
-                )));
-                continue;
+                ))
             }
             Ok(rows) => rows.get(&ep.index).cloned().unwrap_or_default(),
         };
-        if let Err(message) = check_rows(ep, &rows) {
-            out.push(Err(record(&ep.data_file, message)));
-            continue;
-        }
+        check_rows(ep, &rows).map_err(|message| record(&ep.data_file, message))?;
         let task_index = rows[0].task_index;
-        let Some(task) = tasks.get(&task_index).map(|t| t.trim().to_string()) else {
-            out.push(Err(record(
+        let Some(task) = self.tasks.get(&task_index).map(|t| t.trim().to_string()) else {
+            return Err(record(
                 &ep.data_file,
                 format!("task_index {task_index} of its first frame is not in the task table"),
-            )));
-            continue;
+            ));
         };
         if task.is_empty() {
-            out.push(Err(record(
+            return Err(record(
                 &ep.data_file,
                 format!("task {task_index} has no text"),
-            )));
-            continue;
+            ));
         }
-        let frames = if info.images {
-            // Pictures in the data table: the episode's rows by position in the file.
-            let positions = rows.iter().map(|r| r.position).collect();
-            FrameSource::TableImages {
-                table: ep.data_file.clone(),
-                column: camera.clone(),
-                rows: select_frames(positions, spec.stride, spec.max_frames),
-                root: root.to_path_buf(),
-            }
-        } else if !ep.video.is_file() {
-            out.push(Err(record(
-                &ep.video,
-                format!("the video of camera {camera} is missing"),
-            )));
-            continue;
-        } else {
-            let times = rows
-                .iter()
-                .map(|r| ep.from_timestamp + r.timestamp)
-                .collect();
-            FrameSource::Clip {
-                video: ep.video.clone(),
-                times: select_frames(times, spec.stride, spec.max_frames),
-            }
-        };
+        let frames = self
+            .frames(ep, &rows)
+            .map_err(|message| record(&ep.video, message))?;
         let split = spec.split.clone().or_else(|| {
-            info.splits
+            self.info
+                .splits
                 .iter()
                 .find(|(_, a, b)| (*a..*b).contains(&ep.index))
                 .map(|(name, _, _)| name.clone())
         });
-        out.push(Ok(TrajectorySource {
+        Ok(TrajectorySource {
             id,
-            dataset: dataset.clone(),
+            dataset: dataset.to_string(),
             task,
             expert: spec.expert.unwrap_or(true),
             split,
             frames,
-            source: format!("{}#episode_{}", root.display(), ep.index),
+            source: format!("{}#episode_{}", self.root.display(), ep.index),
             lerobot: Some(LeRobotFrames {
                 episode_index: ep.index,
                 task_index,
@@ -788,12 +852,36 @@ pub fn list_lerobot(spec: &SourceSpec) -> Result<Vec<Listed>> {
                 frame_stride: spec.stride.max(1),
                 length: rows.len(),
             }),
-        }));
+        })
     }
-    if out.is_empty() {
-        return Err(malformed(root, "the episode tables list no episodes"));
+
+    /// Where episode `ep`'s frames are read: its `rows`' pictures in the data table, or its
+    /// video at the rows' times; an error if that video is missing.
+    fn frames(&self, ep: &EpisodeMeta, rows: &[Row]) -> std::result::Result<FrameSource, String> {
+        let spec = self.spec;
+        if self.info.images {
+            // Pictures in the data table: the episode's rows by position in the file.
+            let positions = rows.iter().map(|r| r.position).collect();
+            return Ok(FrameSource::TableImages {
+                table: ep.data_file.clone(),
+                column: self.camera.to_string(),
+                rows: select_frames(positions, spec.stride, spec.max_frames),
+                root: self.root.to_path_buf(),
+            });
+        }
+        if !ep.video.is_file() {
+            let camera = self.camera;
+            return Err(format!("the video of camera {camera} is missing"));
+        }
+        let times = rows
+            .iter()
+            .map(|r| ep.from_timestamp + r.timestamp)
+            .collect();
+        Ok(FrameSource::Clip {
+            video: ep.video.clone(),
+            times: select_frames(times, spec.stride, spec.max_frames),
+        })
     }
-    Ok(out)
 }
 
 /// Checks the episode's rows (in the data table's order) against its metadata.

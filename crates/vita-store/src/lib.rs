@@ -45,8 +45,8 @@ mod writer;
 
 pub use error::{Error, Result};
 pub use format::{
-    Compute, ErrorRecord, LeRobotFrames, ManifestEntry, ShardSpec, SourceSpec, StoreMeta,
-    STORE_SCHEMA_VERSION,
+    Compute, ErrorRecord, LeRobotFrames, ManifestEntry, ShardSpec, SourceKind, SourceSpec,
+    StoreMeta, STORE_SCHEMA_VERSION,
 };
 pub use shard::{embedding_problem, features_problem, TrajectoryFeatures, NORM_TOLERANCE};
 pub use sources::{

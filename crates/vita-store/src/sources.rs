@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::error::{io, Error, Result};
-use crate::format::{ErrorRecord, SourceSpec};
+use crate::format::{ErrorRecord, SourceKind, SourceSpec};
 
 /// Where a trajectory's frames are.
 #[derive(Debug, Clone, PartialEq)]
@@ -78,21 +78,16 @@ pub type Listed = std::result::Result<TrajectorySource, ErrorRecord>;
 /// Lists the trajectories of `spec` (`kind` = `bridge`, `manifest` or `lerobot`) in a fixed
 /// order.
 pub fn list_trajectories(spec: &SourceSpec) -> Result<Vec<Listed>> {
-    match spec.kind.as_str() {
-        "bridge" => list_bridge(spec),
-        "manifest" => list_manifest(spec),
+    match spec.kind {
+        SourceKind::Bridge => list_bridge(spec),
+        SourceKind::Manifest => list_manifest(spec),
         #[cfg(feature = "lerobot")]
-        "lerobot" => crate::lerobot::list_lerobot(spec),
+        SourceKind::Lerobot => crate::lerobot::list_lerobot(spec),
         #[cfg(not(feature = "lerobot"))]
-        "lerobot" => Err(Error::Malformed {
+        SourceKind::Lerobot => Err(Error::Malformed {
             path: PathBuf::from(&spec.path),
             line: None,
             reason: "this build of vita-store reads no LeRobot datasets (its `lerobot` feature is off); build it with that feature".into(),
-        }),
-        other => Err(Error::Malformed {
-            path: PathBuf::from(&spec.path),
-            line: None,
-            reason: format!("unknown input kind '{other}' (bridge, manifest or lerobot)"),
         }),
     }
 }
@@ -212,41 +207,7 @@ fn bridge_trajectory(root: &Path, traj: &Path, spec: &SourceSpec) -> Listed {
     let dataset = spec.dataset.clone().unwrap_or_else(|| top.to_string());
     let expert = spec.expert.unwrap_or(!top.starts_with("scripted"));
 
-    let lang = traj.join("lang.txt");
-    let task = match std::fs::read(&lang) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(record(
-                &id,
-                &lang,
-                "missing lang.txt: the trajectory has no task text",
-            ))
-        }
-        Err(e) => return Err(record(&id, &lang, format!("cannot read lang.txt: {e}"))),
-        Ok(bytes) => match String::from_utf8(bytes) {
-            Ok(text) => text
-                .trim_start_matches('\u{feff}')
-                .lines()
-                .next()
-                .unwrap_or("")
-                .trim()
-                .to_string(),
-            Err(e) => {
-                let at = e.utf8_error().valid_up_to();
-                return Err(record(
-                    &id,
-                    &lang,
-                    format!("lang.txt is not UTF-8 text (byte {at}); save it as UTF-8"),
-                ));
-            }
-        },
-    };
-    if task.is_empty() {
-        return Err(record(
-            &id,
-            &lang,
-            "lang.txt is empty: the trajectory has no task text",
-        ));
-    }
+    let task = bridge_task(&id, &traj.join("lang.txt"))?;
     let camera = traj.join(&spec.camera);
     let files = match read_dir_sorted(&camera) {
         Err(_) => {
@@ -289,6 +250,46 @@ fn bridge_trajectory(root: &Path, traj: &Path, spec: &SourceSpec) -> Listed {
         source: traj.display().to_string(),
         lerobot: None,
     })
+}
+
+/// The task text of a Bridge trajectory: the first line of its `lang.txt` (at `lang`), or
+/// the record of why it has none.
+fn bridge_task(id: &str, lang: &Path) -> std::result::Result<String, ErrorRecord> {
+    let task = match std::fs::read(lang) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(record(
+                id,
+                lang,
+                "missing lang.txt: the trajectory has no task text",
+            ))
+        }
+        Err(e) => return Err(record(id, lang, format!("cannot read lang.txt: {e}"))),
+        Ok(bytes) => match String::from_utf8(bytes) {
+            Ok(text) => text
+                .trim_start_matches('\u{feff}')
+                .lines()
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_string(),
+            Err(e) => {
+                let at = e.utf8_error().valid_up_to();
+                return Err(record(
+                    id,
+                    lang,
+                    format!("lang.txt is not UTF-8 text (byte {at}); save it as UTF-8"),
+                ));
+            }
+        },
+    };
+    if task.is_empty() {
+        return Err(record(
+            id,
+            lang,
+            "lang.txt is empty: the trajectory has no task text",
+        ));
+    }
+    Ok(task)
 }
 
 #[derive(Debug, Deserialize)]

@@ -383,33 +383,7 @@ pub fn merge_stores(inputs: &[&Path], out: &Path) -> Result<CheckReport> {
         reason: "no stores to merge".to_string(),
     })?;
     for s in &stores[1..] {
-        if s.meta.encoder_hash != first.meta.encoder_hash {
-            return Err(Error::Invalid {
-                dir: s.dir.clone(),
-                reason: format!("encoded with another encoder than {}", first.dir.display()),
-            });
-        }
-        if s.meta.precision() != first.meta.precision() {
-            return Err(Error::Invalid {
-                dir: s.dir.clone(),
-                reason: format!(
-                    "encoded with --precision {}, {} with --precision {}: a store holds one \
-                     precision's embeddings; re-encode the part in the others' precision",
-                    s.meta.precision(),
-                    first.dir.display(),
-                    first.meta.precision()
-                ),
-            });
-        }
-        if s.meta.source != first.meta.source {
-            return Err(Error::Invalid {
-                dir: s.dir.clone(),
-                reason: format!(
-                    "made from other input settings than {}",
-                    first.dir.display()
-                ),
-            });
-        }
+        check_mergeable(first, s)?;
     }
     vita_artifacts::build_dir_atomic(out, |tmp| {
         std::fs::create_dir_all(tmp.join(SHARDS_DIR)).map_err(io(tmp))?;
@@ -448,4 +422,37 @@ pub fn merge_stores(inputs: &[&Path], out: &Path) -> Result<CheckReport> {
         remove_temporaries(tmp)?;
         Store::open(tmp)?.check()
     })
+}
+
+/// `Ok` when store `s` was encoded like `first` (same encoder, precision and input
+/// settings); otherwise why the two cannot be merged.
+fn check_mergeable(first: &Store, s: &Store) -> Result<()> {
+    if s.meta.encoder_hash != first.meta.encoder_hash {
+        return Err(Error::Invalid {
+            dir: s.dir.clone(),
+            reason: format!("encoded with another encoder than {}", first.dir.display()),
+        });
+    }
+    if s.meta.precision() != first.meta.precision() {
+        return Err(Error::Invalid {
+            dir: s.dir.clone(),
+            reason: format!(
+                "encoded with --precision {}, {} with --precision {}: a store holds one \
+                 precision's embeddings; re-encode the part in the others' precision",
+                s.meta.precision(),
+                first.dir.display(),
+                first.meta.precision()
+            ),
+        });
+    }
+    if s.meta.source != first.meta.source {
+        return Err(Error::Invalid {
+            dir: s.dir.clone(),
+            reason: format!(
+                "made from other input settings than {}",
+                first.dir.display()
+            ),
+        });
+    }
+    Ok(())
 }

@@ -121,7 +121,7 @@ proptest! {
         bytes.extend(raw_tail);
         std::fs::write(&path, bytes).unwrap();
         let spec = SourceSpec {
-            kind: "manifest".into(),
+            kind: vita_store::SourceKind::Manifest,
             path: path.display().to_string(),
             camera: String::new(),
             stride: 1,

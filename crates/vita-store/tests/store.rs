@@ -11,7 +11,7 @@ const D: usize = 4;
 
 fn spec(path: &str) -> SourceSpec {
     SourceSpec {
-        kind: "manifest".into(),
+        kind: vita_store::SourceKind::Manifest,
         path: path.into(),
         camera: "images0".into(),
         stride: 1,
@@ -396,7 +396,7 @@ fn bridge_reader_follows_the_layout() {
     let dir = tempfile::tempdir().unwrap();
     bridge_tree(dir.path());
     let mut s = spec(dir.path().to_str().unwrap());
-    s.kind = "bridge".into();
+    s.kind = vita_store::SourceKind::Bridge;
     s.stride = 2;
     let listed = list_trajectories(&s).unwrap();
     assert_eq!(listed.len(), 4, "lmdb is skipped: {listed:?}");

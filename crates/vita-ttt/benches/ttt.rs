@@ -14,6 +14,15 @@ use std::time::Instant;
 use tch::{Device, Kind, Tensor};
 use vita_ttt::{AdamW, HeadConfig, InnerConfig, Mode, PlainHead, ValueHead};
 
+/// The inner loop the benchmark's meta-gradients run (lr 0.1, one step, self weight 0.5, two
+/// threads), as the autograd step beside them.
+const INNER: vita_ttt::InnerStep = vita_ttt::InnerStep {
+    lr: 0.1,
+    steps: 1,
+    self_weight: 0.5,
+    threads: 2,
+};
+
 fn best<F: FnMut()>(reps: usize, mut f: F) -> f64 {
     (0..reps)
         .map(|_| {
@@ -115,9 +124,7 @@ fn main() {
     if std::env::args().any(|a| a == "--fused-only") {
         // For profilers: the fused meta-gradient alone.
         for _ in 0..20 {
-            let _ = head
-                .meta_gradient(&z, &mask, &labels, 0.1, 1, 0.5, 2)
-                .unwrap();
+            let _ = head.meta_gradient(&z, &mask, &labels, INNER).unwrap();
         }
         return;
     }
@@ -126,9 +133,7 @@ fn main() {
         opt.step(head.var_store(), &out.loss, 1e-4).unwrap();
     });
     let train_step_s = best(5, || {
-        let (_, grads) = head
-            .meta_gradient(&z, &mask, &labels, 0.1, 1, 0.5, 2)
-            .unwrap();
+        let (_, grads) = head.meta_gradient(&z, &mask, &labels, INNER).unwrap();
         opt.step_with(head.var_store(), &grads, 1e-4).unwrap();
     });
 

@@ -117,38 +117,90 @@ pub fn save_variables(
     Ok(write_atomic(&path, json.as_bytes())?)
 }
 
+/// A checkpoint's `config.json`, read and parsed once: its `method` (`vita`, `clip-ft`,
+/// `clip-gru`, which says which loader reads it) and the document, from which each method's
+/// meta is taken ([`CheckpointHeader::vita_meta`], or `vita-baselines`' learned meta).
+#[derive(Debug, Clone)]
+pub struct CheckpointHeader {
+    dir: std::path::PathBuf,
+    method: String,
+    document: serde_json::Value,
+}
+
+impl CheckpointHeader {
+    /// Reads `dir/config.json`.
+    pub fn read(dir: &Path) -> Result<CheckpointHeader> {
+        let path = dir.join("config.json");
+        if !path.is_file() {
+            return Err(bad(
+                &path,
+                "no such file; a checkpoint folder is made by `vita train --out DIR`",
+            ));
+        }
+        let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+        let document: serde_json::Value =
+            serde_json::from_str(&text).map_err(|source| Error::Json {
+                path: path.clone(),
+                source,
+            })?;
+        let method = document["method"]
+            .as_str()
+            .map(str::to_string)
+            .ok_or_else(|| bad(&path, "no string field 'method'"))?;
+        Ok(CheckpointHeader {
+            dir: dir.to_path_buf(),
+            method,
+            document,
+        })
+    }
+
+    /// The checkpoint folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Its `config.json`.
+    pub fn path(&self) -> std::path::PathBuf {
+        self.dir.join("config.json")
+    }
+
+    /// The `method` field.
+    pub fn method(&self) -> &str {
+        &self.method
+    }
+
+    /// The document as `T` (any method's meta), an error naming the file and field.
+    pub fn meta<T: serde::de::DeserializeOwned>(&self) -> Result<T> {
+        T::deserialize(&self.document).map_err(|source| Error::Json {
+            path: self.path(),
+            source,
+        })
+    }
+
+    /// The meta of a VITA checkpoint (another method's is an error naming it).
+    pub fn vita_meta(&self) -> Result<CheckpointMeta> {
+        if self.method != vita_artifacts::method_names::VITA {
+            return Err(bad(
+                &self.path(),
+                format!(
+                    "a '{}' checkpoint, not a VITA one (vita-baselines loads it)",
+                    self.method
+                ),
+            ));
+        }
+        self.meta()
+    }
+}
+
 /// The `method` field of a checkpoint's `config.json` (`vita`, `clip-ft`, `clip-gru`), to
 /// know which loader reads it.
 pub fn read_method(dir: &Path) -> Result<String> {
-    let path = dir.join("config.json");
-    if !path.is_file() {
-        return Err(bad(
-            &path,
-            "no such file; a checkpoint folder is made by `vita train --out DIR`",
-        ));
-    }
-    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
-    let value: serde_json::Value = serde_json::from_str(&text).map_err(|source| Error::Json {
-        path: path.clone(),
-        source,
-    })?;
-    value["method"]
-        .as_str()
-        .map(str::to_string)
-        .ok_or_else(|| bad(&path, "no string field 'method'"))
+    Ok(CheckpointHeader::read(dir)?.method)
 }
 
 /// Reads a VITA checkpoint's `config.json` (another method's is an error naming it).
 pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta> {
-    let method = read_method(dir)?;
-    let path = dir.join("config.json");
-    if method != "vita" {
-        return Err(bad(
-            &path,
-            format!("a '{method}' checkpoint, not a VITA one (vita-baselines loads it)"),
-        ));
-    }
-    read_meta(&path)
+    CheckpointHeader::read(dir)?.vita_meta()
 }
 
 /// Reads a checkpoint's `config.json` as `T` (any method's meta).
@@ -167,13 +219,22 @@ pub fn load_checkpoint(
     device: Device,
     kind: Kind,
 ) -> Result<(ValueHead, CheckpointMeta)> {
-    let meta = read_checkpoint_meta(dir)?;
+    load_checkpoint_from(&CheckpointHeader::read(dir)?, device, kind)
+}
+
+/// [`load_checkpoint`] of a header already read.
+pub fn load_checkpoint_from(
+    header: &CheckpointHeader,
+    device: Device,
+    kind: Kind,
+) -> Result<(ValueHead, CheckpointMeta)> {
+    let meta = header.vita_meta()?;
     meta.head
         .validate()
         .and_then(|()| meta.inner.validate())
-        .map_err(|e| bad(&dir.join("config.json"), e.to_string()))?;
+        .map_err(|e| bad(&header.path(), e.to_string()))?;
     let mut head = ValueHead::new(meta.head, device, kind, meta.init_seed)?;
-    load_variables(dir, head.var_store_mut(), device, kind)?;
+    load_variables(header.dir(), head.var_store_mut(), device, kind)?;
     Ok((head, meta))
 }
 
@@ -188,45 +249,8 @@ pub fn load_variables(
     let path = dir.join("model.safetensors");
     let tensors = read_tensors(&path)?;
     let vars = vars.variables();
-    let mut missing: Vec<&str> = vars
-        .keys()
-        .filter(|k| !tensors.iter().any(|(n, _)| n == *k))
-        .map(String::as_str)
-        .collect();
-    let mut extra: Vec<&str> = tensors
-        .iter()
-        .filter(|(n, _)| !vars.contains_key(n))
-        .map(|(n, _)| n.as_str())
-        .collect();
-    if !missing.is_empty() || !extra.is_empty() {
-        missing.sort_unstable();
-        extra.sort_unstable();
-        let list = |v: &[&str]| {
-            v.iter()
-                .map(|n| format!("'{n}'"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        };
-        let mut parts = Vec::new();
-        if !missing.is_empty() {
-            parts.push(format!(
-                "lacks {} that config.json's model has",
-                list(&missing)
-            ));
-        }
-        if !extra.is_empty() {
-            parts.push(format!(
-                "holds {} that config.json's model has not",
-                list(&extra)
-            ));
-        }
-        return Err(bad(
-            &path,
-            format!(
-                "{}; the files are of two runs (or damaged): train again",
-                parts.join(" and ")
-            ),
-        ));
+    if let Some(why) = names_differ(&vars, &tensors) {
+        return Err(bad(&path, why));
     }
     if let Some(name) = crate::train::first_non_finite(&tensors) {
         return Err(bad(
@@ -267,6 +291,52 @@ pub fn load_variables(
         }
         Ok(())
     })
+}
+
+/// What the model's variables `vars` and the file's `tensors` do not share, as the error's
+/// reason; `None` when their names agree.
+fn names_differ(
+    vars: &std::collections::HashMap<String, Tensor>,
+    tensors: &[(String, Tensor)],
+) -> Option<String> {
+    let mut missing: Vec<&str> = vars
+        .keys()
+        .filter(|k| !tensors.iter().any(|(n, _)| n == *k))
+        .map(String::as_str)
+        .collect();
+    let mut extra: Vec<&str> = tensors
+        .iter()
+        .filter(|(n, _)| !vars.contains_key(n))
+        .map(|(n, _)| n.as_str())
+        .collect();
+    if missing.is_empty() && extra.is_empty() {
+        return None;
+    }
+    missing.sort_unstable();
+    extra.sort_unstable();
+    let list = |v: &[&str]| {
+        v.iter()
+            .map(|n| format!("'{n}'"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut parts = Vec::new();
+    if !missing.is_empty() {
+        parts.push(format!(
+            "lacks {} that config.json's model has",
+            list(&missing)
+        ));
+    }
+    if !extra.is_empty() {
+        parts.push(format!(
+            "holds {} that config.json's model has not",
+            list(&extra)
+        ));
+    }
+    Some(format!(
+        "{}; the files are of two runs (or damaged): train again",
+        parts.join(" and ")
+    ))
 }
 
 /// The largest weight magnitude a loaded model may hold: trained heads stay within a few

@@ -110,44 +110,13 @@ pub enum Mode {
     Frozen,
 }
 
-impl Mode {
-    /// Every mode, in the order of the paper's ablation (VITA first).
-    pub const ALL: [Mode; 5] = [
-        Mode::Vita,
-        Mode::Reset,
-        Mode::Window,
-        Mode::Trajectory,
-        Mode::Frozen,
-    ];
-
-    /// `vita`, `reset`, `window`, `trajectory` or `frozen`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Mode::Vita => "vita",
-            Mode::Reset => "reset",
-            Mode::Window => "window",
-            Mode::Trajectory => "trajectory",
-            Mode::Frozen => "frozen",
-        }
-    }
-}
-
-impl std::fmt::Display for Mode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for Mode {
-    type Err = String;
-
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        Mode::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .ok_or_else(|| format!("unknown mode '{s}' (vita, reset, window, trajectory, frozen)"))
-    }
-}
+vita_artifacts::names!(Mode, "mode", {
+    Vita => "vita",
+    Reset => "reset",
+    Window => "window",
+    Trajectory => "trajectory",
+    Frozen => "frozen",
+});
 
 /// Test-time settings: inner learning rate η, steps per update `t_ep`, and the window of
 /// `window` mode.

@@ -720,6 +720,20 @@ const NAMES: [&str; 11] = [
     "head.w2", "head.b2",
 ];
 
+/// The inner loop's settings the fused meta-gradient runs with (a [`crate::TrainConfig`]'s
+/// `inner_lr`, `inner_steps` and `self_weight`, and the threads it shares the windows among).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InnerStep {
+    /// The inner (test-time) learning rate.
+    pub lr: f64,
+    /// Inner steps per frame.
+    pub steps: usize,
+    /// The weight of the self-supervised loss beside the value loss.
+    pub self_weight: f64,
+    /// Threads the windows are shared out among (the result does not depend on it).
+    pub threads: usize,
+}
+
 impl ValueHead {
     /// [`ValueHead::meta_loss`] and the gradient of its loss with respect to every variable,
     /// computed by hand on the CPU (see the module docs) instead of by autograd: the same
@@ -731,16 +745,12 @@ impl ValueHead {
     ///
     /// # Shapes
     /// `z: [B, W, 2D]`, `mask: [B, W]` (0 = padding), `labels: [B, W]`.
-    #[allow(clippy::too_many_arguments)]
     pub fn meta_gradient(
         &self,
         z: &Tensor,
         mask: &Tensor,
         labels: &Tensor,
-        lr: f64,
-        steps: usize,
-        self_weight: f64,
-        threads: usize,
+        inner: InnerStep,
     ) -> Result<(MetaLoss, Gradients)> {
         let (device, kind) = self.device_kind();
         if device != Device::Cpu {
@@ -753,8 +763,8 @@ impl ValueHead {
             });
         }
         match kind {
-            Kind::Float => self.fused::<f32>(z, mask, labels, lr, steps, self_weight, threads),
-            Kind::Double => self.fused::<f64>(z, mask, labels, lr, steps, self_weight, threads),
+            Kind::Float => self.fused::<f32>(z, mask, labels, inner),
+            Kind::Double => self.fused::<f64>(z, mask, labels, inner),
             other => Err(Error::InvalidConfig {
                 field: "meta_gradient",
                 reason: format!("the fused meta-gradient needs f32 or f64 weights, not {other:?}"),
@@ -767,11 +777,14 @@ impl ValueHead {
         z: &Tensor,
         mask: &Tensor,
         labels: &Tensor,
-        lr: f64,
-        steps: usize,
-        self_weight: f64,
-        threads: usize,
+        inner: InnerStep,
     ) -> Result<(MetaLoss, Gradients)> {
+        let InnerStep {
+            lr,
+            steps,
+            self_weight,
+            threads,
+        } = inner;
         let (b, w) = self.check_inputs(z, mask)?;
         let kind = self.p_k.kind();
         let c = self.config();

@@ -34,6 +34,7 @@ mod config;
 mod error;
 mod fast;
 mod fused;
+pub use fused::InnerStep;
 mod inner;
 mod meta;
 mod model;
@@ -43,8 +44,8 @@ mod sequence;
 mod train;
 
 pub use checkpoint::{
-    load_checkpoint, load_optimizer, load_variables, read_checkpoint_meta, read_meta, read_method,
-    save_checkpoint, save_variables, CheckpointMeta,
+    load_checkpoint, load_checkpoint_from, load_optimizer, load_variables, read_checkpoint_meta,
+    read_meta, read_method, save_checkpoint, save_variables, CheckpointHeader, CheckpointMeta,
 };
 pub use config::{HeadConfig, InnerConfig, Mode, SelfLossReduction, MAX_PARAMETERS, MAX_WIDTH};
 pub use error::{check_embedding_width, Error, Result};

@@ -71,15 +71,13 @@ impl Objective for ValueHead {
             && device == Device::Cpu
             && matches!(kind, Kind::Float | Kind::Double);
         fused.then(|| {
-            self.meta_gradient(
-                &batch.z,
-                &batch.mask,
-                &batch.labels,
-                config.inner_lr,
-                config.inner_steps,
-                config.self_weight,
-                tch::get_num_threads().max(1) as usize,
-            )
+            let inner = crate::InnerStep {
+                lr: config.inner_lr,
+                steps: config.inner_steps,
+                self_weight: config.self_weight,
+                threads: tch::get_num_threads().max(1) as usize,
+            };
+            self.meta_gradient(&batch.z, &batch.mask, &batch.labels, inner)
         })
     }
 }
@@ -103,44 +101,12 @@ pub enum OrderAugment {
     Mixed,
 }
 
-impl OrderAugment {
-    /// Every kind.
-    pub const ALL: [OrderAugment; 4] = [
-        OrderAugment::None,
-        OrderAugment::Reverse,
-        OrderAugment::Shuffle,
-        OrderAugment::Mixed,
-    ];
-
-    /// `none`, `reverse`, `shuffle` or `mixed`.
-    pub fn name(self) -> &'static str {
-        match self {
-            OrderAugment::None => "none",
-            OrderAugment::Reverse => "reverse",
-            OrderAugment::Shuffle => "shuffle",
-            OrderAugment::Mixed => "mixed",
-        }
-    }
-}
-
-impl std::fmt::Display for OrderAugment {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for OrderAugment {
-    type Err = String;
-
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        OrderAugment::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| {
-                format!("unknown order augmentation '{s}' (none, reverse, shuffle, mixed)")
-            })
-    }
-}
+vita_artifacts::names!(OrderAugment, "order augmentation", {
+    None => "none",
+    Reverse => "reverse",
+    Shuffle => "shuffle",
+    Mixed => "mixed",
+});
 
 /// How the VITA head's meta-gradient is computed: the same gradient either way, up to
 /// rounding (the tests hold them within 1e-6 of each other in f64).
@@ -157,32 +123,10 @@ pub enum MetaGradient {
     Autograd,
 }
 
-impl MetaGradient {
-    /// `fused` or `autograd`.
-    pub fn name(self) -> &'static str {
-        match self {
-            MetaGradient::Fused => "fused",
-            MetaGradient::Autograd => "autograd",
-        }
-    }
-}
-
-impl std::fmt::Display for MetaGradient {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for MetaGradient {
-    type Err = String;
-
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        [MetaGradient::Fused, MetaGradient::Autograd]
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| format!("unknown meta-gradient '{s}' (fused, autograd)"))
-    }
-}
+vita_artifacts::names!(MetaGradient, "meta-gradient", {
+    Fused => "fused",
+    Autograd => "autograd",
+});
 
 /// Meta-training settings; the defaults are the paper's (appendix D).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -381,7 +325,7 @@ pub fn train<M: Objective, D: Trajectories + ?Sized>(
 
 /// [`train`] with the data cut by `batching`. Every step's batch depends only on the seed
 /// and the step's index, so a run resumed after epoch e equals an uninterrupted one.
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments)] // the run's parts and its two callbacks
 pub fn train_with<M: Objective, D: Trajectories + ?Sized>(
     head: &M,
     optimizer: &mut AdamW,
@@ -394,18 +338,7 @@ pub fn train_with<M: Objective, D: Trajectories + ?Sized>(
 ) -> Result<()> {
     config.validate()?;
     let seed = config.seed;
-    if train.is_empty() {
-        return Err(Error::InvalidConfig {
-            field: "train",
-            reason: "no training trajectories".into(),
-        });
-    }
-    if let Batching::Frames { step_factor: 0 } = batching {
-        return Err(Error::InvalidConfig {
-            field: "step_factor",
-            reason: "must be at least 1".into(),
-        });
-    }
+    check_batching(train.is_empty(), batching)?;
     let two_d = 2 * head.embed_dim();
     let per_epoch = batching.steps_per_epoch(train.len(), config);
     let total_steps = per_epoch * config.epochs;
@@ -441,32 +374,12 @@ pub fn train_with<M: Objective, D: Trajectories + ?Sized>(
                     head.device_kind(),
                 )?,
             };
-            let (out, grads) = match head.window_gradients(&batch, config) {
-                Some(fused) => {
-                    let (out, grads) = fused?;
-                    (out, Some(grads))
-                }
-                None => (head.window_loss(&batch, config)?, None),
-            };
-            let loss = out.loss.double_value(&[]);
-            if !loss.is_finite() {
-                return Err(diverged(epoch, step, format!("the loss is {loss}")));
-            }
-            let lr = scheduled_lr(config.lr, step - 1, total_steps, config.warmup_frac);
-            match grads {
-                Some(grads) => optimizer.step_with(head.var_store(), &grads, lr)?,
-                None => optimizer.step(head.var_store(), &out.loss, lr)?,
-            }
-            on_step(&StepReport {
+            let at = StepAt {
                 epoch,
                 step,
                 total_steps,
-                loss,
-                pred: out.pred.double_value(&[]),
-                self_loss: out.self_loss.double_value(&[]),
-                lr,
-                windows: batch.windows,
-            });
+            };
+            on_step(&optimizer_step(head, optimizer, &batch, config, at)?);
         }
         if let Some(name) = non_finite_weight(head.var_store()) {
             let last = (epoch + 1) * per_epoch;
@@ -479,6 +392,74 @@ pub fn train_with<M: Objective, D: Trajectories + ?Sized>(
         on_epoch(epoch, head, optimizer)?;
     }
     Ok(())
+}
+
+/// Refuses an empty training set and a frame batching of no steps.
+fn check_batching(empty: bool, batching: Batching) -> Result<()> {
+    if empty {
+        return Err(Error::InvalidConfig {
+            field: "train",
+            reason: "no training trajectories".into(),
+        });
+    }
+    if let Batching::Frames { step_factor: 0 } = batching {
+        return Err(Error::InvalidConfig {
+            field: "step_factor",
+            reason: "must be at least 1".into(),
+        });
+    }
+    Ok(())
+}
+
+/// Where an optimizer step falls in the run.
+#[derive(Debug, Clone, Copy)]
+struct StepAt {
+    epoch: usize,
+    /// 1-based.
+    step: usize,
+    total_steps: usize,
+}
+
+/// One optimizer step on `batch` (the fused meta-gradient where it applies, else autograd),
+/// at the scheduled lr; a non-finite loss is an error naming the step.
+fn optimizer_step<M: Objective>(
+    head: &M,
+    optimizer: &mut AdamW,
+    batch: &WindowBatch,
+    config: &TrainConfig,
+    at: StepAt,
+) -> Result<StepReport> {
+    let StepAt {
+        epoch,
+        step,
+        total_steps,
+    } = at;
+    let (out, grads) = match head.window_gradients(batch, config) {
+        Some(fused) => {
+            let (out, grads) = fused?;
+            (out, Some(grads))
+        }
+        None => (head.window_loss(batch, config)?, None),
+    };
+    let loss = out.loss.double_value(&[]);
+    if !loss.is_finite() {
+        return Err(diverged(epoch, step, format!("the loss is {loss}")));
+    }
+    let lr = scheduled_lr(config.lr, step - 1, total_steps, config.warmup_frac);
+    match grads {
+        Some(grads) => optimizer.step_with(head.var_store(), &grads, lr)?,
+        None => optimizer.step(head.var_store(), &out.loss, lr)?,
+    }
+    Ok(StepReport {
+        epoch,
+        step,
+        total_steps,
+        loss,
+        pred: out.pred.double_value(&[]),
+        self_loss: out.self_loss.double_value(&[]),
+        lr,
+        windows: batch.windows,
+    })
 }
 
 /// [`Error::Diverged`] at `epoch` (0-based here) and `step`.

@@ -61,8 +61,8 @@
 pub use vita_core::{
     check_normalized, encode_frames, encode_video, error_chain, keep_freed_memory, load_cuda,
     quiet, read_features, require_device, score_store, score_trajectory, Episode, Error, Event,
-    FeatureSource, LoadedFeatures, Method, MethodKind, MethodOptions, Result, ScoreOptions,
-    ScoredTrajectory, StepValue,
+    FeatureSource, FrameInput, LoadedFeatures, Method, MethodKind, MethodOptions, Result,
+    ScoreOptions, ScoredTrajectory, StepValue,
 };
 pub use vita_datasets::{encode_dataset, lerobot, relabel, EncodePlan, EncodeSummary, Overlap};
 pub use vita_protocol::{
@@ -89,7 +89,8 @@ pub use vita_encoder::{Encoder, Precision, PrecisionChoice, DEFAULT_MAX_PIXELS};
 pub use vita_metrics::{BootstrapConfig, DatasetVoc, TrajectoryVoc};
 pub use vita_sampling::{SamplerConfig, SamplerKind};
 pub use vita_store::{
-    merge_stores, FlushPolicy, ManifestEntry, ShardSpec, SourceSpec, Store, TrajectoryFeatures,
+    merge_stores, FlushPolicy, ManifestEntry, ShardSpec, SourceKind, SourceSpec, Store,
+    TrajectoryFeatures,
 };
 pub use vita_synth::{CorpusConfig, SynthConfig};
 pub use vita_ttt::{

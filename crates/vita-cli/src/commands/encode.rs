@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{anyhow, bail, Result};
+use vita::crates::store::SourceKind;
 use vita::{EncodePlan, FlushPolicy, ShardSpec, SourceSpec};
 
 use crate::args;
@@ -97,22 +98,22 @@ pub fn plan(args: Args) -> Result<EncodePlan> {
         ),
     };
     let (kind, input) = match (&args.bridge, &args.manifest, &args.lerobot) {
-        (Some(b), None, None) => ("bridge", b),
-        (None, Some(m), None) => ("manifest", m),
-        (None, None, Some(l)) => ("lerobot", l),
+        (Some(b), None, None) => (SourceKind::Bridge, b),
+        (None, Some(m), None) => (SourceKind::Manifest, m),
+        (None, None, Some(l)) => (SourceKind::Lerobot, l),
         _ => bail!("give one of --bridge DIR, --manifest FILE or --lerobot DIR"),
     };
     // BridgeData's camera folder (recorded for manifests too, as before); LeRobot's choice.
     let camera = match (kind, args.camera) {
         (_, Some(camera)) => camera,
-        ("lerobot", None) => String::new(),
+        (SourceKind::Lerobot, None) => String::new(),
         (_, None) => "images0".to_string(),
     };
     let plan = EncodePlan {
         encoder: args.encoder,
         out: args.out,
         source: SourceSpec {
-            kind: kind.to_string(),
+            kind,
             path: input.display().to_string(),
             camera,
             stride: args.stride as usize,

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use serde::Serialize;
-use vita::{FeatureSource, Method, ScoreOptions, ScoredTrajectory};
+use vita::{FeatureSource, FrameInput, Method, ScoreOptions, ScoredTrajectory};
 
 use crate::args::{self, MethodArgs};
 use crate::output::{fixed4, print_json, print_stdout, table};
@@ -107,14 +107,11 @@ fn source(args: &Args) -> Result<FeatureSource> {
             id: id.clone(),
         });
     }
-    if let (Some(task), Some(encoder), Some(input)) = (
-        &args.task,
-        &args.encoder,
-        args.frames.as_ref().or(args.video.as_ref()),
-    ) {
+    let frames = (args.frames.clone().map(FrameInput::Folder))
+        .or_else(|| args.video.clone().map(FrameInput::Video));
+    if let (Some(task), Some(encoder), Some(input)) = (&args.task, &args.encoder, frames) {
         return Ok(FeatureSource::Encode {
-            input: input.clone(),
-            video: args.video.is_some(),
+            input,
             task: task.clone(),
             encoder: encoder.clone(),
             stride: args.stride as usize,

@@ -209,26 +209,9 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         hash,
         stores,
     } = load_datasets(plan, on_event)?;
-    if let Some(enc) = &plan.encoder {
-        let h = vita_artifacts::encoder_dir_hash(enc)?;
-        if h != hash {
-            return Err(Error::setting("encoder", enc.display(), format!("not the encoder the stores were made with (encoder_hash {h}, the stores' {hash})")));
-        }
-    }
+    check_encoder(plan, &hash)?;
     let columns = load_methods(plan, &hash)?;
-    let mut told = Vec::new();
-    for p in stores.iter().map(|s| s.precision) {
-        for column in &columns {
-            if let Some(note) = column
-                .method
-                .precision_note(p)
-                .filter(|n| !told.contains(n))
-            {
-                log(on_event, &note);
-                told.push(note);
-            }
-        }
-    }
+    precision_notes(&stores, &columns, on_event);
     let expert_dataset = expert_reference(plan, &datasets, on_event)?;
     // The rows of the VOC table, the ablation and the sweep: the expert datasets, or every
     // dataset when none is expert.
@@ -237,12 +220,7 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
     let vita: Vec<usize> = (0..columns.len())
         .filter(|&i| columns[i].method.kind() == MethodKind::Vita)
         .collect();
-    if plan.sweep.is_some() && vita.is_empty() {
-        log(on_event, "note: --sweep sweeps VITA checkpoints' inner lr x steps; no --method is one, so there is no sweep table");
-    }
-    if !vita.is_empty() && validation.is_empty() && (plan.ablation || plan.sweep.is_some()) {
-        log(on_event, "note: no validation data (--val-split or --val-dataset): the TTT variants are reported at each checkpoint's own inner lr only, and the sweep runs on the test data");
-    }
+    vita_notes(plan, !vita.is_empty(), !validation.is_empty(), on_event);
     let run = Run {
         plan,
         datasets: &datasets,
@@ -255,14 +233,7 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         unit: "trajectories",
     });
     let (voc, values) = run.main(&columns, on_event)?;
-    let curves = values
-        .iter()
-        .map(|m| {
-            m.iter()
-                .map(|d| d.iter().take(plan.plot_trajectories).cloned().collect())
-                .collect()
-        })
-        .collect();
+    let curves = curves_of(&values, plan.plot_trajectories);
     let mut probes = Vec::new();
     if plan.probes {
         let opposites = opposite_table(plan, &datasets, &validation, &rows, on_event)?;
@@ -270,50 +241,9 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
             probes.push(run.probes(c, &opposites, on_event)?);
         }
     }
-    let (mut ablations, mut tuned, mut sweeps) = (Vec::new(), Vec::new(), Vec::new());
-    for &mi in &vita {
-        let c = &columns[mi];
-        let fixed = match plan.ablation {
-            true => Some(run.ablation(c, &voc[mi], on_event)?),
-            false => None,
-        };
-        let mut vita_grid = None;
-        if let (Some(fixed), false) = (&fixed, validation.is_empty()) {
-            let t = run.tuned(c, fixed, on_event)?;
-            vita_grid = Some(t.modes[0].grid.clone());
-            tuned.push(t);
-        }
-        if let Some(sweep) = &plan.sweep {
-            // When the tuning's grid is the sweep's, its vita points are the sweep table.
-            let (data, points) = match (vita_grid, validation.is_empty()) {
-                (Some(grid), _) if *sweep == plan.tuning_grid => (DataRole::Validation, grid),
-                (_, false) => (
-                    DataRole::Validation,
-                    run.grid_points(c, Mode::Vita, sweep, Data::Validation, on_event)?,
-                ),
-                (_, true) => (
-                    DataRole::Test,
-                    run.grid_points(c, Mode::Vita, sweep, Data::Test, on_event)?,
-                ),
-            };
-            sweeps.push(SweepTable {
-                label: c.label.clone(),
-                data,
-                points,
-            });
-        }
-        ablations.extend(fixed);
-    }
+    let (ablations, tuned, sweeps) = run.vita_tables(&columns, &vita, &voc, on_event)?;
     on_event(Event::End);
-    let methods = columns
-        .iter()
-        .map(|c| MethodRecord {
-            label: c.label.clone(),
-            spec: c.spec.clone(),
-            method: c.method.kind(),
-            config: c.method.describe(),
-        })
-        .collect();
+    let methods = columns.iter().map(Column::record).collect();
     let records = |ds: &[Dataset]| -> Vec<DatasetRecord> {
         ds.iter()
             .map(|d| d.record(plan.plot_trajectories))
@@ -344,6 +274,119 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
         curves,
         values,
     })
+}
+
+/// Says when the sweep has no VITA column, or the TTT variants no validation data.
+fn vita_notes(plan: &EvalPlan, any_vita: bool, validation: bool, on_event: OnEvent<'_>) {
+    if plan.sweep.is_some() && !any_vita {
+        log(on_event, "note: --sweep sweeps VITA checkpoints' inner lr x steps; no --method is one, so there is no sweep table");
+    }
+    if any_vita && !validation && (plan.ablation || plan.sweep.is_some()) {
+        log(on_event, "note: no validation data (--val-split or --val-dataset): the TTT variants are reported at each checkpoint's own inner lr only, and the sweep runs on the test data");
+    }
+}
+
+/// The first `k` value curves of every method's datasets (the plotted ones).
+fn curves_of<T: Clone>(values: &[Vec<Vec<T>>], k: usize) -> Vec<Vec<Vec<T>>> {
+    values
+        .iter()
+        .map(|m| {
+            m.iter()
+                .map(|d| d.iter().take(k).cloned().collect())
+                .collect()
+        })
+        .collect()
+}
+
+/// Refuses `--encoder` when it is not the encoder the stores were made with.
+fn check_encoder(plan: &EvalPlan, hash: &str) -> Result<()> {
+    if let Some(enc) = &plan.encoder {
+        let h = vita_artifacts::encoder_dir_hash(enc)?;
+        if h != hash {
+            return Err(Error::setting("encoder", enc.display(), format!("not the encoder the stores were made with (encoder_hash {h}, the stores' {hash})")));
+        }
+    }
+    Ok(())
+}
+
+/// Each method's note on the stores' precisions, each said once.
+fn precision_notes(stores: &[StoreRecord], columns: &[Column], on_event: OnEvent<'_>) {
+    let mut told = Vec::new();
+    for p in stores.iter().map(|s| s.precision) {
+        for column in columns {
+            if let Some(note) = column
+                .method
+                .precision_note(p)
+                .filter(|n| !told.contains(n))
+            {
+                log(on_event, &note);
+                told.push(note);
+            }
+        }
+    }
+}
+
+impl Column {
+    /// What the report records of this method.
+    fn record(&self) -> MethodRecord {
+        MethodRecord {
+            label: self.label.clone(),
+            spec: self.spec.clone(),
+            method: self.method.kind(),
+            config: self.method.describe(),
+        }
+    }
+}
+
+/// The VITA columns' tables: the TTT ablation, its tuning on validation data, the sweep.
+type VitaTables = (Vec<Ablation>, Vec<TunedAblation>, Vec<SweepTable>);
+
+impl Run<'_> {
+    /// [`VitaTables`] of the VITA columns `vita` (their main cells in `voc`).
+    fn vita_tables(
+        &self,
+        columns: &[Column],
+        vita: &[usize],
+        voc: &[Vec<Cell>],
+        on_event: OnEvent<'_>,
+    ) -> Result<VitaTables> {
+        let (plan, run, validation) = (self.plan, self, self.validation);
+        let (mut ablations, mut tuned, mut sweeps) = (Vec::new(), Vec::new(), Vec::new());
+        for &mi in vita {
+            let c = &columns[mi];
+            let fixed = match plan.ablation {
+                true => Some(run.ablation(c, &voc[mi], on_event)?),
+                false => None,
+            };
+            let mut vita_grid = None;
+            if let (Some(fixed), false) = (&fixed, validation.is_empty()) {
+                let t = run.tuned(c, fixed, on_event)?;
+                vita_grid = Some(t.modes[0].grid.clone());
+                tuned.push(t);
+            }
+            if let Some(sweep) = &plan.sweep {
+                // When the tuning's grid is the sweep's, its vita points are the sweep table.
+                let (data, points) = match (vita_grid, validation.is_empty()) {
+                    (Some(grid), _) if *sweep == plan.tuning_grid => (DataRole::Validation, grid),
+                    (_, false) => (
+                        DataRole::Validation,
+                        run.grid_points(c, Mode::Vita, sweep, Data::Validation, on_event)?,
+                    ),
+                    (_, true) => (
+                        DataRole::Test,
+                        run.grid_points(c, Mode::Vita, sweep, Data::Test, on_event)?,
+                    ),
+                };
+                sweeps.push(SweepTable {
+                    label: c.label.clone(),
+                    data,
+                    points,
+                });
+            }
+            ablations.extend(fixed);
+        }
+        Ok((ablations, tuned, sweeps))
+    }
 }
 
 /// The embeddings of the opposite instructions of the row datasets' tasks: the stores' own

@@ -78,7 +78,7 @@ const OPPOSITE_WORDS: [(&str, &str); 10] = [
 /// raise ↔ lower. `None` when no rule applies (stacking, picking up and putting back, …).
 ///
 /// ```
-/// use vita::opposite_instruction as opp;
+/// use vita_protocol::opposite_instruction as opp;
 /// assert_eq!(opp("put the red ball in the bowl").unwrap(), "take the red ball out of the bowl");
 /// assert_eq!(opp("take the red ball off the plate").unwrap(), "put the red ball on the plate");
 /// assert_eq!(opp("Close the drawer.").unwrap(), "open the drawer.");

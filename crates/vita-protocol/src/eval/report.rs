@@ -520,7 +520,6 @@ fn probes_table(r: &EvalReport) -> Option<Table> {
     if r.probes.is_empty() {
         return None;
     }
-    let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len().max(1) as f64;
     let mut md_rows = Vec::new();
     let mut csv = vec![header(&[
         "method",
@@ -538,65 +537,12 @@ fn probes_table(r: &EvalReport) -> Option<Table> {
         "value_opposite_task",
     ])];
     let mut json = Vec::new();
-    type Swap = Option<super::InstructionSwap>;
     for (mi, p) in r.probes.iter().enumerate() {
         let forward: Vec<f64> = r.rows.iter().map(|&di| r.voc[mi][di].voc).collect();
-        let all = |f: &dyn Fn(&super::ProbeCells) -> f64| -> f64 {
-            mean(&p.rows.iter().map(f).collect::<Vec<_>>())
-        };
-        // The means over the rows that have the swap: (VOC, own VOC, value, own value).
-        let swap = |pick: &dyn Fn(&super::ProbeCells) -> &Swap| -> Option<[f64; 4]> {
-            let xs: Vec<[f64; 4]> = p
-                .rows
-                .iter()
-                .filter_map(|c| pick(c).as_ref())
-                .map(|s| [s.voc.voc, s.own_voc, s.value, s.own_value])
-                .collect();
-            (!xs.is_empty()).then(|| {
-                std::array::from_fn(|k| mean(&xs.iter().map(|x| x[k]).collect::<Vec<_>>()))
-            })
-        };
-        let swap_cells = |m: Option<[f64; 4]>| match m {
-            Some([voc, own, value, own_value]) => [
-                format!("{} ({})", fixed4(voc), fixed4(own)),
-                format!("{} → {}", fixed4(own_value), fixed4(value)),
-            ],
-            None => ["-".to_string(), "-".to_string()],
-        };
-        let [other_voc, other_value] = swap_cells(swap(&|c| &c.other_task));
-        let [opp_voc, opp_value] = swap_cells(swap(&|c| &c.opposite_task));
-        md_rows.push(vec![
-            p.label.clone(),
-            fixed4(mean(&forward)),
-            fixed4(all(&|c| c.reversed.voc)),
-            fixed4(all(&|c| c.shuffled.voc)),
-            other_voc,
-            opp_voc,
-            other_value,
-            opp_value,
-        ]);
+        md_rows.push(probe_means(p, &forward));
         for ((c, &di), f) in p.rows.iter().zip(&r.rows).zip(&forward) {
             let name = &r.datasets[di].name;
-            let o = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
-            let fields = |s: &Swap| {
-                let s = s.as_ref();
-                [
-                    o(s.map(|s| s.voc.voc)),
-                    o(s.map(|s| s.own_voc)),
-                    o(s.map(|s| s.own_value)),
-                    o(s.map(|s| s.value)),
-                ]
-            };
-            let mut line = vec![
-                p.label.clone(),
-                name.clone(),
-                f.to_string(),
-                c.reversed.voc.to_string(),
-                c.shuffled.voc.to_string(),
-            ];
-            line.extend(fields(&c.other_task));
-            line.extend(fields(&c.opposite_task));
-            csv.push(line);
+            csv.push(probe_fields(&p.label, name, *f, c));
             json.push(
                 json!({"method": p.label, "dataset": name, "forward": r.voc[mi][di], "probes": c}),
             );
@@ -620,6 +566,76 @@ fn probes_table(r: &EvalReport) -> Option<Table> {
         json: Value::Array(json),
         data: "test",
     })
+}
+
+/// An instruction swap of one probe row.
+type Swap = Option<super::InstructionSwap>;
+
+/// The mean of `xs` (0 for none).
+fn mean(xs: &[f64]) -> f64 {
+    xs.iter().sum::<f64>() / xs.len().max(1) as f64
+}
+
+/// One method's row of the probes table: its means over the expert datasets (`forward` their
+/// VOC), a swap's over those where it applies.
+fn probe_means(p: &super::Probes, forward: &[f64]) -> Vec<String> {
+    let all = |f: &dyn Fn(&super::ProbeCells) -> f64| -> f64 {
+        mean(&p.rows.iter().map(f).collect::<Vec<_>>())
+    };
+    // The means over the rows that have the swap: (VOC, own VOC, value, own value).
+    let swap = |pick: &dyn Fn(&super::ProbeCells) -> &Swap| -> Option<[f64; 4]> {
+        let xs: Vec<[f64; 4]> = p
+            .rows
+            .iter()
+            .filter_map(|c| pick(c).as_ref())
+            .map(|s| [s.voc.voc, s.own_voc, s.value, s.own_value])
+            .collect();
+        (!xs.is_empty())
+            .then(|| std::array::from_fn(|k| mean(&xs.iter().map(|x| x[k]).collect::<Vec<_>>())))
+    };
+    let swap_cells = |m: Option<[f64; 4]>| match m {
+        Some([voc, own, value, own_value]) => [
+            format!("{} ({})", fixed4(voc), fixed4(own)),
+            format!("{} → {}", fixed4(own_value), fixed4(value)),
+        ],
+        None => ["-".to_string(), "-".to_string()],
+    };
+    let [other_voc, other_value] = swap_cells(swap(&|c| &c.other_task));
+    let [opp_voc, opp_value] = swap_cells(swap(&|c| &c.opposite_task));
+    vec![
+        p.label.clone(),
+        fixed4(mean(forward)),
+        fixed4(all(&|c| c.reversed.voc)),
+        fixed4(all(&|c| c.shuffled.voc)),
+        other_voc,
+        opp_voc,
+        other_value,
+        opp_value,
+    ]
+}
+
+/// One CSV line of the probes: a method on one dataset, every probe's number.
+fn probe_fields(label: &str, dataset: &str, forward: f64, c: &super::ProbeCells) -> Vec<String> {
+    let o = |x: Option<f64>| x.map_or(String::new(), |v| v.to_string());
+    let fields = |s: &Swap| {
+        let s = s.as_ref();
+        [
+            o(s.map(|s| s.voc.voc)),
+            o(s.map(|s| s.own_voc)),
+            o(s.map(|s| s.own_value)),
+            o(s.map(|s| s.value)),
+        ]
+    };
+    let mut line = vec![
+        label.to_string(),
+        dataset.to_string(),
+        forward.to_string(),
+        c.reversed.voc.to_string(),
+        c.shuffled.voc.to_string(),
+    ];
+    line.extend(fields(&c.other_task));
+    line.extend(fields(&c.opposite_task));
+    line
 }
 
 /// The time-order probes per dataset: each method's VOC forward / reversed / shuffled. The

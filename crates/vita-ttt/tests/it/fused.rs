@@ -83,7 +83,17 @@ fn fused(
     threads: usize,
 ) -> (Vec<f64>, Tensor, BTreeMap<String, Tensor>) {
     let (out, grads) = head
-        .meta_gradient(z, mask, labels, lr, steps, 0.5, threads)
+        .meta_gradient(
+            z,
+            mask,
+            labels,
+            vita_ttt::InnerStep {
+                lr,
+                steps,
+                self_weight: 0.5,
+                threads,
+            },
+        )
         .unwrap();
     let losses = [&out.loss, &out.pred, &out.self_loss].map(|t| t.double_value(&[]));
     (losses.to_vec(), out.values, grads.into_iter().collect())
@@ -173,7 +183,17 @@ fn fused_meta_gradient_matches_finite_differences() {
     let (_, _, grads) = fused(&head, &data, 0.4, 2, 1);
     let loss = |head: &ValueHead| {
         let (out, _) = head
-            .meta_gradient(&data.0, &data.1, &data.2, 0.4, 2, 0.5, 1)
+            .meta_gradient(
+                &data.0,
+                &data.1,
+                &data.2,
+                vita_ttt::InnerStep {
+                    lr: 0.4,
+                    steps: 2,
+                    self_weight: 0.5,
+                    threads: 1,
+                },
+            )
             .unwrap();
         out.loss.double_value(&[])
     };
@@ -220,7 +240,17 @@ fn fused_meta_gradient_refuses_other_kinds() {
     let mut half = head;
     half.var_store_mut().half();
     let err = half
-        .meta_gradient(&data.0, &data.1, &data.2, 0.1, 1, 0.5, 1)
+        .meta_gradient(
+            &data.0,
+            &data.1,
+            &data.2,
+            vita_ttt::InnerStep {
+                lr: 0.1,
+                steps: 1,
+                self_weight: 0.5,
+                threads: 1,
+            },
+        )
         .unwrap_err();
     assert!(err.to_string().contains("f32 or f64"), "{err}");
 }
