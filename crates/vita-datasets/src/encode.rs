@@ -212,19 +212,17 @@ fn open(plan: &EncodePlan, on_event: OnEvent<'_>) -> Result<Opened> {
 /// the store records it.
 fn resolved_source(spec: &SourceSpec) -> Result<SourceSpec> {
     let mut source = spec.clone();
-    let input = PathBuf::from(&source.path);
-    let input = input.canonicalize().map_err(|e| {
+    source.path = source.path.canonicalize().map_err(|e| {
         let what = format!("{} input", source.kind);
         Error::Io {
-            path: input.clone(),
+            path: spec.path.clone(),
             source: e,
         }
         .context(what)
     })?;
-    source.path = input.display().to_string();
     if source.kind == vita_store::SourceKind::Lerobot {
         // The store records the video key itself (`--camera top` or none given).
-        source.camera = vita_store::lerobot::resolve_camera(&input, &source.camera)?;
+        source.camera = vita_store::lerobot::resolve_camera(&source.path, &source.camera)?;
     }
     Ok(source)
 }
@@ -269,7 +267,7 @@ fn check_ffmpeg(listed: &[Listed], source: &SourceSpec) -> Result<()> {
     if videos {
         if let Some(why) = vita_encoder::ffmpeg_problem() {
             return Err(Error::invalid(
-                source.path.as_str(),
+                source.path.display(),
                 format!("its frames are in videos, and ffmpeg is needed to decode them: {why}"),
             ));
         }

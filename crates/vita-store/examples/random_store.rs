@@ -132,7 +132,7 @@ fn encoder_json(dim: usize) -> Vec<u8> {
 fn run(args: Args) -> Result<(), String> {
     let source = SourceSpec {
         kind: vita_store::SourceKind::Manifest,
-        path: format!("random-unit-features:seed={}", args.seed),
+        path: format!("random-unit-features:seed={}", args.seed).into(),
         camera: "none".into(),
         stride: 1,
         max_frames: None,

@@ -12,6 +12,8 @@
 //!                       entries (JSON), so the shards alone can rebuild the manifest
 //! ```
 
+use std::path::PathBuf;
+
 use serde::{Deserialize, Serialize};
 use vita_artifacts::{encoder_hash, EncoderConfig, Precision};
 
@@ -114,8 +116,8 @@ vita_artifacts::names!(SourceKind, "input kind", {
 pub struct SourceSpec {
     /// What the input is.
     pub kind: SourceKind,
-    /// The folder or manifest file, as given.
-    pub path: String,
+    /// The folder or manifest file (absolute in a store's record).
+    pub path: PathBuf,
     /// Camera folder of BridgeData (`images0`, ...), or a LeRobot dataset's video key
     /// (`observation.images.top`).
     pub camera: String,

@@ -122,7 +122,7 @@ proptest! {
         std::fs::write(&path, bytes).unwrap();
         let spec = SourceSpec {
             kind: vita_store::SourceKind::Manifest,
-            path: path.display().to_string(),
+            path: path.clone(),
             camera: String::new(),
             stride: 1,
             max_frames: None,

@@ -114,7 +114,7 @@ pub fn plan(args: Args) -> Result<EncodePlan> {
         out: args.out,
         source: SourceSpec {
             kind,
-            path: input.display().to_string(),
+            path: input.clone(),
             camera,
             stride: args.stride as usize,
             max_frames: args.max_frames,
