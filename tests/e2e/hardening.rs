@@ -305,7 +305,9 @@ fn a_decompression_bomb_is_refused_from_its_header_and_recorded() {
     assert_eq!(errors.lines().count(), 1, "{errors}");
     assert!(errors.contains("traj1"), "{errors}");
     assert!(errors.contains("60000 × 60000"), "{errors}");
-    assert!(errors.contains("--max-pixels"), "{errors}");
+    // The file keeps the library's name of the setting; the terminal says the flag.
+    assert!(errors.contains("`max_pixels`"), "{errors}");
+    assert!(stderr.contains("--max-pixels"), "{stderr}");
     let held = vita::Store::open(&store).unwrap();
     assert_eq!(held.entries().len(), 2);
     assert!(held.entries().iter().all(|e| !e.id.contains("traj1")));

@@ -192,8 +192,9 @@ fn video_frames_are_held_to_the_image_limits() {
     let line = err.lines().find(|l| l.contains("skipped v:")).unwrap();
     assert!(line.contains("160 × 120 = 19200 pixels"), "{line}");
     assert_eq!(line.matches("clip.mp4").count(), 1, "{line}");
+    assert!(line.contains("--max-pixels"), "{line}");
     let errors = std::fs::read_to_string(store.join("errors.jsonl")).unwrap();
-    assert!(errors.contains("--max-pixels"), "{errors}");
+    assert!(errors.contains("`max_pixels`"), "{errors}");
 }
 
 /// An ffmpeg that does not run stops `vita encode` of videos at once, before a store is begun,

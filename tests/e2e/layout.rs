@@ -86,8 +86,9 @@ fn functions<'a>(lines: &[&'a str]) -> Vec<(&'a str, usize)> {
 /// application (`src/demo.rs`) aside. It grows only with flags and output columns; logic
 /// belongs in the libraries. (1,750 until `metrics iqm --versus` and `--world-version`; 1,775
 /// until `--max-pixels` of `score` and `relabel`; 1,790 until the commands' plan functions,
-/// through which the demo runs every command it records.)
-const CLI_BUDGET: usize = 1850;
+/// through which the demo runs every command it records; 1,850 until the mapping of the
+/// libraries' setting names onto flags in messages.)
+const CLI_BUDGET: usize = 1900;
 
 /// The same for the demo application, `crates/vita-cli/src/demo.rs`.
 const DEMO_BUDGET: usize = 1100;

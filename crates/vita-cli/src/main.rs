@@ -22,6 +22,11 @@ struct Cli {
     command: Command,
 }
 
+/// The whole command tree (every subcommand and flag), for the names in messages.
+pub(crate) fn cli_command() -> clap::Command {
+    <Cli as clap::CommandFactory>::command()
+}
+
 /// `vita args…` parsed as the command line would be (the demo's recorded commands are run
 /// through this, so each one it prints is one `vita` takes).
 pub(crate) fn parse_command<I: IntoIterator<Item = String>>(

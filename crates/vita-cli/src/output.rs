@@ -60,7 +60,62 @@ pub fn render(err: &anyhow::Error) -> String {
             }
             kept
         });
-    parts.join(": ")
+    with_flags(&parts.join(": "))
+}
+
+/// Every long flag of every `vita` command (`max-frames`, `expert-dataset`, …).
+fn flag_names() -> &'static std::collections::HashSet<String> {
+    static NAMES: std::sync::OnceLock<std::collections::HashSet<String>> =
+        std::sync::OnceLock::new();
+    NAMES.get_or_init(|| {
+        fn collect(cmd: &clap::Command, names: &mut std::collections::HashSet<String>) {
+            names.extend(
+                cmd.get_arguments()
+                    .filter_map(|a| a.get_long().map(String::from)),
+            );
+            cmd.get_subcommands().for_each(|sub| collect(sub, names));
+        }
+        let mut names = std::collections::HashSet::new();
+        collect(&crate::cli_command(), &mut names);
+        names
+    })
+}
+
+/// `text` with every setting the libraries name in backticks (`` `max_frames` ``, as their
+/// plans call it) written as the flag that sets it (`--max-frames`); other backticked text
+/// stays as it is: a command (`` `vita encode` ``), a file's field or column (`` field `id` ``,
+/// `` column `seed` ``), a crate feature (`` its `lerobot` feature ``).
+pub fn with_flags(text: &str) -> String {
+    let pieces: Vec<&str> = text.split('`').collect();
+    let mut out = String::with_capacity(text.len());
+    for (i, piece) in pieces.iter().enumerate() {
+        let quoted = i % 2 == 1 && i + 1 < pieces.len();
+        let name = piece.replace('_', "-");
+        let before = pieces[i - usize::from(quoted)].trim_end();
+        let named_thing = before.ends_with("field")
+            || before.ends_with("column")
+            || pieces
+                .get(i + 1)
+                .is_some_and(|next| next.starts_with(" feature"));
+        let is_flag = quoted
+            && !named_thing
+            && piece.starts_with(|c: char| c.is_ascii_lowercase())
+            && piece
+                .chars()
+                .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+            && flag_names().contains(&name);
+        match (quoted, is_flag) {
+            (true, true) => out.push_str(&format!("--{name}")),
+            (true, false) => out.push_str(&format!("`{piece}`")),
+            (false, _) => {
+                if i > 0 && i % 2 == 1 {
+                    out.push('`'); // an unmatched backtick
+                }
+                out.push_str(piece);
+            }
+        }
+    }
+    out
 }
 
 /// `--setting value` (the value left out when empty).
@@ -129,6 +184,24 @@ pub fn fixed4(x: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn settings_in_backticks_are_written_as_flags() {
+        assert_eq!(
+            with_flags("encode without `max_frames` (see `vita encode`), `expert_dataset` synth"),
+            "encode without --max-frames (see `vita encode`), --expert-dataset synth"
+        );
+        // Not a flag of any command, an unmatched backtick, a file's field, a crate feature:
+        // as they are.
+        assert_eq!(
+            with_flags("`no_such_flag` and a ` b"),
+            "`no_such_flag` and a ` b"
+        );
+        assert_eq!(
+            with_flags("no column `seed`, field `id`, its `lerobot` feature"),
+            "no column `seed`, field `id`, its `lerobot` feature"
+        );
+    }
 
     #[test]
     fn table_aligns_columns() {

@@ -95,10 +95,13 @@ impl Printer {
                     bar.finish_and_clear();
                 }
             }
-            Event::Log(line) => match self.progress.as_ref().and_then(|p| p.bar.as_ref()) {
-                Some(bar) => bar.suspend(|| eprintln!("{line}")),
-                None => eprintln!("{line}"),
-            },
+            Event::Log(line) => {
+                let line = crate::output::with_flags(line);
+                match self.progress.as_ref().and_then(|p| p.bar.as_ref()) {
+                    Some(bar) => bar.suspend(|| eprintln!("{line}")),
+                    None => eprintln!("{line}"),
+                }
+            }
             Event::Step { what, command } => eprintln!("\n==> {what}\n$ {command}"),
             _ => {}
         }

@@ -160,7 +160,7 @@ pub fn read_features(path: &Path) -> Result<TrajectoryFeatures> {
     let bad = |reason: String| Error::invalid(path.display(), reason);
     if !path.is_file() {
         return Err(bad(
-            "no such file; --features takes a safetensors file with image_embeds [T, D] and \
+            "no such file; `features` takes a safetensors file with image_embeds [T, D] and \
              text_embeds [D] (CLIP embeddings, each row L2-normalized)"
                 .to_string(),
         ));
@@ -378,7 +378,7 @@ fn score_features(
         .map_err(|e| e.context(input.clone()))?;
     if let Some(t) = values.iter().position(|v| !v.is_finite()) {
         return Err(Error::invalid(&input, match inner {
-            Some(i) => format!("the values diverged (not finite from frame {t} on) with inner lr {:?} x {} steps; lower --inner-lr or --inner-steps", i.lr, i.steps),
+            Some(i) => format!("the values diverged (not finite from frame {t} on) with inner lr {:?} x {} steps; lower `inner_lr` or `inner_steps`", i.lr, i.steps),
             None => format!("{} gave a non-finite value at frame {t}; check the features", method.kind()),
         }));
     }

@@ -277,7 +277,7 @@ impl Method {
             .find(|d| d.precision != precision)?;
         Some(format!(
             "note: {} was trained on {} features ({}), these are {precision}: the values may \
-             differ from those of {}-encoded features; encode with --precision {} to match",
+             differ from those of {}-encoded features; encode with `precision` {} to match",
             self.checkpoint
                 .as_ref()
                 .map_or_else(|| "the method".to_string(), |d| d.display().to_string()),

@@ -293,9 +293,9 @@ fn open_writer(
             "precision",
             precision,
             format!(
-                "{} was begun with --precision {first}: a store holds one precision's embeddings \
-                 (they differ by more than rounding); resume with --precision {first}, or encode \
-                 into another --out",
+                "{} was begun with `precision` {first}: a store holds one precision's embeddings \
+                 (they differ by more than rounding); resume with `precision` {first}, or encode \
+                 into another `out`",
                 plan.out.display()
             ),
         ));
@@ -304,7 +304,7 @@ fn open_writer(
         .first_compute()
         .filter(|f| (f.batch, &f.device) != (compute.batch, &compute.device))
     {
-        log(on_event, &format!("note: {} was begun with --batch {} on {}, this run uses --batch {} on {}: the embeddings of the two runs may differ at the level of float rounding (up to ~1e-7); resume with the first run's flags for a store that is bit for bit one run's", plan.out.display(), first.batch, first.device, compute.batch, compute.device));
+        log(on_event, &format!("note: {} was begun with `batch` {} on {}, this run uses `batch` {} on {}: the embeddings of the two runs may differ at the level of float rounding (up to ~1e-7); resume with the first run's flags for a store that is bit for bit one run's", plan.out.display(), first.batch, first.device, compute.batch, compute.device));
     }
     Ok(writer)
 }
@@ -328,7 +328,7 @@ pub fn encode_dataset(
         listed,
     } = open(plan, on_event)?;
     if let Some(max) = plan.source.max_frames {
-        log(on_event, &format!("note: --max-frames {max} cuts longer trajectories: fine for scoring, but progress labels t/T of a cut trajectory are wrong, so `vita train` refuses trajectories of {max} frames from this store"));
+        log(on_event, &format!("note: `max_frames` {max} cuts longer trajectories: fine for scoring, but progress labels t/T of a cut trajectory are wrong, so `vita train` refuses trajectories of {max} frames from this store"));
     }
     let mine = listed
         .into_iter()

@@ -209,7 +209,7 @@ fn check_whole_episodes(chosen: &[&ManifestEntry], plan: &LeRobotPlan) -> Result
             .find(|e| !e.lerobot.as_ref().expect("checked").is_whole(e.frames))
         {
             let l = e.lerobot.as_ref().expect("checked");
-            return Err(Error::invalid(plan.store.display(), format!("trajectory '{}' holds {} of its episode's {} frames (stride {}): rewards need every frame; encode the dataset without --stride and --max-frames", e.id, e.frames, l.length, l.frame_stride)));
+            return Err(Error::invalid(plan.store.display(), format!("trajectory '{}' holds {} of its episode's {} frames (stride {}): rewards need every frame; encode the dataset without `stride` and `max_frames`", e.id, e.frames, l.length, l.frame_stride)));
         }
     }
     Ok(())

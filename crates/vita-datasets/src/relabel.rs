@@ -309,7 +309,7 @@ fn episodes_with_tasks(
                 .map_err(|e| invalid(path, format!("array 'tasks' {e}: it holds each step's task text")))?,
         ),
         (None, false) => {
-            return Err(invalid(path, "no 'tasks' array: give the task text of every episode with --task, or store tasks [N] (one string per step)"))
+            return Err(invalid(path, "no 'tasks' array: give the task text of every episode with `task`, or store tasks [N] (one string per step)"))
         }
     };
     let mut episodes = Vec::new();
@@ -320,7 +320,7 @@ fn episodes_with_tasks(
             (None, Some(tasks)) => {
                 let task = tasks[start].trim().to_string();
                 if task.is_empty() {
-                    return Err(invalid(path, format!("episode {e} (rows {start}..{end}) has no task: 'tasks' row {start} is blank; fill it or give --task")));
+                    return Err(invalid(path, format!("episode {e} (rows {start}..{end}) has no task: 'tasks' row {start} is blank; fill it or give `task`")));
                 }
                 if let Some(i) = (start..end).find(|&i| tasks[i].trim() != task) {
                     return Err(invalid(path, format!("episode {e} (rows {start}..{end}) changes task at row {i} ('{task}' then '{}'): one episode has one task; check terminals/timeouts", tasks[i].trim())));
@@ -700,7 +700,7 @@ fn check_store_episodes(
             )
         })?;
         if entry.frames != ep.end - ep.start {
-            return Err(invalid(input, format!("episode {e} (rows {}..{}) has {} steps, its store trajectory '{id}' {} frames: encode the episode's every frame (no --stride)", ep.start, ep.end, ep.end - ep.start, entry.frames)));
+            return Err(invalid(input, format!("episode {e} (rows {}..{}) has {} steps, its store trajectory '{id}' {} frames: encode the episode's every frame (no `stride`)", ep.start, ep.end, ep.end - ep.start, entry.frames)));
         }
     }
     Ok(())

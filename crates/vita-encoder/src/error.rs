@@ -31,7 +31,7 @@ pub enum Error {
     /// The folder has no image tower of the precision asked for.
     #[error(
         "{} has no {precision} image tower (it has: {exported}); export one with \
-         `scripts/export_openclip.py ... --precision {precision}`, or encode with --precision fp32",
+         `scripts/export_openclip.py ... --precision {precision}`, or encode with `precision` fp32",
         dir.display()
     )]
     MissingPrecision {

@@ -100,7 +100,7 @@ pub fn check_frame_size(
         };
         return Err(format!(
             "{width} × {height} = {pixels} pixels, more than the limit of {max_pixels}{mega}; a \
-             frame that large is likely a decompression bomb (raise the limit with --max-pixels \
+             frame that large is likely a decompression bomb (raise the limit with `max_pixels` \
              if it is real)"
         ));
     }

@@ -618,7 +618,7 @@ mod tests {
         let mut r = std::io::Cursor::new(b"P6 8000 8000 255\n".to_vec());
         let err = read_ppm(&mut r, 1_000_000).unwrap_err();
         assert!(
-            err.contains("8000 × 8000") && err.contains("--max-pixels"),
+            err.contains("8000 × 8000") && err.contains("`max_pixels`"),
             "{err}"
         );
         let mut r = std::io::Cursor::new(b"P6 60000 2 255\n".to_vec());

@@ -219,21 +219,21 @@ fn check_data(plan: &SamplerExperiment) -> Result<()> {
         return Err(Error::setting(
             "expert_dataset",
             name,
-            "the test data (--test-split) holds no expert trajectories of it",
+            "the test data (`test_split`) holds no expert trajectories of it",
         ));
     }
     if scripted == 0 {
         return Err(Error::setting(
             "expert_dataset",
             name,
-            "the test data (--test-split) holds no scripted trajectories to compare it with",
+            "the test data (`test_split`) holds no scripted trajectories to compare it with",
         ));
     }
     if trained > 0 {
         return Err(Error::setting(
             "test_split",
             plan.test_split.as_deref().unwrap_or(""),
-            format!("{trained} of the {reference} trajectories of {name} to compare with are training trajectories too; keep them apart with --split and --test-split"),
+            format!("{trained} of the {reference} trajectories of {name} to compare with are training trajectories too; keep them apart with `split` and `test_split`"),
         ));
     }
     Ok(())

@@ -228,7 +228,7 @@ pub fn iqm_of_scores(
             None => {
                 let have: Vec<&str> = methods.iter().map(|m| m.method.as_str()).collect();
                 return Err(Error::invalid(
-                    format!("{}: --versus {name}", path.display()),
+                    format!("{}: `versus` {name}", path.display()),
                     format!("no method '{name}' in the file; it has {}", have.join(", ")),
                 ));
             }

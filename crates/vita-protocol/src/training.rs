@@ -242,7 +242,7 @@ pub(crate) fn bad_trajectory(dir: &Path, id: &str, problem: &str) -> Error {
     Error::invalid(
         dir.display(),
         format!(
-            "trajectory '{id}': {problem}; re-encode it (or leave it out with --dataset / --split)"
+            "trajectory '{id}': {problem}; re-encode it (or leave it out with `dataset` / `split`)"
         ),
     )
 }
@@ -347,7 +347,7 @@ impl FirstStore<'_> {
             return Err(Error::invalid(
                 dir.display(),
                 format!(
-                    "encoded with --precision {p}, {} with --precision {q}: train on \
+                    "encoded with `precision` {p}, {} with `precision` {q}: train on \
                      features of one precision",
                     self.dir.display()
                 ),
@@ -390,7 +390,7 @@ fn expert_entries<'s>(
         let cut = taken.iter().filter(|(_, e)| e.frames >= max).count();
         if cut > 0 {
             return Err(Error::invalid(dir.display(), format!(
-                "encoded with --max-frames {max}, and {cut} of the trajectories to train on have {max} frames: they may have been cut short, and progress labels t/T would give the cut frame 1; encode the training data without --max-frames (or with a larger one)"
+                "encoded with `max_frames` {max}, and {cut} of the trajectories to train on have {max} frames: they may have been cut short, and progress labels t/T would give the cut frame 1; encode the training data without `max_frames` (or with a larger one)"
             )));
         }
     }
@@ -513,7 +513,7 @@ fn nothing_to_train_on(data: &Selection) -> Error {
         (Some(split), _) => Error::setting(
             "split",
             split,
-            "the stores hold no expert trajectories of this split (of the --dataset names)",
+            "the stores hold no expert trajectories of this split (of the `dataset` names)",
         ),
         (None, false) => Error::setting(
             "dataset",
@@ -546,7 +546,7 @@ fn check_like_training(
         return Err(Error::setting(
             setting,
             shown,
-            format!("encoded with --precision {v}, the training stores with --precision {t}; validate on features of the same precision"),
+            format!("encoded with `precision` {v}, the training stores with `precision` {t}; validate on features of the same precision"),
         ));
     }
     Ok(())
@@ -615,7 +615,7 @@ pub fn run_training(plan: &TrainPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Re
         };
         Error::invalid(
             "training settings",
-            format!("{e} (field train.{field} of --config, or the flag that sets it)"),
+            format!("{e} (field train.{field} of `config`, or the flag that sets it)"),
         )
     })?;
     run.inner.validate()?;
@@ -628,7 +628,7 @@ pub fn run_training(plan: &TrainPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Re
     if out.join("config.json").is_file() && !plan.resume {
         return Err(Error::invalid(
             out.display(),
-            "already holds a checkpoint; pass --resume to continue it or choose another --out",
+            "already holds a checkpoint; pass `resume` to continue it or choose another `out`",
         ));
     }
     let start = Start {
@@ -663,8 +663,8 @@ fn window_len_note(
         format!(
             "note: train.sampler.window_len {} is longer than every training trajectory (the \
              longest has {longest} frames): every window is a whole trajectory, as with \
-             --sampler full, so training is what window_len {longest} gives; the checkpoint \
-             records {} as its TTT-EX window (--mode window), so set window_len to at most \
+             `sampler` full, so training is what window_len {longest} gives; the checkpoint \
+             records {} as its TTT-EX window (`mode` window), so set window_len to at most \
              {longest} unless that is meant",
             sampler.window_len, sampler.window_len
         )
@@ -1015,7 +1015,7 @@ fn mismatch<T: Serialize>(out: &Path, found: &T, want: &T) -> Result<()> {
         return Ok(());
     }
     Err(Error::invalid(out.display(), format!(
-        "the checkpoint was trained with other settings or data ({} differ in config.json); resume with the same flags and stores, or use another --out",
+        "the checkpoint was trained with other settings or data ({} differ in config.json); resume with the same flags and stores, or use another `out`",
         differ.join(", ")
     )))
 }

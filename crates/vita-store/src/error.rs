@@ -52,7 +52,7 @@ pub enum Error {
     },
     /// A store exists with other settings than the ones asked for.
     #[error(
-        "{}: the store was made with {field} = {found}, asked for {asked}; use another --out \
+        "{}: the store was made with {field} = {found}, asked for {asked}; use another `out` \
          or the store's own settings",
         dir.display()
     )]

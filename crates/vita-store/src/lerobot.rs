@@ -357,7 +357,7 @@ fn read_info(root: &Path, camera: &str) -> Result<(Info, String)> {
 /// The path of the dataset's `meta/info.json` and its parsed contents; an error if `root` is
 /// not a dataset folder or the file is missing or not JSON.
 fn load_info_json(root: &Path) -> Result<(PathBuf, Value)> {
-    let folder = "--lerobot takes the folder of a LeRobot dataset (the one holding meta/, data/ and videos/)";
+    let folder = "`lerobot` takes the folder of a LeRobot dataset (the one holding meta/, data/ and videos/)";
     if root.is_file() {
         return Err(malformed(
             root,
@@ -370,7 +370,7 @@ fn load_info_json(root: &Path) -> Result<(PathBuf, Value)> {
     let path = root.join("meta/info.json");
     let bytes = match std::fs::read(&path) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(malformed(&path, "no meta/info.json: --lerobot takes the folder of a LeRobot dataset (the one holding meta/, data/ and videos/)"))
+            return Err(malformed(&path, "no meta/info.json: `lerobot` takes the folder of a LeRobot dataset (the one holding meta/, data/ and videos/)"))
         }
         other => other.map_err(io(&path))?,
     };
@@ -447,7 +447,7 @@ fn resolve_key(
                 return Err(malformed(
                     path,
                     format!(
-                        "the dataset has {} cameras: choose one with --camera ({})",
+                        "the dataset has {} cameras: choose one with `camera` ({})",
                         cameras.len(),
                         listed()
                     ),

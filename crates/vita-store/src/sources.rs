@@ -130,7 +130,7 @@ pub fn list_bridge(spec: &SourceSpec) -> Result<Vec<Listed>> {
         return Err(Error::Malformed {
             path: root.to_path_buf(),
             line: None,
-            reason: "is a file; --bridge takes the folder of a BridgeData V2 raw download \
+            reason: "is a file; `bridge` takes the folder of a BridgeData V2 raw download \
                      (the one holding <dataset>/…/raw/traj_group*/traj*/)"
                 .to_string(),
         });
@@ -214,7 +214,7 @@ fn bridge_trajectory(root: &Path, traj: &Path, spec: &SourceSpec) -> Listed {
             return Err(record(
                 &id,
                 &camera,
-                format!("no {} folder (see --camera)", spec.camera),
+                format!("no {} folder (see `camera`)", spec.camera),
             ))
         }
         Ok(files) => files,

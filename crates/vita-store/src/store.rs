@@ -437,7 +437,7 @@ fn check_mergeable(first: &Store, s: &Store) -> Result<()> {
         return Err(Error::Invalid {
             dir: s.dir.clone(),
             reason: format!(
-                "encoded with --precision {}, {} with --precision {}: a store holds one \
+                "encoded with `precision` {}, {} with `precision` {}: a store holds one \
                  precision's embeddings; re-encode the part in the others' precision",
                 s.meta.precision(),
                 first.dir.display(),

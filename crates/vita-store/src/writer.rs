@@ -337,7 +337,7 @@ fn check_same_settings(dir: &Path, found: &StoreMeta, asked: &StoreMeta) -> Resu
         let show = |s: &Option<crate::format::ShardSpec>| {
             s.map_or("none".to_string(), |s| format!("{}/{}", s.index, s.count))
         };
-        return Err(mismatch("--shard", show(&found.shard), show(&asked.shard)));
+        return Err(mismatch("`shard`", show(&found.shard), show(&asked.shard)));
     }
     Ok(())
 }

@@ -195,7 +195,7 @@ fn other_settings_are_refused() {
         .unwrap()
         .to_string();
     assert!(
-        err.contains("input") && err.contains("another --out"),
+        err.contains("input") && err.contains("another `out`"),
         "{err}"
     );
     let err = StoreWriter::open(
@@ -206,7 +206,7 @@ fn other_settings_are_refused() {
     .err()
     .unwrap()
     .to_string();
-    assert!(err.contains("--shard"), "{err}");
+    assert!(err.contains("`shard`"), "{err}");
 }
 
 #[test]
@@ -281,7 +281,7 @@ fn merge_joins_job_array_parts() {
         .unwrap_err()
         .to_string();
     assert!(
-        err.contains("--precision int8") && err.contains("--precision fp32"),
+        err.contains("`precision` int8") && err.contains("`precision` fp32"),
         "{err}"
     );
 }

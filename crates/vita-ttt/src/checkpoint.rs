@@ -358,8 +358,8 @@ pub fn load_optimizer(dir: &Path, optimizer: &mut AdamW, device: Device) -> Resu
     if !path.is_file() {
         return Err(bad(
             &path,
-            "missing: --resume needs the optimizer state that `vita train` writes beside \
-             model.safetensors after every epoch; train into a new --out, or copy the file back"
+            "missing: `resume` needs the optimizer state that `vita train` writes beside \
+             model.safetensors after every epoch; train into a new `out`, or copy the file back"
                 .to_string(),
         ));
     }

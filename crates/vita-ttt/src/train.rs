@@ -469,7 +469,7 @@ fn diverged(epoch: usize, step: usize, what: String) -> Error {
         step,
         what,
         hint: "the learning rate (train.lr) or the inner step size (train.inner_lr) is \
-               likely too high for these features; lower it and train into a new --out (the checkpoint \
+               likely too high for these features; lower it and train into a new `out` (the checkpoint \
                of the last epoch that finished is kept)",
     }
 }

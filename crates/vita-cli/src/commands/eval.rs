@@ -139,10 +139,10 @@ pub fn run(args: Args) -> Result<()> {
     let notes = report.diverged_notes();
     let mut text = table(&header, &rows);
     for line in report.summary_notes()? {
-        text.push_str(&format!("{line}\n"));
+        text.push_str(&format!("{}\n", crate::output::with_flags(&line)));
     }
     for note in &notes {
-        text.push_str(&format!("note: {note}\n"));
+        text.push_str(&format!("note: {}\n", crate::output::with_flags(note)));
     }
     print_stdout(&text)?;
     if args.strict && !notes.is_empty() {

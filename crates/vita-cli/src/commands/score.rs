@@ -145,7 +145,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     let input = source(&args)?;
     if let Some(note) = input.precision()?.and_then(|p| method.precision_note(p)) {
-        eprintln!("{note}");
+        eprintln!("{}", crate::output::with_flags(&note));
     }
     let scored = vita::score_trajectory(&method, &input, &settings, args.device)?;
     if let Some(png) = &args.plot {
@@ -207,7 +207,7 @@ fn many(args: &Args, method: &Method, settings: &ScoreOptions) -> Result<()> {
     let dir = args.store.as_ref().expect("clap: --id requires --store");
     let precision = vita::crates::store::read_meta(dir)?.precision();
     if let Some(note) = method.precision_note(precision) {
-        eprintln!("{note}");
+        eprintln!("{}", crate::output::with_flags(&note));
     }
     let scored = vita::score_store(method, dir, &args.id, settings, args.device)?;
     let voc = |s: &ScoredTrajectory| s.voc.map_or("n/a".to_string(), fixed4);

@@ -35,7 +35,7 @@ fn decodes_with_stride_and_limit_and_reports_bad_files() {
         .unwrap_err()
         .to_string();
     assert!(
-        err.contains("clip.mp4") && err.contains("160 × 120") && err.contains("--max-pixels"),
+        err.contains("clip.mp4") && err.contains("160 × 120") && err.contains("`max_pixels`"),
         "{err}"
     );
 

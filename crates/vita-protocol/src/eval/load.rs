@@ -127,8 +127,8 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             let of = match (&plan.split, plan.datasets.is_empty()) {
                 (None, true) => String::new(),
                 (Some(s), true) => format!(" of split {s}"),
-                (None, false) => " of the --dataset names".to_string(),
-                (Some(s), false) => format!(" of split {s} and the --dataset names"),
+                (None, false) => " of the `dataset` names".to_string(),
+                (Some(s), false) => format!(" of split {s} and the `dataset` names"),
             };
             log(
                 on_event,
@@ -171,7 +171,7 @@ pub(super) fn load_datasets(plan: &EvalPlan, on_event: OnEvent<'_>) -> Result<Lo
             return Err(Error::setting(
                 "val_dataset",
                 d,
-                "is also a --dataset of the tables: tune and report on different data",
+                "is also a `dataset` of the tables: tune and report on different data",
             ));
         }
     }
@@ -223,7 +223,7 @@ fn select_datasets(plan: &EvalPlan, datasets: &mut [Dataset]) -> Result<()> {
         return Err(Error::setting(
             "scripted",
             both,
-            format!("and --expert {both}: choose one"),
+            format!("and `expert` {both}: choose one"),
         ));
     }
     for (setting, names, expert) in [

@@ -186,7 +186,7 @@ fn expert_reference(
         }
     } else if !scripted.is_empty() {
         let scripted = scripted.join(", ");
-        log(on_event, &format!("note: no BinVOC table without --expert-dataset NAME (the expert test set to compare {scripted} with)"));
+        log(on_event, &format!("note: no BinVOC table without `expert_dataset` NAME (the expert test set to compare {scripted} with)"));
     }
     Ok(plan.expert_dataset.clone())
 }
@@ -279,10 +279,10 @@ pub fn evaluate(plan: &EvalPlan, on_event: &mut dyn FnMut(Event<'_>)) -> Result<
 /// Says when the sweep has no VITA column, or the TTT variants no validation data.
 fn vita_notes(plan: &EvalPlan, any_vita: bool, validation: bool, on_event: OnEvent<'_>) {
     if plan.sweep.is_some() && !any_vita {
-        log(on_event, "note: --sweep sweeps VITA checkpoints' inner lr x steps; no --method is one, so there is no sweep table");
+        log(on_event, "note: `sweep` sweeps VITA checkpoints' inner lr x steps; no `method` is one, so there is no sweep table");
     }
     if any_vita && !validation && (plan.ablation || plan.sweep.is_some()) {
-        log(on_event, "note: no validation data (--val-split or --val-dataset): the TTT variants are reported at each checkpoint's own inner lr only, and the sweep runs on the test data");
+        log(on_event, "note: no validation data (`val_split` or `val_dataset`): the TTT variants are reported at each checkpoint's own inner lr only, and the sweep runs on the test data");
     }
 }
 
@@ -431,7 +431,7 @@ fn opposite_table(
         .collect();
     let missing = wanted.iter().filter(|t| !table.contains_key(**t)).count();
     if missing > 0 {
-        log(on_event, &format!("note: the opposite-instruction probe leaves out {missing} task(s) whose opposite is not a task of the stores; give --encoder (the stores' encoder) to embed them"));
+        log(on_event, &format!("note: the opposite-instruction probe leaves out {missing} task(s) whose opposite is not a task of the stores; give `encoder` (the stores' encoder) to embed them"));
     }
     Ok(table)
 }

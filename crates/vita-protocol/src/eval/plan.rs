@@ -84,7 +84,7 @@ impl Sweep {
             return Err(Error::setting(
                 "sweep",
                 "",
-                "needs at least one --sweep-lr and one --sweep-steps",
+                "needs at least one `sweep_lr` and one `sweep_steps`",
             ));
         }
         for &lr in &self.inner_lrs {
@@ -96,7 +96,7 @@ impl Sweep {
                 }
                 .validate()
                 .map_err(|e| {
-                    Error::setting("sweep_lr", lr, format!("with --sweep-steps {steps}: {e}"))
+                    Error::setting("sweep_lr", lr, format!("with `sweep_steps` {steps}: {e}"))
                 })?;
             }
         }

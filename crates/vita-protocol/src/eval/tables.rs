@@ -411,14 +411,14 @@ impl EvalReport {
             .map(|d| format!("{} {} ({})", d.name, role(d), d.trajectories))
             .collect();
         notes.push(format!(
-            "datasets: {} (as the stores mark them: `vita encode` marks BridgeData folders named scripted* non-expert, --expert / --scripted override; so do --expert NAME / --scripted NAME here)",
+            "datasets: {} (as the stores mark them: `vita encode` marks BridgeData folders named scripted* non-expert, `expert` / `scripted` override; so do `expert` NAME / `scripted` NAME here)",
             roles.join(", ")
         ));
         let scripted = self.scripted();
         match (&self.expert_dataset, self.reference(), scripted.is_empty()) {
-            (_, _, true) => notes.push("BinVOC: not made: no dataset is non-expert (mark one with --scripted NAME)".to_string()),
-            (None, _, false) => notes.push("BinVOC: not made: give --expert-dataset NAME, the expert data the non-expert datasets are compared with".to_string()),
-            (Some(name), None, false) => notes.push(format!("BinVOC: not made: --expert-dataset {name} is not among the datasets")),
+            (_, _, true) => notes.push("BinVOC: not made: no dataset is non-expert (mark one with `scripted` NAME)".to_string()),
+            (None, _, false) => notes.push("BinVOC: not made: give `expert_dataset` NAME, the expert data the non-expert datasets are compared with".to_string()),
+            (Some(name), None, false) => notes.push(format!("BinVOC: not made: `expert_dataset` {name} is not among the datasets")),
             (Some(name), Some(_), false) => {
                 let (_, averages) = self.bin_voc()?;
                 let cells: Vec<String> = self
