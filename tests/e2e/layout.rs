@@ -95,6 +95,7 @@ const DEMO_BUDGET: usize = 1100;
 
 /// The same for each library crate: its size once the orchestration over [`FN_MAX`] was split
 /// (issue 36), and a little room, so that growth is a decision made here rather than a drift.
+/// (vita-protocol: 5,100 → 5,250 for the report tables as typed rows, `eval/rows.rs`.)
 const CRATE_BUDGETS: &[(&str, usize)] = &[
     ("vita", 100),
     ("vita-artifacts", 700),
@@ -103,7 +104,7 @@ const CRATE_BUDGETS: &[(&str, usize)] = &[
     ("vita-datasets", 1950),
     ("vita-encoder", 1850),
     ("vita-metrics", 650),
-    ("vita-protocol", 5100),
+    ("vita-protocol", 5250),
     ("vita-sampling", 250),
     ("vita-serve", 1500),
     ("vita-store", 3200),

@@ -689,7 +689,7 @@ fn train_vita(
     let (out, device) = (&plan.out, plan.device);
     let meta = |epochs_done| CheckpointMeta {
         vita_version: env!("CARGO_PKG_VERSION").to_string(),
-        method: "vita".to_string(),
+        method: vita_artifacts::method_names::VITA.to_string(),
         head: run.head,
         train: run.train,
         inner: run.inner,

@@ -11,6 +11,7 @@ mod plan;
 pub mod plot;
 mod probes;
 mod report;
+mod rows;
 mod tables;
 
 use std::collections::HashMap;

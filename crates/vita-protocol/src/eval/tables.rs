@@ -375,28 +375,9 @@ impl EvalReport {
     /// shuffled` to 2 decimals (what `vita demo` prints under the VOC table, and the
     /// markdown of `probes_order.md`).
     pub fn order_probes_summary(&self) -> Option<(Vec<String>, Vec<Vec<String>>)> {
-        if self.probes.is_empty() {
-            return None;
-        }
-        let mut header = vec!["dataset".to_string()];
-        header.extend(self.probes.iter().map(|p| p.label.clone()));
-        let rows = self
-            .rows
-            .iter()
-            .enumerate()
-            .map(|(ri, &di)| {
-                let mut row = vec![self.datasets[di].name.clone()];
-                for (mi, p) in self.probes.iter().enumerate() {
-                    let (f, c) = (self.voc[mi][di].voc, &p.rows[ri]);
-                    row.push(format!(
-                        "{f:.2} / {:.2} / {:.2}",
-                        c.reversed.voc, c.shuffled.voc
-                    ));
-                }
-                row
-            })
-            .collect();
-        Some((header, rows))
+        let table = super::rows::order_probes_table(self)?;
+        let rows = table.markdown();
+        Some((table.md_header, rows))
     }
 
     /// What `vita eval` prints under the VOC table: which datasets count as expert (and
