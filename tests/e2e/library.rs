@@ -224,3 +224,28 @@ fn the_examples_run(dir: &Path, store: &Path, encoder: &Path, ckpt: &Path) {
         .collect();
     assert_eq!(values, shown, "{printed}");
 }
+
+/// `names!` gives each enum its names, and serde's `rename`s beside it are a second list:
+/// what a config file holds must be the name the command line and the tables use.
+fn serde_name_is_name<T>(all: &[T], name: fn(T) -> &'static str)
+where
+    T: Copy + PartialEq + std::fmt::Debug + serde::Serialize + serde::de::DeserializeOwned,
+{
+    for &v in all {
+        assert_eq!(serde_json::to_value(v).unwrap(), name(v), "{v:?}");
+        let back: T = serde_json::from_value(serde_json::json!(name(v))).unwrap();
+        assert_eq!(back, v, "{v:?}");
+    }
+}
+
+#[test]
+fn every_named_enum_serializes_under_its_name() {
+    serde_name_is_name(&vita::Precision::ALL, vita::Precision::name);
+    serde_name_is_name(&vita::LearnedMethod::ALL, vita::LearnedMethod::name);
+    serde_name_is_name(&vita::MethodKind::ALL, vita::MethodKind::name);
+    serde_name_is_name(&vita::SamplerKind::ALL, vita::SamplerKind::name);
+    serde_name_is_name(&vita::SourceKind::ALL, vita::SourceKind::name);
+    serde_name_is_name(&vita::OrderAugment::ALL, vita::OrderAugment::name);
+    serde_name_is_name(&vita::MetaGradient::ALL, vita::MetaGradient::name);
+    serde_name_is_name(&vita::Mode::ALL, vita::Mode::name);
+}

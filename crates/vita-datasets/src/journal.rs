@@ -25,6 +25,27 @@ pub(crate) fn resume_file(output: &Path, kind: &str) -> PathBuf {
     output.with_file_name(format!(".{name}.{kind}.jsonl"))
 }
 
+/// sha256 of the weights of `method`'s checkpoint (`None` for a training-free method): what
+/// a resume journal and the provenance of a relabelled file record, so that a checkpoint
+/// retrained in place starts the work over.
+pub(crate) fn checkpoint_sha256(method: &vita_core::Method) -> Result<Option<String>> {
+    use sha2::Digest;
+    let Some(dir) = method.checkpoint() else {
+        return Ok(None);
+    };
+    let path = dir.join("model.safetensors");
+    let mut file = std::fs::File::open(&path).map_err(io(&path))?;
+    let mut hasher = sha2::Sha256::new();
+    std::io::copy(&mut file, &mut hasher).map_err(io(&path))?;
+    Ok(Some(
+        hasher
+            .finalize()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect(),
+    ))
+}
+
 /// The first line.
 #[derive(Serialize, Deserialize)]
 struct Header {

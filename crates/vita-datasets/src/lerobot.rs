@@ -224,10 +224,7 @@ fn settings_of(
     mode: vita_core::Mode,
     inner: Option<vita_core::InnerConfig>,
 ) -> Result<serde_json::Value> {
-    let checkpoint_sha256 = match method.checkpoint() {
-        Some(dir) => Some(crate::relabel::file_sha256(&dir.join("model.safetensors"))?),
-        None => None,
-    };
+    let checkpoint_sha256 = crate::journal::checkpoint_sha256(method)?;
     Ok(serde_json::json!({
         "vita_version": env!("CARGO_PKG_VERSION"),
         "method": method.describe(),

@@ -183,19 +183,6 @@ fn episodes_of(ends: &[bool]) -> Vec<(usize, usize)> {
     out
 }
 
-/// sha256 of a file, streamed.
-pub(crate) fn file_sha256(path: &Path) -> Result<String> {
-    use sha2::Digest;
-    let mut file = std::fs::File::open(path).map_err(vita_core::io(path))?;
-    let mut hasher = sha2::Sha256::new();
-    std::io::copy(&mut file, &mut hasher).map_err(vita_core::io(path))?;
-    Ok(hasher
-        .finalize()
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect())
-}
-
 /// The resume file of `output`: `.<name>.relabel.jsonl` beside it.
 pub fn resume_file(output: &Path) -> PathBuf {
     crate::journal::resume_file(output, "relabel")
@@ -638,10 +625,7 @@ fn settings_of(
     mode: Mode,
     inner: Option<InnerConfig>,
 ) -> Result<serde_json::Value> {
-    let checkpoint_sha256 = match method.checkpoint() {
-        Some(dir) => Some(file_sha256(&dir.join("model.safetensors"))?),
-        None => None,
-    };
+    let checkpoint_sha256 = crate::journal::checkpoint_sha256(method)?;
     Ok(serde_json::json!({
         "input": std::fs::canonicalize(&plan.input).unwrap_or(plan.input.clone()),
         "input_bytes": std::fs::metadata(&plan.input).map(|m| m.len()).unwrap_or(0),

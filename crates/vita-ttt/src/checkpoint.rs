@@ -125,6 +125,8 @@ pub struct CheckpointHeader {
     dir: std::path::PathBuf,
     method: String,
     document: serde_json::Value,
+    /// The file's text, for errors with a line and column.
+    text: String,
 }
 
 impl CheckpointHeader {
@@ -151,6 +153,7 @@ impl CheckpointHeader {
             dir: dir.to_path_buf(),
             method,
             document,
+            text,
         })
     }
 
@@ -171,10 +174,14 @@ impl CheckpointHeader {
 
     /// The document as `T` (any method's meta), an error naming the file and field.
     pub fn meta<T: serde::de::DeserializeOwned>(&self) -> Result<T> {
-        T::deserialize(&self.document).map_err(|source| Error::Json {
-            path: self.path(),
-            source,
-        })
+        // Read from the parsed document; on an error, again from the text, whose error
+        // says the line and column of the field.
+        T::deserialize(&self.document)
+            .or_else(|_| serde_json::from_str(&self.text))
+            .map_err(|source| Error::Json {
+                path: self.path(),
+                source,
+            })
     }
 
     /// The meta of a VITA checkpoint (another method's is an error naming it).

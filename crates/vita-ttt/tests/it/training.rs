@@ -210,4 +210,21 @@ fn a_resumed_run_equals_an_uninterrupted_one_and_checkpoints_round_trip() {
         err.contains("model.safetensors") && err.contains("needs"),
         "{err}"
     );
+
+    // A hand-edited field of the wrong type: the error names the file, the line and column.
+    std::fs::write(
+        &cfg,
+        text.replace("\"adapt_dim\": 16", "\"adapt_dim\": \"16\""),
+    )
+    .unwrap();
+    let err = vita_ttt::load_checkpoint(&ckpt, Device::Cpu, Kind::Float).unwrap_err();
+    let source = std::error::Error::source(&err).map(|e| e.to_string());
+    let err = format!("{err}: {}", source.unwrap_or_default());
+    let line = 1 + text[..text.find("\"adapt_dim\"").unwrap()]
+        .matches('\n')
+        .count();
+    assert!(
+        err.contains("config.json") && err.contains(&format!("line {line} column")),
+        "{err}"
+    );
 }
