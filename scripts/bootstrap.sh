@@ -6,6 +6,9 @@
 #   scripts/bootstrap.sh --tools    also the Python reference tools (scipy, rliable, open_clip)
 #                                   used by the fixture generators and the benchmarks
 #   scripts/bootstrap.sh --metaworld  also Meta-World, MuJoCo and d3rlpy (scripts/metaworld/)
+#   scripts/bootstrap.sh --python   also the Python package `vita` (python/): its wheel built
+#                                   with maturin against the venv's torch and installed there
+#                                   (VITA_PYTHON_PROFILE=dev builds it unoptimized, for tests)
 #
 # A user who already has libtorch 2.13 sets LIBTORCH=/path/to/libtorch: then nothing is
 # downloaded for the build. VITA_VENV moves the virtual environment (default: .venv).
@@ -18,13 +21,15 @@ venv=${VITA_VENV:-$root/.venv}
 want_tools=0
 want_export=0
 want_metaworld=0
+want_python=0
 for arg in "$@"; do
   case "$arg" in
     --tools) want_tools=1; want_export=1 ;;
     --export) want_export=1 ;;
     --metaworld) want_metaworld=1; want_export=1 ;;
-    -h|--help) sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
-    *) echo "bootstrap: unknown argument '$arg' (expected --export, --tools or --metaworld)" >&2; exit 1 ;;
+    --python) want_python=1 ;;
+    -h|--help) sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "bootstrap: unknown argument '$arg' (expected --export, --tools, --metaworld or --python)" >&2; exit 1 ;;
   esac
 done
 
@@ -121,4 +126,29 @@ if [ "$want_metaworld" = 1 ]; then
       fi
     fi
   fi
+fi
+
+# The Python package: the native module (crates/vita-python) links the libtorch of the venv's
+# torch (never another LIBTORCH: `import vita` shares one libtorch with `import torch`). Cargo
+# rebuilds only what changed; the wheel is reinstalled every time (a tenth of a second).
+if [ "$want_python" = 1 ]; then
+  ensure_venv
+  pip_install torch "$root/scripts/requirements-torch.txt"
+  pip_install python "$root/scripts/requirements-python.txt" -c "$root/scripts/requirements-torch.txt"
+  torch_dir=$("$venv/bin/python" -c 'import importlib.util, os; print(os.path.dirname(importlib.util.find_spec("torch").origin))')
+  profile=${VITA_PYTHON_PROFILE:-release}
+  say "building the Python module vita ($profile) against $torch_dir"
+  wheels=$(mktemp -d)
+  trap 'rm -rf "$wheels"' EXIT
+  # --compatibility linux: the module links libtorch from the venv, so no manylinux tag (and
+  # no auditwheel copying libtorch into the wheel).
+  (cd "$root/python" && LIBTORCH="$torch_dir" PYO3_PYTHON="$venv/bin/python" "$venv/bin/maturin" \
+    build --profile "$profile" --locked --interpreter "$venv/bin/python" \
+    --compatibility linux --auditwheel skip --out "$wheels" >&2)
+  if ensure_uv; then
+    "$venv/bin/uv" pip install --quiet --python "$venv/bin/python" --no-deps --reinstall "$wheels"/vita-*.whl
+  else
+    "$venv/bin/python" -m pip install --quiet --no-deps --force-reinstall "$wheels"/vita-*.whl
+  fi
+  say "installed: $("$venv/bin/python" -c 'import vita; print("vita", vita.__version__, "at", vita.__file__)')"
 fi

@@ -95,16 +95,19 @@ const DEMO_BUDGET: usize = 1100;
 
 /// The same for each library crate: its size once the orchestration over [`FN_MAX`] was split
 /// (issue 36), and a little room, so that growth is a decision made here rather than a drift.
-/// (vita-protocol: 5,100 → 5,250 for the report tables as typed rows, `eval/rows.rs`.)
+/// (vita-protocol: 5,100 → 5,250 for the report tables as typed rows, `eval/rows.rs`;
+/// vita-datasets: 1,950 → 2,100 for the in-memory relabelling of the Python package,
+/// `in_memory.rs`.)
 const CRATE_BUDGETS: &[(&str, usize)] = &[
     ("vita", 100),
     ("vita-artifacts", 700),
     ("vita-baselines", 650),
     ("vita-core", 1300),
-    ("vita-datasets", 1950),
+    ("vita-datasets", 2100),
     ("vita-encoder", 1850),
     ("vita-metrics", 650),
     ("vita-protocol", 5250),
+    ("vita-python", 950),
     ("vita-sampling", 250),
     ("vita-serve", 1500),
     ("vita-store", 3200),

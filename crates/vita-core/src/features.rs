@@ -213,6 +213,19 @@ pub fn check_normalized(input: &str, f: &TrajectoryFeatures) -> Result<()> {
     }
 }
 
+/// Refuses a blank task text, as `vita score --task` does: the value of a trajectory for no
+/// instruction means nothing.
+pub fn check_task(task: &str) -> Result<()> {
+    match task.trim().is_empty() {
+        true => Err(Error::setting(
+            "task",
+            "",
+            "must not be empty (give the task's instruction)",
+        )),
+        false => Ok(()),
+    }
+}
+
 /// Encodes image files (in order) and the task text.
 pub fn encode_frames(
     encoder: &Encoder,
@@ -350,8 +363,9 @@ pub fn score_store(
 }
 
 /// [`score_trajectory`] on features already loaded (and checked against the encoder);
-/// `input` names them in messages.
-fn score_features(
+/// `input` names them in messages. Embeddings that hold NaN and values that diverge are
+/// errors that say what to do; unit norms are the caller's to check ([`check_normalized`]).
+pub fn score_features(
     method: &Method,
     features: TrajectoryFeatures,
     input: String,

@@ -42,8 +42,8 @@ pub use cuda::{load_cuda, require_device};
 pub use error::{error_chain, io, Error, Result};
 pub use event::{log, quiet, Event, OnEvent};
 pub use features::{
-    check_normalized, encode_frames, encode_video, read_features, score_store, score_trajectory,
-    FeatureSource, FrameInput, LoadedFeatures, ScoredTrajectory,
+    check_normalized, check_task, encode_frames, encode_video, read_features, score_features,
+    score_store, score_trajectory, FeatureSource, FrameInput, LoadedFeatures, ScoredTrajectory,
 };
 pub use memory::keep_freed_memory;
 pub use method::{Method, MethodKind, MethodOptions, ScoreOptions};

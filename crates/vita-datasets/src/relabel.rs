@@ -168,7 +168,7 @@ fn invalid(path: &Path, reason: impl Into<String>) -> Error {
 
 /// Cuts rows `0..n` into episodes at every row where `ends[row]` is set; rows after the last
 /// end make a last episode.
-fn episodes_of(ends: &[bool]) -> Vec<(usize, usize)> {
+pub(crate) fn episodes_of(ends: &[bool]) -> Vec<(usize, usize)> {
     let mut out = Vec::new();
     let mut start = 0;
     for (i, &end) in ends.iter().enumerate() {
@@ -437,17 +437,8 @@ pub fn relabel(
     };
     scoring.score_episodes(&episodes, &mut values, &mut journal, rows, on_event)?;
     let columns = Columns::of(&episodes, &values, n, plan.reward);
-    let provenance = serde_json::json!({
-        "kind": "vita-relabel",
-        "vita_version": env!("CARGO_PKG_VERSION"),
-        "created": vita_artifacts::date_utc(),
-        "reward": plan.reward,
-        "rewards_env": "the input's rewards",
-        "episodes": episodes.len(),
-        "steps": n,
-        "encoder": encoder.map(|(encoder, _)| serde_json::to_value(encoder.config()).unwrap_or_default()),
-        "settings": settings,
-    });
+    let encoder = encoder.map(|(encoder, _)| encoder);
+    let provenance = provenance(plan.reward, (episodes.len(), n), encoder, settings);
     write_output(&mut npz, plan, &columns, &provenance)?;
     journal.finish();
     let mean_reward = columns.rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / n as f64;
@@ -457,6 +448,27 @@ pub fn relabel(
         resumed,
         mean_reward,
         provenance,
+    })
+}
+
+/// What a relabelled dataset records of how it was made (`vita_relabel`): the version, the
+/// date, the reward, the episodes and steps, the encoder's config and the `settings`.
+pub(crate) fn provenance(
+    reward: RewardKind,
+    (episodes, steps): (usize, usize),
+    encoder: Option<&Encoder>,
+    settings: serde_json::Value,
+) -> serde_json::Value {
+    serde_json::json!({
+        "kind": "vita-relabel",
+        "vita_version": env!("CARGO_PKG_VERSION"),
+        "created": vita_artifacts::date_utc(),
+        "reward": reward,
+        "rewards_env": "the input's rewards",
+        "episodes": episodes,
+        "steps": steps,
+        "encoder": encoder.map(|e| serde_json::to_value(e.config()).unwrap_or_default()),
+        "settings": settings,
     })
 }
 

@@ -1,0 +1,3 @@
+from ._vita import binvoc as binvoc
+from ._vita import iqm as iqm
+from ._vita import voc as voc
