@@ -112,11 +112,14 @@ def main():
         images = unit_rows(rng, FRAMES, 512)
         method = vita.Method.load(run)
 
-        def python_steps():
+        py_step = float("inf")
+        for _ in range(REPS):  # as step_episode.rs: the episode's start is not timed
             episode = method.start_episode(text_embedding=text)
+            start = time.perf_counter()
             for row in images:
                 episode.step(embedding=row)
-        py_step = best(python_steps) / FRAMES * 1e6
+            py_step = min(py_step, time.perf_counter() - start)
+        py_step = py_step / FRAMES * 1e6
         py_score = best(lambda: method.score(embeddings=images, text_embedding=text)) / FRAMES * 1e6
         out = subprocess.run([target() / "examples" / "step_episode", run, str(FRAMES), str(REPS)],
                              check=True, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})

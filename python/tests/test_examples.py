@@ -125,3 +125,29 @@ def test_lerobot_rewards_and_their_statistics_go_into_a_copy(world, tmp_path, ve
         vita.lerobot.write_rewards(dataset, rewards, copy)
     with pytest.raises(ValueError, match="no column 'progress'"):
         vita.lerobot.write_rewards(dataset, rewards, tmp_path / "copy2", source="progress")
+
+
+def test_the_readme_example_runs(world, tmp_path):
+    readme = (ROOT / "README.md").read_text()
+    code = readme[readme.index("<!-- python-example -->"):]
+    code = code[code.index("```python\n") + 10:]
+    code = code[:code.index("```")]
+    assert '"runs/vita"' in code and '"encoders/vita-synth-clip"' in code
+    code = code.replace('"runs/vita"', repr(str(world.checkpoint))).replace(
+        '"encoders/vita-synth-clip"', repr(str(ENCODER)))
+    prelude = f"""
+import numpy as np, vita
+from test_metrics_relabel import offline_dataset
+from types import SimpleNamespace
+import json, pathlib
+world = SimpleNamespace(dir=pathlib.Path({str(world.dir)!r}), entries={world.entries!r})
+dataset = offline_dataset(world)
+frames = dataset["frames"][:6]
+frame = frames[0]
+enc = vita.Encoder.load({str(ENCODER)!r})
+image, text = enc.encode_images(frames), enc.encode_text("put the red block in the bowl")
+scores_per_task = np.random.default_rng(0).normal(size=(3, 4))
+"""
+    out = subprocess.run([sys.executable, "-c", prelude + code], capture_output=True, text=True,
+                         cwd=ROOT / "python" / "tests")
+    assert out.returncode == 0, out.stderr
