@@ -123,7 +123,8 @@ def main():
         py_score = best(lambda: method.score(embeddings=images, text_embedding=text)) / FRAMES * 1e6
         out = subprocess.run([target() / "examples" / "step_episode", run, str(FRAMES), str(REPS)],
                              check=True, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-        rust_step = json.loads(out.stdout)["us_per_frame"]
+        rust = json.loads(out.stdout)
+        rust_step, rust_score = rust["us_per_frame"], rust["score_us_per_frame"]
         served = serve_us_per_frame(run, text, images)
         p = {k: t.detach() for k, t in bench_ttt.params().items()}
         traj = torch.randn(1, FRAMES, bench_ttt.D2) * 0.03
@@ -134,10 +135,13 @@ def main():
     print("|---|---:|---:|")
     print(f"| Rust `Method::step_episode` | {rust_step:.1f} | 1.00x |")
     print(f"| Python `Episode.step` (import vita) | {py_step:.1f} | {py_step / rust_step:.2f}x "
-          f"(+{py_step - rust_step:.1f} µs crossing) |")
+          f"({py_step - rust_step:+.1f} µs crossing) |")
     print(f"| `vita serve` round trip (vita_client.py, HTTP on localhost) | {served:.0f} | "
           f"{served / rust_step:.0f}x |")
-    print(f"| Python `Method.score`, 120-frame trajectory | {py_score:.1f} | {py_score / rust_step:.2f}x |")
+    print(f"| Rust `score_features` (what `Method.score` runs), 120-frame trajectory | {rust_score:.1f} | "
+          f"{rust_score / rust_step:.2f}x |")
+    print(f"| Python `Method.score`, 120-frame trajectory | {py_score:.1f} | {py_score / rust_step:.2f}x "
+          f"({(py_score - rust_score) * FRAMES:+.0f} µs a call crossing) |")
     print(f"| PyTorch eager (scripts/bench_ttt.py's scorer), 120-frame trajectory | {eager:.0f} | "
           f"{eager / rust_step:.0f}x (Python `Method.score` {eager / py_score:.0f}x faster) |")
 

@@ -125,6 +125,9 @@ def test_lerobot_rewards_and_their_statistics_go_into_a_copy(world, tmp_path, ve
         vita.lerobot.write_rewards(dataset, rewards, copy)
     with pytest.raises(ValueError, match="no column 'progress'"):
         vita.lerobot.write_rewards(dataset, rewards, tmp_path / "copy2", source="progress")
+    with pytest.raises(FileNotFoundError, match="no such rewards table.*vita relabel"):
+        vita.lerobot.write_rewards(dataset, tmp_path / "missing.parquet", tmp_path / "copy3")
+    assert not (tmp_path / "copy3").exists()
 
 
 def test_the_readme_example_runs(world, tmp_path):

@@ -52,6 +52,9 @@ def read_rewards(table, source="reward"):
 
     if isinstance(table, (str, os.PathLike)):
         path = Path(table)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such rewards table; write it with `vita relabel "
+                                    "--format lerobot` (or `vita score --format lerobot`) --out FILE")
         frame = pq.read_table(path).to_pandas()
         what = str(path)
     else:

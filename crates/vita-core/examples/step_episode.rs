@@ -4,11 +4,15 @@
 //!
 //!     cargo run --release -p vita-core --example step_episode -- CHECKPOINT [FRAMES] [REPS]
 //!
-//! Prints `{"us_per_frame": ...}`: the best of REPS episodes of FRAMES random unit embeddings.
+//! Prints `{"us_per_frame": ..., "score_us_per_frame": ...}`: the best of REPS episodes of FRAMES
+//! random unit embeddings stepped one by one, and of REPS calls of `score_features` (what the
+//! Python `Method.score` runs, with its checks) on the whole trajectory.
 
 use std::time::Instant;
 
-use vita_core::{Method, MethodOptions, ScoreOptions};
+use vita_core::{
+    check_normalized, score_features, Method, MethodOptions, ScoreOptions, TrajectoryFeatures,
+};
 
 fn unit(seed: &mut u64, d: usize) -> Vec<f32> {
     let mut x: Vec<f32> = (0..d)
@@ -47,6 +51,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         best = best.min(start.elapsed().as_secs_f64());
     }
-    println!("{{\"us_per_frame\": {}}}", best / frames as f64 * 1e6);
+    let flat: Vec<f32> = images.concat();
+    let mut best_score = f64::INFINITY;
+    for _ in 0..reps {
+        let features = TrajectoryFeatures {
+            frames,
+            dim: d,
+            image_embeds: flat.clone(),
+            text_embeds: text.clone(),
+        };
+        let start = Instant::now();
+        check_normalized("embeddings", &features)?;
+        let scored = score_features(
+            &method,
+            features,
+            "embeddings".into(),
+            &ScoreOptions::default(),
+        )?;
+        std::hint::black_box(scored);
+        best_score = best_score.min(start.elapsed().as_secs_f64());
+    }
+    println!(
+        "{{\"us_per_frame\": {}, \"score_us_per_frame\": {}}}",
+        best / frames as f64 * 1e6,
+        best_score / frames as f64 * 1e6
+    );
     Ok(())
 }
