@@ -127,6 +127,16 @@ def test_another_torch_is_refused_with_a_message_not_a_crash():
     assert "this process has torch 2.12.1+cpu" in out.stderr
 
 
+def test_the_source_folder_without_a_build_says_how_to_install():
+    # Python started in python/ imports the source folder, which has no native module.
+    out = subprocess.run([sys.executable, "-c", "import vita"], capture_output=True, text=True,
+                         cwd=ROOT / "python")
+    assert out.returncode == 1, out
+    assert "vita's native module (_vita) is not beside" in out.stderr
+    assert "scripts/bootstrap.sh --python" in out.stderr
+    assert "Traceback" in out.stderr and "Segmentation" not in out.stderr
+
+
 def test_the_torch_pin_is_the_one_the_project_installs(vita_module):
     pins = (ROOT / "scripts" / "requirements-torch.txt").read_text()
     assert f"torch=={vita_module.TORCH_VERSION}" in pins

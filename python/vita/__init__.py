@@ -47,7 +47,19 @@ def _import_torch():
 
 _import_torch()
 
-from . import _vita  # noqa: E402  (after torch: the module binds to the libtorch it loaded)
+try:  # after torch: the module binds to the libtorch torch loaded
+    from . import _vita  # noqa: E402
+except ImportError:
+    import pathlib as _pathlib
+
+    if any(_pathlib.Path(__file__).parent.glob("_vita*.so")):
+        raise
+    raise ImportError(
+        f"vita's native module (_vita) is not beside {__file__}: this is the package's source "
+        "folder, not an installed build. Build and install it with scripts/bootstrap.sh "
+        "--python, and run Python from outside the repository's python/ folder (there the "
+        "source folder shadows the installed package)"
+    ) from None
 
 if _vita.TORCH_VERSION.split("+")[0] != TORCH_VERSION:  # pragma: no cover - build mismatch
     raise ImportError(
