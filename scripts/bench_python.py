@@ -26,6 +26,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 sys.path.insert(0, str(ROOT / "scripts" / "serve"))
+import bench_ttt  # noqa: E402  (imports torch, before vita as vita wants it)
+from bench_ttt import best  # noqa: E402  (the best of `reps` timed calls, in seconds)
 FRAMES, REPS = 120, 20
 
 
@@ -52,15 +54,6 @@ def checkpoint(work):
 def unit_rows(rng, n, d):
     x = rng.normal(size=(n, d)).astype(np.float32)
     return x / np.linalg.norm(x, axis=1, keepdims=True)
-
-
-def best(fn, reps=REPS):
-    times = []
-    for _ in range(reps):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def free_port():
@@ -98,7 +91,6 @@ def serve_us_per_frame(run, text, images):
 def main():
     import torch
 
-    import bench_ttt
     import vita
 
     torch.set_num_threads(1)
@@ -120,7 +112,7 @@ def main():
                 episode.step(embedding=row)
             py_step = min(py_step, time.perf_counter() - start)
         py_step = py_step / FRAMES * 1e6
-        py_score = best(lambda: method.score(embeddings=images, text_embedding=text)) / FRAMES * 1e6
+        py_score = best(lambda: method.score(embeddings=images, text_embedding=text), REPS) / FRAMES * 1e6
         out = subprocess.run([target() / "examples" / "step_episode", run, str(FRAMES), str(REPS)],
                              check=True, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
         rust = json.loads(out.stdout)

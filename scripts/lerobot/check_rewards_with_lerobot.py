@@ -34,41 +34,38 @@ print("loaded", root, "len", len(ds), "episodes", ds.num_episodes, "lerobot feat
       column in ds.features)
 problems = []
 got = []
+per_episode = {}  # episode_index -> its items' values
 for i in range(len(ds)):
     item = ds[i]
     key = (int(item["episode_index"]), int(item["frame_index"]))
     value = float(item[column].reshape(-1)[0])
     got.append(value)
+    per_episode.setdefault(key[0], []).append(value)
     if want.get(key) != value:
         problems.append(f"item {i} {key}: {column} {value}, the table {want.get(key)}")
+
+
+def check_stats(values, stats_of, where):
+    """A problem for each of min, max, mean, std, count where `stats_of(name)` is not that of `values`."""
+    x = np.array(values, dtype=np.float64)
+    for name, expected in (("min", x.min()), ("max", x.max()), ("mean", x.mean()), ("std", x.std()),
+                           ("count", len(x))):
+        have = float(np.asarray(stats_of(name)).reshape(-1)[0])
+        if abs(have - expected) > 1e-6 * max(1.0, abs(expected)):
+            problems.append(f"{where} {name} {have}, the items give {expected}")
+
+
 stats = ds.meta.stats.get(column)
 if stats is None:
     problems.append(f"meta.stats has no {column}")
 else:
-    x = np.array(got, dtype=np.float64)
-    for name, expected in (("min", x.min()), ("max", x.max()), ("mean", x.mean()), ("std", x.std()),
-                           ("count", len(x))):
-        have = float(np.asarray(stats[name]).reshape(-1)[0])
-        if abs(have - expected) > 1e-6 * max(1.0, abs(expected)):
-            problems.append(f"meta.stats[{column}][{name}] {have}, the items give {expected}")
-# lerobot 0.4.4 drops the `stats/` columns when it loads meta/episodes (datasets/utils.py,
-# load_episodes), so the per-episode statistics are read from the files, as its writer reads them.
-per_episode = {}
-for i, value in enumerate(got):
-    per_episode.setdefault(int(ds[i]["episode_index"]), []).append(value)
-
-
+    check_stats(got, lambda name: stats[name], f"meta.stats[{column}]")
 checked_episodes = []
 
 
 def check_episode(e, stats_of, where):
     checked_episodes.append(e)
-    x = np.array(per_episode.get(e, []), dtype=np.float64)
-    for name, expected in (("min", x.min()), ("max", x.max()), ("mean", x.mean()), ("std", x.std()),
-                           ("count", len(x))):
-        have = float(np.asarray(stats_of(name)).reshape(-1)[0])
-        if abs(have - expected) > 1e-6 * max(1.0, abs(expected)):
-            problems.append(f"episode {e}: {where} {name} {have}, its items give {expected}")
+    check_stats(per_episode.get(e, []), stats_of, f"episode {e}: {where}")
 
 
 episodes_stats = getattr(ds.meta, "episodes_stats", None)  # v2.1 (lerobot 0.3.x)
@@ -78,6 +75,8 @@ if isinstance(episodes_stats, dict):
             problems.append(f"episodes_stats.jsonl: episode {e} has no {column}")
         else:
             check_episode(e, lambda name: episodes_stats[e][column][name], f"episodes_stats {column}")
+# lerobot 0.4.4 drops the `stats/` columns when it loads meta/episodes (datasets/utils.py,
+# load_episodes), so the per-episode statistics are read from the files, as its writer reads them.
 episode_files = sorted(Path(root, "meta", "episodes").glob("*/*.parquet"))
 if episode_files:  # v3.0
     for path in episode_files:
@@ -86,6 +85,6 @@ if episode_files:  # v3.0
             if f"stats/{column}/mean" not in row:
                 problems.append(f"{path}: episode {e} has no stats/{column}/mean")
             else:
-                check_episode(e, lambda name: row[f"stats/{column}/{name}"], f"stats/{column}/")
+                check_episode(e, lambda name: row[f"stats/{column}/{name}"], f"stats/{column}")
 print("\n".join(problems) if problems else f"ok: {len(got)} items, {column} and its statistics match (meta.stats and {len(checked_episodes)} episodes' own)")
 sys.exit(1 if problems else 0)
